@@ -1,0 +1,58 @@
+"""What an environment hands to the core, and a registry of the ones we ship."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import AsqError
+from ..features import Feature
+from ..pool import TrajectoryPool
+
+
+@dataclass(frozen=True)
+class Environment:
+    """A domain as the core sees it.
+
+    Attributes
+    ----------
+    name: short identifier (``"grid"``).
+    features: the reward features, in column order.
+    task: the phrase after "Show me how best to ..." in the robot's question.
+    theta_star: the simulated person's true weights (1 task-relevant, 0 distractor).
+    beta_ref: β of the reference demonstrators (50 Grid, 80 Jaco in the paper).
+    n_iter, lr: Adam settings of the IRL (Grid 200 at 0.01, Jaco 1000 at 0.001).
+    make_pool: ``make_pool(seed=...) -> TrajectoryPool``.
+    """
+
+    name: str
+    features: tuple[Feature, ...]
+    task: str
+    theta_star: np.ndarray
+    beta_ref: float
+    n_iter: int
+    lr: float
+    make_pool: Callable[..., TrajectoryPool] = field(repr=False)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.features)
+
+
+_REGISTRY: dict[str, Callable[[], Environment]] = {}
+
+
+def register(name: str, factory: Callable[[], Environment]) -> None:
+    """Make an environment available by name (to the command line and experiments)."""
+    _REGISTRY[name] = factory
+
+
+def get_environment(name: str) -> Environment:
+    """Look an environment up by name; raises :class:`AsqError` for an unknown one."""
+    from . import grid  # noqa: F401  (registers itself)
+
+    if name not in _REGISTRY:
+        raise AsqError(f"unknown environment {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]()

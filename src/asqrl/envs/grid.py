@@ -1,0 +1,127 @@
+"""GridRobot: navigate a 5×5 grid from a start to a goal, keeping away from an obstacle.
+
+Each configuration places start, goal and obstacle on three distinct random
+cells. A trajectory is 9 states (the start and 8 moves among N/S/E/W/stay that
+stay inside the grid) drawn uniformly from all such paths that end at the goal:
+the number of ways to reach the goal from each cell in r moves is counted once
+per goal (a matrix power of the grid's adjacency), and every step picks a move
+with probability proportional to the count of completions it leaves. Everything
+is vectorised over trajectories; the whole pool takes well under a second.
+
+Features (summed over the 9 states, larger is better):
+``goal`` = −Σ_t ‖s_t − goal‖ (be near the goal) and
+``obstacle`` = Σ_t ‖s_t − obstacle‖ (keep away from the obstacle).
+States are the cells' (x, y), so a trajectory is 18 numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import AsqError
+from ..features import Feature
+from ..pool import TrajectoryPool
+from .base import Environment, register
+
+SIZE = 5
+N_MOVES = 8
+N_STATES = N_MOVES + 1
+MOVES = np.array([[0, 1], [0, -1], [1, 0], [-1, 0], [0, 0]])  # N, S, E, W, stay
+
+FEATURES = (
+    Feature("goal", "distance to the goal"),
+    Feature("obstacle", "distance to the obstacle"),
+)
+TASK = "navigate to the goal"
+
+CELLS = np.stack(np.meshgrid(np.arange(SIZE), np.arange(SIZE), indexing="xy"), -1).reshape(-1, 2)
+
+
+def _neighbours() -> np.ndarray:
+    """(25, 5): the cell each move leads to, −1 where it would leave the grid."""
+    nxt = CELLS[:, None, :] + MOVES[None, :, :]
+    inside = np.all((nxt >= 0) & (nxt < SIZE), axis=-1)
+    return np.where(inside, nxt[..., 1] * SIZE + nxt[..., 0], -1)
+
+
+NEIGHBOURS = _neighbours()
+
+
+def _completions() -> np.ndarray:
+    """(goal, r, cell): number of r-move paths from cell to goal, as floats."""
+    n = SIZE * SIZE
+    adjacency = np.zeros((n, n))
+    for move in range(len(MOVES)):
+        ok = NEIGHBOURS[:, move] >= 0
+        adjacency[np.flatnonzero(ok), NEIGHBOURS[ok, move]] = 1.0
+    counts = np.empty((n, N_MOVES + 1, n))
+    counts[:, 0, :] = np.eye(n)
+    for r in range(1, N_MOVES + 1):
+        counts[:, r, :] = counts[:, r - 1, :] @ adjacency.T
+    return counts
+
+
+COMPLETIONS = _completions()
+
+
+def sample_configurations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) distinct cells per configuration: start, goal, obstacle."""
+    return np.argsort(rng.random((n, SIZE * SIZE)), axis=1)[:, :3]
+
+
+def sample_paths(start: np.ndarray, goal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Uniform 8-move paths from ``start`` ending at ``goal`` (cell ids), (M, 9)."""
+    cells = np.empty((len(start), N_STATES), dtype=np.int64)
+    cells[:, 0] = start
+    for t in range(N_MOVES):
+        nb = NEIGHBOURS[cells[:, t]]
+        remaining = N_MOVES - t - 1
+        weight = np.where(nb >= 0, COMPLETIONS[goal[:, None], remaining, np.maximum(nb, 0)], 0.0)
+        cum = np.cumsum(weight, axis=1)
+        pick = (cum > rng.random(len(start))[:, None] * cum[:, -1:]).argmax(axis=1)
+        cells[:, t + 1] = nb[np.arange(len(start)), pick]
+    return cells
+
+
+def trajectory_features(states: np.ndarray, goal_xy: np.ndarray, obstacle_xy: np.ndarray) -> np.ndarray:
+    """(M, 2) features of (M, 9, 2) states: −Σ distance to goal, Σ distance to obstacle."""
+    to_goal = np.linalg.norm(states - goal_xy[:, None, :], axis=-1).sum(axis=1)
+    to_obstacle = np.linalg.norm(states - obstacle_xy[:, None, :], axis=-1).sum(axis=1)
+    return np.stack([-to_goal, to_obstacle], axis=1)
+
+
+def make_pool(n_configs: int = 3000, per_config: int = 10, seed: int = 0) -> TrajectoryPool:
+    """The GridRobot pool: ``n_configs`` × ``per_config`` trajectories, split 60/20/20.
+
+    >>> pool = make_pool(n_configs=20, per_config=5, seed=1)
+    >>> len(pool), pool.states.shape
+    (100, (100, 9, 2))
+    """
+    if n_configs < 1 or per_config < 1:
+        raise AsqError("need at least one configuration and one trajectory per configuration")
+    rng = np.random.default_rng(seed)
+    config = sample_configurations(n_configs, rng)
+    which = np.repeat(np.arange(n_configs), per_config)
+    start, goal, obstacle = config[which].T
+    cells = sample_paths(start, goal, rng)
+    states = CELLS[cells].astype(float)
+    raw = trajectory_features(states, CELLS[goal].astype(float), CELLS[obstacle].astype(float))
+    info = {"config": which, "start": CELLS[start], "goal": CELLS[goal], "obstacle": CELLS[obstacle]}
+    return TrajectoryPool(raw, FEATURES, states=states, info=info, split_seed=seed)
+
+
+def environment() -> Environment:
+    """GridRobot with the paper's settings."""
+    return Environment(
+        name="grid",
+        features=FEATURES,
+        task=TASK,
+        theta_star=np.ones(len(FEATURES)),
+        beta_ref=50.0,
+        n_iter=200,
+        lr=0.01,
+        make_pool=make_pool,
+    )
+
+
+register("grid", environment)

@@ -1,0 +1,118 @@
+"""Run teaching episodes with a simulated human and score every method.
+
+One *episode* is a (condition, seed): the simulated human gives ``n_init``
+initial demonstrations neglecting the condition's features, the detector reads
+them, and each method asks for up to ``n_extra`` more. IRL is run after
+0, 1, …, n_extra extra demonstrations and each learned reward is scored by the
+normalised top-k reward on the evaluation split.
+
+Random streams are derived from (seed, condition): the initial demonstrations
+are shared by every method, and the extra demonstrations use one stream for all
+methods, so two methods that ask the same questions get the same answers.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..demonstrators import SimulatedHuman
+from ..detection import Detection, Prior, detect
+from ..envs.base import Environment
+from ..evaluation import TOP_K, normalized_reward
+from ..features import join_names
+from ..irl import WeightedMaxEntIRL
+from ..methods import METHODS, make_plan
+from ..pool import TrajectoryPool
+from ..reference import ReferenceDistributions
+from ..weighting import Rationality
+
+COLUMNS = ("env", "setting", "underspecified", "method", "n_extra", "seed", "normalized_reward", "detected")
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Settings shared by all episodes of a sweep."""
+
+    n_init: int = 10
+    n_extra: int = 5
+    top_k: int = TOP_K
+    split: str = "test"
+    methods: tuple[str, ...] = METHODS
+
+
+def streams(seed: int, condition: Sequence[str]) -> tuple[np.random.Generator, ...]:
+    """Independent generators for (initial demos, extra demos, random baselines)."""
+    key = zlib.crc32(join_names(condition).encode())
+    children = np.random.SeedSequence([seed, key]).spawn(3)
+    return tuple(np.random.default_rng(c) for c in children)
+
+
+def run_episode(
+    env: Environment,
+    pool: TrajectoryPool,
+    references: ReferenceDistributions,
+    condition: Sequence[str],
+    seed: int,
+    levels: Rationality,
+    config: EpisodeConfig = EpisodeConfig(),
+    prior: Prior | None = None,
+    setting: str = "",
+) -> tuple[list[dict], Detection]:
+    """Run every method of ``config`` on one (condition, seed); returns result rows and the detection."""
+    rng_init, rng_extra, rng_random = streams(seed, condition)
+    human = SimulatedHuman(pool, env.theta_star, neglected=condition, beta=env.beta_ref)
+    init = human.demonstrate(config.n_init, rng=rng_init)
+    detection = detect(pool.phi_all[init], references, prior)
+    sample_phi = pool.phi("train")
+    eval_phi = pool.phi(config.split)
+    irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
+    extra_state = rng_extra.bit_generator.state
+    rows: list[dict] = []
+    for method in config.methods:
+        plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra, rng_random)
+        rng_extra.bit_generator.state = extra_state
+        given = list(init)
+        for request in plan.requests:
+            given.extend(human.demonstrate(1, request, rng=rng_extra, exclude=np.asarray(given)))
+        for n in range(config.n_extra + 1):
+            demos = pool.phi_all[given[: config.n_init + n]]
+            betas = plan.rationalities(pool.names, config.n_init, n, levels)
+            theta = irl.fit(demos, betas, sample_phi).theta_
+            rows.append({
+                "env": env.name,
+                "setting": setting or f"{pool.k}-feature",
+                "underspecified": join_names(condition),
+                "method": method,
+                "n_extra": n,
+                "seed": seed,
+                "normalized_reward": normalized_reward(theta, eval_phi, env.theta_star, config.top_k),
+                "detected": join_names(plan.asked(pool.names, n)),
+            })
+    return rows, detection
+
+
+def run_sweep(
+    env: Environment,
+    pool: TrajectoryPool,
+    references: ReferenceDistributions,
+    conditions: Iterable[Sequence[str]],
+    seeds: Iterable[int],
+    levels: Rationality,
+    config: EpisodeConfig = EpisodeConfig(),
+    prior: Prior | None = None,
+    setting: str = "",
+    on_episode: Callable[[], None] | None = None,
+) -> list[dict]:
+    """Every (condition, seed) episode; ``on_episode`` is called after each (progress bars)."""
+    rows: list[dict] = []
+    for condition in conditions:
+        for seed in seeds:
+            episode_rows, _ = run_episode(env, pool, references, condition, seed, levels, config, prior, setting)
+            rows.extend(episode_rows)
+            if on_episode is not None:
+                on_episode()
+    return rows

@@ -1,0 +1,87 @@
+"""Reading users' files and writing ours safely.
+
+Every output is written to a temporary file in the destination folder and then
+renamed over the target, so an interrupted run never leaves a half-written file
+and never destroys what was saved before.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from .errors import AsqError
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it over ``path`` on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None]) -> None:
+    """Write a text file atomically: ``write`` gets the open temporary file."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
+        write(handle)
+
+
+def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[list[str], np.ndarray]:
+    """Read a CSV of trajectory features: a header of names, one numeric row per trajectory.
+
+    Returns the names and an (N, k) float array. Every problem (missing or empty
+    file, ragged rows, a non-numeric, NaN or infinite cell, repeated names) raises
+    :class:`AsqError` with the file, line and column.
+    """
+    path = Path(path)
+    label = f"{what} {str(path)!r}"
+    if not path.exists():
+        raise AsqError(f"{label} does not exist")
+    if path.is_dir():
+        raise AsqError(f"{label} is a folder, not a CSV file")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            rows = [row for row in csv.reader(handle) if any(cell.strip() for cell in row)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise AsqError(f"cannot read {label}: {exc}") from None
+    if not rows:
+        raise AsqError(f"{label} is empty")
+    names = [cell.strip() for cell in rows[0]]
+    if any(not n for n in names):
+        raise AsqError(f"{label}: the header has an empty column name")
+    if len(set(names)) != len(names):
+        raise AsqError(f"{label}: the header repeats a column name")
+    try:
+        float(names[0])
+        raise AsqError(f"{label}: the first line must be a header of feature names, got {names[0]!r}")
+    except ValueError:
+        pass
+    if len(rows) == 1:
+        raise AsqError(f"{label} has a header but no rows")
+    values = np.empty((len(rows) - 1, len(names)))
+    for r, row in enumerate(rows[1:]):
+        if len(row) != len(names):
+            raise AsqError(f"{label}, row {r + 2}: {len(row)} cells, expected {len(names)}")
+        for c, cell in enumerate(row):
+            try:
+                values[r, c] = float(cell)
+            except ValueError:
+                raise AsqError(f"{label}, row {r + 2}, column {names[c]!r}: {cell.strip()!r} is not a number") from None
+            if not np.isfinite(values[r, c]):
+                raise AsqError(f"{label}, row {r + 2}, column {names[c]!r}: {cell.strip()} is not a finite number")
+    return names, values
