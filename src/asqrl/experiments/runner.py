@@ -13,6 +13,7 @@ methods, so two methods that ask the same questions get the same answers.
 
 from __future__ import annotations
 
+import csv
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from ..detection import Detection, Prior, detect
 from ..envs.base import Environment
 from ..evaluation import TOP_K, normalized_reward
 from ..features import join_names
+from ..files import atomic_write
 from ..irl import WeightedMaxEntIRL
 from ..methods import METHODS, make_plan
 from ..pool import TrajectoryPool
@@ -116,3 +118,15 @@ def run_sweep(
             if on_episode is not None:
                 on_episode()
     return rows
+
+
+def write_results(path, rows: Sequence[dict]) -> None:
+    """Write result rows as the tidy ``results.csv`` (atomically)."""
+
+    def write(handle) -> None:
+        writer = csv.DictWriter(handle, fieldnames=[c for c in COLUMNS], extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({**r, "normalized_reward": f"{r['normalized_reward']:.10g}"})
+
+    atomic_write(path, write)

@@ -1,0 +1,93 @@
+"""The paper's single-feature experiment on one environment, from pool to figure.
+
+Each feature is underspecified in turn; 10 initial demonstrations, 0–5 extra;
+the five methods; several seeds. β_high/β_low are tuned on the validation split
+first. Writes, into the output folder:
+
+* ``results.csv``: one row per (condition, method, n_extra, seed), see :data:`COLUMNS`;
+* ``figure.png``: a panel per condition, mean and standard-error band per method;
+* ``summary.md``: mean ± standard error per method and n_extra, averaged over conditions;
+* ``references.json`` and ``tuning.json``: the fitted references and the tuning table,
+  reused when the command is run again on the same pool.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from ..envs.base import get_environment
+from ..files import atomic_write
+from ..methods import METHODS
+from ..reference import build_or_load
+from ..weighting import Rationality
+from .figures import mean_and_se, plot_results
+from .runner import EpisodeConfig, run_sweep, write_results
+from .tuning import TUNING_SEEDS, load_tuning, rationality_grid, save_tuning, tune_rationality
+
+
+@dataclass
+class ExperimentResult:
+    rows: list[dict]
+    levels: Rationality
+    tuning: list[dict]
+    out: Path
+
+
+def summary_table(rows: list[dict]) -> dict[str, dict[int, tuple[float, float]]]:
+    """Mean and standard error of the normalised reward per method and n_extra, over conditions and seeds."""
+    grouped: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        grouped[r["method"]][int(r["n_extra"])].append(float(r["normalized_reward"]))
+    return {m: {n: mean_and_se(v) for n, v in sorted(by_n.items())} for m, by_n in grouped.items()}
+
+
+def summary_markdown(rows: list[dict], levels: Rationality, title: str) -> str:
+    table = summary_table(rows)
+    ns = sorted({int(r["n_extra"]) for r in rows})
+    lines = [f"# {title}", "",
+             f"Tuned on the validation split: beta_high = {levels.high:g}, beta_low = {levels.low:g}.", "",
+             "Mean normalised reward ± standard error over conditions and seeds (test split).", "",
+             "| method | " + " | ".join(f"{n} extra" for n in ns) + " |",
+             "|---|" + "---|" * len(ns)]
+    for m in [m for m in METHODS if m in table]:
+        lines.append(f"| {m} | " + " | ".join(f"{table[m][n][0]:.3f} ± {table[m][n][1]:.3f}" for n in ns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    env_name: str = "grid",
+    out: str | Path = "runs/grid",
+    seeds: int = 5,
+    n_init: int = 10,
+    n_extra: int = 5,
+    progress: bool = True,
+) -> ExperimentResult:
+    """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``."""
+    out = Path(out)
+    env = get_environment(env_name)
+    pool = env.make_pool()
+    references = build_or_load(pool, env.beta_ref, n_init, out / "references.json", progress=progress)
+    conditions = [(name,) for name in pool.names]
+    config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
+    key = f"{pool.fingerprint()}-n{n_init}-x{n_extra}-seeds{','.join(map(str, TUNING_SEEDS))}"
+    tuned = load_tuning(out / "tuning.json", key)
+    if tuned is None:
+        grid = rationality_grid()
+        with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress) as bar:
+            levels, table = tune_rationality(env, pool, references, conditions, config=config,
+                                             grid=grid, on_step=bar.update)
+        save_tuning(out / "tuning.json", levels, table, key)
+    else:
+        levels, table = tuned
+    with tqdm(total=len(conditions) * seeds, desc=f"{env_name} episodes", disable=not progress) as bar:
+        rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config,
+                         on_episode=bar.update)
+    write_results(out / "results.csv", rows)
+    plot_results(rows, out / "figure.png", title=f"{env_name}: one feature underspecified")
+    text = summary_markdown(rows, levels, f"{env_name}: one feature underspecified")
+    atomic_write(out / "summary.md", lambda f: f.write(text))
+    return ExperimentResult(rows, levels, table, out)

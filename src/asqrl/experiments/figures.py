@@ -1,0 +1,61 @@
+"""Figures in the paper's style: a panel per condition, a line and standard-error band per method."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..files import atomic_path  # noqa: E402
+from ..methods import METHODS  # noqa: E402
+
+COLORS = {
+    "ASQ": "#d62728",
+    "ASQ-Unweighted": "#ff9896",
+    "Random-Demo": "#1f77b4",
+    "Random-Feat": "#2ca02c",
+    "Oracle": "#7f7f7f",
+}
+
+
+def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error (0 for a single value)."""
+    v = np.asarray(values, dtype=float)
+    se = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+    return float(v.mean()), float(se)
+
+
+def plot_results(rows: Sequence[dict], path: str | Path, title: str = "") -> None:
+    """Draw normalised reward against the number of extra demonstrations and save it (PNG)."""
+    grouped: dict[str, dict[str, dict[int, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in rows:
+        grouped[r["underspecified"]][r["method"]][int(r["n_extra"])].append(float(r["normalized_reward"]))
+    conditions = list(grouped)
+    fig, axes = plt.subplots(1, len(conditions), figsize=(3.6 * len(conditions) + 0.6, 3.4), sharey=True, squeeze=False)
+    for ax, condition in zip(axes[0], conditions):
+        for method in [m for m in METHODS if m in grouped[condition]] + [m for m in grouped[condition] if m not in METHODS]:
+            by_n = grouped[condition][method]
+            xs = sorted(by_n)
+            stats = np.array([mean_and_se(by_n[x]) for x in xs])
+            color = COLORS.get(method)
+            style = "--" if method == "Oracle" else "-"
+            ax.plot(xs, stats[:, 0], style, color=color, label=method, lw=2 if method == "ASQ" else 1.5, marker="o", ms=3)
+            ax.fill_between(xs, stats[:, 0] - stats[:, 1], stats[:, 0] + stats[:, 1], color=color, alpha=0.18, lw=0)
+        ax.set_title(f"{condition.replace('+', ' + ')} underspecified", fontsize=10)
+        ax.set_xlabel("extra demonstrations")
+        ax.grid(alpha=0.3)
+        ax.set_xticks(sorted({x for m in grouped[condition].values() for x in m}))
+    axes[0, 0].set_ylabel("normalised reward")
+    axes[0, -1].legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150, format="png")
+    plt.close(fig)

@@ -1,0 +1,82 @@
+"""Tuning β_high and β_low on the validation split, never on the test split.
+
+For every pair of a documented grid, ASQ is run with the simulated human on
+tuning seeds that the experiments do not use, and scored on the *validation*
+split; the score is the mean normalised reward over conditions, seeds and
+0…n_extra extra demonstrations. The best pair wins; ties go to the earlier pair
+of the grid (smaller β_high, then smaller β_low).
+
+The grid is β_high ∈ {1, 5, 20, 50} × β_low = f·β_high with f ∈ {0, 0.1, 0.25, 0.5}.
+Only the ratio and the overall scale matter, because β multiplies θ inside the
+likelihood and Adam's step is per coordinate.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..detection import Prior
+from ..envs.base import Environment
+from ..files import atomic_write
+from ..pool import TrajectoryPool
+from ..reference import ReferenceDistributions
+from ..weighting import Rationality
+from .runner import EpisodeConfig, run_sweep
+
+BETA_HIGH_GRID = (1.0, 5.0, 20.0, 50.0)
+BETA_LOW_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
+TUNING_SEEDS = (1000, 1001, 1002)
+
+
+def rationality_grid(
+    highs: Sequence[float] = BETA_HIGH_GRID, fractions: Sequence[float] = BETA_LOW_FRACTIONS
+) -> list[Rationality]:
+    """The candidate (β_high, β_low) pairs, in tie-breaking order."""
+    return [Rationality(h, f * h) for h in highs for f in fractions]
+
+
+def tune_rationality(
+    env: Environment,
+    pool: TrajectoryPool,
+    references: ReferenceDistributions,
+    conditions: Sequence[Sequence[str]],
+    seeds: Sequence[int] = TUNING_SEEDS,
+    grid: Sequence[Rationality] | None = None,
+    config: EpisodeConfig = EpisodeConfig(),
+    prior: Prior | None = None,
+    on_step: Callable[[], None] | None = None,
+) -> tuple[Rationality, list[dict]]:
+    """Pick (β_high, β_low) by ASQ's mean validation reward; returns it and the score table."""
+    grid = list(grid) if grid is not None else rationality_grid()
+    val_config = replace(config, split="val", methods=("ASQ",))
+    table = []
+    for levels in grid:
+        rows = run_sweep(env, pool, references, conditions, seeds, levels, val_config, prior)
+        table.append({"beta_high": levels.high, "beta_low": levels.low,
+                      "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))})
+        if on_step is not None:
+            on_step()
+    best = max(range(len(grid)), key=lambda i: (table[i]["validation_reward"], -i))
+    return grid[best], table
+
+
+def save_tuning(path: str | Path, best: Rationality, table: list[dict], key: str) -> None:
+    """Record the tuned pair and the whole score table as JSON."""
+    data = {"key": key, "beta_high": best.high, "beta_low": best.low, "table": table}
+    atomic_write(path, lambda f: json.dump(data, f, indent=1))
+
+
+def load_tuning(path: str | Path, key: str) -> tuple[Rationality, list[dict]] | None:
+    """The tuned pair recorded at ``path`` for ``key``, or ``None`` if absent or stale."""
+    try:
+        data = json.loads(Path(path).read_text())
+        if data.get("key") != key:
+            return None
+        return Rationality(float(data["beta_high"]), float(data["beta_low"])), list(data["table"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
