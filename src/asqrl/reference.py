@@ -67,7 +67,7 @@ def _fit_chi2(samples: np.ndarray) -> tuple[float, float]:
     return float(df), float(scale)
 
 
-@dataclass
+@dataclass(eq=False)
 class ReferenceDistributions:
     """Fitted P(σ²_i | o_i) for every feature; column 0 is o=0 (not optimised), 1 is o=1.
 
@@ -152,6 +152,9 @@ class ReferenceDistributions:
         """True if these references were built for this pool, β_ref and n."""
         return (self.pool_fingerprint == pool.fingerprint() and self.beta == float(beta)
                 and self.n_demos == int(n_demos) and self.names == pool.names)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ReferenceDistributions) and self.to_dict() == other.to_dict()
 
     def to_dict(self) -> dict:
         return {

@@ -26,7 +26,7 @@ from ..reference import build_or_load
 from ..weighting import Rationality
 from .figures import mean_and_se, plot_results
 from .runner import EpisodeConfig, run_sweep, write_results
-from .tuning import TUNING_SEEDS, load_tuning, rationality_grid, save_tuning, tune_rationality
+from .tuning import tuned_rationality
 
 
 @dataclass
@@ -73,16 +73,7 @@ def run_experiment(
     references = build_or_load(pool, env.beta_ref, n_init, out / "references.json", progress=progress)
     conditions = [(name,) for name in pool.names]
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    key = f"{pool.fingerprint()}-n{n_init}-x{n_extra}-seeds{','.join(map(str, TUNING_SEEDS))}"
-    tuned = load_tuning(out / "tuning.json", key)
-    if tuned is None:
-        grid = rationality_grid()
-        with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress) as bar:
-            levels, table = tune_rationality(env, pool, references, conditions, config=config,
-                                             grid=grid, on_step=bar.update)
-        save_tuning(out / "tuning.json", levels, table, key)
-    else:
-        levels, table = tuned
+    levels, table = tuned_rationality(env, pool, references, out / "tuning.json", config, progress=progress)
     with tqdm(total=len(conditions) * seeds, desc=f"{env_name} episodes", disable=not progress) as bar:
         rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config,
                          on_episode=bar.update)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tqdm.auto import tqdm
+
 from ..detection import Prior
 from ..envs.base import Environment
 from ..files import atomic_write
@@ -80,3 +82,27 @@ def load_tuning(path: str | Path, key: str) -> tuple[Rationality, list[dict]] | 
         return Rationality(float(data["beta_high"]), float(data["beta_low"])), list(data["table"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def tuned_rationality(
+    env: Environment,
+    pool: TrajectoryPool,
+    references: ReferenceDistributions,
+    path: str | Path,
+    config: EpisodeConfig = EpisodeConfig(),
+    prior: Prior | None = None,
+    progress: bool = False,
+) -> tuple[Rationality, list[dict]]:
+    """Tune on the single-feature conditions, or reuse the result recorded at ``path``."""
+    key = (f"{env.name}-{pool.fingerprint()}-n{config.n_init}-x{config.n_extra}"
+           f"-seeds{','.join(map(str, TUNING_SEEDS))}")
+    recorded = load_tuning(path, key)
+    if recorded is not None:
+        return recorded
+    grid = rationality_grid()
+    conditions = [(name,) for name in pool.names]
+    with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
+        best, table = tune_rationality(env, pool, references, conditions, grid=grid, config=config,
+                                       prior=prior, on_step=bar.update)
+    save_tuning(path, best, table, key)
+    return best, table

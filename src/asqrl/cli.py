@@ -1,0 +1,240 @@
+"""The ``asq`` command line: demo, detect and experiment.
+
+Output is for people unless ``--json`` is given, in which case stdout carries
+one JSON document and progress bars go to stderr. Bad input ends with one line,
+``asq: error: ...``, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import AsqError
+
+EXIT_BAD_INPUT = 2
+
+
+def _posterior_json(detection) -> list[dict]:
+    return [{"features": list(h), "probability": p} for h, p in detection.posterior]
+
+
+def _bar(p: float, width: int = 24) -> str:
+    filled = int(round(p * width))
+    return "█" * filled + "·" * (width - filled)
+
+
+def _print_posterior(detection, limit: int = 8) -> None:
+    print("Posterior over which features are underspecified:")
+    for hyp, p in detection.posterior[:limit]:
+        label = "{" + ", ".join(hyp) + "}" if hyp else "{} (none)"
+        print(f"  {label:<28} {_bar(p)} {p:.4f}")
+    if len(detection.posterior) > limit:
+        print(f"  ... {len(detection.posterior) - limit} more")
+
+
+def _print_variances(detection) -> None:
+    width = max(len(n) for n in detection.names)
+    print("Per feature: variance across demonstrations, P(underspecified):")
+    for name, var, m in zip(detection.names, detection.variances, detection.marginals):
+        print(f"  {name:<{width}}  variance {var:9.5f}   P = {m:.3f}")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .cache import cache_path
+    from .envs.base import get_environment
+    from .episode import teach
+    from .experiments.runner import EpisodeConfig
+    from .experiments.tuning import tuned_rationality
+    from .features import feature_mask
+    from .reference import build_or_load
+
+    env = get_environment(args.env)
+    rng = np.random.default_rng(args.seed)
+    if args.neglect:
+        neglected = tuple(args.neglect)
+        feature_mask(env.names, neglected)  # validates the names
+    else:
+        neglected = (str(rng.choice(env.names)),)
+    progress = not args.json and sys.stderr.isatty()
+    pool = env.make_pool()
+    key = f"{env.name}-{pool.fingerprint()}"
+    references = build_or_load(pool, env.beta_ref, args.initial,
+                               cache_path("references", f"{key}-b{env.beta_ref:g}-n{args.initial}"), progress=progress)
+    config = EpisodeConfig(n_init=args.initial, n_extra=args.extra)
+    levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress)
+    report = teach(env, pool, references, neglected, levels, rng, args.initial, args.extra)
+    d = report.detection
+    if args.json:
+        print(json.dumps({
+            "env": env.name,
+            "underspecified_true": list(report.neglected),
+            "detected": list(d.underspecified),
+            "posterior": _posterior_json(d),
+            "marginals": dict(zip(d.names, map(float, d.marginals))),
+            "variances": dict(zip(d.names, map(float, d.variances))),
+            "explanation": report.explanation,
+            "initial_demonstrations": report.initial.tolist(),
+            "extra_demonstrations": report.extra.tolist(),
+            "beta_high": levels.high,
+            "beta_low": levels.low,
+            "theta_before": report.theta_before.tolist(),
+            "theta_after": report.theta_after.tolist(),
+            "normalized_reward_before": report.reward_before,
+            "normalized_reward_after": report.reward_after,
+        }, indent=2))
+        return 0
+    describe = dict(zip(env.names, (f.description for f in env.features)))
+    print(f"Environment: {env.name}, {len(pool)} candidate trajectories "
+          f"({len(pool.indices('train'))} train / {len(pool.indices('val'))} validation / {len(pool.indices('test'))} test)")
+    print(f"The simulated person neglects: {', '.join(f'{n} ({describe[n]})' for n in report.neglected)}")
+    print(f"They give {len(report.initial)} initial demonstrations.\n")
+    _print_variances(d)
+    print()
+    _print_posterior(d)
+    print(f"\nDetected as underspecified: {', '.join(d.underspecified) or 'nothing'}")
+    print(f'Robot says: "{report.explanation}"\n')
+    focus = f"focusing on {', '.join(report.query.features)}" if report.query else "as before"
+    print(f"The person answers with {len(report.extra)} targeted demonstrations ({focus}).")
+    phi = pool.phi_all
+    for row in report.extra:
+        values = ", ".join(f"{n} {v:.2f}" for n, v in zip(env.names, phi[row]))
+        print(f"  trajectory {row:>6}: {values}")
+    print(f"\nLearned reward weights (beta_high {levels.high:g}, beta_low {levels.low:g}, tuned on validation):")
+    print(f"  before asking: {np.array2string(report.theta_before, precision=3)}")
+    print(f"  after asking:  {np.array2string(report.theta_after, precision=3)}")
+    print("Normalised reward of the top-20 test trajectories under the learned reward:")
+    print(f"  before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}")
+    return 0
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    from .cache import cache_path
+    from .detection import detect
+    from .features import Feature
+    from .files import read_feature_csv
+    from .pool import TrajectoryPool
+    from .query import explanation, make_query
+    from .reference import build_or_load
+
+    if not np.isfinite(args.beta) or args.beta <= 0:
+        raise AsqError(f"--beta must be a positive number, got {args.beta}")
+    pool_names, pool_raw = read_feature_csv(args.pool, "pool")
+    demo_names, demo_raw = read_feature_csv(args.demos, "demonstrations")
+    if set(demo_names) != set(pool_names):
+        missing = [n for n in pool_names if n not in demo_names]
+        extra = [n for n in demo_names if n not in pool_names]
+        parts = ([f"missing {', '.join(missing)}"] if missing else []) + ([f"unknown {', '.join(extra)}"] if extra else [])
+        raise AsqError(f"the demonstrations' columns differ from the pool's: {'; '.join(parts)}")
+    demo_raw = demo_raw[:, [demo_names.index(n) for n in pool_names]]
+    if len(demo_raw) < 2:
+        raise AsqError(f"need at least 2 demonstrations to compute a variance, got {len(demo_raw)}")
+    pool = TrajectoryPool(pool_raw, [Feature(n) for n in pool_names], split_seed=args.seed)
+    demos = pool.normalize(demo_raw)
+    n = len(demos)
+    path = None if args.no_cache else cache_path("references", f"csv-{pool.fingerprint()}-b{args.beta:g}-n{n}-s{args.seed}")
+    references = build_or_load(pool, args.beta, n, path, seed=args.seed, progress=not args.json and sys.stderr.isatty())
+    detection = detect(demos, references)
+    text = explanation(make_query(detection.underspecified, pool.features, args.task))
+    if args.json:
+        print(json.dumps({
+            "underspecified": list(detection.underspecified),
+            "posterior": _posterior_json(detection),
+            "marginals": dict(zip(detection.names, map(float, detection.marginals))),
+            "explanation": text,
+            "variances": dict(zip(detection.names, map(float, detection.variances))),
+        }, indent=2))
+        return 0
+    print(f"{n} demonstrations over {pool.k} features, references from {len(pool.indices('train'))} "
+          f"training trajectories of the pool (beta_ref {args.beta:g}).\n")
+    _print_variances(detection)
+    print()
+    _print_posterior(detection)
+    print(f"\nUnderspecified: {', '.join(detection.underspecified) or 'nothing'}")
+    print(f'Robot says: "{text}"')
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from .envs.base import get_environment
+    from .experiments.experiment import run_experiment, summary_markdown
+
+    get_environment(args.env)
+    if args.seeds < 1:
+        raise AsqError(f"--seeds must be at least 1, got {args.seeds}")
+    out = args.out or f"runs/{args.env}"
+    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet)
+    print(summary_markdown(result.rows, result.levels, f"{args.env}: one feature underspecified"))
+    print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="asq",
+        description="ASQ: find the reward features your demonstrations left underspecified, "
+                    "ask about them, and learn the reward with weighted MaxEnt IRL.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
+                          description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
+    demo.add_argument("--env", default="grid", help="environment (default: grid)")
+    demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
+                      help="features the simulated person neglects (default: one at random)")
+    demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    demo.add_argument("--initial", type=int, default=10, help="initial demonstrations (default: 10)")
+    demo.add_argument("--extra", type=int, default=5, help="targeted demonstrations (default: 5)")
+    demo.add_argument("--json", action="store_true", help="print one JSON document")
+    demo.set_defaults(func=cmd_demo)
+
+    detect = sub.add_parser("detect", help="which features do my demonstrations underspecify?",
+                            description="Detect underspecified features in your own demonstrations. Both CSV files "
+                                        "have a header of feature names and one row per trajectory (trajectory "
+                                        "feature sums, larger is better).")
+    detect.add_argument("--pool", required=True, help="CSV of candidate trajectories (builds the references)")
+    detect.add_argument("--demos", required=True, help="CSV of the initial demonstrations")
+    detect.add_argument("--beta", type=float, default=50.0, help="rationality of the reference demonstrators (default: 50)")
+    detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
+    detect.add_argument("--task", default="do the task", help='task phrase for the question (default: "do the task")')
+    detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions")
+    detect.add_argument("--json", action="store_true", help="print one JSON document")
+    detect.set_defaults(func=cmd_detect)
+
+    experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
+                                description="Each feature underspecified in turn, 10 initial and 0-5 extra "
+                                            "demonstrations, the five methods; writes results.csv, figure.png, summary.md.")
+    experiment.add_argument("env", help="environment, e.g. grid")
+    experiment.add_argument("--seeds", type=int, default=5, help="number of seeds (default: 5)")
+    experiment.add_argument("--out", help="output folder (default: runs/ENV)")
+    experiment.add_argument("--quiet", action="store_true", help="no progress bars")
+    experiment.set_defaults(func=cmd_experiment)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``asq`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for name in ("initial", "extra"):
+        if getattr(args, name, 1) < (2 if name == "initial" else 0):
+            parser.error(f"--{name} must be at least {2 if name == 'initial' else 0}")
+    try:
+        return args.func(args)
+    except AsqError as exc:
+        print(f"asq: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(f"asq: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("asq: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
