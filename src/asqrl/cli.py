@@ -220,9 +220,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``asq`` command; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name in ("initial", "extra"):
-        if getattr(args, name, 1) < (2 if name == "initial" else 0):
-            parser.error(f"--{name} must be at least {2 if name == 'initial' else 0}")
+    for name, least in (("initial", 2), ("extra", 0)):
+        if getattr(args, name, least) < least:
+            parser.error(f"--{name} must be at least {least}")
     try:
         return args.func(args)
     except AsqError as exc:

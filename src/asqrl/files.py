@@ -41,6 +41,14 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None])
         write(handle)
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[list[str], np.ndarray]:
     """Read a CSV of trajectory features: a header of names, one numeric row per trajectory.
 
@@ -66,11 +74,8 @@ def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[
         raise AsqError(f"{label}: the header has an empty column name")
     if len(set(names)) != len(names):
         raise AsqError(f"{label}: the header repeats a column name")
-    try:
-        float(names[0])
-        raise AsqError(f"{label}: the first line must be a header of feature names, got {names[0]!r}")
-    except ValueError:
-        pass
+    if any(_is_number(n) for n in names):
+        raise AsqError(f"{label}: the first line must be a header of feature names, got {','.join(names)!r}")
     if len(rows) == 1:
         raise AsqError(f"{label} has a header but no rows")
     values = np.empty((len(rows) - 1, len(names)))

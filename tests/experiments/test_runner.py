@@ -1,0 +1,69 @@
+import csv
+
+import numpy as np
+import pytest
+
+from asqrl.experiments import runner
+from asqrl.experiments.figures import plot_results
+from asqrl.experiments.runner import COLUMNS, EpisodeConfig, run_episode, write_results
+from asqrl.experiments.tuning import rationality_grid, tune_rationality
+from asqrl.weighting import Rationality
+
+SMALL = EpisodeConfig(n_init=10, n_extra=2)
+
+
+@pytest.fixture(scope="module")
+def episode(grid_env, grid_pool, grid_refs):
+    return run_episode(grid_env, grid_pool, grid_refs, ("obstacle",), seed=0, levels=Rationality(1.0, 0.1), config=SMALL)
+
+
+def test_rows_cover_every_method_and_count(episode):
+    rows, detection = episode
+    assert len(rows) == 5 * 3
+    assert set(rows[0]) == set(COLUMNS)
+    assert {r["method"] for r in rows} == set(SMALL.methods)
+    assert all(0.0 <= r["normalized_reward"] <= 1.0 for r in rows)
+    assert detection.underspecified == ("obstacle",)
+
+
+def test_asq_equals_oracle_when_detection_is_right(episode):
+    rows, _ = episode
+    by = {(r["method"], r["n_extra"]): r for r in rows}
+    for n in range(3):
+        assert by[("ASQ", n)]["normalized_reward"] == by[("Oracle", n)]["normalized_reward"]
+        assert by[("ASQ", n)]["detected"] == "obstacle"
+
+
+def test_episodes_are_reproducible(grid_env, grid_pool, grid_refs, episode):
+    again, _ = run_episode(grid_env, grid_pool, grid_refs, ("obstacle",), 0, Rationality(1.0, 0.1), SMALL)
+    assert again == episode[0]
+
+
+def test_tuning_scores_on_validation_never_on_test(grid_env, grid_pool, grid_refs, monkeypatch):
+    seen = []
+    real = runner.normalized_reward
+
+    def spy(theta, phi, theta_star, top_k):
+        seen.append(phi.shape[0])
+        assert np.array_equal(phi, grid_pool.phi("val"))
+        return real(theta, phi, theta_star, top_k)
+
+    monkeypatch.setattr(runner, "normalized_reward", spy)
+    grid = rationality_grid(highs=(1.0,), fractions=(0.0, 0.5))
+    best, table = tune_rationality(grid_env, grid_pool, grid_refs, [("goal",)], seeds=(1000,), grid=grid, config=SMALL)
+    assert seen and best in grid
+    assert [row["beta_low"] for row in table] == [0.0, 0.5]
+    assert max(r["validation_reward"] for r in table) == next(
+        r["validation_reward"] for r in table if r["beta_low"] == best.low)
+
+
+def test_results_csv_and_figure(episode, tmp_path):
+    rows, _ = episode
+    write_results(tmp_path / "results.csv", rows)
+    with open(tmp_path / "results.csv") as f:
+        read = list(csv.DictReader(f))
+    assert tuple(read[0]) == COLUMNS and len(read) == len(rows)
+    assert float(read[0]["normalized_reward"]) == pytest.approx(rows[0]["normalized_reward"])
+    plot_results(rows, tmp_path / "figure.png")
+    assert (tmp_path / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -1,0 +1,142 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from asqrl.cli import main
+from asqrl.demonstrators import SimulatedHuman
+from asqrl.envs.grid import make_pool
+
+
+def write_csv(path, names, rows):
+    path.write_text(",".join(names) + "\n" + "".join(",".join(f"{v:.10g}" for v in r) + "\n" for r in rows))
+    return path
+
+
+@pytest.fixture(scope="module")
+def user_data(tmp_path_factory):
+    """A user's own data: a pool CSV and demonstrations that neglect the obstacle."""
+    folder = tmp_path_factory.mktemp("user")
+    pool = make_pool(n_configs=1500, per_config=10, seed=2)
+    human = SimulatedHuman(pool, np.ones(2), neglected=("obstacle",), beta=50.0)
+    demos = pool.raw[human.demonstrate(10, rng=np.random.default_rng(0))]
+    return (write_csv(folder / "pool.csv", pool.names, pool.raw),
+            write_csv(folder / "demos.csv", pool.names, demos), pool, demos)
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_detect_json(capsys, user_data):
+    pool_csv, demos_csv, _, _ = user_data
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--json",
+                         "--task", "navigate to the goal")
+    assert code == 0, err
+    result = json.loads(out)
+    assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances"}
+    assert result["underspecified"] == ["obstacle"]
+    assert len(result["posterior"]) == 4 and result["posterior"][0]["features"] == ["obstacle"]
+    probs = [h["probability"] for h in result["posterior"]]
+    assert probs == sorted(probs, reverse=True) and abs(sum(probs) - 1) < 1e-9
+    assert result["marginals"]["obstacle"] > 0.9 > result["marginals"]["goal"]
+    assert result["explanation"].startswith("I am uncertain how to handle obstacle. Show me how best to navigate")
+
+
+def test_detect_columns_may_come_in_another_order(capsys, user_data, tmp_path):
+    pool_csv, _, pool, demos = user_data
+    swapped = write_csv(tmp_path / "d.csv", pool.names[::-1], demos[:, ::-1])
+    code, out, _ = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(swapped), "--json")
+    assert code == 0 and json.loads(out)["underspecified"] == ["obstacle"]
+
+
+def test_detect_for_people(capsys, user_data):
+    pool_csv, demos_csv, _, _ = user_data
+    code, out, _ = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv))
+    assert code == 0
+    assert "Underspecified: obstacle" in out and "Robot says:" in out
+
+
+BAD = {
+    "missing file": (None, "does not exist"),
+    "empty file": ("", "is empty"),
+    "non-numeric cell": ("goal,obstacle\n-3,abc\n-4,5\n", "is not a number"),
+    "nan": ("goal,obstacle\n-3,nan\n-4,5\n", "not a finite number"),
+    "inf": ("goal,obstacle\n-3,5\n-4,inf\n", "not a finite number"),
+    "columns differ": ("goal,laptop\n-3,5\n-4,6\n", "columns differ"),
+    "one demonstration": ("goal,obstacle\n-3,5\n", "at least 2 demonstrations"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_detect_bad_demonstrations(capsys, user_data, tmp_path, case):
+    pool_csv, _, _, _ = user_data
+    text, message = BAD[case]
+    demos = tmp_path / "demos.csv"
+    if text is not None:
+        demos.write_text(text)
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos))
+    assert code == 2 and out == ""
+    assert err.startswith("asq: error: ") and message in err and err.count("\n") == 1
+
+
+def test_detect_pool_too_small(capsys, tmp_path, user_data):
+    _, demos_csv, pool, _ = user_data
+    small = write_csv(tmp_path / "pool.csv", pool.names, pool.raw[:25])
+    code, _, err = run(capsys, "detect", "--pool", str(small), "--demos", str(demos_csv))
+    assert code == 2 and "too small" in err and err.count("\n") == 1
+
+
+def test_detect_constant_feature(capsys, tmp_path, user_data):
+    _, demos_csv, pool, _ = user_data
+    raw = pool.raw.copy()
+    raw[:, 1] = 7.0
+    flat = write_csv(tmp_path / "pool.csv", pool.names, raw)
+    code, _, err = run(capsys, "detect", "--pool", str(flat), "--demos", str(demos_csv))
+    assert code == 2 and "'obstacle' is constant" in err
+
+
+def test_detect_bad_beta(capsys, user_data):
+    pool_csv, demos_csv, _, _ = user_data
+    code, _, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--beta", "-1")
+    assert code == 2 and "--beta" in err
+
+
+def test_demo_unknown_feature_and_environment(capsys):
+    code, _, err = run(capsys, "demo", "--neglect", "laptop")
+    assert code == 2 and "unknown feature 'laptop'" in err
+    code, _, err = run(capsys, "experiment", "mars")
+    assert code == 2 and "unknown environment 'mars'" in err
+
+
+def test_the_installed_command_reports_without_a_traceback(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "asqrl.cli", "detect", "--pool", str(tmp_path / "x.csv"),
+                             "--demos", str(tmp_path / "y.csv")], capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr and result.stderr.startswith("asq: error:")
+
+
+@pytest.mark.slow
+def test_demo_json(capsys):
+    code, out, err = run(capsys, "demo", "--json", "--neglect", "goal", "--seed", "1")
+    assert code == 0, err
+    result = json.loads(out)
+    for key in ("underspecified_true", "detected", "posterior", "explanation",
+                "normalized_reward_before", "normalized_reward_after"):
+        assert key in result
+    assert result["underspecified_true"] == ["goal"] and result["detected"] == ["goal"]
+    assert "distance to the goal" in result["explanation"]
+    assert 0 <= result["normalized_reward_before"] <= 1 and 0 <= result["normalized_reward_after"] <= 1
+    assert len(result["extra_demonstrations"]) == 5
+
+
+@pytest.mark.slow
+def test_demo_for_people(capsys):
+    code, out, _ = run(capsys, "demo", "--neglect", "obstacle")
+    assert code == 0
+    assert 'Robot says: "I am uncertain how to handle distance to the obstacle.' in out
+    assert "before asking" in out and "after asking" in out
