@@ -140,3 +140,15 @@ def test_demo_for_people(capsys):
     assert code == 0
     assert 'Robot says: "I am uncertain how to handle distance to the obstacle.' in out
     assert "before asking" in out and "after asking" in out
+
+
+@pytest.mark.slow
+def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
+    out = tmp_path / "grid"
+    code, stdout, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet")
+    assert code == 0, err
+    assert {p.name for p in out.iterdir()} == {"results.csv", "figure.png", "summary.md", "references.json", "tuning.json"}
+    lines = (out / "results.csv").read_text().splitlines()
+    assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,detected"
+    assert len(lines) == 1 + 2 * 2 * 5 * 6  # conditions x seeds x methods x (0..5 extra)
+    assert "| ASQ |" in stdout and "beta_high" in (out / "summary.md").read_text()

@@ -86,6 +86,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "theta_after": report.theta_after.tolist(),
             "normalized_reward_before": report.reward_before,
             "normalized_reward_after": report.reward_after,
+            "normalized_reward_best": report.reward_best,
         }, indent=2))
         return 0
     describe = dict(zip(env.names, (f.description for f in env.features)))
@@ -108,7 +109,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  before asking: {np.array2string(report.theta_before, precision=3)}")
     print(f"  after asking:  {np.array2string(report.theta_after, precision=3)}")
     print("Normalised reward of the top-20 test trajectories under the learned reward:")
-    print(f"  before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}")
+    print(f"  before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}"
+          f"   (the true reward's own top 20: {report.reward_best:.3f})")
     return 0
 
 

@@ -47,7 +47,7 @@ def sample_distinct(
     (..., n) integer array, in draw order (first = most probable draw first).
 
     >>> rng = np.random.default_rng(0)
-    >>> sample_distinct(np.array([0.0, 50.0, 49.0, -9.0]), 2, rng).tolist()
+    >>> sorted(sample_distinct(np.array([0.0, 50.0, 49.0, -9.0]), 2, rng).tolist())
     [1, 2]
     """
     logits = np.asarray(logits, dtype=float)

@@ -38,6 +38,7 @@ class EpisodeReport:
     theta_after: np.ndarray
     reward_before: float
     reward_after: float
+    reward_best: float
 
 
 def teach(
@@ -67,4 +68,5 @@ def teach(
     return EpisodeReport(
         tuple(neglected), initial, detection, query, explanation(query), extra, before, after,
         normalized_reward(before, test, env.theta_star), normalized_reward(after, test, env.theta_star),
+        normalized_reward(env.theta_star, test, env.theta_star),
     )

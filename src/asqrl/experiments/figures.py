@@ -15,6 +15,8 @@ import numpy as np  # noqa: E402
 from ..files import atomic_path  # noqa: E402
 from ..methods import METHODS  # noqa: E402
 
+MIN_Y_SPAN = 0.25
+
 COLORS = {
     "ASQ": "#d62728",
     "ASQ-Unweighted": "#ff9896",
@@ -51,6 +53,10 @@ def plot_results(rows: Sequence[dict], path: str | Path, title: str = "") -> Non
         ax.set_xlabel("extra demonstrations")
         ax.grid(alpha=0.3)
         ax.set_xticks(sorted({x for m in grouped[condition].values() for x in m}))
+    # A floor on the y-span keeps a difference of 0.005 from looking like a gulf.
+    values = [float(r["normalized_reward"]) for r in rows]
+    top = min(1.0, max(values) + 0.02)
+    axes[0, 0].set_ylim(max(0.0, min(min(values) - 0.02, top - MIN_Y_SPAN)), top)
     axes[0, 0].set_ylabel("normalised reward")
     axes[0, -1].legend(fontsize=8, loc="lower right")
     if title:
