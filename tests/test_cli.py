@@ -135,9 +135,10 @@ def test_demo_json(capsys):
 
 
 @pytest.mark.slow
-def test_demo_for_people(capsys):
-    code, out, _ = run(capsys, "demo", "--neglect", "obstacle")
+def test_demo_for_people(capsys, tmp_path):
+    code, out, _ = run(capsys, "demo", "--neglect", "obstacle", "--plot", str(tmp_path / "demo.png"))
     assert code == 0
+    assert (tmp_path / "demo.png").read_bytes()[:4] == b"\x89PNG"
     assert 'Robot says: "I am uncertain how to handle distance to the obstacle.' in out
     assert "before asking" in out and "after asking" in out
 

@@ -68,6 +68,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     config = EpisodeConfig(n_init=args.initial, n_extra=args.extra)
     levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress)
     report = teach(env, pool, references, neglected, levels, rng, args.initial, args.extra)
+    if args.plot:
+        if env.plot_demonstrations is None:
+            raise AsqError(f"environment {env.name!r} cannot draw demonstrations")
+        env.plot_demonstrations(pool, {"initial": report.initial, "targeted": report.extra}, args.plot)
     d = report.detection
     if args.json:
         print(json.dumps({
@@ -111,6 +115,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print("Normalised reward of the top-20 test trajectories under the learned reward:")
     print(f"  before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}"
           f"   (the true reward's own top 20: {report.reward_best:.3f})")
+    if args.plot:
+        print(f"Drew the demonstrations in {args.plot}")
     return 0
 
 
@@ -191,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     demo.add_argument("--initial", type=int, default=10, help="initial demonstrations (default: 10)")
     demo.add_argument("--extra", type=int, default=5, help="targeted demonstrations (default: 5)")
+    demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
     demo.set_defaults(func=cmd_demo)
 

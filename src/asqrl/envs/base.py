@@ -25,6 +25,8 @@ class Environment:
     beta_ref: β of the reference demonstrators (50 Grid, 80 Jaco in the paper).
     n_iter, lr: Adam settings of the IRL (Grid 200 at 0.01, Jaco 1000 at 0.001).
     make_pool: ``make_pool(seed=...) -> TrajectoryPool``.
+    plot_demonstrations: optional ``f(pool, {label: rows}, path)`` that draws
+        demonstrations for people (``asq demo --plot``).
     """
 
     name: str
@@ -35,6 +37,7 @@ class Environment:
     n_iter: int
     lr: float
     make_pool: Callable[..., TrajectoryPool] = field(repr=False)
+    plot_demonstrations: Callable[..., None] | None = field(default=None, repr=False)
 
     @property
     def names(self) -> tuple[str, ...]:

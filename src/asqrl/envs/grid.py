@@ -121,7 +121,48 @@ def environment() -> Environment:
         n_iter=200,
         lr=0.01,
         make_pool=make_pool,
+        plot_demonstrations=plot_demonstrations,
     )
 
 
 register("grid", environment)
+
+
+def plot_demonstrations(pool: TrajectoryPool, groups: dict[str, np.ndarray], path) -> None:
+    """Draw demonstrations on their grids, one row per group (e.g. initial, targeted); saves a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..files import atomic_path
+
+    width = max(len(v) for v in groups.values())
+    fig, axes = plt.subplots(len(groups), width, figsize=(1.25 * width, 1.45 * len(groups) + 0.3), squeeze=False)
+    for r, (label, rows) in enumerate(groups.items()):
+        for c in range(width):
+            ax = axes[r, c]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c >= len(rows):
+                ax.axis("off")
+                continue
+            i = int(rows[c])
+            ax.set_xlim(-0.5, SIZE - 0.5)
+            ax.set_ylim(-0.5, SIZE - 0.5)
+            ax.set_aspect("equal")
+            for edge in np.arange(-0.5, SIZE, 1.0):
+                ax.axhline(edge, color="0.85", lw=0.5)
+                ax.axvline(edge, color="0.85", lw=0.5)
+            ob, go, st = pool.info["obstacle"][i], pool.info["goal"][i], pool.info["start"][i]
+            ax.add_patch(plt.Rectangle(ob - 0.4, 0.8, 0.8, color="0.15"))
+            ax.plot(*go, marker="*", ms=11, color="#2ca02c")
+            ax.plot(*st, marker="o", ms=6, color="#1f77b4")
+            xy = pool.states[i] + np.linspace(-0.12, 0.12, N_STATES)[:, None]  # offset repeats a little
+            ax.plot(xy[:, 0], xy[:, 1], color="#d62728", lw=1.4)
+        axes[r, 0].set_ylabel(label, fontsize=9)
+    fig.suptitle("start ●   goal ★   obstacle ■   path in red", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=130, format="png")
+    plt.close(fig)
