@@ -1,0 +1,152 @@
+"""Kinova Jaco 2, 7 DoF, spherical wrist (``j2s7s300``): vectorised kinematics.
+
+Joint origins (xyz in m, rpy in rad, in the parent link) are those of Kinova's
+published description; every joint turns about its local z axis, so joint
+angles logged on a real Jaco give the same poses here. The URDF shipped in
+``assets/`` is written from the same table and a test holds this module against
+PyBullet on it.
+
+Frames: links 1–7 and the end effector, in the robot's base frame. The cup is
+held so that its up axis is the end effector's x axis (:data:`CUP_UP_AXIS`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import AsqError
+
+PI = np.pi
+JOINT_ORIGINS = (
+    ((0.0, 0.0, 0.15675), (0.0, PI, 0.0)),
+    ((0.0, 0.0016, -0.11875), (-PI / 2, 0.0, PI)),
+    ((0.0, -0.205, 0.0), (-PI / 2, 0.0, 0.0)),
+    ((0.0, 0.0, -0.205), (PI / 2, 0.0, PI)),
+    ((0.0, 0.2073, -0.0114), (-PI / 2, 0.0, PI)),
+    ((0.0, 0.0, -0.10375), (PI / 2, 0.0, PI)),
+    ((0.0, 0.10375, 0.0), (-PI / 2, 0.0, PI)),
+)
+END_EFFECTOR_ORIGIN = ((0.0, 0.0, -0.16), (PI, 0.0, PI / 2))
+N_JOINTS = 7
+N_FRAMES = 8
+# (lower, upper) in rad; None for a continuous joint
+JOINT_LIMITS = (None, (0.8203, 5.4629), None, (0.5236, 5.7596), None, (1.1345, 5.1487), None)
+LIMITED = np.array([lim is not None for lim in JOINT_LIMITS])
+LOWER = np.array([lim[0] if lim else -np.inf for lim in JOINT_LIMITS])
+UPPER = np.array([lim[1] if lim else np.inf for lim in JOINT_LIMITS])
+CUP_UP_AXIS = 0  # column of the end effector's rotation that is the cup's up axis
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """URDF convention: R = Rz(yaw) · Ry(pitch) · Rx(roll)."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+_ROT = np.array([rpy_matrix(*rpy) for _, rpy in JOINT_ORIGINS])
+_TRANS = np.array([xyz for xyz, _ in JOINT_ORIGINS])
+_EE_ROT = rpy_matrix(*END_EFFECTOR_ORIGIN[1])
+_EE_TRANS = np.array(END_EFFECTOR_ORIGIN[0])
+
+
+def check_joints(q: np.ndarray) -> np.ndarray:
+    """Validate an (..., 7) array of joint angles; returns it as floats."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 0 or q.shape[-1] != N_JOINTS:
+        raise AsqError(f"joint angles must be an (N, 7) array, got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise AsqError("joint angles contain NaN or infinite values")
+    return q
+
+
+def forward_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (..., 8, 3) and rotations (..., 8, 3, 3) of links 1–7 and the end effector.
+
+    ``q`` is (..., 7); any leading shape works, e.g. (N, 7) or (N, T, 7).
+
+    >>> pos, rot = forward_kinematics(np.zeros((2, 7)))
+    >>> pos.shape, rot.shape
+    ((2, 8, 3), (2, 8, 3, 3))
+    """
+    q = check_joints(q)
+    lead = q.shape[:-1]
+    pos = np.empty(lead + (N_FRAMES, 3))
+    rot = np.empty(lead + (N_FRAMES, 3, 3))
+    r = np.broadcast_to(np.eye(3), lead + (3, 3))
+    p = np.zeros(lead + (3,))
+    c, s = np.cos(q), np.sin(q)
+    for i in range(N_JOINTS):
+        p = p + r @ _TRANS[i]
+        m = r @ _ROT[i]
+        # m · Rz(q_i): rotate the first two columns
+        r = np.empty_like(m)
+        ci, si = c[..., i, None], s[..., i, None]
+        r[..., :, 0] = m[..., :, 0] * ci + m[..., :, 1] * si
+        r[..., :, 1] = m[..., :, 1] * ci - m[..., :, 0] * si
+        r[..., :, 2] = m[..., :, 2]
+        pos[..., i, :] = p
+        rot[..., i, :, :] = r
+    pos[..., 7, :] = p + r @ _EE_TRANS
+    rot[..., 7, :, :] = r @ _EE_ROT
+    return pos, rot
+
+
+def wrap_to_limits(q: np.ndarray) -> np.ndarray:
+    """Wrap limited joints into [0, 2π) where their limits live, continuous ones into (−π, π]."""
+    q = np.asarray(q, dtype=float)
+    wrapped = np.where(LIMITED, np.mod(q, 2 * PI), np.mod(q + PI, 2 * PI) - PI)
+    return wrapped
+
+
+def within_limits(q: np.ndarray) -> np.ndarray:
+    """True where every limited joint of (..., 7) ``q`` is inside its range."""
+    return np.all((q >= LOWER) & (q <= UPPER), axis=-1)
+
+
+def inverse_kinematics(
+    targets: np.ndarray,
+    q0: np.ndarray,
+    up: np.ndarray | None = None,
+    iterations: int = 150,
+    damping: float = 0.05,
+    up_weight: float = 0.3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Damped least squares IK for many end-effector targets at once.
+
+    Parameters
+    ----------
+    targets: (M, 3) end-effector positions in the base frame.
+    q0: (M, 7) initial configurations.
+    up: optional (3,) direction the cup's up axis should point to (weighted by ``up_weight``).
+
+    Returns
+    -------
+    q (M, 7), wrapped to the joints' ranges, and the position error (M,) in metres.
+    """
+    targets = np.asarray(targets, dtype=float)
+    q = check_joints(q0).copy()
+    eye = np.eye(6 if up is not None else 3)
+    for _ in range(iterations):
+        pos, rot = forward_kinematics(q)
+        axes = rot[:, :7, :, 2]  # joint axes in the base frame
+        ee = pos[:, 7]
+        j_pos = np.cross(axes, (ee[:, None, :] - pos[:, :7]))  # (M, 7, 3)
+        err = targets - ee
+        if up is not None:
+            cup = rot[:, 7, :, CUP_UP_AXIS]
+            j_up = np.cross(axes, cup[:, None, :])
+            jac = np.concatenate([j_pos, up_weight * j_up], axis=2).transpose(0, 2, 1)  # (M, 6, 7)
+            err = np.concatenate([err, up_weight * (up - cup)], axis=1)
+        else:
+            jac = j_pos.transpose(0, 2, 1)
+        jjt = jac @ jac.transpose(0, 2, 1) + damping**2 * eye
+        step = jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, err[..., None])
+        q = q + np.clip(step[..., 0], -0.3, 0.3)
+        # keep limited joints inside their range while iterating
+        q = np.where(LIMITED, np.clip(np.mod(q, 2 * PI), LOWER, UPPER), q)
+    q = wrap_to_limits(q)
+    return q, np.linalg.norm(targets - forward_kinematics(q)[0][:, 7], axis=1)

@@ -1,0 +1,174 @@
+"""Pictures of JacoRobot: the PyBullet scene with the arm along a trajectory, and a
+top-down plot of end-effector paths over the object layout.
+
+The 3-D picture uses PyBullet's headless TinyRenderer (no screen, no GPU). The arm
+is drawn at the start, middle and end of the trajectory (lighter = earlier) and
+the end-effector path as a string of beads from blue (start) to red (end).
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import AsqError
+from ...files import atomic_path
+from .kinematics import forward_kinematics
+from .scene import OBJECTS, Scene
+
+URDF = "j2s7s300.urdf"
+
+
+def urdf_path() -> Path:
+    """The shipped URDF of the arm."""
+    return Path(str(resources.files("asqrl.envs.jaco") / "assets" / URDF))
+
+
+def _pybullet():
+    try:
+        import pybullet
+    except ImportError:
+        raise AsqError("rendering needs PyBullet: pip install 'asqrl[jaco]'") from None
+    return pybullet
+
+
+def _box(p, cid, center, half, rgba):
+    shape = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half), rgbaColor=list(rgba), physicsClientId=cid)
+    return p.createMultiBody(baseVisualShapeIndex=shape, basePosition=list(center), physicsClientId=cid)
+
+
+def _sphere(p, cid, center, radius, rgba):
+    shape = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=list(rgba), physicsClientId=cid)
+    return p.createMultiBody(baseVisualShapeIndex=shape, basePosition=list(center), physicsClientId=cid)
+
+
+def _cylinder(p, cid, center, radius, length, rgba):
+    shape = p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=length, rgbaColor=list(rgba),
+                                physicsClientId=cid)
+    return p.createMultiBody(baseVisualShapeIndex=shape, basePosition=list(center), physicsClientId=cid)
+
+
+def build_scene(p, cid: int, scene: Scene) -> None:
+    """Table, floor and the six objects as visual-only bodies."""
+    cx, cy = scene.table_center
+    sx, sy = scene.table_size
+    t = scene.table_thickness
+    floor = -scene.table_height_above_floor
+    _box(p, cid, (0, 0.5, floor - 0.01), (3, 3, 0.01), (0.82, 0.8, 0.76, 1))
+    _box(p, cid, (cx, cy, -t / 2), (sx / 2, sy / 2, t / 2), (0.62, 0.45, 0.3, 1))
+    for dx in (-1, 1):
+        for dy in (-1, 1):
+            leg = (cx + dx * (sx / 2 - 0.05), cy + dy * (sy / 2 - 0.05), (floor - t) / 2)
+            _box(p, cid, leg, (0.025, 0.025, (-floor - t) / 2), (0.45, 0.32, 0.2, 1))
+    for name in OBJECTS:
+        o = scene.objects[name]
+        rgba = (*o.color, 1)
+        x, y, z = o.position
+        w, d, h = o.size
+        if name == "human":
+            _box(p, cid, (x, y, z + 0.45 * h), (w / 2, d / 2, 0.45 * h), (0.2, 0.35, 0.6, 1))  # legs and body
+            _box(p, cid, (x, y, z + 0.8 * h), (w / 2, d / 2, 0.1 * h), rgba)  # shirt
+            _sphere(p, cid, (x, y, z + 0.94 * h), 0.1, rgba)
+        elif name == "laptop":
+            _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)
+            _box(p, cid, (x, y + d / 2, z + h + 0.1), (w / 2, 0.01, 0.1), (0.1, 0.12, 0.16, 1))
+        elif name == "apple":
+            _sphere(p, cid, (x, y, z + h / 2), h / 2, rgba)
+        elif name == "bowl":
+            _cylinder(p, cid, (x, y, z + h / 2), w / 2, h, rgba)
+        else:
+            _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)
+
+
+def render_trajectory(
+    q: np.ndarray,
+    scene: Scene,
+    path: str | os.PathLike[str],
+    size: tuple[int, int] = (1024, 768),
+    camera: tuple[float, float, float] = (1.9, 35.0, -28.0),
+) -> None:
+    """Render the scene with the arm along one (T, 7) trajectory to a PNG.
+
+    ``camera`` is (distance, yaw, pitch) in PyBullet's convention, looking at the table.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = _pybullet()
+    q = np.asarray(q, dtype=float)
+    cid = p.connect(p.DIRECT)
+    try:
+        build_scene(p, cid, scene)
+        poses = [0, len(q) // 2, len(q) - 1]
+        for k, t in enumerate(poses):
+            robot = p.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
+            for j in range(7):
+                p.resetJointState(robot, j, float(q[t, j]), physicsClientId=cid)
+            if k < len(poses) - 1:  # lighter ghosts for the earlier poses
+                shade = 0.55 + 0.15 * k
+                for link in range(-1, 8):
+                    p.changeVisualShape(robot, link, rgbaColor=[shade, shade, shade + 0.05, 1], physicsClientId=cid)
+        ee = forward_kinematics(q)[0][:, 7]
+        for t, xyz in enumerate(ee):
+            w = t / max(1, len(ee) - 1)
+            _sphere(p, cid, xyz, 0.012, (w, 0.2, 1 - w, 1))
+        width, height = size
+        view = p.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[0.0, 0.45, 0.05],
+                                                   distance=camera[0], yaw=camera[1], pitch=camera[2], roll=0,
+                                                   upAxisIndex=2, physicsClientId=cid)
+        proj = p.computeProjectionMatrixFOV(fov=45, aspect=width / height, nearVal=0.05, farVal=10,
+                                            physicsClientId=cid)
+        _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER,
+                                            lightDirection=[1, -1, 2], shadow=1, physicsClientId=cid)
+    finally:
+        p.disconnect(cid)
+    image = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
+    with atomic_path(path) as tmp:
+        plt.imsave(tmp, image, format="png")
+
+
+def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels: list[str] | None = None,
+               title: str = "") -> None:
+    """Top-down view: end-effector paths of (M, T, 7) trajectories over the table and objects."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ee = forward_kinematics(np.asarray(q, dtype=float))[0][..., 7, :]
+    fig, ax = plt.subplots(figsize=(7.5, 6.0))
+    cx, cy = scene.table_center
+    sx, sy = scene.table_size
+    ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="#d9c3a5", zorder=0))
+    ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
+    ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=9)
+    for name in OBJECTS:
+        o = scene.objects[name]
+        w, d = o.size[:2]
+        x, y = o.position[:2]
+        ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
+        ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=10, va="center", zorder=4)
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(ee)))
+    for i, (xyz, c) in enumerate(zip(ee, colors)):
+        ax.plot(xyz[:, 0], xyz[:, 1], color=c, lw=1.6, zorder=3, label=labels[i] if labels else None)
+        ax.plot(*xyz[0, :2], "o", color=c, ms=5, zorder=4)
+        ax.plot(*xyz[-1, :2], "s", color=c, ms=5, zorder=4)
+    ax.set_aspect("equal")
+    xs = [cx - sx / 2, cx + sx / 2] + [scene.objects[n].position[0] for n in OBJECTS]
+    ys = [cy - sy / 2, cy + sy / 2] + [scene.objects[n].position[1] for n in OBJECTS]
+    ax.set_xlim(min(xs) - 0.3, max(xs) + 0.3)
+    ax.set_ylim(min(ys) - 0.2, max(ys) + 0.2)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or "end-effector paths, top view (○ start, □ goal)")
+    if labels:
+        ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=130, format="png")
+    plt.close(fig)
