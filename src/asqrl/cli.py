@@ -30,9 +30,10 @@ def _bar(p: float, width: int = 24) -> str:
 
 def _print_posterior(detection, limit: int = 8) -> None:
     print("Posterior over which features are underspecified:")
-    for hyp, p in detection.posterior[:limit]:
-        label = "{" + ", ".join(hyp) + "}" if hyp else "{} (none)"
-        print(f"  {label:<28} {_bar(p)} {p:.4f}")
+    labels = ["{" + ", ".join(hyp) + "}" if hyp else "{} (none)" for hyp, _ in detection.posterior[:limit]]
+    width = max(map(len, labels))
+    for label, (_, p) in zip(labels, detection.posterior[:limit]):
+        print(f"  {label:<{width}}  {_bar(p)} {p:.4f}")
     if len(detection.posterior) > limit:
         print(f"  ... {len(detection.posterior) - limit} more")
 
@@ -53,7 +54,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from .features import feature_mask
     from .reference import build_or_load
 
-    env = get_environment(args.env)
+    options = {"pairs": args.pairs, "progress": not args.json and sys.stderr.isatty()} if args.env == "jaco" else {}
+    if args.pairs != 5000 and args.env != "jaco":
+        raise AsqError("--pairs applies to the Jaco pool only")
+    env = get_environment(args.env, **options)
     rng = np.random.default_rng(args.seed)
     if args.neglect:
         neglected = tuple(args.neglect)
@@ -66,7 +70,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     references = build_or_load(pool, env.beta_ref, args.initial,
                                cache_path("references", f"{key}-b{env.beta_ref:g}-n{args.initial}"), progress=progress)
     config = EpisodeConfig(n_init=args.initial, n_extra=args.extra)
-    levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress)
+    quick = env.n_iter > 200  # the Jaco learner is 5x longer per run: tune on one seed
+    levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress,
+                                  quick=quick)
     report = teach(env, pool, references, neglected, levels, rng, args.initial, args.extra)
     if args.plot:
         if env.plot_demonstrations is None:
@@ -181,6 +187,77 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _jaco_pool_summary(data) -> str:
+    n_train = int((data.split == "train").sum())
+    return (f"{len(data.q)} trajectories of {data.q.shape[1]} waypoints from {len(np.unique(data.pair))} "
+            f"start-goal pairs ({n_train} train / {int((data.split == 'val').sum())} val / "
+            f"{int((data.split == 'test').sum())} test)")
+
+
+def cmd_pool(args: argparse.Namespace) -> int:
+    from .envs.jaco import generate_pool, load_pool, load_scene, pool_stats, save_pool
+
+    if args.env != "jaco":
+        raise AsqError(f"`asq pool` builds the Jaco pool; {args.env!r} makes its pool on the fly")
+    if args.stats:
+        data = load_pool(args.stats)
+        stats = pool_stats(data)
+        if args.json:
+            print(json.dumps(stats, indent=2))
+            return 0
+        print(_jaco_pool_summary(data))
+        print("\nTrajectory feature sums (larger is better), before normalisation:")
+        print(f"  {'feature':<8} {'min':>9} {'max':>9} {'mean':>9} {'std':>8}")
+        for name, st in stats["features"].items():
+            print(f"  {name:<8} {st['min']:9.3f} {st['max']:9.3f} {st['mean']:9.3f} {st['std']:8.3f}")
+        names = data.feature_names
+        print("\nCorrelation:")
+        print("  " + " " * 8 + "".join(f"{n[:7]:>8}" for n in names))
+        for name, row in zip(names, stats["correlation"]):
+            print(f"  {name:<8}" + "".join(f"{v:8.2f}" for v in row))
+        return 0
+    if not args.out:
+        raise AsqError("give --out DIR to build a pool, or --stats DIR to describe one")
+    if args.pairs < 1 or args.per_pair < 1:
+        raise AsqError("--pairs and --per-pair must be at least 1")
+    scene = load_scene(args.scene)
+    import time
+
+    start = time.perf_counter()
+    data = generate_pool(args.pairs, args.per_pair, args.seed, scene, progress=not args.quiet)
+    path = save_pool(data, args.out)
+    seconds = time.perf_counter() - start
+    size = path.stat().st_size / 1e6
+    if args.json:
+        print(json.dumps({"path": str(path), "trajectories": len(data.q), "seconds": seconds, "megabytes": size}))
+    else:
+        print(f"Wrote {path}: {_jaco_pool_summary(data)}, {size:.1f} MB, in {seconds:.1f} s")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from .envs.jaco import load_pool, load_scene
+    from .envs.jaco.render import plot_paths, render_trajectory
+
+    if args.env != "jaco":
+        raise AsqError(f"`asq render` draws the Jaco scene; for {args.env!r} use `asq demo --plot`")
+    data = load_pool(args.pool)
+    if not 0 <= args.index < len(data.q):
+        raise AsqError(f"--index must be between 0 and {len(data.q) - 1}, got {args.index}")
+    scene = load_scene(args.scene) if args.scene else data.scene()
+    if args.out:
+        render_trajectory(data.q[args.index], scene, args.out)
+        print(f"Wrote {args.out}: the arm along trajectory {args.index} (start, middle, end) and its path")
+    if args.top_down:
+        rows = np.flatnonzero(data.pair == data.pair[args.index])
+        plot_paths(data.q[rows], scene, args.top_down,
+                   title=f"the {len(rows)} trajectories of start-goal pair {int(data.pair[args.index])}, from above")
+        print(f"Wrote {args.top_down}: end-effector paths of trajectory {args.index}'s start-goal pair")
+    if not args.out and not args.top_down:
+        raise AsqError("give --out FILE.png and/or --top-down FILE.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="asq",
@@ -191,12 +268,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
                           description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
-    demo.add_argument("--env", default="grid", help="environment (default: grid)")
+    demo.add_argument("--env", default="grid", choices=("grid", "jaco"), help="environment (default: grid)")
     demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
                       help="features the simulated person neglects (default: one at random)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     demo.add_argument("--initial", type=int, default=10, help="initial demonstrations (default: 10)")
     demo.add_argument("--extra", type=int, default=5, help="targeted demonstrations (default: 5)")
+    demo.add_argument("--pairs", type=int, default=5000, help="jaco only: start-goal pairs of the pool (default: 5000)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
     demo.set_defaults(func=cmd_demo)
@@ -213,6 +291,31 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions")
     detect.add_argument("--json", action="store_true", help="print one JSON document")
     detect.set_defaults(func=cmd_detect)
+
+    pool = sub.add_parser("pool", help="build or describe the Jaco trajectory pool",
+                          description="Build the JacoRobot pool (pool.npz: joint angles, features, split, pair) "
+                                      "or print its feature statistics.")
+    pool.add_argument("env", help="environment (jaco)")
+    pool.add_argument("--out", help="folder to write pool.npz into")
+    pool.add_argument("--pairs", type=int, default=5000, help="start-goal pairs (default: 5000)")
+    pool.add_argument("--per-pair", type=int, default=10, help="perturbed trajectories per pair (default: 10)")
+    pool.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    pool.add_argument("--scene", help="scene file (JSON or TOML; default: the shipped scene)")
+    pool.add_argument("--stats", metavar="DIR", help="describe the pool in DIR instead of building one")
+    pool.add_argument("--quiet", action="store_true", help="no progress bar")
+    pool.add_argument("--json", action="store_true", help="print one JSON document")
+    pool.set_defaults(func=cmd_pool)
+
+    render = sub.add_parser("render", help="pictures of the Jaco scene and trajectories",
+                            description="Draw the scene with the arm along one trajectory (PyBullet, headless) "
+                                        "and/or a top-down plot of end-effector paths.")
+    render.add_argument("env", help="environment (jaco)")
+    render.add_argument("--pool", required=True, help="folder with pool.npz")
+    render.add_argument("--index", type=int, default=0, help="trajectory to draw (default: 0)")
+    render.add_argument("--out", help="PNG of the 3-D scene")
+    render.add_argument("--top-down", metavar="PNG", help="PNG of the pair's end-effector paths from above")
+    render.add_argument("--scene", help="scene file (default: the one the pool was built in)")
+    render.set_defaults(func=cmd_render)
 
     experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
                                 description="Each feature underspecified in turn, 10 initial and 0-5 extra "

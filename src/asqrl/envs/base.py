@@ -44,18 +44,21 @@ class Environment:
         return tuple(f.name for f in self.features)
 
 
-_REGISTRY: dict[str, Callable[[], Environment]] = {}
+_REGISTRY: dict[str, Callable[..., Environment]] = {}
 
 
-def register(name: str, factory: Callable[[], Environment]) -> None:
+def register(name: str, factory: Callable[..., Environment]) -> None:
     """Make an environment available by name (to the command line and experiments)."""
     _REGISTRY[name] = factory
 
 
-def get_environment(name: str) -> Environment:
-    """Look an environment up by name; raises :class:`AsqError` for an unknown one."""
-    from . import grid  # noqa: F401  (registers itself)
+def get_environment(name: str, **options) -> Environment:
+    """Look an environment up by name; ``options`` go to its factory (e.g. ``features=8``)."""
+    from . import grid, jaco  # noqa: F401  (they register themselves)
 
     if name not in _REGISTRY:
         raise AsqError(f"unknown environment {name!r}; available: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name]()
+    try:
+        return _REGISTRY[name](**options)
+    except TypeError as exc:
+        raise AsqError(f"environment {name!r} does not take these options: {exc}") from None

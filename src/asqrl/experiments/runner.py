@@ -44,6 +44,10 @@ class EpisodeConfig:
     top_k: int = TOP_K
     split: str = "test"
     methods: tuple[str, ...] = METHODS
+    eval_points: tuple[int, ...] | None = None  # which numbers of extra demonstrations to learn at (None: all)
+
+    def points(self) -> tuple[int, ...]:
+        return tuple(range(self.n_extra + 1)) if self.eval_points is None else self.eval_points
 
 
 def streams(seed: int, condition: Sequence[str]) -> tuple[np.random.Generator, ...]:
@@ -80,7 +84,7 @@ def run_episode(
         given = list(init)
         for request in plan.requests:
             given.extend(human.demonstrate(1, request, rng=rng_extra, exclude=np.asarray(given)))
-        for n in range(config.n_extra + 1):
+        for n in config.points():
             demos = pool.phi_all[given[: config.n_init + n]]
             betas = plan.rationalities(pool.names, config.n_init, n, levels)
             theta = irl.fit(demos, betas, sample_phi).theta_

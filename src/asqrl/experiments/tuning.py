@@ -33,6 +33,7 @@ from .runner import EpisodeConfig, run_sweep
 BETA_HIGH_GRID = (1.0, 5.0, 20.0, 50.0)
 BETA_LOW_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
 TUNING_SEEDS = (1000, 1001, 1002)
+QUICK_SEEDS = (1000,)
 
 
 def rationality_grid(
@@ -92,17 +93,25 @@ def tuned_rationality(
     config: EpisodeConfig = EpisodeConfig(),
     prior: Prior | None = None,
     progress: bool = False,
+    quick: bool = False,
 ) -> tuple[Rationality, list[dict]]:
-    """Tune on the single-feature conditions, or reuse the result recorded at ``path``."""
-    key = (f"{env.name}-{pool.fingerprint()}-n{config.n_init}-x{config.n_extra}"
-           f"-seeds{','.join(map(str, TUNING_SEEDS))}")
+    """Tune on the single-feature conditions, or reuse the result recorded at ``path``.
+
+    ``quick`` tunes on one seed and scores only 0 and ``n_extra`` extra
+    demonstrations (what ``asq demo`` does for the slower Jaco learner).
+    """
+    seeds = QUICK_SEEDS if quick else TUNING_SEEDS
+    if quick:
+        config = replace(config, eval_points=(0, config.n_extra))
+    key = (f"{env.name}-{pool.fingerprint()}-n{config.n_init}-x{config.n_extra}-points{config.points()}"
+           f"-seeds{','.join(map(str, seeds))}")
     recorded = load_tuning(path, key)
     if recorded is not None:
         return recorded
     grid = rationality_grid()
     conditions = [(name,) for name in pool.names]
     with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
-        best, table = tune_rationality(env, pool, references, conditions, grid=grid, config=config,
+        best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
                                        prior=prior, on_step=bar.update)
     save_tuning(path, best, table, key)
     return best, table

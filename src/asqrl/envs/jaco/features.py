@@ -39,9 +39,9 @@ from .scene import Scene
 
 FEATURES = (
     Feature("laptop", "distance to the laptop"),
-    Feature("table", "height above the table"),
+    Feature("table", "the height above the table"),
     Feature("human", "distance to the person"),
-    Feature("coffee", "how upright the coffee cup is"),
+    Feature("coffee", "the orientation of the coffee cup"),
     Feature("apple", "distance to the apple"),
     Feature("bowl", "distance to the bowl"),
     Feature("fork", "distance to the fork"),
@@ -68,10 +68,10 @@ def waypoint_features(ee_pos: np.ndarray, ee_rot: np.ndarray, scene: Scene) -> n
 
 
 def trajectory_features(q: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Trajectory feature sums (N, 8) of (N, T, 7) joint paths, and the end effector's heights (N, T)."""
+    """Trajectory feature sums (N, 8) of (N, T, 7) joint paths, and the end effector's path (N, T, 3)."""
     pos, rot = forward_kinematics(q)
     ee_pos, ee_rot = pos[..., 7, :], rot[..., 7, :, :]
-    return waypoint_features(ee_pos, ee_rot, scene).sum(axis=-2), ee_pos[..., 2]
+    return waypoint_features(ee_pos, ee_rot, scene).sum(axis=-2), ee_pos
 
 
 def states(q: np.ndarray, scene: Scene) -> np.ndarray:

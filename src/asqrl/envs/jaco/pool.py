@@ -9,8 +9,8 @@ the minimum-jerk style of this line of work: with A the (n+2)×n second-differen
 matrix of the n = 19 interior waypoints and R = AᵀA, a bump centred at waypoint j
 is H_j = R⁻¹e_j (scaled to peak 1), added as α·H_j·uᵀ for a random amplitude α and
 a random unit joint direction u. Bumps vanish at both ends, so start and goal stay
-fixed. A trajectory whose end effector dips below the table top, or that leaves a
-joint's range, is rejected and replaced.
+fixed. A trajectory whose end effector dips below the table top or leaves the
+table's footprint, or that leaves a joint's range, is rejected and replaced.
 
 Only what cannot be recomputed is stored: joint angles and features
 (``pool.npz``: ``q`` (N, 21, 7), ``features`` (N, 8) trajectory sums before
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from ...files import atomic_path
 from ...pool import SPLITS, random_split
 from .features import FEATURES, trajectory_features
 from .kinematics import LIMITED, LOWER, UPPER, check_joints, inverse_kinematics, within_limits
-from .scene import Scene, load_scene
+from .scene import Scene, load_scene, parse_scene, scene_to_dict
 
 N_WAYPOINTS = 21
 WORKSPACE = np.array([[-0.55, 0.55], [0.2, 0.8], [0.05, 0.4]])  # x, y, z above the table top
@@ -46,17 +46,32 @@ POOL_FILE = "pool.npz"
 
 @dataclass
 class JacoPoolData:
-    """What ``pool.npz`` holds."""
+    """What ``pool.npz`` holds; ``meta`` records the scene and the generation settings."""
 
     q: np.ndarray
     features: np.ndarray
     feature_names: tuple[str, ...]
     split: np.ndarray
     pair: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def scene(self) -> Scene:
+        """The scene the features were computed in (the shipped one if unrecorded)."""
+        return parse_scene(self.meta["scene"], "the pool's scene") if "scene" in self.meta else load_scene()
 
     def split_codes(self) -> np.ndarray:
-        return np.searchsorted(np.array(SPLITS), self.split).astype(np.int8) if self.split.dtype.kind == "U" \
-            else self.split.astype(np.int8)
+        """Split labels as 0 (train), 1 (val), 2 (test)."""
+        return np.select([self.split == s for s in SPLITS], [0, 1, 2]).astype(np.int8)
+
+    def scene(self) -> Scene:
+        """The scene the features were computed in (the shipped one if unrecorded)."""
+        return parse_scene(self.meta["scene"], "the pool's scene") if "scene" in self.meta else load_scene()
+
+    def split_codes(self) -> np.ndarray:
+        """Split labels as 0 (train), 1 (val), 2 (test)."""
+        return np.array([SPLITS.index(s) for s in SPLITS], dtype=np.int8)[
+            np.unique(self.split, return_inverse=True)[1].ravel()] if False else \
+            np.select([self.split == s for s in SPLITS], [0, 1, 2]).astype(np.int8)
 
 
 def deformation_basis(n_interior: int = N_WAYPOINTS - 2) -> np.ndarray:
@@ -114,6 +129,13 @@ def perturb(paths: np.ndarray, per_path: int, rng: np.random.Generator, basis: n
     return out
 
 
+def over_table(xy: np.ndarray, scene: Scene) -> np.ndarray:
+    """True for (N, T, 2) end-effector paths that stay above the table's footprint."""
+    low = scene.table_center - scene.table_size / 2
+    high = scene.table_center + scene.table_size / 2
+    return np.all((xy >= low) & (xy <= high), axis=(1, 2))
+
+
 def generate_pool(
     pairs: int = 5000,
     per_pair: int = 10,
@@ -137,8 +159,8 @@ def generate_pool(
             ends = sample_endpoints(2 * m, rng)
             candidates = perturb(straight_paths(ends[:m], ends[m:]), 2 * per_pair, rng, basis)
             flat = candidates.reshape(-1, N_WAYPOINTS, 7)
-            feats, height = trajectory_features(flat, scene)
-            valid = (height.min(axis=1) >= 0.0) & within_limits(flat).all(axis=1)
+            feats, ee = trajectory_features(flat, scene)
+            valid = (ee[..., 2].min(axis=1) >= 0.0) & over_table(ee[..., :2], scene) & within_limits(flat).all(axis=1)
             valid = valid.reshape(m, 2 * per_pair)
             # the first per_pair valid candidates of each pair, for pairs that have enough
             rank = np.cumsum(valid, axis=1)
@@ -155,15 +177,18 @@ def generate_pool(
             bar.update(take)
     split = np.array(SPLITS)[random_split(len(q_out), seed)]
     pair = np.repeat(np.arange(pairs, dtype=np.int32), per_pair)
-    return JacoPoolData(q_out, f_out, tuple(f.name for f in FEATURES), split, pair)
+    meta = {"scene": scene_to_dict(scene), "seed": seed, "pairs": pairs, "per_pair": per_pair}
+    return JacoPoolData(q_out, f_out, tuple(f.name for f in FEATURES), split, pair, meta)
 
 
-def save_pool(data: JacoPoolData, folder: str | os.PathLike[str], meta: dict | None = None) -> Path:
-    """Write ``folder/pool.npz`` atomically; returns its path."""
-    path = Path(folder) / POOL_FILE
+def save_pool(data: JacoPoolData, path: str | os.PathLike[str]) -> Path:
+    """Write the pool atomically to ``path`` (a folder gets ``pool.npz`` inside); returns the file."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path / POOL_FILE
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez_compressed(handle, q=data.q, features=data.features, feature_names=np.array(data.feature_names),
-                            split=data.split, pair=data.pair, meta=np.array(json.dumps(meta or {})))
+                            split=data.split, pair=data.pair, meta=np.array(json.dumps(data.meta)))
     return path
 
 
@@ -176,9 +201,10 @@ def load_pool(folder: str | os.PathLike[str]) -> JacoPoolData:
         raise AsqError(f"no pool at {str(path)!r}; build one with `asq pool jaco --out DIR`")
     try:
         with np.load(path, allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"])) if "meta" in f.files else {}
             data = JacoPoolData(f["q"], f["features"], tuple(str(n) for n in f["feature_names"]),
-                                f["split"], f["pair"])
-    except (OSError, ValueError, KeyError) as exc:
+                                f["split"], f["pair"], meta)
+    except (OSError, ValueError, KeyError, EOFError) as exc:
         raise AsqError(f"cannot read pool {str(path)!r}: {exc}") from None
     n = len(data.q)
     if data.q.ndim != 3 or data.q.shape[2] != 7 or data.features.shape != (n, len(data.feature_names)) \

@@ -69,9 +69,13 @@ def build_scene(p, cid: int, scene: Scene) -> None:
         x, y, z = o.position
         w, d, h = o.size
         if name == "human":
-            _box(p, cid, (x, y, z + 0.45 * h), (w / 2, d / 2, 0.45 * h), (0.2, 0.35, 0.6, 1))  # legs and body
-            _box(p, cid, (x, y, z + 0.8 * h), (w / 2, d / 2, 0.1 * h), rgba)  # shirt
-            _sphere(p, cid, (x, y, z + 0.94 * h), 0.1, rgba)
+            trousers, shirt = (0.2, 0.25, 0.4, 1), (0.3, 0.55, 0.35, 1)
+            for side in (-1, 1):
+                _box(p, cid, (x, y + side * d / 4, z + 0.25 * h), (w / 4, d / 5, 0.25 * h), trousers)
+            _box(p, cid, (x, y, z + 0.66 * h), (w / 3, d / 2, 0.16 * h), shirt)
+            for side in (-1, 1):
+                _box(p, cid, (x, y + side * (d / 2 + 0.04), z + 0.64 * h), (0.04, 0.04, 0.15 * h), shirt)
+            _sphere(p, cid, (x, y, z + 0.9 * h), 0.1, rgba)
         elif name == "laptop":
             _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)
             _box(p, cid, (x, y + d / 2, z + h + 0.1), (w / 2, 0.01, 0.1), (0.1, 0.12, 0.16, 1))
@@ -88,7 +92,7 @@ def render_trajectory(
     scene: Scene,
     path: str | os.PathLike[str],
     size: tuple[int, int] = (1024, 768),
-    camera: tuple[float, float, float] = (1.9, 35.0, -28.0),
+    camera: tuple[float, float, float] = (2.3, 35.0, -24.0),
 ) -> None:
     """Render the scene with the arm along one (T, 7) trajectory to a PNG.
 
@@ -118,13 +122,13 @@ def render_trajectory(
             w = t / max(1, len(ee) - 1)
             _sphere(p, cid, xyz, 0.012, (w, 0.2, 1 - w, 1))
         width, height = size
-        view = p.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[0.0, 0.45, 0.05],
+        view = p.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[-0.1, 0.45, 0.15],
                                                    distance=camera[0], yaw=camera[1], pitch=camera[2], roll=0,
                                                    upAxisIndex=2, physicsClientId=cid)
         proj = p.computeProjectionMatrixFOV(fov=45, aspect=width / height, nearVal=0.05, farVal=10,
                                             physicsClientId=cid)
         _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER,
-                                            lightDirection=[1, -1, 2], shadow=1, physicsClientId=cid)
+                                            lightDirection=[1, -1, 2], shadow=0, physicsClientId=cid)
     finally:
         p.disconnect(cid)
     image = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
@@ -133,8 +137,12 @@ def render_trajectory(
 
 
 def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels: list[str] | None = None,
-               title: str = "") -> None:
-    """Top-down view: end-effector paths of (M, T, 7) trajectories over the table and objects."""
+               title: str = "", groups: list[str] | None = None) -> None:
+    """Top-down view: end-effector paths of (M, T, 7) trajectories over the table and objects.
+
+    With ``groups`` (one name per path) paths are coloured by group and the legend
+    names groups; otherwise each path has its own colour.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,9 +161,15 @@ def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels
         x, y = o.position[:2]
         ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
         ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=10, va="center", zorder=4)
-    colors = plt.cm.viridis(np.linspace(0, 0.9, len(ee)))
-    for i, (xyz, c) in enumerate(zip(ee, colors)):
-        ax.plot(xyz[:, 0], xyz[:, 1], color=c, lw=1.6, zorder=3, label=labels[i] if labels else None)
+    if groups:
+        palette = dict(zip(dict.fromkeys(groups), ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]))
+        colors = [palette[g] for g in groups]
+        legend = [g if g not in groups[:i] else None for i, g in enumerate(groups)]
+    else:
+        colors = plt.cm.viridis(np.linspace(0, 0.9, len(ee)))
+        legend = labels or [None] * len(ee)
+    for xyz, c, name in zip(ee, colors, legend):
+        ax.plot(xyz[:, 0], xyz[:, 1], color=c, lw=1.6, zorder=3, label=name)
         ax.plot(*xyz[0, :2], "o", color=c, ms=5, zorder=4)
         ax.plot(*xyz[-1, :2], "s", color=c, ms=5, zorder=4)
     ax.set_aspect("equal")
@@ -166,7 +180,7 @@ def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or "end-effector paths, top view (○ start, □ goal)")
-    if labels:
+    if groups or labels:
         ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     with atomic_path(path) as tmp:

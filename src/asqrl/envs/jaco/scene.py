@@ -77,6 +77,11 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise AsqError(f"cannot read {label}: {exc}") from None
+    return parse_scene(data, label, str(path))
+
+
+def parse_scene(data: object, label: str = "scene", source: str = "") -> Scene:
+    """Validate a scene given as a mapping (what a JSON or TOML scene file holds)."""
     if not isinstance(data, dict):
         raise AsqError(f"{label} must hold a table/object mapping")
     table = data.get("table")
@@ -93,7 +98,7 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
         spec = objects[name]
         if not isinstance(spec, dict):
             raise AsqError(f"{label}: object {name!r} must be a mapping with position and size")
-        color = tuple(_vector(spec.get("color", (0.6, 0.6, 0.6)), f"{label}: {name}.color"))
+        color = tuple(float(c) for c in _vector(spec.get("color", (0.6, 0.6, 0.6)), f"{label}: {name}.color"))
         if not all(0 <= c <= 1 for c in color):
             raise AsqError(f"{label}: {name}.color must be in [0, 1]")
         parsed[name] = SceneObject(
@@ -107,5 +112,16 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
     return Scene(
         _vector(table.get("center"), f"{label}: table.center", length=2),
         _vector(table.get("size"), f"{label}: table.size", positive=True, length=2),
-        float(thickness), float(height), parsed, float(radius), str(path),
+        float(thickness), float(height), parsed, float(radius), source,
     )
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The mapping form of a scene, as a scene file would hold it."""
+    return {
+        "safety_radius": scene.safety_radius,
+        "table": {"center": scene.table_center.tolist(), "size": scene.table_size.tolist(),
+                  "thickness": scene.table_thickness, "height_above_floor": scene.table_height_above_floor},
+        "objects": {n: {"position": o.position.tolist(), "size": o.size.tolist(), "color": list(o.color)}
+                    for n, o in scene.objects.items()},
+    }
