@@ -153,3 +153,47 @@ def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
     assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,detected"
     assert len(lines) == 1 + 2 * 2 * 5 * 6  # conditions x seeds x methods x (0..5 extra)
     assert "| ASQ |" in stdout and "beta_high" in (out / "summary.md").read_text()
+
+
+def test_jaco_pool_stats_and_render(capsys, tmp_path):
+    pytest.importorskip("pybullet")
+    code, out, err = run(capsys, "pool", "jaco", "--out", str(tmp_path), "--pairs", "60", "--quiet")
+    assert code == 0, err
+    assert "600 trajectories" in out and (tmp_path / "pool.npz").exists()
+    code, out, _ = run(capsys, "pool", "jaco", "--stats", str(tmp_path))
+    assert code == 0 and "Correlation:" in out and all(n in out for n in ("laptop", "coffee", "marker"))
+    code, out, _ = run(capsys, "pool", "jaco", "--stats", str(tmp_path), "--json")
+    stats = json.loads(out)
+    assert stats["trajectories"] == 600 and np.array(stats["correlation"]).shape == (8, 8)
+    code, out, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--index", "7",
+                         "--out", str(tmp_path / "scene.png"), "--top-down", str(tmp_path / "top.png"))
+    assert code == 0, err
+    for name in ("scene.png", "top.png"):
+        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    code, _, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--index", "600", "--out", "x.png")
+    assert code == 2 and "--index must be between 0 and 599" in err
+
+
+def test_jaco_bad_scene_and_pool(capsys, tmp_path):
+    bad = tmp_path / "scene.json"
+    bad.write_text('{"table": {"center": [0, 0.5], "size": [1, 1]}, "objects": {}}')
+    code, _, err = run(capsys, "pool", "jaco", "--out", str(tmp_path), "--pairs", "5", "--scene", str(bad))
+    assert code == 2 and "missing object" in err and err.count("\n") == 1
+    assert not (tmp_path / "pool.npz").exists()
+    code, _, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--out", "x.png")
+    assert code == 2 and "no pool" in err
+
+
+@pytest.mark.slow
+def test_jaco_demo(capsys, tmp_path):
+    code, out, err = run(capsys, "demo", "--env", "jaco", "--pairs", "600", "--neglect", "laptop", "--json",
+                         "--plot", str(tmp_path / "demo.png"))
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["underspecified_true"] == ["laptop"]
+    assert set(result["marginals"]) == {"laptop", "table", "human", "coffee"}
+    descriptions = {"laptop": "distance to the laptop", "table": "the height above the table",
+                    "human": "distance to the person", "coffee": "the orientation of the coffee cup"}
+    assert result["detected"], "the neglected laptop left no trace"
+    assert all(descriptions[f] in result["explanation"] for f in result["detected"])
+    assert (tmp_path / "demo.png").exists()

@@ -63,10 +63,28 @@ def check_joints(q: np.ndarray) -> np.ndarray:
     return q
 
 
+def _combine(columns: list[np.ndarray], weights: np.ndarray) -> np.ndarray | float:
+    """Σ_k weights[k]·columns[k], skipping zero weights and multiplying by ±1 for free.
+
+    The joint origins' rotations are signed permutations and their offsets have one
+    or two non-zero entries, so this does a fraction of a general matrix product.
+    """
+    out = None
+    for w, col in zip(weights, columns):
+        if abs(w) < 1e-15:
+            continue
+        term = col if abs(w - 1) < 1e-15 else -col if abs(w + 1) < 1e-15 else w * col
+        out = term if out is None else out + term
+    return 0.0 if out is None else out
+
+
 def forward_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions (..., 8, 3) and rotations (..., 8, 3, 3) of links 1–7 and the end effector.
 
-    ``q`` is (..., 7); any leading shape works, e.g. (N, 7) or (N, T, 7).
+    ``q`` is (..., 7); any leading shape works, e.g. (N, 7) or (N, T, 7). The frames
+    are chained joint by joint, vectorised over configurations; rotations are kept
+    as their three columns. For (N, 7) input the results are transposed views of
+    frame-major buffers (not C-contiguous).
 
     >>> pos, rot = forward_kinematics(np.zeros((2, 7)))
     >>> pos.shape, rot.shape
@@ -74,24 +92,31 @@ def forward_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     q = check_joints(q)
     lead = q.shape[:-1]
-    pos = np.empty(lead + (N_FRAMES, 3))
-    rot = np.empty(lead + (N_FRAMES, 3, 3))
-    r = np.broadcast_to(np.eye(3), lead + (3, 3))
-    p = np.zeros(lead + (3,))
-    c, s = np.cos(q), np.sin(q)
+    flat = q.reshape(-1, N_JOINTS).T  # (7, n): every intermediate below is a contiguous (3, n) block
+    n = flat.shape[1]
+    pos = np.empty((N_FRAMES, 3, n))
+    rot = np.empty((N_FRAMES, 3, 3, n))  # frame, column, row, configuration
+    cols = [np.zeros((3, n)) for _ in range(3)]
+    for k in range(3):
+        cols[k][k] = 1.0
+    p = np.zeros((3, n))
+    c, s = np.cos(flat), np.sin(flat)
     for i in range(N_JOINTS):
-        p = p + r @ _TRANS[i]
-        m = r @ _ROT[i]
-        # m · Rz(q_i): rotate the first two columns
-        r = np.empty_like(m)
-        ci, si = c[..., i, None], s[..., i, None]
-        r[..., :, 0] = m[..., :, 0] * ci + m[..., :, 1] * si
-        r[..., :, 1] = m[..., :, 1] * ci - m[..., :, 0] * si
-        r[..., :, 2] = m[..., :, 2]
-        pos[..., i, :] = p
-        rot[..., i, :, :] = r
-    pos[..., 7, :] = p + r @ _EE_TRANS
-    rot[..., 7, :, :] = r @ _EE_ROT
+        p = p + _combine(cols, _TRANS[i])
+        m = [_combine(cols, _ROT[i][:, j]) for j in range(3)]
+        ci, si = c[i], s[i]
+        cols = [m[0] * ci + m[1] * si, m[1] * ci - m[0] * si, m[2]]
+        pos[i] = p
+        for k in range(3):
+            rot[i, k] = cols[k]
+    pos[7] = p + _combine(cols, _EE_TRANS)
+    for k in range(3):
+        rot[7, k] = _combine(cols, _EE_ROT[:, k])
+    # transposed views of the frame-major buffers: no copy (call np.ascontiguousarray if needed)
+    pos = np.moveaxis(pos, -1, 0)
+    rot = rot.transpose(3, 0, 2, 1)
+    if len(lead) != 1:
+        return pos.reshape(lead + (N_FRAMES, 3)), rot.reshape(lead + (N_FRAMES, 3, 3))
     return pos, rot
 
 
