@@ -115,7 +115,7 @@ def render_trajectory(
                 p.resetJointState(robot, j, float(q[t, j]), physicsClientId=cid)
             if k < len(poses) - 1:  # lighter ghosts for the earlier poses
                 shade = 0.55 + 0.15 * k
-                for link in range(-1, 8):
+                for link in range(8):  # the base is shared: recolouring it would make the copies flicker
                     p.changeVisualShape(robot, link, rgbaColor=[shade, shade, shade + 0.05, 1], physicsClientId=cid)
         ee = forward_kinematics(q)[0][:, 7]
         for t, xyz in enumerate(ee):
