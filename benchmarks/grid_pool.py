@@ -7,23 +7,15 @@ Prints medians of repeated runs; run with `python benchmarks/grid_pool.py`.
 
 from __future__ import annotations
 
-import statistics
 import time
 
 import numpy as np
 
+from timing import median_seconds
+
 from asqrl.envs.grid import make_pool
 from asqrl.irl import WeightedMaxEntIRL
 from asqrl.reference import ReferenceDistributions
-
-
-def median_seconds(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

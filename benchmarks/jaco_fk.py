@@ -9,7 +9,6 @@ Run: `.venv/bin/python benchmarks/jaco_fk.py [--skip-pool]`.
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 import tracemalloc
@@ -17,17 +16,10 @@ import tracemalloc
 import numpy as np
 import pybullet as p
 
+from timing import median_seconds
+
 from asqrl.envs.jaco import forward_kinematics, generate_pool
 from asqrl.envs.jaco.render import urdf_path
-
-
-def median_seconds(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:
