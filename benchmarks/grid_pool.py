@@ -7,7 +7,6 @@ Prints medians of repeated runs; run with `python benchmarks/grid_pool.py`.
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 

@@ -63,15 +63,6 @@ class JacoPoolData:
         """Split labels as 0 (train), 1 (val), 2 (test)."""
         return np.select([self.split == s for s in SPLITS], [0, 1, 2]).astype(np.int8)
 
-    def scene(self) -> Scene:
-        """The scene the features were computed in (the shipped one if unrecorded)."""
-        return parse_scene(self.meta["scene"], "the pool's scene") if "scene" in self.meta else load_scene()
-
-    def split_codes(self) -> np.ndarray:
-        """Split labels as 0 (train), 1 (val), 2 (test)."""
-        return np.array([SPLITS.index(s) for s in SPLITS], dtype=np.int8)[
-            np.unique(self.split, return_inverse=True)[1].ravel()] if False else \
-            np.select([self.split == s for s in SPLITS], [0, 1, 2]).astype(np.int8)
 
 
 def deformation_basis(n_interior: int = N_WAYPOINTS - 2) -> np.ndarray:
