@@ -150,9 +150,24 @@ def cmd_detect(args: argparse.Namespace) -> int:
     pool = TrajectoryPool(pool_raw, [Feature(n) for n in pool_names], split_seed=args.seed)
     demos = pool.normalize(demo_raw)
     n = len(demos)
-    path = None if args.no_cache else cache_path("references", f"csv-{pool.fingerprint()}-b{args.beta:g}-n{n}-s{args.seed}")
-    references = build_or_load(pool, args.beta, n, path, seed=args.seed, progress=not args.json and sys.stderr.isatty())
-    detection = detect(demos, references)
+    prior, analysed, relevance = None, pool, None
+    if args.relevance:
+        from .relevance import load_task, relevance_prior, static_relevance
+
+        if args.relevance == "llm":
+            if not args.task_file:
+                raise AsqError("--relevance llm needs --task-file FILE with the instruction and feature descriptions")
+            task = load_task(args.task_file)
+            relevance = _ask_llm(task, args)
+        else:
+            relevance = static_relevance(load_task(args.relevance))
+        kept, prior = relevance_prior(relevance, pool_names, args.prior_strength)
+        analysed = pool.select(kept)
+    path = None if args.no_cache else cache_path(
+        "references", f"csv-{analysed.fingerprint()}-b{args.beta:g}-n{n}-s{args.seed}")
+    references = build_or_load(analysed, args.beta, n, path, seed=args.seed,
+                               progress=not args.json and sys.stderr.isatty())
+    detection = detect(demos, references, prior, names=pool.names)
     text = explanation(make_query(detection.underspecified, pool.features, args.task))
     if args.json:
         print(json.dumps({
@@ -161,8 +176,12 @@ def cmd_detect(args: argparse.Namespace) -> int:
             "marginals": dict(zip(detection.names, map(float, detection.marginals))),
             "explanation": text,
             "variances": dict(zip(detection.names, map(float, detection.variances))),
+            **({"relevance": relevance.to_dict()} if relevance else {}),
         }, indent=2))
         return 0
+    if relevance:
+        dropped = [n for n in pool.names if n not in references.names]
+        print(f"Relevance ({relevance.source}): left out of detection: {', '.join(dropped) or 'nothing'}")
     print(f"{n} demonstrations over {pool.k} features, references from {len(pool.indices('train'))} "
           f"training trajectories of the pool (beta_ref {args.beta:g}).\n")
     _print_variances(detection)
@@ -175,14 +194,17 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from .envs.base import get_environment
-    from .experiments.experiment import run_experiment, summary_markdown
+    from .experiments.experiment import run_experiment
 
     get_environment(args.env)
     if args.seeds < 1:
         raise AsqError(f"--seeds must be at least 1, got {args.seeds}")
-    out = args.out or f"runs/{args.env}"
-    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet)
-    print(summary_markdown(result.rows, result.levels, f"{args.env}: one feature underspecified"))
+    options = {"features": args.features} if args.env == "jaco" else {}
+    if args.env != "jaco" and args.features != 4:
+        raise AsqError("--features applies to the jaco environment only")
+    out = args.out or f"runs/{args.env}" + (f"{args.features}" if options else "")
+    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options)
+    print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
 
@@ -258,6 +280,64 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _llm_options(args: argparse.Namespace) -> dict:
+    return {"base_url": args.base_url, "model": args.model, "api_key": args.api_key, "samples": args.samples,
+            "timeout": args.timeout, "json_mode": not args.no_json_mode, "reasoning_effort": args.reasoning_effort}
+
+
+def _ask_llm(task, args: argparse.Namespace):
+    from tqdm.auto import tqdm
+
+    from .relevance.sources import ask_llm
+
+    with tqdm(total=len(task.names), desc="asking the language model", unit="feature",
+              disable=args.json or not sys.stderr.isatty(), leave=False) as bar:
+        relevance = ask_llm(task, use_cache=not args.no_cache, progress=bar.update, **_llm_options(args))
+    if relevance.errors:
+        failed = "; ".join(f"{n}: {e}" for n, e in relevance.errors.items())
+        raise AsqError(f"no label for {len(relevance.errors)} feature(s): {failed}")
+    return relevance
+
+
+def cmd_relevance(args: argparse.Namespace) -> int:
+    from .envs.base import get_environment
+    from .relevance import load_task, static_relevance
+    from .relevance.sources import environment_task
+
+    if args.task:
+        task = load_task(args.task)
+    else:
+        env = get_environment(args.env, **({"features": args.features} if args.env == "jaco" else {}))
+        task = environment_task(env)
+    relevance = _ask_llm(task, args) if args.source == "llm" else static_relevance(task)
+    if args.json:
+        print(json.dumps(relevance.to_dict(), indent=2))
+        return 0
+    print(f"Relevance of {len(task.names)} features ({relevance.source}"
+          f"{', model ' + relevance.model if relevance.model else ''}):")
+    width = max(map(len, task.names))
+    for name, desc in zip(task.names, task.descriptions):
+        p = relevance.probabilities.get(name)
+        extra = f"  P(relevant) {p:.2f}" if p is not None and relevance.source == "llm" else ""
+        print(f"  {name:<{width}}  {relevance.labels[name]}  {desc}{extra}")
+    kept = relevance.relevant()
+    print(f"Detection will analyse {len(kept)} of {len(task.names)} features "
+          f"({2 ** len(kept)} hypotheses instead of {2 ** len(task.names)}): {', '.join(kept) or 'none'}")
+    return 0
+
+
+def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("language model (OpenAI-compatible chat completions)")
+    group.add_argument("--base-url", help="endpoint, e.g. http://localhost:11434/v1 (default: $OPENAI_BASE_URL "
+                                          "or OpenAI)")
+    group.add_argument("--model", help="model name (default: $ASQ_LLM_MODEL)")
+    group.add_argument("--api-key", help="API key (default: $OPENAI_API_KEY; local servers need none)")
+    group.add_argument("--samples", type=int, default=1, help="answers per feature; majority vote (default: 1)")
+    group.add_argument("--timeout", type=float, default=120.0, help="seconds per request (default: 120)")
+    group.add_argument("--reasoning-effort", help="e.g. high (sent only when given)")
+    group.add_argument("--no-json-mode", action="store_true", help="do not ask the server for a JSON response format")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="asq",
@@ -288,7 +368,13 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--beta", type=float, default=50.0, help="rationality of the reference demonstrators (default: 50)")
     detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
     detect.add_argument("--task", default="do the task", help='task phrase for the question (default: "do the task")')
-    detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions")
+    detect.add_argument("--relevance", metavar="FILE|llm",
+                        help="filter features by relevance: a task file with labels, or llm (needs --task-file)")
+    detect.add_argument("--task-file", help="task file (instruction, feature descriptions) for --relevance llm")
+    detect.add_argument("--prior-strength", type=float, default=1.0,
+                        help="strength λ of the relevance prior p = ½·r^λ (default: 1)")
+    detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions, ask the model anew")
+    _add_llm_arguments(detect)
     detect.add_argument("--json", action="store_true", help="print one JSON document")
     detect.set_defaults(func=cmd_detect)
 
@@ -317,12 +403,27 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--scene", help="scene file (default: the one the pool was built in)")
     render.set_defaults(func=cmd_render)
 
+    relevance = sub.add_parser("relevance", help="which features matter for the task (language model or labels)",
+                               description="Label each feature relevant (1) or not (0) for the task, with the "
+                                           "paper's prompt to an OpenAI-compatible endpoint, or from a task file.")
+    relevance.add_argument("--env", default="jaco", help="environment whose task to use (default: jaco)")
+    relevance.add_argument("--features", type=int, default=8, help="jaco setting: 4 or 8 features (default: 8)")
+    relevance.add_argument("--task", help="your own task file (TOML or JSON) instead of the environment's")
+    relevance.add_argument("--source", choices=("llm", "static"), default="llm",
+                           help="llm (default) or static (the task file's labels)")
+    relevance.add_argument("--no-cache", action="store_true", help="ask the model even if the answer is cached")
+    relevance.add_argument("--json", action="store_true", help="print one JSON document")
+    _add_llm_arguments(relevance)
+    relevance.set_defaults(func=cmd_relevance)
+
     experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
                                 description="Each feature underspecified in turn, 10 initial and 0-5 extra "
                                             "demonstrations, the five methods; writes results.csv, figure.png, summary.md.")
     experiment.add_argument("env", help="environment, e.g. grid")
     experiment.add_argument("--seeds", type=int, default=5, help="number of seeds (default: 5)")
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
+    experiment.add_argument("--features", type=int, default=4,
+                            help="jaco setting: 4 or 8 features (8: filtered by relevance first)")
     experiment.add_argument("--quiet", action="store_true", help="no progress bars")
     experiment.set_defaults(func=cmd_experiment)
     return parser

@@ -141,16 +141,24 @@ def detect(
     references: ReferenceDistributions,
     prior: Prior | None = None,
     top: int | None = None,
+    names: tuple[str, ...] | None = None,
 ) -> Detection:
     """Infer the underspecified features of some demonstrations.
 
     Parameters
     ----------
     demo_phi: (n, k) normalised trajectory features of the demonstrations.
-    references: fitted reference distributions for these features.
-    prior: P(φ_hyp); uniform over subsets by default.
+    references: fitted reference distributions for the analysed features.
+    prior: P(φ_hyp) over the analysed features; uniform over subsets by default.
     top: how many hypotheses to list (default: all for k ≤ 10, else 20).
+    names: the feature names of ``demo_phi``'s columns, when the references
+        analyse only some of them (features filtered out as irrelevant).
     """
+    if names is not None and tuple(names) != tuple(references.names):
+        missing = [n for n in references.names if n not in names]
+        if missing:
+            raise AsqError(f"the demonstrations lack the analysed feature {', '.join(missing)}")
+        demo_phi = np.asarray(demo_phi)[:, [list(names).index(n) for n in references.names]]
     names = references.names
     k = len(names)
     variances = sample_variances(demo_phi)

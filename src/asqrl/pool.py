@@ -139,6 +139,15 @@ class TrajectoryPool:
         """Apply the training split's min–max normalisation to other feature rows."""
         return (np.asarray(raw, dtype=float) - self.low) / self.span
 
+    def select(self, names: Sequence[str]) -> "TrajectoryPool":
+        """The same trajectories and split with only the named feature columns."""
+        missing = [n for n in names if n not in self.names]
+        if missing:
+            raise AsqError(f"unknown feature {', '.join(map(repr, missing))}; known: {', '.join(self.names)}")
+        cols = [self.names.index(n) for n in names]
+        return TrajectoryPool(self.raw[:, cols], [self.features[c] for c in cols], split=self.split,
+                              states=self.states, info=self.info)
+
     def fingerprint(self) -> str:
         """Hash of the features and split, to key artefacts built from this pool."""
         h = hashlib.sha256()

@@ -27,6 +27,8 @@ class Environment:
     make_pool: ``make_pool(seed=...) -> TrajectoryPool``.
     plot_demonstrations: optional ``f(pool, {label: rows}, path)`` that draws
         demonstrations for people (``asq demo --plot``).
+    task_file: optional task file (instruction, feature descriptions, static
+        relevance labels) for :mod:`asqrl.relevance`.
     """
 
     name: str
@@ -38,6 +40,11 @@ class Environment:
     lr: float
     make_pool: Callable[..., TrajectoryPool] = field(repr=False)
     plot_demonstrations: Callable[..., None] | None = field(default=None, repr=False)
+    task_file: str | None = None
+
+    def conditions(self) -> list[tuple[str, ...]]:
+        """The single-feature conditions: each task-relevant feature (θ* ≠ 0) underspecified in turn."""
+        return [(f.name,) for f, w in zip(self.features, self.theta_star) if w != 0]
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -17,12 +17,15 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm.auto import tqdm
 
 from ..envs.base import get_environment
 from ..files import atomic_write
 from ..methods import METHODS
 from ..reference import build_or_load
+from ..relevance import relevance_prior
+from ..relevance.sources import environment_task, resolve_relevance
 from ..weighting import Rationality
 from .figures import mean_and_se, plot_results
 from .runner import EpisodeConfig, run_sweep, write_results
@@ -65,20 +68,38 @@ def run_experiment(
     n_init: int = 10,
     n_extra: int = 5,
     progress: bool = True,
+    options: dict | None = None,
 ) -> ExperimentResult:
-    """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``."""
+    """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
+
+    In a setting with distractor features (θ* = 0, e.g. Jaco with 8 features) the
+    features are first filtered by relevance: the language model when one is
+    configured (``OPENAI_BASE_URL`` or ``ASQ_LLM_MODEL``), else the environment's
+    static labels; the source is recorded in ``results.csv`` and ``summary.md``.
+    """
     out = Path(out)
-    env = get_environment(env_name)
+    env = get_environment(env_name, **(options or {}))
     pool = env.make_pool()
-    references = build_or_load(pool, env.beta_ref, n_init, out / "references.json", progress=progress)
-    conditions = [(name,) for name in pool.names]
+    prior, source = None, None
+    analysed = pool
+    if np.any(env.theta_star == 0):
+        relevance = resolve_relevance(environment_task(env))
+        kept, prior = relevance_prior(relevance, pool.names)
+        analysed, source = pool.select(kept), relevance.source
+    references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
+    conditions = env.conditions()
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    levels, table = tuned_rationality(env, pool, references, out / "tuning.json", config, progress=progress)
-    with tqdm(total=len(conditions) * seeds, desc=f"{env_name} episodes", disable=not progress) as bar:
-        rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config,
-                         on_episode=bar.update)
+    levels, table = tuned_rationality(env, pool, references, out / "tuning.json", config, prior=prior,
+                                      progress=progress)
+    with tqdm(total=len(conditions) * seeds, desc=f"{env.name} episodes", disable=not progress) as bar:
+        rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config, prior=prior,
+                         on_episode=bar.update, relevance_source=source)
     write_results(out / "results.csv", rows)
-    plot_results(rows, out / "figure.png", title=f"{env_name}: one feature underspecified")
-    text = summary_markdown(rows, levels, f"{env_name}: one feature underspecified")
+    title = f"{env.name} ({pool.k} features): one feature underspecified"
+    plot_results(rows, out / "figure.png", title=title)
+    text = summary_markdown(rows, levels, title)
+    if source:
+        text += (f"\nRelevance source: {source}; features analysed by the detector: "
+                 f"{', '.join(references.names)}.\n")
     atomic_write(out / "summary.md", lambda f: f.write(text))
     return ExperimentResult(rows, levels, table, out)

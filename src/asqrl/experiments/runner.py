@@ -67,12 +67,17 @@ def run_episode(
     config: EpisodeConfig = EpisodeConfig(),
     prior: Prior | None = None,
     setting: str = "",
+    relevance_source: str | None = None,
 ) -> tuple[list[dict], Detection]:
-    """Run every method of ``config`` on one (condition, seed); returns result rows and the detection."""
+    """Run every method of ``config`` on one (condition, seed); returns result rows and the detection.
+
+    ``references`` may analyse only some of the pool's features (the relevant ones);
+    ``relevance_source`` is recorded in every row when relevance filtering was used.
+    """
     rng_init, rng_extra, rng_random = streams(seed, condition)
     human = SimulatedHuman(pool, env.theta_star, neglected=condition, beta=env.beta_ref)
     init = human.demonstrate(config.n_init, rng=rng_init)
-    detection = detect(pool.phi_all[init], references, prior)
+    detection = detect(pool.phi_all[init], references, prior, names=pool.names)
     sample_phi = pool.phi("train")
     eval_phi = pool.phi(config.split)
     irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
@@ -97,6 +102,7 @@ def run_episode(
                 "seed": seed,
                 "normalized_reward": normalized_reward(theta, eval_phi, env.theta_star, config.top_k),
                 "detected": join_names(plan.asked(pool.names, n)),
+                **({"relevance_source": relevance_source} if relevance_source else {}),
             })
     return rows, detection
 
@@ -112,12 +118,14 @@ def run_sweep(
     prior: Prior | None = None,
     setting: str = "",
     on_episode: Callable[[], None] | None = None,
+    relevance_source: str | None = None,
 ) -> list[dict]:
     """Every (condition, seed) episode; ``on_episode`` is called after each (progress bars)."""
     rows: list[dict] = []
     for condition in conditions:
         for seed in seeds:
-            episode_rows, _ = run_episode(env, pool, references, condition, seed, levels, config, prior, setting)
+            episode_rows, _ = run_episode(env, pool, references, condition, seed, levels, config, prior, setting,
+                                          relevance_source)
             rows.extend(episode_rows)
             if on_episode is not None:
                 on_episode()
@@ -125,10 +133,12 @@ def run_sweep(
 
 
 def write_results(path, rows: Sequence[dict]) -> None:
-    """Write result rows as the tidy ``results.csv`` (atomically)."""
+    """Write result rows as the tidy ``results.csv`` (atomically); ``relevance_source`` is added when present."""
+
+    extra = [c for c in ("relevance_source",) if any(c in r for r in rows)]
 
     def write(handle) -> None:
-        writer = csv.DictWriter(handle, fieldnames=[c for c in COLUMNS], extrasaction="ignore", lineterminator="\n")
+        writer = csv.DictWriter(handle, fieldnames=[*COLUMNS, *extra], extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         for r in rows:
             writer.writerow({**r, "normalized_reward": f"{r['normalized_reward']:.10g}"})

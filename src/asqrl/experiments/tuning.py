@@ -109,7 +109,7 @@ def tuned_rationality(
     if recorded is not None:
         return recorded
     grid = rationality_grid()
-    conditions = [(name,) for name in pool.names]
+    conditions = env.conditions()
     with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
         best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
                                        prior=prior, on_step=bar.update)
