@@ -8,8 +8,10 @@ and never destroys what was saved before.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import tempfile
+import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -39,6 +41,18 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None])
     """Write a text file atomically: ``write`` gets the open temporary file."""
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
         write(handle)
+
+
+def read_mapping(path: str | os.PathLike[str], label: str) -> object:
+    """Parse a TOML (by suffix) or JSON file; a missing or malformed file raises :class:`AsqError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise AsqError(f"{label} does not exist")
+    try:
+        text = path.read_text()
+        return tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise AsqError(f"cannot read {label}: {exc}") from None
 
 
 def _is_number(text: str) -> bool:

@@ -13,13 +13,12 @@ Features keep the file's order.
 
 from __future__ import annotations
 
-import json
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import AsqError
+from ..files import read_mapping
 
 
 @dataclass(frozen=True)
@@ -91,14 +90,7 @@ def load_task(path: str | os.PathLike[str]) -> RelevanceTask:
     """Read a task file (TOML or JSON)."""
     path = Path(path)
     label = f"task file {str(path)!r}"
-    if not path.is_file():
-        raise AsqError(f"{label} does not exist")
-    try:
-        text = path.read_text()
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise AsqError(f"cannot read {label}: {exc}") from None
-    return parse_task(data, label)
+    return parse_task(read_mapping(path, label), label)
 
 
 def static_relevance(task: RelevanceTask) -> Relevance:

@@ -9,9 +9,7 @@ an optional ``color`` (r, g, b in [0, 1]). The shipped layout is
 
 from __future__ import annotations
 
-import json
 import os
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import AsqError
+from ...files import read_mapping
 
 OBJECTS = ("laptop", "human", "apple", "bowl", "fork", "marker")
 
@@ -70,14 +69,7 @@ def load_scene(path: str | os.PathLike[str] | None = None) -> Scene:
     """Read and validate a scene file (default: the shipped one); errors name the field."""
     path = Path(path) if path is not None else default_scene_path()
     label = f"scene file {str(path)!r}"
-    if not path.is_file():
-        raise AsqError(f"{label} does not exist")
-    try:
-        text = path.read_text()
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise AsqError(f"cannot read {label}: {exc}") from None
-    return parse_scene(data, label, str(path))
+    return parse_scene(read_mapping(path, label), label, str(path))
 
 
 def parse_scene(data: object, label: str = "scene", source: str = "") -> Scene:
