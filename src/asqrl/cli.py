@@ -70,9 +70,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     references = build_or_load(pool, env.beta_ref, args.initial,
                                cache_path("references", f"{key}-b{env.beta_ref:g}-n{args.initial}"), progress=progress)
     config = EpisodeConfig(n_init=args.initial, n_extra=args.extra)
-    quick = env.n_iter > 200  # the Jaco learner is 5x longer per run: tune on one seed
     levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress,
-                                  quick=quick)
+                                  quick=env.quick_demo_tuning)
     report = teach(env, pool, references, neglected, levels, rng, args.initial, args.extra)
     if args.plot:
         if env.plot_demonstrations is None:

@@ -29,6 +29,8 @@ class Environment:
         demonstrations for people (``asq demo --plot``).
     task_file: optional task file (instruction, feature descriptions, static
         relevance labels) for :mod:`asqrl.relevance`.
+    quick_demo_tuning: tune β for ``asq demo`` on one seed and 0/n extra
+        demonstrations only (for learners too slow for the full grid there).
     """
 
     name: str
@@ -41,6 +43,7 @@ class Environment:
     make_pool: Callable[..., TrajectoryPool] = field(repr=False)
     plot_demonstrations: Callable[..., None] | None = field(default=None, repr=False)
     task_file: str | None = None
+    quick_demo_tuning: bool = False
 
     def conditions(self) -> list[tuple[str, ...]]:
         """The single-feature conditions: each task-relevant feature (θ* ≠ 0) underspecified in turn."""

@@ -86,6 +86,7 @@ def environment(features: int = 4, pairs: int = 5000, progress: bool = False) ->
         make_pool=make_pool,
         plot_demonstrations=plot_demonstrations,
         task_file=str(Path(__file__).parent / "assets" / "task.toml"),
+        quick_demo_tuning=True,
     )
 
 
