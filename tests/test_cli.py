@@ -146,9 +146,13 @@ def test_demo_for_people(capsys, tmp_path):
 @pytest.mark.slow
 def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
     out = tmp_path / "grid"
-    code, stdout, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet")
+    code, stdout, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet", "--jobs", "2")
     assert code == 0, err
-    assert {p.name for p in out.iterdir()} == {"results.csv", "figure.png", "summary.md", "references.json", "tuning.json"}
+    assert {p.name for p in out.iterdir()} == {"results.csv", "figure.png", "summary.md", "references.json",
+                                               "tuning.json", "episodes"}
+    first = (out / "results.csv").read_bytes()
+    code, _, _ = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet", "--jobs", "1")
+    assert code == 0 and (out / "results.csv").read_bytes() == first  # resumed from the records, same bytes
     lines = (out / "results.csv").read_text().splitlines()
     assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,detected"
     assert len(lines) == 1 + 2 * 2 * 5 * 6  # conditions x seeds x methods x (0..5 extra)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -202,7 +203,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.env != "jaco" and args.features != 4:
         raise AsqError("--features applies to the jaco environment only")
     out = args.out or f"runs/{args.env}" + (f"{args.features}" if options else "")
-    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options)
+    if args.jobs < 1:
+        raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
+    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options,
+                            jobs=args.jobs)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -423,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
     experiment.add_argument("--features", type=int, default=4,
                             help="jaco setting: 4 or 8 features (8: filtered by relevance first)")
+    experiment.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                            help="worker processes (default: one per core); results do not depend on it")
     experiment.add_argument("--quiet", action="store_true", help="no progress bars")
     experiment.set_defaults(func=cmd_experiment)
     return parser

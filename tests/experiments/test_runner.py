@@ -67,3 +67,36 @@ def test_results_csv_and_figure(episode, tmp_path):
     plot_results(rows, tmp_path / "figure.png")
     assert (tmp_path / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+CONDITIONS = [("goal",), ("obstacle",)]
+
+
+def test_parallel_and_resumed_sweeps_equal_a_plain_one(grid_env, grid_pool, grid_refs, tmp_path, monkeypatch):
+    from asqrl.experiments.runner import run_sweep
+    from asqrl.experiments.store import EpisodeStore
+
+    levels = Rationality(1.0, 0.1)
+    config = EpisodeConfig(n_init=10, n_extra=1)
+    plain = run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config)
+    assert run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, jobs=2) == plain
+
+    store = EpisodeStore(tmp_path, "sweep")
+    calls = []
+
+    def interrupt_after_two():
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, store=store,
+                  on_episode=interrupt_after_two)
+    ran = []
+    real = runner.run_episode
+    monkeypatch.setattr(runner, "run_episode", lambda *a, **k: ran.append(a[3:5]) or real(*a, **k))
+    resumed = run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, store=store)
+    assert resumed == plain
+    assert len(ran) == 2  # the two episodes finished before the interruption were not run again
+    assert run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, store=store) == plain
+    assert len(ran) == 2

@@ -8,7 +8,8 @@ first. Writes, into the output folder:
 * ``figure.png``: a panel per condition, mean and standard-error band per method;
 * ``summary.md``: mean ± standard error per method and n_extra, averaged over conditions;
 * ``references.json`` and ``tuning.json``: the fitted references and the tuning table,
-  reused when the command is run again on the same pool.
+  reused when the command is run again on the same pool;
+* ``episodes/``: every finished episode, so an interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from ..relevance.sources import environment_task, resolve_relevance
 from ..weighting import Rationality
 from .figures import mean_and_se, plot_results
 from .runner import EpisodeConfig, run_sweep, write_results
+from .store import EpisodeStore, sweep_key
 from .tuning import tuned_rationality
 
 
@@ -69,6 +71,7 @@ def run_experiment(
     n_extra: int = 5,
     progress: bool = True,
     options: dict | None = None,
+    jobs: int = 1,
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -90,10 +93,12 @@ def run_experiment(
     conditions = env.conditions()
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
     levels, table = tuned_rationality(env, pool, references, out / "tuning.json", config, prior=prior,
-                                      progress=progress)
+                                      progress=progress, jobs=jobs)
+    store = EpisodeStore(out / "episodes", sweep_key("test", pool.fingerprint(), references.to_dict(), levels, config,
+                                                     source, None if prior is None else prior.p))
     with tqdm(total=len(conditions) * seeds, desc=f"{env.name} episodes", disable=not progress) as bar:
         rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config, prior=prior,
-                         on_episode=bar.update, relevance_source=source)
+                         on_episode=bar.update, relevance_source=source, jobs=jobs, store=store)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)

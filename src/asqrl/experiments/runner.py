@@ -14,6 +14,7 @@ methods, so two methods that ask the same questions get the same answers.
 from __future__ import annotations
 
 import csv
+import multiprocessing
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from ..methods import METHODS, make_plan
 from ..pool import TrajectoryPool
 from ..reference import ReferenceDistributions
 from ..weighting import Rationality
+from .store import EpisodeStore
 
 COLUMNS = ("env", "setting", "underspecified", "method", "n_extra", "seed", "normalized_reward", "detected")
 
@@ -107,6 +109,19 @@ def run_episode(
     return rows, detection
 
 
+_SHARED: tuple | None = None  # what forked workers inherit (the pool is large: never pickled)
+
+
+def _episode_in_worker(task: tuple[tuple[str, ...], int]) -> tuple[tuple[str, ...], int, list[dict]]:
+    condition, seed = task
+    rows, _ = run_episode(*_SHARED[:3], condition, seed, *_SHARED[3:])
+    return condition, seed, rows
+
+
+def episode_name(setting: str, condition: Sequence[str], seed: int) -> str:
+    return f"{setting}-{join_names(condition) or 'none'}-seed{seed}"
+
+
 def run_sweep(
     env: Environment,
     pool: TrajectoryPool,
@@ -119,17 +134,52 @@ def run_sweep(
     setting: str = "",
     on_episode: Callable[[], None] | None = None,
     relevance_source: str | None = None,
+    jobs: int = 1,
+    store: EpisodeStore | None = None,
 ) -> list[dict]:
-    """Every (condition, seed) episode; ``on_episode`` is called after each (progress bars)."""
-    rows: list[dict] = []
+    """Every (condition, seed) episode, rows in condition-then-seed order whatever ``jobs`` is.
+
+    ``jobs`` > 1 runs episodes in that many forked worker processes; every
+    episode draws its randomness from (seed, condition) alone, so the rows are
+    identical for any ``jobs``. With a ``store`` each finished episode is saved at
+    once and episodes already saved are read back instead of run again.
+    ``on_episode`` is called after each episode (progress bars).
+    """
+    global _SHARED
+    conditions = [tuple(c) for c in conditions]
+    seeds = list(seeds)
+    done: dict[tuple[tuple[str, ...], int], list[dict]] = {}
+    todo = []
     for condition in conditions:
         for seed in seeds:
-            episode_rows, _ = run_episode(env, pool, references, condition, seed, levels, config, prior, setting,
-                                          relevance_source)
-            rows.extend(episode_rows)
-            if on_episode is not None:
-                on_episode()
-    return rows
+            saved = store.load(episode_name(setting, condition, seed)) if store is not None else None
+            if saved is not None:
+                done[condition, seed] = saved
+                if on_episode is not None:
+                    on_episode()
+            else:
+                todo.append((condition, seed))
+
+    def finished(condition, seed, rows) -> None:
+        done[condition, seed] = rows
+        if store is not None:
+            store.save(episode_name(setting, condition, seed), rows)
+        if on_episode is not None:
+            on_episode()
+
+    _SHARED = (env, pool, references, levels, config, prior, setting, relevance_source)
+    try:
+        if jobs > 1 and len(todo) > 1:
+            context = multiprocessing.get_context("fork")
+            with context.Pool(min(jobs, len(todo))) as workers:
+                for condition, seed, rows in workers.imap_unordered(_episode_in_worker, todo):
+                    finished(condition, seed, rows)
+        else:
+            for task in todo:
+                finished(*_episode_in_worker(task))
+    finally:
+        _SHARED = None
+    return [row for condition in conditions for seed in seeds for row in done[condition, seed]]
 
 
 def write_results(path, rows: Sequence[dict]) -> None:

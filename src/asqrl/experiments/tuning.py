@@ -29,6 +29,7 @@ from ..pool import TrajectoryPool
 from ..reference import ReferenceDistributions
 from ..weighting import Rationality
 from .runner import EpisodeConfig, run_sweep
+from .store import EpisodeStore, sweep_key
 
 BETA_HIGH_GRID = (1.0, 5.0, 20.0, 50.0)
 BETA_LOW_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
@@ -53,13 +54,24 @@ def tune_rationality(
     config: EpisodeConfig = EpisodeConfig(),
     prior: Prior | None = None,
     on_step: Callable[[], None] | None = None,
+    jobs: int = 1,
+    store_folder: str | Path | None = None,
 ) -> tuple[Rationality, list[dict]]:
-    """Pick (β_high, β_low) by ASQ's mean validation reward; returns it and the score table."""
+    """Pick (β_high, β_low) by ASQ's mean validation reward; returns it and the score table.
+
+    ``jobs`` runs episodes in parallel; with ``store_folder`` finished episodes are
+    kept on disk, so an interrupted tuning resumes.
+    """
     grid = list(grid) if grid is not None else rationality_grid()
     val_config = replace(config, split="val", methods=("ASQ",))
     table = []
     for levels in grid:
-        rows = run_sweep(env, pool, references, conditions, seeds, levels, val_config, prior)
+        store = None
+        if store_folder is not None:
+            store = EpisodeStore(store_folder, sweep_key("tuning", pool.fingerprint(), references.to_dict(), levels,
+                                                         val_config, seeds, None if prior is None else prior.p))
+        rows = run_sweep(env, pool, references, conditions, seeds, levels, val_config, prior, jobs=jobs,
+                         store=store)
         table.append({"beta_high": levels.high, "beta_low": levels.low,
                       "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))})
         if on_step is not None:
@@ -94,6 +106,7 @@ def tuned_rationality(
     prior: Prior | None = None,
     progress: bool = False,
     quick: bool = False,
+    jobs: int = 1,
 ) -> tuple[Rationality, list[dict]]:
     """Tune on the single-feature conditions, or reuse the result recorded at ``path``.
 
@@ -112,6 +125,7 @@ def tuned_rationality(
     conditions = env.conditions()
     with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
         best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
-                                       prior=prior, on_step=bar.update)
+                                       prior=prior, on_step=bar.update, jobs=jobs,
+                                       store_folder=Path(path).parent / "episodes")
     save_tuning(path, best, table, key)
     return best, table
