@@ -59,9 +59,10 @@ def loss_and_grad(
 def _loss_and_grad(theta, demo_phi, demo_beta, sample_phi_t, groups, counts):
     """Core of :func:`loss_and_grad`; ``sample_phi_t`` is the (k, N) transposed sample set."""
     data_term = (demo_beta * demo_phi).mean(axis=0)
-    logits = (groups * theta) @ sample_phi_t  # (G, N): one row per distinct β
-    peak = logits.max(axis=1, keepdims=True)
-    weights = np.exp(logits - peak)
+    weights = (groups * theta) @ sample_phi_t  # (G, N) logits, one row per distinct β
+    peak = weights.max(axis=1, keepdims=True)
+    weights -= peak
+    np.exp(weights, out=weights)  # in place: this array is the step's main memory traffic
     total = weights.sum(axis=1)
     log_z = np.log(total) + peak[:, 0] - np.log(sample_phi_t.shape[1])
     expected = (sample_phi_t @ weights.T).T / total[:, None]  # E_{θ,β_g}[φ], (G, k)
