@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 from collections.abc import Sequence
 
 import numpy as np
@@ -329,6 +330,18 @@ def cmd_relevance(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .experiments.reproduce import reproduce
+
+    if args.jobs < 1:
+        raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
+    result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=not args.quiet)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
+          f"in {result['seconds']:.0f} s")
+    return 0
+
+
 def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("language model (OpenAI-compatible chat completions)")
     group.add_argument("--base-url", help="endpoint, e.g. http://localhost:11434/v1 (default: $OPENAI_BASE_URL "
@@ -431,6 +444,15 @@ def build_parser() -> argparse.ArgumentParser:
                             help="worker processes (default: one per core); results do not depend on it")
     experiment.add_argument("--quiet", action="store_true", help="no progress bars")
     experiment.set_defaults(func=cmd_experiment)
+    reproduce = sub.add_parser("reproduce", help="every simulated experiment of the paper, figures and report",
+                               description="Grid; Jaco 4-feature singles and pairs; Jaco 8-feature with relevance "
+                                           "filtering; five methods, 0-5 extra demonstrations, 5 seeds. Resumable.")
+    reproduce.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
+    reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
+    reproduce.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                           help="worker processes (default: one per core); results do not depend on it")
+    reproduce.add_argument("--quiet", action="store_true", help="no progress bars")
+    reproduce.set_defaults(func=cmd_reproduce)
     return parser
 
 

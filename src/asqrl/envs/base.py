@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -45,9 +46,10 @@ class Environment:
     task_file: str | None = None
     quick_demo_tuning: bool = False
 
-    def conditions(self) -> list[tuple[str, ...]]:
-        """The single-feature conditions: each task-relevant feature (θ* ≠ 0) underspecified in turn."""
-        return [(f.name,) for f, w in zip(self.features, self.theta_star) if w != 0]
+    def conditions(self, size: int = 1) -> list[tuple[str, ...]]:
+        """Every set of ``size`` task-relevant features (θ* ≠ 0), each underspecified in turn."""
+        relevant = [f.name for f, w in zip(self.features, self.theta_star) if w != 0]
+        return [tuple(c) for c in itertools.combinations(relevant, size)]
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -21,10 +21,12 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..envs.base import get_environment
+from ..detection import FactorisedPrior
+from ..envs.base import Environment, get_environment
 from ..files import atomic_write
 from ..methods import METHODS
-from ..reference import build_or_load
+from ..pool import TrajectoryPool
+from ..reference import ReferenceDistributions, build_or_load
 from ..relevance import relevance_prior
 from ..relevance.sources import environment_task, resolve_relevance
 from ..weighting import Rationality
@@ -63,6 +65,57 @@ def summary_markdown(rows: list[dict], levels: Rationality, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass
+class Setting:
+    """One environment setting ready to run: pool, references (of the analysed features), prior."""
+
+    env: Environment
+    pool: TrajectoryPool
+    references: ReferenceDistributions
+    prior: FactorisedPrior | None
+    relevance_source: str | None
+
+
+def prepare_setting(env: Environment, out: Path, n_init: int = 10, progress: bool = False) -> Setting:
+    """Make the pool and the references; filter by relevance where the setting has distractors (θ* = 0)."""
+    pool = env.make_pool()
+    prior, source, analysed = None, None, pool
+    if np.any(env.theta_star == 0):
+        relevance = resolve_relevance(environment_task(env))
+        kept, prior = relevance_prior(relevance, pool.names)
+        analysed, source = pool.select(kept), relevance.source
+    references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
+    return Setting(env, pool, references, prior, source)
+
+
+def sweep_setting(
+    setting: Setting,
+    conditions: list[tuple[str, ...]],
+    seeds: int,
+    config: EpisodeConfig,
+    out: Path,
+    jobs: int = 1,
+    progress: bool = False,
+    quick_tuning: bool = False,
+    label: str = "",
+) -> tuple[list[dict], Rationality, list[dict]]:
+    """Tune β on the single-feature conditions (validation split), then run every episode (test split).
+
+    Finished episodes are recorded under ``out/episodes`` and reused on a rerun.
+    """
+    s = setting
+    levels, table = tuned_rationality(s.env, s.pool, s.references, out / "tuning.json", config, prior=s.prior,
+                                      progress=progress, quick=quick_tuning, jobs=jobs)
+    store = EpisodeStore(out / "episodes", sweep_key("test", s.pool.fingerprint(), s.references.to_dict(), levels,
+                                                     config, s.relevance_source,
+                                                     None if s.prior is None else s.prior.p))
+    with tqdm(total=len(conditions) * seeds, desc=f"{label or s.env.name} episodes", disable=not progress) as bar:
+        rows = run_sweep(s.env, s.pool, s.references, conditions, range(seeds), levels, config, prior=s.prior,
+                         setting=label, on_episode=bar.update, relevance_source=s.relevance_source, jobs=jobs,
+                         store=store)
+    return rows, levels, table
+
+
 def run_experiment(
     env_name: str = "grid",
     out: str | Path = "runs/grid",
@@ -82,29 +135,15 @@ def run_experiment(
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
-    pool = env.make_pool()
-    prior, source = None, None
-    analysed = pool
-    if np.any(env.theta_star == 0):
-        relevance = resolve_relevance(environment_task(env))
-        kept, prior = relevance_prior(relevance, pool.names)
-        analysed, source = pool.select(kept), relevance.source
-    references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
-    conditions = env.conditions()
+    setting = prepare_setting(env, out, n_init, progress)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    levels, table = tuned_rationality(env, pool, references, out / "tuning.json", config, prior=prior,
-                                      progress=progress, jobs=jobs)
-    store = EpisodeStore(out / "episodes", sweep_key("test", pool.fingerprint(), references.to_dict(), levels, config,
-                                                     source, None if prior is None else prior.p))
-    with tqdm(total=len(conditions) * seeds, desc=f"{env.name} episodes", disable=not progress) as bar:
-        rows = run_sweep(env, pool, references, conditions, range(seeds), levels, config, prior=prior,
-                         on_episode=bar.update, relevance_source=source, jobs=jobs, store=store)
+    rows, levels, table = sweep_setting(setting, env.conditions(), seeds, config, out, jobs, progress)
     write_results(out / "results.csv", rows)
-    title = f"{env.name} ({pool.k} features): one feature underspecified"
+    title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)
     text = summary_markdown(rows, levels, title)
-    if source:
-        text += (f"\nRelevance source: {source}; features analysed by the detector: "
-                 f"{', '.join(references.names)}.\n")
+    if setting.relevance_source:
+        text += (f"\nRelevance source: {setting.relevance_source}; features analysed by the detector: "
+                 f"{', '.join(setting.references.names)}.\n")
     atomic_write(out / "summary.md", lambda f: f.write(text))
     return ExperimentResult(rows, levels, table, out)
