@@ -207,7 +207,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options,
-                            jobs=args.jobs)
+                            jobs=args.jobs, executor=args.executor)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -335,7 +335,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.jobs < 1:
         raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
-    result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=not args.quiet)
+    result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=not args.quiet, executor=args.executor)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
@@ -442,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
                             help="jaco setting: 4 or 8 features (8: filtered by relevance first)")
     experiment.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                             help="worker processes (default: one per core); results do not depend on it")
+    experiment.add_argument("--executor", choices=("local", "ray"), default="local",
+                            help="local process pool (default) or ray (pip install 'asqrl[ray]')")
     experiment.add_argument("--quiet", action="store_true", help="no progress bars")
     experiment.set_defaults(func=cmd_experiment)
     reproduce = sub.add_parser("reproduce", help="every simulated experiment of the paper, figures and report",
@@ -451,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     reproduce.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                            help="worker processes (default: one per core); results do not depend on it")
+    reproduce.add_argument("--executor", choices=("local", "ray"), default="local",
+                            help="local process pool (default) or ray (pip install 'asqrl[ray]')")
     reproduce.add_argument("--quiet", action="store_true", help="no progress bars")
     reproduce.set_defaults(func=cmd_reproduce)
     return parser

@@ -100,3 +100,27 @@ def test_parallel_and_resumed_sweeps_equal_a_plain_one(grid_env, grid_pool, grid
     assert len(ran) == 2  # the two episodes finished before the interruption were not run again
     assert run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, store=store) == plain
     assert len(ran) == 2
+
+
+def test_ray_executor_gives_the_same_rows(grid_env, grid_pool, grid_refs):
+    ray = pytest.importorskip("ray")
+    from asqrl.experiments.runner import run_sweep
+
+    levels = Rationality(1.0, 0.1)
+    config = EpisodeConfig(n_init=10, n_extra=1)
+    plain = run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config)
+    try:
+        on_ray = run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], levels, config, jobs=2,
+                           executor="ray")
+    finally:
+        ray.shutdown()
+    assert on_ray == plain
+
+
+def test_unknown_executor(grid_env, grid_pool, grid_refs):
+    from asqrl.errors import AsqError
+    from asqrl.experiments.runner import run_sweep
+
+    with pytest.raises(AsqError, match="unknown executor 'dask'"):
+        run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0], Rationality(), EpisodeConfig(n_extra=0),
+                  executor="dask")

@@ -98,6 +98,7 @@ def sweep_setting(
     progress: bool = False,
     quick_tuning: bool = False,
     label: str = "",
+    executor: str = "local",
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
@@ -105,14 +106,14 @@ def sweep_setting(
     """
     s = setting
     levels, table = tuned_rationality(s.env, s.pool, s.references, out / "tuning.json", config, prior=s.prior,
-                                      progress=progress, quick=quick_tuning, jobs=jobs)
+                                      progress=progress, quick=quick_tuning, jobs=jobs, executor=executor)
     store = EpisodeStore(out / "episodes", sweep_key("test", s.pool.fingerprint(), s.references.to_dict(), levels,
                                                      config, s.relevance_source,
                                                      None if s.prior is None else s.prior.p))
     with tqdm(total=len(conditions) * seeds, desc=f"{label or s.env.name} episodes", disable=not progress) as bar:
         rows = run_sweep(s.env, s.pool, s.references, conditions, range(seeds), levels, config, prior=s.prior,
                          setting=label, on_episode=bar.update, relevance_source=s.relevance_source, jobs=jobs,
-                         store=store)
+                         store=store, executor=executor)
     return rows, levels, table
 
 
@@ -125,6 +126,7 @@ def run_experiment(
     progress: bool = True,
     options: dict | None = None,
     jobs: int = 1,
+    executor: str = "local",
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -137,7 +139,8 @@ def run_experiment(
     env = get_environment(env_name, **(options or {}))
     setting = prepare_setting(env, out, n_init, progress)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    rows, levels, table = sweep_setting(setting, env.conditions(), seeds, config, out, jobs, progress)
+    rows, levels, table = sweep_setting(setting, env.conditions(), seeds, config, out, jobs, progress,
+                                        executor=executor)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)

@@ -105,7 +105,7 @@ def _markdown_summary(summary: list[dict]) -> str:
 
 
 def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int = 1,
-              progress: bool = True) -> dict:
+              progress: bool = True, executor: str = "local") -> dict:
     """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes."""
     out = Path(out)
     seeds = 2 if quick else 5
@@ -120,7 +120,7 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         setting = prepare_setting(env, folder, config.n_init, progress)
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
         rows, levels, _ = sweep_setting(setting, conditions, seeds, config, folder, jobs, progress,
-                                        quick_tuning=quick, label=spec.name)
+                                        quick_tuning=quick, label=spec.name, executor=executor)
         for r in rows:
             r.setdefault("relevance_source", "none")
         all_rows += rows

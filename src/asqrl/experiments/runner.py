@@ -24,6 +24,7 @@ import numpy as np
 from ..demonstrators import SimulatedHuman
 from ..detection import Detection, Prior, detect
 from ..envs.base import Environment
+from ..errors import AsqError
 from ..evaluation import TOP_K, normalized_reward
 from ..features import join_names
 from ..files import atomic_write
@@ -118,6 +119,30 @@ def _episode_in_worker(task: tuple[tuple[str, ...], int]) -> tuple[tuple[str, ..
     return condition, seed, rows
 
 
+EXECUTORS = ("local", "ray")
+
+
+def _run_on_ray(shared: tuple, todo: list, jobs: int):
+    """Yield (condition, seed, rows) as Ray finishes the episodes."""
+    try:
+        import ray
+    except ImportError:
+        raise AsqError("the ray executor needs Ray: pip install 'asqrl[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False)
+
+    @ray.remote
+    def episode(context, condition, seed):
+        rows, _ = run_episode(*context[:3], condition, seed, *context[3:])
+        return condition, seed, rows
+
+    context = ray.put(shared)  # the pool goes to the object store once, not once per episode
+    pending = [episode.remote(context, c, s) for c, s in todo]
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(ready[0])
+
+
 def episode_name(setting: str, condition: Sequence[str], seed: int) -> str:
     return f"{setting}-{join_names(condition) or 'none'}-seed{seed}"
 
@@ -136,12 +161,15 @@ def run_sweep(
     relevance_source: str | None = None,
     jobs: int = 1,
     store: EpisodeStore | None = None,
+    executor: str = "local",
 ) -> list[dict]:
     """Every (condition, seed) episode, rows in condition-then-seed order whatever ``jobs`` is.
 
-    ``jobs`` > 1 runs episodes in that many forked worker processes; every
-    episode draws its randomness from (seed, condition) alone, so the rows are
-    identical for any ``jobs``. With a ``store`` each finished episode is saved at
+    ``executor`` "local" runs episodes in ``jobs`` forked worker processes (one
+    process when ``jobs`` is 1); "ray" sends them to Ray (a local instance with
+    ``jobs`` CPUs unless one is already connected, e.g. a cluster via
+    ``ray.init(address=...)``). Every episode draws its randomness from
+    (seed, condition) alone, so the rows are identical for any executor and ``jobs``. With a ``store`` each finished episode is saved at
     once and episodes already saved are read back instead of run again.
     ``on_episode`` is called after each episode (progress bars).
     """
@@ -167,9 +195,14 @@ def run_sweep(
         if on_episode is not None:
             on_episode()
 
+    if executor not in EXECUTORS:
+        raise AsqError(f"unknown executor {executor!r}; choose {' or '.join(EXECUTORS)}")
     _SHARED = (env, pool, references, levels, config, prior, setting, relevance_source)
     try:
-        if jobs > 1 and len(todo) > 1:
+        if executor == "ray" and todo:
+            for condition, seed, rows in _run_on_ray(_SHARED, todo, jobs):
+                finished(condition, seed, rows)
+        elif jobs > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")
             with context.Pool(min(jobs, len(todo))) as workers:
                 for condition, seed, rows in workers.imap_unordered(_episode_in_worker, todo):

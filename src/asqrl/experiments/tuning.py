@@ -56,6 +56,7 @@ def tune_rationality(
     on_step: Callable[[], None] | None = None,
     jobs: int = 1,
     store_folder: str | Path | None = None,
+    executor: str = "local",
 ) -> tuple[Rationality, list[dict]]:
     """Pick (β_high, β_low) by ASQ's mean validation reward; returns it and the score table.
 
@@ -71,7 +72,7 @@ def tune_rationality(
             store = EpisodeStore(store_folder, sweep_key("tuning", pool.fingerprint(), references.to_dict(), levels,
                                                          val_config, seeds, None if prior is None else prior.p))
         rows = run_sweep(env, pool, references, conditions, seeds, levels, val_config, prior, jobs=jobs,
-                         store=store)
+                         store=store, executor=executor)
         table.append({"beta_high": levels.high, "beta_low": levels.low,
                       "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))})
         if on_step is not None:
@@ -107,6 +108,7 @@ def tuned_rationality(
     progress: bool = False,
     quick: bool = False,
     jobs: int = 1,
+    executor: str = "local",
 ) -> tuple[Rationality, list[dict]]:
     """Tune on the single-feature conditions, or reuse the result recorded at ``path``.
 
@@ -126,6 +128,6 @@ def tuned_rationality(
     with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
         best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
                                        prior=prior, on_step=bar.update, jobs=jobs,
-                                       store_folder=Path(path).parent / "episodes")
+                                       store_folder=Path(path).parent / "episodes", executor=executor)
     save_tuning(path, best, table, key)
     return best, table
