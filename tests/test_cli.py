@@ -201,3 +201,27 @@ def test_jaco_demo(capsys, tmp_path):
     assert result["detected"], "the neglected laptop left no trace"
     assert all(descriptions[f] in result["explanation"] for f in result["detected"])
     assert (tmp_path / "demo.png").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_then_rerun_gives_the_uninterrupted_results(tmp_path):
+    import os
+    import signal
+    import time
+
+    command = [sys.executable, "-m", "asqrl.cli", "experiment", "grid", "--seeds", "1", "--jobs", "2", "--quiet"]
+    whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(out.glob("episodes/*/*.json"))) < 10:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err == "asq: interrupted\n"
+    assert not (out / "results.csv").exists()
+    again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert (out / "results.csv").read_bytes() == (tmp_path / "whole" / "results.csv").read_bytes()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import multiprocessing
+import signal
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -143,6 +144,11 @@ def _run_on_ray(shared: tuple, todo: list, jobs: int):
         yield ray.get(ready[0])
 
 
+def _ignore_interrupts() -> None:
+    """Workers leave Ctrl-C to the parent, which stops them and reports once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def episode_name(setting: str, condition: Sequence[str], seed: int) -> str:
     return f"{setting}-{join_names(condition) or 'none'}-seed{seed}"
 
@@ -204,7 +210,7 @@ def run_sweep(
                 finished(condition, seed, rows)
         elif jobs > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")
-            with context.Pool(min(jobs, len(todo))) as workers:
+            with context.Pool(min(jobs, len(todo)), initializer=_ignore_interrupts) as workers:
                 for condition, seed, rows in workers.imap_unordered(_episode_in_worker, todo):
                     finished(condition, seed, rows)
         else:
