@@ -16,6 +16,7 @@ demo: $(STAMP)
 	$(BIN)/asq demo
 
 test: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks tools
 	$(BIN)/python -m pytest -q
 
 experiment: $(STAMP)
