@@ -204,8 +204,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.env != "jaco" and args.features != 4:
         raise AsqError("--features applies to the jaco environment only")
     out = args.out or f"runs/{args.env}" + (f"{args.features}" if options else "")
-    if args.jobs < 1:
-        raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options,
                             jobs=args.jobs, executor=args.executor)
     print((result.out / "summary.md").read_text())
@@ -333,13 +331,29 @@ def cmd_relevance(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments.reproduce import reproduce
 
-    if args.jobs < 1:
-        raise AsqError(f"--jobs must be at least 1, got {args.jobs}")
     result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=not args.quiet, executor=args.executor)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
     return 0
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--jobs", type=_positive_int, default=os.cpu_count() or 1,
+                        help="worker processes (default: one per core); results do not depend on it")
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="local process pool (default) or ray (pip install 'asqrl[ray]')")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+_positive_int.__name__ = "integer"  # argparse names the type in its messages
 
 
 def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
@@ -440,22 +454,14 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
     experiment.add_argument("--features", type=int, default=4,
                             help="jaco setting: 4 or 8 features (8: filtered by relevance first)")
-    experiment.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                            help="worker processes (default: one per core); results do not depend on it")
-    experiment.add_argument("--executor", choices=("local", "ray"), default="local",
-                            help="local process pool (default) or ray (pip install 'asqrl[ray]')")
-    experiment.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_run_arguments(experiment)
     experiment.set_defaults(func=cmd_experiment)
     reproduce = sub.add_parser("reproduce", help="every simulated experiment of the paper, figures and report",
                                description="Grid; Jaco 4-feature singles and pairs; Jaco 8-feature with relevance "
                                            "filtering; five methods, 0-5 extra demonstrations, 5 seeds. Resumable.")
     reproduce.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
-    reproduce.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                           help="worker processes (default: one per core); results do not depend on it")
-    reproduce.add_argument("--executor", choices=("local", "ray"), default="local",
-                            help="local process pool (default) or ray (pip install 'asqrl[ray]')")
-    reproduce.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
     return parser
 

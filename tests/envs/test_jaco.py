@@ -183,7 +183,7 @@ def test_detector_recovers_each_planted_task_feature(reduced, neglected):
     assert hits >= 8
 
 
-def test_settings(monkeypatch):
+def test_settings():
     four = get_environment("jaco")
     eight = get_environment("jaco", features=8)
     assert four.names == TASK_FEATURES and len(eight.names) == 8
