@@ -61,9 +61,11 @@ def teach(
     plan = make_plan("ASQ", pool.names, detection.underspecified, neglected, n_extra, rng)
     irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
     sample = pool.phi("train")
-    before = irl.fit(pool.phi_all[initial], plan.rationalities(pool.names, n_init, 0, levels), sample).theta_
     demos = pool.phi_all[np.concatenate([initial, extra])]
-    after = irl.fit(demos, plan.rationalities(pool.names, n_init, n_extra, levels), sample).theta_
+    before, after = irl.fit_many([
+        (pool.phi_all[initial], plan.rationalities(pool.names, n_init, 0, levels)),
+        (demos, plan.rationalities(pool.names, n_init, n_extra, levels)),
+    ], sample).theta
     test = pool.phi("test")
     return EpisodeReport(
         tuple(neglected), initial, detection, query, explanation(query), extra, before, after,

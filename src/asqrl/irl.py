@@ -7,19 +7,37 @@ special case where every initial demonstration shares β_init and every targeted
 one β_extra: |D_init|·L_init + |D_extra|·L_extra over |D| is exactly this mean.
 
 log Z is estimated by importance sampling over a sample set (the training split)
-with a uniform proposal: log Z ≈ logsumexp_j (β∘θ)·φ_j − log N. Demonstrations
-sharing a β share one log Z, so a step costs O(N·G·k) for G distinct β vectors.
-The gradient is analytic:
-∂L/∂θ = mean_τ β_τ∘(E_{θ,β_τ}[φ] − φ(τ)).
+with a uniform proposal: log Z ≈ logsumexp_j (β∘θ)·φ_j − log N. The gradient is
+analytic: ∂L/∂θ = mean_τ β_τ∘(E_{θ,β_τ}[φ] − φ(τ)).
+
+Two implementations of the same learner:
+
+* :func:`loss_and_grad` and :func:`reference_fit` are the formula as written, one
+  log Z per demonstration, one run at a time. They are the reference the tests
+  hold the engine to.
+* :class:`WeightedMaxEntIRL` (``fit`` and ``fit_many``) is the engine used
+  everywhere else. It solves many independent runs on one sample set together:
+  demonstrations of a run that share a β share one log Z, identical runs are
+  solved once, and every step makes one pass over the sample set, in
+  cache-sized blocks, for the log Z terms of all runs at once (one matrix product,
+  one exp, one matrix product per block). Its θ equals the reference's to
+  rounding (relative 1e-12 in the tests; float64 throughout).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import logsumexp, softmax
 
 from .errors import AsqError
+
+#: Elements of one block of logits (rows × samples) in the engine: 512 KiB, within a core's L2 cache.
+BLOCK_ELEMENTS = 1 << 16
+#: Largest gap allowed between the bound used as the log-sum-exp shift and the true maximum (nats).
+MAX_SHIFT_GAP = 600.0
 
 
 def _check(demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -34,13 +52,17 @@ def _check(demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) 
         raise AsqError("the sample set and the demonstrations must have the same features")
     if len(demo_phi) == 0:
         raise AsqError("IRL needs at least one demonstration")
+    if len(sample_phi) == 0:
+        raise AsqError("IRL needs a non-empty sample set")
     return demo_phi, demo_beta, sample_phi
 
 
 def loss_and_grad(
     theta: np.ndarray, demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray
 ) -> tuple[float, np.ndarray]:
-    """Mean negative log-likelihood of the demonstrations and its gradient in θ.
+    """Mean negative log-likelihood of the demonstrations and its gradient in θ (the reference).
+
+    Written as the formula reads: one log Z, and one expectation E[φ], per demonstration.
 
     Parameters
     ----------
@@ -50,35 +72,114 @@ def loss_and_grad(
     sample_phi: (N, k) features of the importance-sampling set.
     """
     demo_phi, demo_beta, sample_phi = _check(demo_phi, demo_beta, sample_phi)
-    groups, inverse = np.unique(demo_beta, axis=0, return_inverse=True)
-    counts = np.bincount(inverse.ravel(), minlength=len(groups)) / len(demo_phi)
-    sample_t = np.ascontiguousarray(sample_phi.T)
-    return _loss_and_grad(np.asarray(theta, float), demo_phi, demo_beta, sample_t, groups, counts)
-
-
-def _loss_and_grad(theta, demo_phi, demo_beta, sample_phi_t, groups, counts):
-    """Core of :func:`loss_and_grad`; ``sample_phi_t`` is the (k, N) transposed sample set."""
-    data_term = (demo_beta * demo_phi).mean(axis=0)
-    weights = (groups * theta) @ sample_phi_t  # (G, N) logits, one row per distinct β
-    peak = weights.max(axis=1, keepdims=True)
-    weights -= peak
-    np.exp(weights, out=weights)  # in place: this array is the step's main memory traffic
-    total = weights.sum(axis=1)
-    log_z = np.log(total) + peak[:, 0] - np.log(sample_phi_t.shape[1])
-    expected = (sample_phi_t @ weights.T).T / total[:, None]  # E_{θ,β_g}[φ], (G, k)
-    loss = float(-data_term @ theta + counts @ log_z)
-    grad = -data_term + counts @ (groups * expected)
+    w = demo_beta * np.asarray(theta, float)  # (m, k)
+    logits = w @ sample_phi.T  # (m, N)
+    log_z = logsumexp(logits, axis=1) - np.log(len(sample_phi))
+    expected = softmax(logits, axis=1) @ sample_phi  # E_{θ,β_τ}[φ], (m, k)
+    loss = float(np.mean(-(w * demo_phi).sum(axis=1) + log_z))
+    grad = np.mean(demo_beta * (expected - demo_phi), axis=0)
     return loss, grad
 
 
 @dataclass
 class Adam:
-    """Adam (Kingma & Ba, 2015) with the usual defaults."""
+    """Adam (Kingma & Ba, 2015) with the usual defaults; ``step`` works on any array shape."""
 
     lr: float = 0.01
     beta1: float = 0.9
     beta2: float = 0.999
     eps: float = 1e-8
+
+    def step(self, theta, grad, m, v, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One update at iteration ``t`` (from 1); returns the new (θ, m, v)."""
+        m = self.beta1 * m + (1 - self.beta1) * grad
+        v = self.beta2 * v + (1 - self.beta2) * grad * grad
+        m_hat = m / (1 - self.beta1**t)
+        v_hat = v / (1 - self.beta2**t)
+        return theta - self.lr * m_hat / (np.sqrt(v_hat) + self.eps), m, v
+
+
+def reference_fit(
+    demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray, n_iter: int, lr: float
+) -> np.ndarray:
+    """θ after ``n_iter`` Adam steps from 0 on :func:`loss_and_grad`: the straightforward per-run learner."""
+    opt = Adam(lr=lr)
+    theta = np.zeros(np.shape(demo_phi)[-1])
+    m, v = np.zeros_like(theta), np.zeros_like(theta)
+    for t in range(1, n_iter + 1):
+        _, g = loss_and_grad(theta, demo_phi, demo_beta, sample_phi)
+        theta, m, v = opt.step(theta, g, m, v, t)
+    return theta
+
+
+@dataclass
+class _Batch:
+    """Runs reduced to what the loss depends on: a data term and (β, share) rows for the log Z terms."""
+
+    data: np.ndarray  # (R, k): mean over a run's demonstrations of β_τ∘φ(τ)
+    beta: np.ndarray  # (M, k): one row per distinct β of a run
+    share: np.ndarray  # (M,): fraction of that run's demonstrations with this β
+    owner: np.ndarray  # (M,): which run a row belongs to
+    runs_of: np.ndarray  # (number of problems,): the unique run solving each problem
+
+
+def _reduce(problems: Sequence[tuple[np.ndarray, np.ndarray]], sample_phi: np.ndarray) -> _Batch:
+    data, beta, share, owner, runs_of, seen = [], [], [], [], [], {}
+    for demo_phi, demo_beta in problems:
+        demo_phi, demo_beta, _ = _check(demo_phi, demo_beta, sample_phi)
+        groups, inverse = np.unique(demo_beta, axis=0, return_inverse=True)
+        counts = np.bincount(inverse.ravel(), minlength=len(groups)) / len(demo_phi)
+        d = (demo_beta * demo_phi).mean(axis=0)
+        key = (d.tobytes(), groups.tobytes(), counts.tobytes())
+        if key not in seen:  # the loss depends on the demonstrations only through these
+            seen[key] = len(data)
+            data.append(d)
+            beta.append(groups)
+            share.append(counts)
+            owner.append(np.full(len(groups), seen[key]))
+        runs_of.append(seen[key])
+    return _Batch(np.array(data), np.vstack(beta), np.concatenate(share), np.concatenate(owner), np.array(runs_of))
+
+
+class _SampleSet:
+    """The sample set cut into blocks of columns, with the per-feature range used to bound logits."""
+
+    def __init__(self, sample_phi: np.ndarray, rows: int):
+        n = len(sample_phi)
+        width = int(min(n, max(1024, BLOCK_ELEMENTS // max(rows, 1))))
+        self.n = n
+        # A row (column) of ones appended to each block folds the shift and the sum into the two products.
+        ones = np.ones((n, 1))
+        self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T)
+                       for a in range(0, n, width)]  # (k + 1, c)
+        self.blocks_t = [np.ascontiguousarray(b.T) for b in self.blocks]  # (c, k + 1)
+        self.low, self.high = sample_phi.min(axis=0), sample_phi.max(axis=0)
+        self.buffer = np.empty((rows, width))
+
+    def log_z_and_expectation(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """log Z (importance-sampled) and E[φ] under exp(w·φ) for every row of ``w`` (M, k)."""
+        # A shift at or above every logit keeps exp from overflowing; the bound needs no pass over the data.
+        shift = np.maximum(w * self.low, w * self.high).sum(axis=1)
+        if np.any(shift - np.minimum(w * self.low, w * self.high).sum(axis=1) > MAX_SHIFT_GAP):
+            shift = np.max([(w @ b[:-1]).max(axis=1) for b in self.blocks], axis=0)  # exact maxima: no underflow either
+        w_shifted = np.hstack([w, -shift[:, None]])
+        sums = np.zeros((len(w), w.shape[1] + 1))  # Σ_j e_j φ_j and, last, Σ_j e_j
+        for b, b_t in zip(self.blocks, self.blocks_t):
+            e = self.buffer[:, : b.shape[1]]
+            np.matmul(w_shifted, b, out=e)  # logits − shift
+            np.exp(e, out=e)
+            sums += e @ b_t
+        total = sums[:, -1]
+        return np.log(total) + shift - np.log(self.n), sums[:, :-1] / total[:, None]
+
+
+@dataclass
+class BatchFit:
+    """Result of :meth:`WeightedMaxEntIRL.fit_many`: one row per problem, in the order given."""
+
+    theta: np.ndarray  # (R, k)
+    loss: np.ndarray  # (R, n_iter): the loss at every iteration
+    unique_runs: int  # how many distinct runs were actually solved
 
 
 @dataclass
@@ -102,22 +203,32 @@ class WeightedMaxEntIRL:
 
     def fit(self, demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) -> "WeightedMaxEntIRL":
         """Learn θ; sets ``theta_`` and ``loss_`` (the loss at every iteration)."""
-        demo_phi, demo_beta, sample_phi = _check(demo_phi, demo_beta, sample_phi)
-        groups, inverse = np.unique(demo_beta, axis=0, return_inverse=True)
-        counts = np.bincount(inverse.ravel(), minlength=len(groups)) / len(demo_phi)
-        opt = Adam(lr=self.lr)
-        theta = np.zeros(demo_phi.shape[1])
-        m = np.zeros_like(theta)
-        v = np.zeros_like(theta)
-        losses = np.empty(self.n_iter)
-        sample_t = np.ascontiguousarray(sample_phi.T)
-        for t in range(1, self.n_iter + 1):
-            losses[t - 1], g = _loss_and_grad(theta, demo_phi, demo_beta, sample_t, groups, counts)
-            m = opt.beta1 * m + (1 - opt.beta1) * g
-            v = opt.beta2 * v + (1 - opt.beta2) * g * g
-            m_hat = m / (1 - opt.beta1**t)
-            v_hat = v / (1 - opt.beta2**t)
-            theta = theta - opt.lr * m_hat / (np.sqrt(v_hat) + opt.eps)
-        self.theta_ = theta
-        self.loss_ = losses
+        result = self.fit_many([(demo_phi, demo_beta)], sample_phi)
+        self.theta_, self.loss_ = result.theta[0], result.loss[0]
         return self
+
+    def fit_many(self, problems: Sequence[tuple[np.ndarray, np.ndarray]], sample_phi: np.ndarray) -> BatchFit:
+        """Learn θ for many independent (demo_phi, demo_beta) problems on one sample set, together.
+
+        Each problem gets exactly the θ that :meth:`fit` would give it alone (up to
+        rounding); problems with the same data term and β groups are solved once.
+        """
+        if len(problems) == 0:
+            raise AsqError("fit_many needs at least one problem")
+        sample_phi = np.asarray(sample_phi, dtype=float)
+        batch = _reduce(problems, sample_phi)
+        samples = _SampleSet(sample_phi, len(batch.beta))
+        runs, k = batch.data.shape
+        gather = np.zeros((runs, len(batch.beta)))  # sums the rows of each run
+        gather[batch.owner, np.arange(len(batch.beta))] = batch.share
+        opt = Adam(lr=self.lr)
+        theta = np.zeros((runs, k))
+        m, v = np.zeros_like(theta), np.zeros_like(theta)
+        losses = np.empty((runs, self.n_iter))
+        for t in range(1, self.n_iter + 1):
+            w = batch.beta * theta[batch.owner]
+            log_z, expected = samples.log_z_and_expectation(w)
+            losses[:, t - 1] = -(batch.data * theta).sum(axis=1) + gather @ log_z
+            grad = gather @ (batch.beta * expected) - batch.data
+            theta, m, v = opt.step(theta, grad, m, v, t)
+        return BatchFit(theta[batch.runs_of], losses[batch.runs_of], runs)

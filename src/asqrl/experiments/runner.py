@@ -86,7 +86,7 @@ def run_episode(
     eval_phi = pool.phi(config.split)
     irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
     extra_state = rng_extra.bit_generator.state
-    rows: list[dict] = []
+    problems, labels = [], []
     for method in config.methods:
         plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra, rng_random)
         rng_extra.bit_generator.state = extra_state
@@ -94,20 +94,21 @@ def run_episode(
         for request in plan.requests:
             given.extend(human.demonstrate(1, request, rng=rng_extra, exclude=np.asarray(given)))
         for n in config.points():
-            demos = pool.phi_all[given[: config.n_init + n]]
-            betas = plan.rationalities(pool.names, config.n_init, n, levels)
-            theta = irl.fit(demos, betas, sample_phi).theta_
-            rows.append({
-                "env": env.name,
-                "setting": setting or f"{pool.k}-feature",
-                "underspecified": join_names(condition),
-                "method": method,
-                "n_extra": n,
-                "seed": seed,
-                "normalized_reward": normalized_reward(theta, eval_phi, env.theta_star, config.top_k),
-                "detected": join_names(plan.asked(pool.names, n)),
-                **({"relevance_source": relevance_source} if relevance_source else {}),
-            })
+            problems.append((pool.phi_all[given[: config.n_init + n]],
+                             plan.rationalities(pool.names, config.n_init, n, levels)))
+            labels.append((method, n, join_names(plan.asked(pool.names, n))))
+    thetas = irl.fit_many(problems, sample_phi).theta  # every run of the episode in one batch
+    rows = [{
+        "env": env.name,
+        "setting": setting or f"{pool.k}-feature",
+        "underspecified": join_names(condition),
+        "method": method,
+        "n_extra": n,
+        "seed": seed,
+        "normalized_reward": normalized_reward(theta, eval_phi, env.theta_star, config.top_k),
+        "detected": asked,
+        **({"relevance_source": relevance_source} if relevance_source else {}),
+    } for (method, n, asked), theta in zip(labels, thetas)]
     return rows, detection
 
 
