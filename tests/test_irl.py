@@ -4,7 +4,8 @@ from scipy.special import logsumexp
 
 from asqrl.errors import AsqError
 from asqrl.evaluation import normalized_reward
-from asqrl.irl import WeightedMaxEntIRL, loss_and_grad
+import asqrl.irl as irl_module
+from asqrl.irl import WeightedMaxEntIRL, loss_and_grad, reference_fit
 
 
 @pytest.fixture
@@ -89,3 +90,81 @@ def test_shapes_are_checked(problem):
         loss_and_grad(np.zeros(3), demos, betas[:3], sample)
     with pytest.raises(AsqError, match="same features"):
         loss_and_grad(np.zeros(3), demos, betas, sample[:, :2])
+
+
+def _relative(a, b):
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+def _problems(rng, sample, k, count=8):
+    """Runs shaped like an episode's: 10 initial demonstrations with one β, extra ones with others."""
+    levels = np.array([3.0, 0.0, 0.5])
+    out = []
+    for r in range(count):
+        m = 10 + r % 4
+        betas = np.full((m, k), levels[0])
+        betas[:10, r % k] = levels[r % 3]
+        for j in range(10, m):
+            betas[j] = np.where(np.arange(k) == (r + j) % k, levels[0], levels[1])
+        out.append((sample[rng.choice(len(sample), m, replace=False)] + 0.05, betas))
+    return out
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_batched_engine_gives_the_references_theta(rng, k):
+    sample = rng.random((2000, k))
+    problems = _problems(rng, sample, k)
+    batch = WeightedMaxEntIRL(n_iter=150, lr=0.05).fit_many(problems, sample)
+    for (demos, betas), theta in zip(problems, batch.theta):
+        assert _relative(theta, reference_fit(demos, betas, sample, 150, 0.05)) < 1e-10
+    assert batch.loss.shape == (len(problems), 150)
+
+
+def test_batch_equals_one_run_at_a_time_and_keeps_the_order(rng):
+    sample = rng.random((1500, 3))
+    problems = _problems(rng, sample, 3, count=6)
+    irl = WeightedMaxEntIRL(n_iter=80, lr=0.05)
+    batch = irl.fit_many(problems[::-1], sample)
+    for (demos, betas), theta, loss in zip(problems[::-1], batch.theta, batch.loss):
+        one = irl.fit(demos, betas, sample)
+        assert _relative(theta, one.theta_) < 1e-12 and np.allclose(loss, one.loss_, rtol=1e-12)
+
+
+def test_identical_runs_are_solved_once(rng):
+    sample = rng.random((800, 2))
+    a, b = _problems(rng, sample, 2, count=2)
+    shuffled = (a[0][::-1], a[1][::-1])  # same demonstrations in another order: the same run
+    batch = WeightedMaxEntIRL(n_iter=50, lr=0.05).fit_many([a, b, a, shuffled], sample)
+    assert batch.unique_runs == 2
+    assert np.array_equal(batch.theta[0], batch.theta[2]) and np.array_equal(batch.theta[0], batch.theta[3])
+    assert not np.allclose(batch.theta[0], batch.theta[1])
+
+
+def test_huge_weights_take_the_exact_shift_and_still_match(rng, monkeypatch):
+    """With β·θ large, the bound on the logits is too loose; the engine falls back to exact maxima."""
+    sample = rng.random((500, 2)) * 40
+    demos = sample[np.argsort(-sample[:, 0])[:10]]
+    betas = np.full((10, 2), 60.0)
+    calls = []
+    original = irl_module._SampleSet.log_z_and_expectation
+    monkeypatch.setattr(irl_module._SampleSet, "log_z_and_expectation",
+                        lambda self, w: calls.append(np.abs(w).sum()) or original(self, w))
+    theta = WeightedMaxEntIRL(n_iter=60, lr=0.1).fit(demos, betas, sample).theta_
+    assert max(calls) * 40 > irl_module.MAX_SHIFT_GAP  # the fallback was needed
+    assert _relative(theta, reference_fit(demos, betas, sample, 60, 0.1)) < 1e-10
+
+
+def test_fit_many_needs_problems(problem):
+    with pytest.raises(AsqError, match="at least one problem"):
+        WeightedMaxEntIRL().fit_many([], problem[2])
+
+
+@pytest.mark.slow
+def test_batched_engine_matches_the_reference_at_jaco_scale(rng):
+    """The paper's Jaco learner: 30,000 sample trajectories, 1000 Adam steps at lr 0.001, β up to 50."""
+    sample = rng.random((30000, 4))
+    problems = _problems(rng, sample, 4, count=3)
+    problems = [(d, b * 50 / 3) for d, b in problems]
+    batch = WeightedMaxEntIRL(n_iter=1000, lr=0.001).fit_many(problems, sample)
+    for (demos, betas), theta in zip(problems[:2], batch.theta):
+        assert _relative(theta, reference_fit(demos, betas, sample, 1000, 0.001)) < 1e-6

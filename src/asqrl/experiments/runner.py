@@ -61,6 +61,45 @@ def streams(seed: int, condition: Sequence[str]) -> tuple[np.random.Generator, .
     return tuple(np.random.default_rng(c) for c in children)
 
 
+@dataclass
+class EpisodeRuns:
+    """The IRL problems of one episode: one (demo_phi, demo_beta) per (method, n_extra), before learning."""
+
+    detection: Detection
+    problems: list[tuple[np.ndarray, np.ndarray]]
+    labels: list[tuple[str, int, str]]  # (method, n_extra, features treated as underspecified)
+
+
+def episode_runs(
+    env: Environment,
+    pool: TrajectoryPool,
+    references: ReferenceDistributions,
+    condition: Sequence[str],
+    seed: int,
+    levels: Rationality,
+    config: EpisodeConfig = EpisodeConfig(),
+    prior: Prior | None = None,
+) -> EpisodeRuns:
+    """Demonstrate, detect and ask for every method of ``config``; everything but the learning."""
+    rng_init, rng_extra, rng_random = streams(seed, condition)
+    human = SimulatedHuman(pool, env.theta_star, neglected=condition, beta=env.beta_ref)
+    init = human.demonstrate(config.n_init, rng=rng_init)
+    detection = detect(pool.phi_all[init], references, prior, names=pool.names)
+    extra_state = rng_extra.bit_generator.state
+    problems, labels = [], []
+    for method in config.methods:
+        plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra, rng_random)
+        rng_extra.bit_generator.state = extra_state
+        given = list(init)
+        for request in plan.requests:
+            given.extend(human.demonstrate(1, request, rng=rng_extra, exclude=np.asarray(given)))
+        for n in config.points():
+            problems.append((pool.phi_all[given[: config.n_init + n]],
+                             plan.rationalities(pool.names, config.n_init, n, levels)))
+            labels.append((method, n, join_names(plan.asked(pool.names, n))))
+    return EpisodeRuns(detection, problems, labels)
+
+
 def run_episode(
     env: Environment,
     pool: TrajectoryPool,
@@ -75,29 +114,13 @@ def run_episode(
 ) -> tuple[list[dict], Detection]:
     """Run every method of ``config`` on one (condition, seed); returns result rows and the detection.
 
+    All IRL runs of the episode are learned in one batch (:meth:`WeightedMaxEntIRL.fit_many`).
     ``references`` may analyse only some of the pool's features (the relevant ones);
     ``relevance_source`` is recorded in every row when relevance filtering was used.
     """
-    rng_init, rng_extra, rng_random = streams(seed, condition)
-    human = SimulatedHuman(pool, env.theta_star, neglected=condition, beta=env.beta_ref)
-    init = human.demonstrate(config.n_init, rng=rng_init)
-    detection = detect(pool.phi_all[init], references, prior, names=pool.names)
-    sample_phi = pool.phi("train")
+    runs = episode_runs(env, pool, references, condition, seed, levels, config, prior)
+    thetas = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit_many(runs.problems, pool.phi("train")).theta
     eval_phi = pool.phi(config.split)
-    irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
-    extra_state = rng_extra.bit_generator.state
-    problems, labels = [], []
-    for method in config.methods:
-        plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra, rng_random)
-        rng_extra.bit_generator.state = extra_state
-        given = list(init)
-        for request in plan.requests:
-            given.extend(human.demonstrate(1, request, rng=rng_extra, exclude=np.asarray(given)))
-        for n in config.points():
-            problems.append((pool.phi_all[given[: config.n_init + n]],
-                             plan.rationalities(pool.names, config.n_init, n, levels)))
-            labels.append((method, n, join_names(plan.asked(pool.names, n))))
-    thetas = irl.fit_many(problems, sample_phi).theta  # every run of the episode in one batch
     rows = [{
         "env": env.name,
         "setting": setting or f"{pool.k}-feature",
@@ -108,8 +131,8 @@ def run_episode(
         "normalized_reward": normalized_reward(theta, eval_phi, env.theta_star, config.top_k),
         "detected": asked,
         **({"relevance_source": relevance_source} if relevance_source else {}),
-    } for (method, n, asked), theta in zip(labels, thetas)]
-    return rows, detection
+    } for (method, n, asked), theta in zip(runs.labels, thetas)]
+    return rows, runs.detection
 
 
 _SHARED: tuple | None = None  # what forked workers inherit (the pool is large: never pickled)
