@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import multiprocessing
+import multiprocessing.connection
 import signal
 import zlib
 from collections.abc import Callable, Iterable, Sequence
@@ -173,6 +174,59 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _worker_loop(conn) -> None:
+    """A forked worker: run the episodes sent down ``conn`` until it sends ``None``."""
+    _ignore_interrupts()
+    while (task := conn.recv()) is not None:
+        try:
+            conn.send(("ok", _episode_in_worker(task)))
+        except Exception as exc:  # reported by the parent, which stops the sweep
+            conn.send(("error", exc))
+
+
+def _run_forked(todo: list, jobs: int):
+    """Yield (condition, seed, rows) from ``jobs`` forked workers as they finish episodes.
+
+    Each worker has its own pipe and gets one episode at a time, so there is no
+    shared queue or lock to leave behind: however the sweep stops (Ctrl-C, an
+    error), the workers are killed and joined before this returns.
+    """
+    context = multiprocessing.get_context("fork")
+    workers = []
+    try:
+        for _ in range(min(jobs, len(todo))):
+            parent_end, child_end = context.Pipe()
+            process = context.Process(target=_worker_loop, args=(child_end,), daemon=True)
+            process.start()
+            child_end.close()
+            workers.append((process, parent_end))
+        pending = list(reversed(todo))
+        busy = set()
+        for _, conn in workers:
+            conn.send(pending.pop())
+            busy.add(conn)
+        while busy:
+            for conn in multiprocessing.connection.wait(list(busy)):
+                try:
+                    status, payload = conn.recv()
+                except EOFError:
+                    raise AsqError("a worker process died (out of memory?); rerun to resume") from None
+                if status == "error":
+                    raise payload
+                if pending:
+                    conn.send(pending.pop())
+                else:
+                    conn.send(None)
+                    busy.discard(conn)
+                yield payload
+    finally:
+        for process, conn in workers:
+            if process.is_alive() and process.exitcode is None:
+                process.kill()
+            process.join()
+            conn.close()
+
+
 def episode_name(setting: str, condition: Sequence[str], seed: int) -> str:
     return f"{setting}-{join_names(condition) or 'none'}-seed{seed}"
 
@@ -233,10 +287,8 @@ def run_sweep(
             for condition, seed, rows in _run_on_ray(_SHARED, todo, jobs):
                 finished(condition, seed, rows)
         elif jobs > 1 and len(todo) > 1:
-            context = multiprocessing.get_context("fork")
-            with context.Pool(min(jobs, len(todo)), initializer=_ignore_interrupts) as workers:
-                for condition, seed, rows in workers.imap_unordered(_episode_in_worker, todo):
-                    finished(condition, seed, rows)
+            for condition, seed, rows in _run_forked(todo, jobs):
+                finished(condition, seed, rows)
         else:
             for task in todo:
                 finished(*_episode_in_worker(task))
