@@ -225,3 +225,26 @@ def test_ctrl_c_then_rerun_gives_the_uninterrupted_results(tmp_path):
     again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
     assert (out / "results.csv").read_bytes() == (tmp_path / "whole" / "results.csv").read_bytes()
+
+
+def test_killed_then_rerun_gives_the_uninterrupted_results(tmp_path):
+    """SIGKILL to the whole process group (no chance to clean up), then the same command again."""
+    import os
+    import signal
+    import time
+
+    command = [sys.executable, "-m", "asqrl.cli", "experiment", "grid", "--seeds", "1", "--jobs", "2", "--quiet"]
+    whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(out.glob("episodes/*/*.json"))) < 20:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not (out / "results.csv").exists()
+    again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert (out / "results.csv").read_bytes() == (tmp_path / "whole" / "results.csv").read_bytes()

@@ -17,6 +17,8 @@ def test_library_example_runs():
     namespace = {"raw_features": raw, "demo_rows": raw[np.argsort(-raw[:, 1])[:10]]}
     exec(compile(code, "README.md", "exec"), namespace)
     assert namespace["detection"].underspecified == ("laptop",)
+    assert np.allclose(namespace["both"][0], namespace["theta"], rtol=1e-10)  # a batch gives each run's own θ
+    assert namespace["theta"][0] == 0.0 and not np.allclose(namespace["both"][1], namespace["theta"])
 
 
 def test_every_documented_subcommand_exists():

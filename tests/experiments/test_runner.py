@@ -124,3 +124,23 @@ def test_unknown_executor(grid_env, grid_pool, grid_refs):
     with pytest.raises(AsqError, match="unknown executor 'dask'"):
         run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0], Rationality(), EpisodeConfig(n_extra=0),
                   executor="dask")
+
+
+def test_an_error_in_a_worker_stops_the_sweep_and_leaves_no_worker(grid_env, grid_pool, grid_refs, monkeypatch):
+    import multiprocessing
+
+    from asqrl.errors import AsqError
+    from asqrl.experiments.runner import run_sweep
+
+    real = runner.run_episode
+
+    def fails_on_seed_1(*args, **kwargs):
+        if args[4] == 1:
+            raise AsqError("episode failed on purpose")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "run_episode", fails_on_seed_1)  # forked workers inherit the patch
+    with pytest.raises(AsqError, match="on purpose"):
+        run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1, 2], Rationality(1.0, 0.1),
+                  EpisodeConfig(n_init=10, n_extra=1), jobs=2)
+    assert multiprocessing.active_children() == []
