@@ -110,10 +110,12 @@ def sweep_setting(
     store = EpisodeStore(out / "episodes", sweep_key("test", s.pool.fingerprint(), s.references.to_dict(), levels,
                                                      config, s.relevance_source,
                                                      None if s.prior is None else s.prior.p))
-    with tqdm(total=len(conditions) * seeds, desc=f"{label or s.env.name} episodes", disable=not progress) as bar:
+    per_episode = len(config.methods) * len(config.points())  # IRL runs learned together in one episode
+    with tqdm(total=len(conditions) * seeds * per_episode, desc=f"{label or s.env.name} IRL runs", unit="run",
+              disable=not progress) as bar:
         rows = run_sweep(s.env, s.pool, s.references, conditions, range(seeds), levels, config, prior=s.prior,
-                         setting=label, on_episode=bar.update, relevance_source=s.relevance_source, jobs=jobs,
-                         store=store, executor=executor)
+                         setting=label, on_episode=lambda: bar.update(per_episode),
+                         relevance_source=s.relevance_source, jobs=jobs, store=store, executor=executor)
     return rows, levels, table
 
 

@@ -125,7 +125,8 @@ def tuned_rationality(
         return recorded
     grid = rationality_grid()
     conditions = env.conditions()
-    with tqdm(total=len(grid), desc="tuning beta on validation", disable=not progress, leave=False) as bar:
+    with tqdm(total=len(grid), desc="tuning beta on validation", unit="pair", disable=not progress,
+              leave=False) as bar:
         best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
                                        prior=prior, on_step=bar.update, jobs=jobs,
                                        store_folder=Path(path).parent / "episodes", executor=executor)
