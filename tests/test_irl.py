@@ -168,3 +168,14 @@ def test_batched_engine_matches_the_reference_at_jaco_scale(rng):
     batch = WeightedMaxEntIRL(n_iter=1000, lr=0.001).fit_many(problems, sample)
     for (demos, betas), theta in zip(problems[:2], batch.theta):
         assert _relative(theta, reference_fit(demos, betas, sample, 1000, 0.001)) < 1e-6
+
+
+def test_non_finite_input_is_refused_not_spread(rng):
+    sample = rng.random((100, 2))
+    good = (sample[:10], np.ones(2))
+    with pytest.raises(AsqError, match="finite"):
+        WeightedMaxEntIRL(n_iter=5).fit_many([good, (np.full((10, 2), np.nan), np.ones(2))], sample)
+    with pytest.raises(AsqError, match="finite"):
+        WeightedMaxEntIRL(n_iter=5).fit_many([good, (sample[:10], np.array([1.0, np.inf]))], sample)
+    with pytest.raises(AsqError, match="finite"):
+        WeightedMaxEntIRL(n_iter=5).fit_many([good], np.vstack([sample, [np.nan, 0.0]]))

@@ -21,7 +21,7 @@ Two implementations of the same learner:
   solved once, and every step makes one pass over the sample set, in
   cache-sized blocks, for the log Z terms of all runs at once (one matrix product,
   one exp, one matrix product per block). Its θ equals the reference's to
-  rounding (relative 1e-12 in the tests; float64 throughout).
+  rounding (within 1e-10 relative in the tests; float64 throughout).
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ from .errors import AsqError
 
 #: Elements of one block of logits (rows × samples) in the engine: 512 KiB, within a core's L2 cache.
 BLOCK_ELEMENTS = 1 << 16
+#: Narrowest block (samples): below this the per-block overhead of numpy calls dominates.
+MIN_BLOCK_WIDTH = 512
 #: Largest gap allowed between the bound used as the log-sum-exp shift and the true maximum (nats).
 MAX_SHIFT_GAP = 600.0
 
@@ -54,6 +56,8 @@ def _check(demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) 
         raise AsqError("IRL needs at least one demonstration")
     if len(sample_phi) == 0:
         raise AsqError("IRL needs a non-empty sample set")
+    if not (np.all(np.isfinite(demo_phi)) and np.all(np.isfinite(demo_beta))):
+        raise AsqError("the demonstrations' features and rationalities must be finite numbers")
     return demo_phi, demo_beta, sample_phi
 
 
@@ -119,7 +123,8 @@ class _Batch:
     data: np.ndarray  # (R, k): mean over a run's demonstrations of β_τ∘φ(τ)
     beta: np.ndarray  # (M, k): one row per distinct β of a run
     share: np.ndarray  # (M,): fraction of that run's demonstrations with this β
-    owner: np.ndarray  # (M,): which run a row belongs to
+    owner: np.ndarray  # (M,): which run a row belongs to (each run's rows are contiguous)
+    first: np.ndarray  # (R,): index of each run's first row
     runs_of: np.ndarray  # (number of problems,): the unique run solving each problem
 
 
@@ -138,7 +143,9 @@ def _reduce(problems: Sequence[tuple[np.ndarray, np.ndarray]], sample_phi: np.nd
             share.append(counts)
             owner.append(np.full(len(groups), seen[key]))
         runs_of.append(seen[key])
-    return _Batch(np.array(data), np.vstack(beta), np.concatenate(share), np.concatenate(owner), np.array(runs_of))
+    owner = np.concatenate(owner)
+    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    return _Batch(np.array(data), np.vstack(beta), np.concatenate(share), owner, first, np.array(runs_of))
 
 
 class _SampleSet:
@@ -146,23 +153,31 @@ class _SampleSet:
 
     def __init__(self, sample_phi: np.ndarray, rows: int):
         n = len(sample_phi)
-        width = int(min(n, max(1024, BLOCK_ELEMENTS // max(rows, 1))))
+        width = int(min(n, max(MIN_BLOCK_WIDTH, BLOCK_ELEMENTS // max(rows, 1))))
         self.n = n
         # A row (column) of ones appended to each block folds the shift and the sum into the two products.
         ones = np.ones((n, 1))
         self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T)
                        for a in range(0, n, width)]  # (k + 1, c)
         self.blocks_t = [np.ascontiguousarray(b.T) for b in self.blocks]  # (c, k + 1)
-        self.low, self.high = sample_phi.min(axis=0), sample_phi.max(axis=0)
+        low, high = sample_phi.min(axis=0), sample_phi.max(axis=0)
+        self.middle, self.half_span = (low + high) / 2, (high - low) / 2
         self.buffer = np.empty((rows, width))
+        self.w_shifted = np.empty((rows, sample_phi.shape[1] + 1))
 
     def log_z_and_expectation(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """log Z (importance-sampled) and E[φ] under exp(w·φ) for every row of ``w`` (M, k)."""
-        # A shift at or above every logit keeps exp from overflowing; the bound needs no pass over the data.
-        shift = np.maximum(w * self.low, w * self.high).sum(axis=1)
-        if np.any(shift - np.minimum(w * self.low, w * self.high).sum(axis=1) > MAX_SHIFT_GAP):
-            shift = np.max([(w @ b[:-1]).max(axis=1) for b in self.blocks], axis=0)  # exact maxima: no underflow either
-        w_shifted = np.hstack([w, -shift[:, None]])
+        # A shift at or above every logit keeps exp from overflowing; the bound needs no pass over the data:
+        # over the box of the sample set, w·φ ≤ w·middle + |w|·half_span, at most 2|w|·half_span above the minimum.
+        slack = np.abs(w) @ self.half_span
+        shift = w @ self.middle + slack
+        if 2 * slack.max() > MAX_SHIFT_GAP:  # the bound could be too loose: take the exact maxima
+            shift = np.full(len(w), -np.inf)
+            for b in self.blocks:
+                np.maximum(shift, (w @ b[:-1]).max(axis=1), out=shift)
+        w_shifted = self.w_shifted
+        w_shifted[:, :-1] = w
+        w_shifted[:, -1] = -shift
         sums = np.zeros((len(w), w.shape[1] + 1))  # Σ_j e_j φ_j and, last, Σ_j e_j
         for b, b_t in zip(self.blocks, self.blocks_t):
             e = self.buffer[:, : b.shape[1]]
@@ -216,11 +231,11 @@ class WeightedMaxEntIRL:
         if len(problems) == 0:
             raise AsqError("fit_many needs at least one problem")
         sample_phi = np.asarray(sample_phi, dtype=float)
+        if sample_phi.ndim != 2 or not np.all(np.isfinite(sample_phi)):
+            raise AsqError("the sample set must be a 2-D array of finite numbers")
         batch = _reduce(problems, sample_phi)
         samples = _SampleSet(sample_phi, len(batch.beta))
         runs, k = batch.data.shape
-        gather = np.zeros((runs, len(batch.beta)))  # sums the rows of each run
-        gather[batch.owner, np.arange(len(batch.beta))] = batch.share
         opt = Adam(lr=self.lr)
         theta = np.zeros((runs, k))
         m, v = np.zeros_like(theta), np.zeros_like(theta)
@@ -228,7 +243,8 @@ class WeightedMaxEntIRL:
         for t in range(1, self.n_iter + 1):
             w = batch.beta * theta[batch.owner]
             log_z, expected = samples.log_z_and_expectation(w)
-            losses[:, t - 1] = -(batch.data * theta).sum(axis=1) + gather @ log_z
-            grad = gather @ (batch.beta * expected) - batch.data
+            # each run's sum over its own rows only
+            losses[:, t - 1] = -(batch.data * theta).sum(axis=1) + np.add.reduceat(batch.share * log_z, batch.first)
+            grad = np.add.reduceat(batch.share[:, None] * batch.beta * expected, batch.first, axis=0) - batch.data
             theta, m, v = opt.step(theta, grad, m, v, t)
         return BatchFit(theta[batch.runs_of], losses[batch.runs_of], runs)

@@ -140,7 +140,51 @@ def test_an_error_in_a_worker_stops_the_sweep_and_leaves_no_worker(grid_env, gri
         return real(*args, **kwargs)
 
     monkeypatch.setattr(runner, "run_episode", fails_on_seed_1)  # forked workers inherit the patch
-    with pytest.raises(AsqError, match="on purpose"):
+    with pytest.raises(AsqError, match="on purpose") as caught:
         run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1, 2], Rationality(1.0, 0.1),
                   EpisodeConfig(n_init=10, n_extra=1), jobs=2)
+    assert isinstance(caught.value.__cause__, runner.WorkerTraceback)
+    assert "fails_on_seed_1" in str(caught.value.__cause__)  # the worker's own traceback
     assert multiprocessing.active_children() == []
+
+
+class _TwoArgumentError(Exception):
+    def __init__(self, a, b):
+        super().__init__(f"{a} and {b}")
+
+
+@pytest.mark.parametrize("failure", ["unpicklable", "dies"])
+def test_odd_worker_failures_are_reported_in_one_line(grid_env, grid_pool, grid_refs, monkeypatch, failure):
+    import multiprocessing
+    import os
+
+    from asqrl.errors import AsqError
+    from asqrl.experiments.runner import run_sweep
+
+    def broken(*args, **kwargs):
+        if failure == "dies":
+            os._exit(9)  # as if killed by the out-of-memory killer
+        raise _TwoArgumentError("left", "right")  # cannot be rebuilt from pickle
+
+    monkeypatch.setattr(runner, "run_episode", broken)
+    expected = (AsqError, "worker process died") if failure == "dies" else (RuntimeError, "left and right")
+    with pytest.raises(expected[0], match=expected[1]):
+        run_sweep(grid_env, grid_pool, grid_refs, CONDITIONS, [0, 1], Rationality(1.0, 0.1),
+                  EpisodeConfig(n_init=10, n_extra=1), jobs=2)
+    assert multiprocessing.active_children() == []
+
+
+def test_an_episodes_batch_gives_the_references_rewards(grid_env, grid_pool, grid_refs):
+    """The rows of an episode come from the batched engine; recompute three runs with the literal reference."""
+    from asqrl.evaluation import normalized_reward
+    from asqrl.irl import reference_fit
+    from asqrl.experiments.runner import episode_runs
+
+    levels = Rationality(1.0, 0.1)
+    rows, _ = run_episode(grid_env, grid_pool, grid_refs, ("goal",), 3, levels, SMALL)
+    runs = episode_runs(grid_env, grid_pool, grid_refs, ("goal",), 3, levels, SMALL)
+    sample, test = grid_pool.phi("train"), grid_pool.phi("test")
+    for i in (0, 5, 10):  # ASQ with 0 extra, ASQ-Unweighted with 2, Random-Feat with 1
+        theta = reference_fit(*runs.problems[i], sample, grid_env.n_iter, grid_env.lr)
+        assert rows[i]["method"] == runs.labels[i][0] and rows[i]["n_extra"] == runs.labels[i][1]
+        assert rows[i]["normalized_reward"] == normalized_reward(theta, test, grid_env.theta_star)

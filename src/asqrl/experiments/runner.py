@@ -16,7 +16,9 @@ from __future__ import annotations
 import csv
 import multiprocessing
 import multiprocessing.connection
+import pickle
 import signal
+import traceback
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -174,14 +176,37 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+class WorkerTraceback(Exception):
+    """The traceback of an error raised in a worker process, attached as the re-raised error's cause."""
+
+
+def _portable(exc: Exception) -> Exception:
+    """``exc`` if it survives pickling, else a RuntimeError with the same message."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
 def _worker_loop(conn) -> None:
-    """A forked worker: run the episodes sent down ``conn`` until it sends ``None``."""
+    """A forked worker: run the episodes sent down ``conn`` until it sends ``None`` or goes away."""
     _ignore_interrupts()
-    while (task := conn.recv()) is not None:
+    while True:
         try:
-            conn.send(("ok", _episode_in_worker(task)))
+            task = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if task is None:
+            return
+        try:
+            conn.send(("ok", _episode_in_worker(task), None))
         except Exception as exc:  # reported by the parent, which stops the sweep
-            conn.send(("error", exc))
+            conn.send(("error", _portable(exc), traceback.format_exc()))
+
+
+def _died() -> AsqError:
+    return AsqError("a worker process died (out of memory?); run the same command again to resume")
 
 
 def _run_forked(todo: list, jobs: int):
@@ -189,7 +214,8 @@ def _run_forked(todo: list, jobs: int):
 
     Each worker has its own pipe and gets one episode at a time, so there is no
     shared queue or lock to leave behind: however the sweep stops (Ctrl-C, an
-    error), the workers are killed and joined before this returns.
+    error, a worker killed), the workers are killed and joined before this returns.
+    An error in a worker is raised here with the worker's traceback as its cause.
     """
     context = multiprocessing.get_context("fork")
     workers = []
@@ -202,26 +228,33 @@ def _run_forked(todo: list, jobs: int):
             workers.append((process, parent_end))
         pending = list(reversed(todo))
         busy = set()
+
+        def give(conn, task) -> None:
+            try:
+                conn.send(task)
+            except OSError:
+                raise _died() from None
+
         for _, conn in workers:
-            conn.send(pending.pop())
+            give(conn, pending.pop())
             busy.add(conn)
         while busy:
             for conn in multiprocessing.connection.wait(list(busy)):
                 try:
-                    status, payload = conn.recv()
-                except EOFError:
-                    raise AsqError("a worker process died (out of memory?); rerun to resume") from None
+                    status, payload, remote = conn.recv()
+                except (EOFError, OSError):
+                    raise _died() from None
                 if status == "error":
-                    raise payload
+                    raise payload from WorkerTraceback(remote)
                 if pending:
-                    conn.send(pending.pop())
+                    give(conn, pending.pop())
                 else:
-                    conn.send(None)
+                    give(conn, None)
                     busy.discard(conn)
                 yield payload
     finally:
         for process, conn in workers:
-            if process.is_alive() and process.exitcode is None:
+            if process.is_alive():
                 process.kill()
             process.join()
             conn.close()
