@@ -204,7 +204,9 @@ def test_jaco_demo(capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_then_rerun_gives_the_uninterrupted_results(tmp_path):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
+def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how):
+    """Ctrl-C (SIGINT to the process group) or SIGKILL (no chance to clean up) mid-run, then the same command."""
     import os
     import signal
     import time
@@ -217,33 +219,13 @@ def test_ctrl_c_then_rerun_gives_the_uninterrupted_results(tmp_path):
                             text=True, start_new_session=True)
     deadline = time.time() + 60
     while time.time() < deadline and len(list(out.glob("episodes/*/*.json"))) < 10:
-        time.sleep(0.1)
-    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole process group
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and err == "asq: interrupted\n"
-    assert not (out / "results.csv").exists()
-    again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
-    assert again.returncode == 0, again.stderr
-    assert (out / "results.csv").read_bytes() == (tmp_path / "whole" / "results.csv").read_bytes()
-
-
-def test_killed_then_rerun_gives_the_uninterrupted_results(tmp_path):
-    """SIGKILL to the whole process group (no chance to clean up), then the same command again."""
-    import os
-    import signal
-    import time
-
-    command = [sys.executable, "-m", "asqrl.cli", "experiment", "grid", "--seeds", "1", "--jobs", "2", "--quiet"]
-    whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
-    assert whole.returncode == 0, whole.stderr
-    out = tmp_path / "cut"
-    proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list(out.glob("episodes/*/*.json"))) < 20:
         time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+    os.killpg(proc.pid, signal.SIGINT if how == "ctrl-c" else signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    if how == "ctrl-c":
+        assert proc.returncode == 130 and err == "asq: interrupted\n"
+    else:
+        assert proc.returncode == -signal.SIGKILL
     assert not (out / "results.csv").exists()
     again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
