@@ -7,8 +7,8 @@ and 50/0) and times, in one process, one core each (BLAS threads pinned to 1):
 
 * the reference: the loss as written, one log Z per demonstration, one run at a
   time (``asqrl.irl.reference_fit``);
-* the previous release's per-run learner (log Z shared per β), read from git
-  history when the checkout has it;
+* the per-run learner of commit 89f1a6a (log Z shared per β, one run at a
+  time), read from git history when the checkout has it;
 * the engine one run at a time (``WeightedMaxEntIRL.fit``);
 * the engine on all distinct runs of the episodes at once (``fit_many``), and on
   all runs with the duplicates left in (which it solves once).
@@ -37,19 +37,19 @@ import numpy as np
 
 from asqrl.envs.base import get_environment
 from asqrl.experiments.experiment import prepare_setting
-from asqrl.experiments.runner import episode_runs
+from asqrl.experiments.runner import environment_episodes
 from asqrl.irl import WeightedMaxEntIRL, _reduce, reference_fit
 from asqrl.weighting import Rationality
 
 SETTINGS = ((4, Rationality(1.0, 0.0)), (8, Rationality(50.0, 0.0)))
 EPISODES = ((("coffee",), 0), (("laptop", "human"), 1))
-PREVIOUS_RELEASE = "89f1a6a"  # the last commit before the batched engine
+PER_RUN_COMMIT = "89f1a6a"  # the last commit with a per-run learner
 
 
 def _previous_learner():
-    """``WeightedMaxEntIRL`` of the previous release, or None outside a git checkout."""
+    """``WeightedMaxEntIRL`` of commit 89f1a6a, or None outside a git checkout."""
     try:
-        source = subprocess.run(["git", "show", f"{PREVIOUS_RELEASE}:src/asqrl/irl.py"], capture_output=True,
+        source = subprocess.run(["git", "show", f"{PER_RUN_COMMIT}:src/asqrl/irl.py"], capture_output=True,
                                 text=True, check=True, cwd=Path(__file__).parent).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
@@ -68,12 +68,12 @@ def _timed(fn) -> tuple[float, object]:
 def main() -> None:
     previous = _previous_learner()
     for features, levels in SETTINGS:
-        env = get_environment("jaco", features=features)
+        env = get_environment("jaco" if features == 4 else "jaco8")
         with tempfile.TemporaryDirectory() as scratch:
             s = prepare_setting(env, Path(scratch))  # pool, references, relevance prior as in the experiments
         pool, sample = s.pool, s.pool.phi("train")
         problems = [p for cond, seed in EPISODES
-                    for p in episode_runs(env, pool, s.references, cond, seed, levels, prior=s.prior).problems]
+                    for p in environment_episodes(env, pool, s.references, levels, prior=s.prior).plan(cond, seed).problems]
         batch = _reduce(problems, sample)
         runs_of = list(batch.runs_of)
         distinct = [problems[runs_of.index(r)] for r in range(len(batch.data))]
@@ -97,13 +97,13 @@ def main() -> None:
               f"{np.bincount(batch.owner).mean():.2f} β groups per run, {demos:.1f} demonstrations per timed run):")
         print(f"  reference, one log Z per demonstration, per run:  {t_ref * 1e3:8.1f} ms")
         if t_prev is not None:
-            print(f"  previous release's per-run learner:               {t_prev * 1e3:8.1f} ms   "
+            print(f"  per-run learner of {PER_RUN_COMMIT}, log Z per β:      {t_prev * 1e3:8.1f} ms   "
                   f"{t_ref / t_prev:6.1f}x the reference")
         print(f"  engine, one run at a time:                        {t_one * 1e3:8.1f} ms   "
               f"{t_ref / t_one:6.1f}x the reference")
         print(f"  engine, all distinct runs in one batch, per run:  {t_batch * 1e3:8.1f} ms   "
               f"{t_ref / t_batch:6.1f}x the reference, {t_one / t_batch:4.2f}x one at a time"
-              + (f", {t_prev / t_batch:4.2f}x the previous release" if t_prev is not None else ""))
+              + (f", {t_prev / t_batch:4.2f}x the per-run learner" if t_prev is not None else ""))
         print(f"  engine, the episodes' runs with duplicates:       {t_dup * 1e3:8.1f} ms   "
               f"{t_ref / t_dup:6.1f}x the reference")
         print(f"  max relative difference of θ, batch vs reference, {len(picks)} runs: {err:.1e}")

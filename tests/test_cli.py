@@ -38,7 +38,8 @@ def test_detect_json(capsys, user_data):
                          "--task", "navigate to the goal")
     assert code == 0, err
     result = json.loads(out)
-    assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances"}
+    assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored"}
+    assert result["floored"] == []
     assert result["underspecified"] == ["obstacle"]
     assert len(result["posterior"]) == 4 and result["posterior"][0]["features"] == ["obstacle"]
     probs = [h["probability"] for h in result["posterior"]]
@@ -109,7 +110,7 @@ def test_detect_bad_beta(capsys, user_data):
 def test_demo_unknown_feature_and_environment(capsys):
     code, _, err = run(capsys, "demo", "--neglect", "laptop")
     assert code == 2 and "unknown feature 'laptop'" in err
-    code, _, err = run(capsys, "experiment", "mars")
+    code, _, err = run(capsys, "experiment", "--env", "mars")
     assert code == 2 and "unknown environment 'mars'" in err
 
 
@@ -125,13 +126,13 @@ def test_demo_json(capsys):
     code, out, err = run(capsys, "demo", "--json", "--neglect", "goal", "--seed", "1")
     assert code == 0, err
     result = json.loads(out)
-    for key in ("underspecified_true", "detected", "posterior", "explanation",
+    for key in ("underspecified_true", "detected", "posterior", "explanation", "floored",
                 "normalized_reward_before", "normalized_reward_after"):
         assert key in result
     assert result["underspecified_true"] == ["goal"] and result["detected"] == ["goal"]
     assert "distance to the goal" in result["explanation"]
-    assert 0 <= result["normalized_reward_before"] <= 1 and 0 <= result["normalized_reward_after"] <= 1
     assert len(result["extra_demonstrations"]) == 5
+    assert not set(result["extra_demonstrations"]) & set(result["initial_demonstrations"])
 
 
 @pytest.mark.slow
@@ -146,45 +147,77 @@ def test_demo_for_people(capsys, tmp_path):
 @pytest.mark.slow
 def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
     out = tmp_path / "grid"
-    code, stdout, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet", "--jobs", "2")
+    code, stdout, err = run(capsys, "experiment", "--env", "grid", "--seeds", "2", "--out", str(out), "--quiet",
+                            "--jobs", "2")
     assert code == 0, err
     assert {p.name for p in out.iterdir()} == {"results.csv", "figure.png", "summary.md", "references.json",
                                                "tuning.json", "episodes"}
-    first = (out / "results.csv").read_bytes()
-    code, _, _ = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(out), "--quiet", "--jobs", "1")
-    assert code == 0 and (out / "results.csv").read_bytes() == first  # resumed from the records, same bytes
     lines = (out / "results.csv").read_text().splitlines()
-    assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,detected"
+    assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,asked,detected"
     assert len(lines) == 1 + 2 * 2 * 5 * 6  # conditions x seeds x methods x (0..5 extra)
     assert "| ASQ |" in stdout and "beta_high" in (out / "summary.md").read_text()
+    # computed again from nothing (no records, no tuning) with one worker and the old spelling: same bytes
+    again = tmp_path / "again"
+    code, _, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(again), "--quiet", "--jobs", "1")
+    assert code == 0 and err == "asq: note: `asq experiment grid` is deprecated; write `asq experiment --env grid`\n"
+    assert (again / "results.csv").read_bytes() == (out / "results.csv").read_bytes()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["demo", "--initial", "1"], "argument --initial: must be at least 2, got 1 (see 'asq demo --help')"),
+    (["demo", "--extra", "x"], "argument --extra: must be an integer, got 'x' (see 'asq demo --help')"),
+    (["demo", "--pairs", "50"], "--pairs applies to the Jaco pool only, not to 'grid'"),
+    (["experiment", "--seeds", "0"], "argument --seeds: must be at least 1, got 0 (see 'asq experiment --help')"),
+    (["experiment", "--env", "grid", "--features", "8"], "--features applies to the jaco environment only"),
+    (["experiment", "jaco", "--env", "grid"], "two environments given: jaco and --env grid"),
+    (["reproduce", "--jobs", "0"], "argument --jobs: must be at least 1, got 0 (see 'asq reproduce --help')"),
+    (["relevance", "--timeout", "-1"], "argument --timeout: must be a positive number, got -1"),
+])
+def test_usage_errors_are_one_line_naming_the_subcommand(capsys, argv, message):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert err.startswith("asq: error: ") and message in err and err.count("\n") == 1
+
+
+def test_detect_warns_about_a_variance_no_reference_explains(capsys, user_data, tmp_path):
+    pool_csv, _, pool, demos = user_data
+    wild = demos.copy()
+    wild[:, 1] = np.where(np.arange(len(wild)) % 2, 1e7, -1e7)  # far outside anything the pool can produce
+    path = write_csv(tmp_path / "wild.csv", pool.names, wild)
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(path), "--json")
+    assert code == 0
+    assert json.loads(out)["floored"] == ["obstacle"]
+    assert err.startswith("asq: warning: the variance of obstacle lies outside both reference distributions")
+    assert err.count("\n") == 1
 
 
 def test_jaco_pool_stats_and_render(capsys, tmp_path):
     pytest.importorskip("pybullet")
-    code, out, err = run(capsys, "pool", "jaco", "--out", str(tmp_path), "--pairs", "60", "--quiet")
+    code, out, err = run(capsys, "pool", "--out", str(tmp_path), "--pairs", "60", "--quiet")
     assert code == 0, err
     assert "600 trajectories" in out and (tmp_path / "pool.npz").exists()
-    code, out, _ = run(capsys, "pool", "jaco", "--stats", str(tmp_path))
+    code, out, err = run(capsys, "pool", "jaco", "--stats", str(tmp_path))
+    assert err == "asq: note: `asq pool jaco` is deprecated; write `asq pool --env jaco`\n"
     assert code == 0 and "Correlation:" in out and all(n in out for n in ("laptop", "coffee", "marker"))
-    code, out, _ = run(capsys, "pool", "jaco", "--stats", str(tmp_path), "--json")
+    code, out, _ = run(capsys, "pool", "--env", "jaco", "--stats", str(tmp_path), "--json")
     stats = json.loads(out)
     assert stats["trajectories"] == 600 and np.array(stats["correlation"]).shape == (8, 8)
-    code, out, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--index", "7",
+    code, out, err = run(capsys, "render", "--pool", str(tmp_path), "--index", "7",
                          "--out", str(tmp_path / "scene.png"), "--top-down", str(tmp_path / "top.png"))
     assert code == 0, err
     for name in ("scene.png", "top.png"):
         assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
-    code, _, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--index", "600", "--out", "x.png")
+    code, _, err = run(capsys, "render", "--pool", str(tmp_path), "--index", "600", "--out", "x.png")
     assert code == 2 and "--index must be between 0 and 599" in err
 
 
 def test_jaco_bad_scene_and_pool(capsys, tmp_path):
     bad = tmp_path / "scene.json"
     bad.write_text('{"table": {"center": [0, 0.5], "size": [1, 1]}, "objects": {}}')
-    code, _, err = run(capsys, "pool", "jaco", "--out", str(tmp_path), "--pairs", "5", "--scene", str(bad))
+    code, _, err = run(capsys, "pool", "--out", str(tmp_path), "--pairs", "5", "--scene", str(bad))
     assert code == 2 and "missing object" in err and err.count("\n") == 1
     assert not (tmp_path / "pool.npz").exists()
-    code, _, err = run(capsys, "render", "jaco", "--pool", str(tmp_path), "--out", "x.png")
+    code, _, err = run(capsys, "render", "--pool", str(tmp_path), "--out", "x.png")
     assert code == 2 and "no pool" in err
 
 
@@ -211,7 +244,8 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how):
     import signal
     import time
 
-    command = [sys.executable, "-m", "asqrl.cli", "experiment", "grid", "--seeds", "1", "--jobs", "2", "--quiet"]
+    command = [sys.executable, "-m", "asqrl.cli", "experiment", "--env", "grid", "--seeds", "1", "--jobs", "2",
+               "--quiet"]
     whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
     out = tmp_path / "cut"

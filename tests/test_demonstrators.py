@@ -54,10 +54,56 @@ def test_demonstrations_come_from_the_training_split_and_follow_beta(small_pool,
     train = small_pool.phi("train")
     score = small_pool.phi_all[picks][:, [0, 2]].sum(axis=1)
     assert score.mean() > np.quantile(train[:, [0, 2]].sum(axis=1), 0.95)
-    again = human.demonstrate(10, rng=rng, exclude=picks)
+    again = human.demonstrate(10, rng=rng, exclude_rows=picks)
     assert not np.isin(again, picks).any()
 
 
 def test_theta_star_shape_is_checked(small_pool):
     with pytest.raises(AsqError, match="3 weights"):
         SimulatedHuman(small_pool, np.ones(2))
+
+
+# --- properties -------------------------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(logits=arrays(float, st.integers(2, 30), elements=st.floats(-20.0, 20.0)), data=st.data())
+def test_gumbel_top_n_never_repeats_nor_draws_a_blocked_index(logits, data):
+    n_all = len(logits)
+    blocked = data.draw(arrays(bool, n_all))
+    available = n_all - int(blocked.sum())
+    if available == 0:
+        return
+    n = data.draw(st.integers(1, available))
+    picks = sample_distinct(np.tile(logits, (50, 1)), n, np.random.default_rng(data.draw(st.integers(0, 2**32))),
+                            blocked)
+    assert picks.shape == (50, n)
+    assert all(len(set(row)) == n for row in picks.tolist())
+    assert not blocked[picks].any()
+
+
+def _sequential_law(p: np.ndarray, n: int) -> dict[tuple[int, ...], float]:
+    """Exact law of n successive softmax draws, each excluding the ones before."""
+    law = {(): 1.0}
+    for _ in range(n):
+        law = {seq + (j,): q * p[j] / (1 - p[list(seq)].sum())
+               for seq, q in law.items() for j in range(len(p)) if j not in seq}
+    return law
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(logits=arrays(float, st.integers(2, 5), elements=st.floats(-3.0, 3.0)), n=st.integers(1, 3))
+def test_gumbel_top_n_has_the_law_of_sequential_sampling(logits, n):
+    n = min(n, len(logits))
+    p = np.exp(logits - logits.max())
+    p /= p.sum()
+    draws = 40_000
+    picks = sample_distinct(np.tile(logits, (draws, 1)), n, np.random.default_rng(7))
+    codes = picks @ (len(p) ** np.arange(n))
+    for seq, q in _sequential_law(p, n).items():
+        observed = np.mean(codes == np.dot(seq, len(p) ** np.arange(n)))
+        assert abs(observed - q) < 6 * np.sqrt(q * (1 - q) / draws) + 1e-3, (seq, q, observed)

@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 
@@ -52,9 +50,7 @@ def test_map_is_the_features_that_look_unoptimised():
 def test_forty_features_without_enumeration(rng):
     k = 40
     refs = FakeReferences(rng.normal(scale=3.0, size=(k, 2)))
-    start = time.perf_counter()
-    d = detect(demos_for(k), refs)
-    assert time.perf_counter() - start < 1.0  # 2^40 subsets would never finish
+    d = detect(demos_for(k), refs)  # 2^40 subsets would never finish; its cost: benchmarks/detection_cost.py
     probs = [p for _, p in d.posterior]
     assert len(d.posterior) == 20 and probs == sorted(probs, reverse=True)
     assert len({h for h, _ in d.posterior}) == 20
@@ -112,3 +108,31 @@ def test_uniform_prior_is_half():
     with pytest.raises(AsqError):
         FactorisedPrior(np.array([1.5]))
 
+
+
+# --- properties -------------------------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+_finite = st.floats(-30.0, 30.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(k=st.integers(1, 7), data=st.data())
+def test_factorised_posterior_equals_enumeration_for_any_prior_and_likelihood(k, data):
+    """The O(k) factorised path is the 2^k enumeration of the same prior, hypothesis by hypothesis."""
+    ll = data.draw(arrays(float, (k, 2), elements=_finite))
+    p = data.draw(arrays(float, k, elements=st.floats(0.02, 0.98)))
+    prior = FactorisedPrior(p)
+    fast = detect(demos_for(k), FakeReferences(ll), prior)
+    slow = detect(demos_for(k), FakeReferences(ll), SubsetPrior(prior.log_prob))
+    assert np.allclose(fast.marginals, slow.marginals, atol=1e-12)
+    fast_post, slow_post = dict(fast.posterior), dict(slow.posterior)
+    assert set(fast_post) == set(slow_post) and len(fast_post) == 2**k
+    assert all(np.isclose(fast_post[h], slow_post[h], rtol=1e-9, atol=1e-300) for h in fast_post)
+    probs = [q for _, q in fast.posterior]
+    assert probs == sorted(probs, reverse=True)
+    best = max(slow_post.values())
+    assert np.isclose(slow_post[fast.underspecified], best, rtol=1e-9)  # the MAP set is a most probable one

@@ -28,7 +28,9 @@ def test_reads_a_feature_csv(tmp_path):
 @pytest.mark.parametrize("text,message", [
     ("", "is empty"),
     ("a,b\n", "no rows"),
-    ("a,b\n1,x\n", "row 2, column 'b': 'x' is not a number"),
+    ("a,b\n1,x\n", "line 2, column 'b': 'x' is not a number"),
+    ("a,b\n\n1,2\n\n3,x\n", "line 5, column 'b': 'x' is not a number"),  # blank lines still count
+    ("\na,b\n1,2,3\n", "line 3: 3 cells, expected 2"),
     ("a,b\n1,nan\n", "not a finite number"),
     ("a,b\n1,inf\n", "not a finite number"),
     ("a,b\n1\n", "1 cells, expected 2"),

@@ -179,3 +179,30 @@ def test_non_finite_input_is_refused_not_spread(rng):
         WeightedMaxEntIRL(n_iter=5).fit_many([good, (sample[:10], np.array([1.0, np.inf]))], sample)
     with pytest.raises(AsqError, match="finite"):
         WeightedMaxEntIRL(n_iter=5).fit_many([good], np.vstack([sample, [np.nan, 0.0]]))
+
+
+# --- properties -------------------------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**32 - 1), runs=st.integers(1, 6), k=st.integers(1, 4),
+       scale=st.sampled_from([0.5, 5.0, 50.0]))
+def test_fit_many_of_any_batch_equals_the_runs_one_at_a_time(seed, runs, k, scale):
+    rng = np.random.default_rng(seed)
+    sample = rng.random((150, k))
+    levels = np.array([0.0, 1.0, scale])
+    problems = []
+    for _ in range(runs):
+        n = int(rng.integers(2, 9))
+        demos = sample[rng.choice(len(sample), n, replace=False)]
+        problems.append((demos, levels[rng.integers(0, 3, size=(n, k))]))
+    if runs > 1 and rng.random() < 0.5:
+        problems.append(problems[0])  # a duplicate, solved once
+    irl = WeightedMaxEntIRL(n_iter=40, lr=0.05)
+    batch = irl.fit_many(problems, sample)
+    for (demos, betas), theta in zip(problems, batch.theta):
+        alone = WeightedMaxEntIRL(n_iter=40, lr=0.05).fit(demos, betas, sample).theta_
+        assert np.allclose(theta, alone, rtol=1e-10, atol=1e-12)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from asqrl.errors import AsqError
-from asqrl.methods import METHODS, make_plan
+from asqrl.methods import make_plan
 from asqrl.weighting import Rationality
 
 NAMES = ("laptop", "table", "human", "coffee")
@@ -66,6 +66,5 @@ def test_nothing_detected_means_plain_requests_weighted_like_the_initial_ones():
 
 
 def test_unknown_method():
-    with pytest.raises(AsqError, match="unknown method"):
+    with pytest.raises(AsqError, match="unknown method 'Greedy'; choose from ASQ, ASQ-Unweighted"):
         plan("Greedy")
-    assert len(METHODS) == 5

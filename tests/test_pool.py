@@ -61,3 +61,28 @@ def test_fingerprint_tracks_content():
     raw2 = raw.copy()
     raw2[0, 0] += 1e-3
     assert a != TrajectoryPool(raw2, FEATS).fingerprint()
+
+
+# --- properties -------------------------------------------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(10, 80), shift=st.floats(-1e3, 1e3), stretch=st.floats(0.1, 1e3))
+def test_normalisation_is_fitted_on_the_training_split_only(seed, n, shift, stretch):
+    """Whatever the validation and test rows hold, the training rows' normalisation does not move."""
+    rng = np.random.default_rng(seed)
+    raw = rng.normal(size=(n, 2))
+    split = np.random.default_rng(seed + 1).permutation(np.arange(n) % 3).astype(np.int8)
+    split[:2] = 0  # at least two distinct training rows
+    raw[:2] = [[0.0, 0.0], [1.0, 1.0]]
+    pool = TrajectoryPool(raw, FEATS, split=split)
+    held_out = split != 0
+    moved = raw.copy()
+    moved[held_out] = moved[held_out] * stretch + shift
+    other = TrajectoryPool(moved, FEATS, split=split)
+    assert np.array_equal(pool.low, other.low) and np.array_equal(pool.span, other.span)
+    assert np.array_equal(pool.phi("train"), other.phi("train"))
+    assert np.allclose(other.phi_all[held_out], (moved[held_out] - pool.low) / pool.span)

@@ -1,8 +1,16 @@
-"""The ``asq`` command line: demo, detect and experiment.
+"""The ``asq`` command line.
+
+Commands: ``demo`` (one teaching episode with a simulated human), ``detect`` (your
+own demonstrations), ``relevance`` (which features matter, from a language model
+or labels), ``experiment`` (the single-feature experiment on one environment),
+``reproduce`` (every simulated experiment of the paper), ``pool`` and ``render``
+(the Jaco pool and its pictures).
 
 Output is for people unless ``--json`` is given, in which case stdout carries
 one JSON document and progress bars go to stderr. Bad input ends with one line,
-``asq: error: ...``, and exit status 2.
+``asq: error: ...``, and exit status 2; warnings and deprecation notes are lines
+on stderr starting ``asq: warning:`` and ``asq: note:``. Handlers only read
+arguments and print: the work is done by library functions.
 """
 
 from __future__ import annotations
@@ -47,47 +55,53 @@ def _print_variances(detection) -> None:
         print(f"  {name:<{width}}  variance {var:9.5f}   P = {m:.3f}")
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from .cache import cache_path
-    from .envs.base import get_environment
-    from .episode import teach
-    from .experiments.runner import EpisodeConfig
-    from .experiments.tuning import tuned_rationality
-    from .features import feature_mask
-    from .reference import build_or_load
+def _warn_floored(detection) -> None:
+    """Name the features the detector could not judge (variance outside both reference fits)."""
+    if detection.floored:
+        print(f"asq: warning: the variance of {', '.join(detection.floored)} lies outside both reference "
+              "distributions, so the demonstrations say nothing about whether it was attended; "
+              "it counts as specified by default", file=sys.stderr)
 
-    options = {"pairs": args.pairs, "progress": not args.json and sys.stderr.isatty()} if args.env == "jaco" else {}
-    if args.pairs != 5000 and args.env != "jaco":
-        raise AsqError("--pairs applies to the Jaco pool only")
-    env = get_environment(args.env, **options)
-    rng = np.random.default_rng(args.seed)
-    if args.neglect:
-        neglected = tuple(args.neglect)
-        feature_mask(env.names, neglected)  # validates the names
-    else:
-        neglected = (str(rng.choice(env.names)),)
+
+def _detection_json(detection) -> dict:
+    return {
+        "posterior": _posterior_json(detection),
+        "marginals": dict(zip(detection.names, map(float, detection.marginals))),
+        "variances": dict(zip(detection.names, map(float, detection.variances))),
+        "floored": list(detection.floored),
+    }
+
+
+def _env_options(args: argparse.Namespace) -> dict:
+    """Environment options from the command line (``--pairs`` is the Jaco pool's)."""
+    if args.pairs is None:
+        return {}
+    if not args.env.startswith("jaco"):
+        raise AsqError(f"--pairs applies to the Jaco pool only, not to {args.env!r}")
+    return {"pairs": args.pairs}
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .experiments.demo import run_demo
+
     progress = not args.json and sys.stderr.isatty()
-    pool = env.make_pool()
-    key = f"{env.name}-{pool.fingerprint()}"
-    references = build_or_load(pool, env.beta_ref, args.initial,
-                               cache_path("references", f"{key}-b{env.beta_ref:g}-n{args.initial}"), progress=progress)
-    config = EpisodeConfig(n_init=args.initial, n_extra=args.extra)
-    levels, _ = tuned_rationality(env, pool, references, cache_path("tuning", key), config, progress=progress,
-                                  quick=env.quick_demo_tuning)
-    report = teach(env, pool, references, neglected, levels, rng, args.initial, args.extra)
+    options = _env_options(args)
+    if args.env.startswith("jaco"):
+        options["progress"] = progress
+    demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress)
+    env, pool, levels, report = demo.env, demo.pool, demo.levels, demo.report
     if args.plot:
         if env.plot_demonstrations is None:
             raise AsqError(f"environment {env.name!r} cannot draw demonstrations")
         env.plot_demonstrations(pool, {"initial": report.initial, "targeted": report.extra}, args.plot)
     d = report.detection
+    _warn_floored(d)
     if args.json:
         print(json.dumps({
             "env": env.name,
             "underspecified_true": list(report.neglected),
             "detected": list(d.underspecified),
-            "posterior": _posterior_json(d),
-            "marginals": dict(zip(d.names, map(float, d.marginals))),
-            "variances": dict(zip(d.names, map(float, d.variances))),
+            **_detection_json(d),
             "explanation": report.explanation,
             "initial_demonstrations": report.initial.tolist(),
             "extra_demonstrations": report.extra.tolist(),
@@ -128,16 +142,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from .cache import cache_path
     from .detection import detect
     from .features import Feature
     from .files import read_feature_csv
     from .pool import TrajectoryPool
     from .query import explanation, make_query
-    from .reference import build_or_load
+    from .reference import cached_references
 
-    if not np.isfinite(args.beta) or args.beta <= 0:
-        raise AsqError(f"--beta must be a positive number, got {args.beta}")
     pool_names, pool_raw = read_feature_csv(args.pool, "pool")
     demo_names, demo_raw = read_feature_csv(args.demos, "demonstrations")
     if set(demo_names) != set(pool_names):
@@ -155,28 +166,20 @@ def cmd_detect(args: argparse.Namespace) -> int:
     if args.relevance:
         from .relevance import load_task, relevance_prior, static_relevance
 
-        if args.relevance == "llm":
-            if not args.task_file:
-                raise AsqError("--relevance llm needs --task-file FILE with the instruction and feature descriptions")
-            task = load_task(args.task_file)
-            relevance = _ask_llm(task, args)
-        else:
-            relevance = static_relevance(load_task(args.relevance))
+        task = load_task(args.task_file)
+        relevance = _ask_llm(task, args) if args.relevance == "llm" else static_relevance(task)
         kept, prior = relevance_prior(relevance, pool_names, args.prior_strength)
         analysed = pool.select(kept)
-    path = None if args.no_cache else cache_path(
-        "references", f"csv-{analysed.fingerprint()}-b{args.beta:g}-n{n}-s{args.seed}")
-    references = build_or_load(analysed, args.beta, n, path, seed=args.seed,
-                               progress=not args.json and sys.stderr.isatty())
+    references = cached_references(analysed, args.beta, n, seed=args.seed, use_cache=not args.no_cache,
+                                   progress=not args.json and sys.stderr.isatty())
     detection = detect(demos, references, prior, names=pool.names)
     text = explanation(make_query(detection.underspecified, pool.features, args.task))
+    _warn_floored(detection)
     if args.json:
         print(json.dumps({
             "underspecified": list(detection.underspecified),
-            "posterior": _posterior_json(detection),
-            "marginals": dict(zip(detection.names, map(float, detection.marginals))),
+            **_detection_json(detection),
             "explanation": text,
-            "variances": dict(zip(detection.names, map(float, detection.variances))),
             **({"relevance": relevance.to_dict()} if relevance else {}),
         }, indent=2))
         return 0
@@ -194,18 +197,11 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from .envs.base import get_environment
     from .experiments.experiment import run_experiment
 
-    get_environment(args.env)
-    if args.seeds < 1:
-        raise AsqError(f"--seeds must be at least 1, got {args.seeds}")
-    options = {"features": args.features} if args.env == "jaco" else {}
-    if args.env != "jaco" and args.features != 4:
-        raise AsqError("--features applies to the jaco environment only")
-    out = args.out or f"runs/{args.env}" + (f"{args.features}" if options else "")
-    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, options=options,
-                            jobs=args.jobs, executor=args.executor)
+    out = args.out or f"runs/{args.env}"
+    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=args.jobs,
+                            executor=args.executor)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -304,13 +300,8 @@ def _ask_llm(task, args: argparse.Namespace):
 def cmd_relevance(args: argparse.Namespace) -> int:
     from .envs.base import get_environment
     from .relevance import load_task, static_relevance
-    from .relevance.sources import environment_task
 
-    if args.task:
-        task = load_task(args.task)
-    else:
-        env = get_environment(args.env, **({"features": args.features} if args.env == "jaco" else {}))
-        task = environment_task(env)
+    task = load_task(args.task_file) if args.task_file else get_environment(args.env).relevance_task()
     relevance = _ask_llm(task, args) if args.source == "llm" else static_relevance(task)
     if args.json:
         print(json.dumps(relevance.to_dict(), indent=2))
@@ -339,21 +330,40 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--jobs", type=_positive_int, default=os.cpu_count() or 1,
+    parser.add_argument("--jobs", type=_int_at_least(1), default=os.cpu_count() or 1,
                         help="worker processes (default: one per core); results do not depend on it")
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
                         help="local process pool (default) or ray (pip install 'asqrl[ray]')")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+def _int_at_least(least: int):
+    """An argparse type: an integer >= ``least`` (so a bad value is the subcommand's usage error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, got {value}")
+        return value
+
+    parse.__name__ = "integer"  # argparse names the type in its messages
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
 
 
-_positive_int.__name__ = "integer"  # argparse names the type in its messages
+_positive_float.__name__ = "number"
 
 
 def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
@@ -362,14 +372,70 @@ def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
                                           "or OpenAI)")
     group.add_argument("--model", help="model name (default: $ASQ_LLM_MODEL)")
     group.add_argument("--api-key", help="API key (default: $OPENAI_API_KEY; local servers need none)")
-    group.add_argument("--samples", type=int, default=1, help="answers per feature; majority vote (default: 1)")
-    group.add_argument("--timeout", type=float, default=120.0, help="seconds per request (default: 120)")
+    group.add_argument("--samples", type=_int_at_least(1), default=1,
+                       help="answers per feature; majority vote (default: 1)")
+    group.add_argument("--timeout", type=_positive_float, default=120.0, help="seconds per request (default: 120)")
     group.add_argument("--reasoning-effort", help="e.g. high (sent only when given)")
     group.add_argument("--no-json-mode", action="store_true", help="do not ask the server for a JSON response format")
 
 
+def _add_env_argument(parser: argparse.ArgumentParser, default: str, help: str) -> None:
+    """``--env NAME``; the old positional spelling (``asq experiment grid``) still works, with a note."""
+    parser.add_argument("--env", default=None, help=f"{help} (default: {default})")
+    parser.add_argument("env_positional", nargs="?", metavar="ENV", help=argparse.SUPPRESS)
+    parser.set_defaults(env_default=default)
+
+
+def _add_features_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--features", type=int, choices=(4, 8), help=argparse.SUPPRESS)  # deprecated: --env jaco8
+
+
+def _note(text: str) -> None:
+    print(f"asq: note: {text}", file=sys.stderr)
+
+
+def _normalise(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Resolve deprecated spellings into the current ones and check what argparse cannot; one place for all commands."""
+    command = args.command
+    if hasattr(args, "env_default"):
+        if args.env_positional is not None:
+            if args.env is not None and args.env != args.env_positional:
+                parser.error(f"two environments given: {args.env_positional} and --env {args.env}")
+            _note(f"`asq {command} {args.env_positional}` is deprecated; write `asq {command} --env "
+                  f"{args.env_positional}`")
+            args.env = args.env_positional
+        if args.env is None:
+            args.env = args.env_default
+    if getattr(args, "features", None) is not None:
+        if args.env not in ("jaco", "jaco8"):
+            parser.error("--features applies to the jaco environment only")
+        args.env = "jaco8" if args.features == 8 else "jaco"
+        _note(f"--features is deprecated; write --env {args.env}")
+    if command == "relevance" and args.task is not None:
+        if args.task_file is not None:
+            parser.error("give the task file once, as --task-file FILE")
+        _note("`asq relevance --task FILE` is deprecated; write --task-file FILE")
+        args.task_file = args.task
+    if command == "detect" and args.relevance is not None:
+        if args.relevance not in ("llm", "static"):
+            if args.task_file is not None:
+                parser.error("give the task file once, as --task-file FILE")
+            _note(f"--relevance FILE is deprecated; write --relevance static --task-file {args.relevance}")
+            args.relevance, args.task_file = "static", args.relevance
+        elif args.task_file is None:
+            parser.error(f"--relevance {args.relevance} needs --task-file FILE (the instruction and the features' "
+                         "descriptions" + (" and labels)" if args.relevance == "static" else ")"))
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line, naming the (sub)command whose ``--help`` shows its usage."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"asq: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="asq",
         description="ASQ: find the reward features your demonstrations left underspecified, "
                     "ask about them, and learn the reward with weighted MaxEnt IRL.",
@@ -378,13 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
                           description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
-    demo.add_argument("--env", default="grid", choices=("grid", "jaco"), help="environment (default: grid)")
+    demo.add_argument("--env", default="grid", help="environment: grid, jaco or jaco8 (default: grid)")
     demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
                       help="features the simulated person neglects (default: one at random)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    demo.add_argument("--initial", type=int, default=10, help="initial demonstrations (default: 10)")
-    demo.add_argument("--extra", type=int, default=5, help="targeted demonstrations (default: 5)")
-    demo.add_argument("--pairs", type=int, default=5000, help="jaco only: start-goal pairs of the pool (default: 5000)")
+    demo.add_argument("--initial", type=_int_at_least(2), default=10, help="initial demonstrations (default: 10)")
+    demo.add_argument("--extra", type=_int_at_least(0), default=5, help="targeted demonstrations (default: 5)")
+    demo.add_argument("--pairs", type=_int_at_least(1),
+                      help="Jaco only: start-goal pairs of the pool (default: 5000)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
     demo.set_defaults(func=cmd_demo)
@@ -395,12 +462,16 @@ def build_parser() -> argparse.ArgumentParser:
                                         "feature sums, larger is better).")
     detect.add_argument("--pool", required=True, help="CSV of candidate trajectories (builds the references)")
     detect.add_argument("--demos", required=True, help="CSV of the initial demonstrations")
-    detect.add_argument("--beta", type=float, default=50.0, help="rationality of the reference demonstrators (default: 50)")
+    detect.add_argument("--beta", type=_positive_float, default=50.0,
+                        help="rationality of the reference demonstrators (default: 50)")
     detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
-    detect.add_argument("--task", default="do the task", help='task phrase for the question (default: "do the task")')
-    detect.add_argument("--relevance", metavar="FILE|llm",
-                        help="filter features by relevance: a task file with labels, or llm (needs --task-file)")
-    detect.add_argument("--task-file", help="task file (instruction, feature descriptions) for --relevance llm")
+    detect.add_argument("--task", default="do the task", metavar="TEXT",
+                        help='task phrase for the question (default: "do the task")')
+    detect.add_argument("--relevance", metavar="static|llm",
+                        help="filter features by relevance: the task file's labels (static) or the language "
+                             "model (llm); needs --task-file")
+    detect.add_argument("--task-file", metavar="FILE",
+                        help="task file (TOML or JSON: instruction, feature descriptions, optional labels)")
     detect.add_argument("--prior-strength", type=float, default=1.0,
                         help="strength λ of the relevance prior p = ½·r^λ (default: 1)")
     detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions, ask the model anew")
@@ -411,10 +482,11 @@ def build_parser() -> argparse.ArgumentParser:
     pool = sub.add_parser("pool", help="build or describe the Jaco trajectory pool",
                           description="Build the JacoRobot pool (pool.npz: joint angles, features, split, pair) "
                                       "or print its feature statistics.")
-    pool.add_argument("env", help="environment (jaco)")
+    _add_env_argument(pool, "jaco", "environment (jaco)")
     pool.add_argument("--out", help="folder to write pool.npz into")
-    pool.add_argument("--pairs", type=int, default=5000, help="start-goal pairs (default: 5000)")
-    pool.add_argument("--per-pair", type=int, default=10, help="perturbed trajectories per pair (default: 10)")
+    pool.add_argument("--pairs", type=_int_at_least(1), default=5000, help="start-goal pairs (default: 5000)")
+    pool.add_argument("--per-pair", type=_int_at_least(1), default=10,
+                      help="perturbed trajectories per pair (default: 10)")
     pool.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     pool.add_argument("--scene", help="scene file (JSON or TOML; default: the shipped scene)")
     pool.add_argument("--stats", metavar="DIR", help="describe the pool in DIR instead of building one")
@@ -425,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="pictures of the Jaco scene and trajectories",
                             description="Draw the scene with the arm along one trajectory (PyBullet, headless) "
                                         "and/or a top-down plot of end-effector paths.")
-    render.add_argument("env", help="environment (jaco)")
+    _add_env_argument(render, "jaco", "environment (jaco)")
     render.add_argument("--pool", required=True, help="folder with pool.npz")
     render.add_argument("--index", type=int, default=0, help="trajectory to draw (default: 0)")
     render.add_argument("--out", help="PNG of the 3-D scene")
@@ -436,9 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     relevance = sub.add_parser("relevance", help="which features matter for the task (language model or labels)",
                                description="Label each feature relevant (1) or not (0) for the task, with the "
                                            "paper's prompt to an OpenAI-compatible endpoint, or from a task file.")
-    relevance.add_argument("--env", default="jaco", help="environment whose task to use (default: jaco)")
-    relevance.add_argument("--features", type=int, default=8, help="jaco setting: 4 or 8 features (default: 8)")
-    relevance.add_argument("--task", help="your own task file (TOML or JSON) instead of the environment's")
+    relevance.add_argument("--env", default="jaco8", help="environment whose task to use (default: jaco8)")
+    _add_features_argument(relevance)
+    relevance.add_argument("--task-file", metavar="FILE", help="your own task file (TOML or JSON) instead of the "
+                                                               "environment's")
+    relevance.add_argument("--task", help=argparse.SUPPRESS)  # deprecated spelling of --task-file
     relevance.add_argument("--source", choices=("llm", "static"), default="llm",
                            help="llm (default) or static (the task file's labels)")
     relevance.add_argument("--no-cache", action="store_true", help="ask the model even if the answer is cached")
@@ -449,13 +523,13 @@ def build_parser() -> argparse.ArgumentParser:
     experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
                                 description="Each feature underspecified in turn, 10 initial and 0-5 extra "
                                             "demonstrations, the five methods; writes results.csv, figure.png, summary.md.")
-    experiment.add_argument("env", help="environment, e.g. grid")
-    experiment.add_argument("--seeds", type=int, default=5, help="number of seeds (default: 5)")
+    _add_env_argument(experiment, "grid", "environment: grid, jaco or jaco8 (8 features, filtered by relevance)")
+    experiment.add_argument("--seeds", type=_int_at_least(1), default=5, help="number of seeds (default: 5)")
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
-    experiment.add_argument("--features", type=int, default=4,
-                            help="jaco setting: 4 or 8 features (8: filtered by relevance first)")
+    _add_features_argument(experiment)
     _add_run_arguments(experiment)
     experiment.set_defaults(func=cmd_experiment)
+
     reproduce = sub.add_parser("reproduce", help="every simulated experiment of the paper, figures and report",
                                description="Grid; Jaco 4-feature singles and pairs; Jaco 8-feature with relevance "
                                            "filtering; five methods, 0-5 extra demonstrations, 5 seeds. Resumable.")
@@ -463,16 +537,19 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
+    for command in sub.choices.values():
+        command.set_defaults(subparser=command)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``asq`` command; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    for name, least in (("initial", 2), ("extra", 0)):
-        if getattr(args, name, least) < least:
-            parser.error(f"--{name} must be at least {least}")
+    try:
+        args = parser.parse_args(argv)
+        _normalise(args.subparser, args)
+    except SystemExit as exc:  # a usage error (already reported in one line) or --help
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
         return args.func(args)
     except AsqError as exc:

@@ -29,7 +29,7 @@ def sample_distinct(
     logits: np.ndarray,
     n: int,
     rng: np.random.Generator,
-    exclude: np.ndarray | None = None,
+    blocked: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw ``n`` distinct indices from ``softmax(logits)`` along the last axis.
 
@@ -39,8 +39,8 @@ def sample_distinct(
         (..., N) unnormalised log-probabilities; leading axes are independent batches.
     n:
         How many distinct indices to draw from each batch.
-    exclude:
-        Optional boolean mask (N,) of indices that may not be drawn.
+    blocked:
+        Optional boolean mask (N,) of the indices that may not be drawn.
 
     Returns
     -------
@@ -51,12 +51,12 @@ def sample_distinct(
     [1, 2]
     """
     logits = np.asarray(logits, dtype=float)
-    available = logits.shape[-1] - (0 if exclude is None else int(np.count_nonzero(exclude)))
+    available = logits.shape[-1] - (0 if blocked is None else int(np.count_nonzero(blocked)))
     if n > available:
         raise AsqError(f"asked for {n} distinct demonstrations but only {available} trajectories are available")
     keys = logits + rng.gumbel(size=logits.shape)
-    if exclude is not None:
-        keys = np.where(exclude, -np.inf, keys)
+    if blocked is not None:
+        keys = np.where(blocked, -np.inf, keys)
     top = np.argpartition(-keys, n - 1, axis=-1)[..., :n]
     order = np.argsort(-np.take_along_axis(keys, top, axis=-1), axis=-1, kind="stable")
     return np.take_along_axis(top, order, axis=-1)
@@ -71,9 +71,9 @@ class Demonstrator(Protocol):
         focus: Sequence[str] | None = None,
         *,
         rng: np.random.Generator,
-        exclude: np.ndarray | None = None,
+        exclude_rows: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Return ``n`` global pool indices; ``focus`` names the requested features."""
+        """Return ``n`` global pool indices, none of ``exclude_rows``; ``focus`` names the requested features."""
         ...
 
 
@@ -125,11 +125,11 @@ class SimulatedHuman:
         focus: Sequence[str] | None = None,
         *,
         rng: np.random.Generator,
-        exclude: np.ndarray | None = None,
+        exclude_rows: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Draw ``n`` distinct demonstrations; ``exclude`` lists global indices already given."""
+        """Draw ``n`` distinct demonstrations, none of the pool rows ``exclude_rows`` (those already given)."""
         logits = self._phi @ (self.rationality(focus) * self.theta_star)
         mask = None
-        if exclude is not None and len(exclude):
-            mask = np.isin(self._rows, exclude)
+        if exclude_rows is not None and len(exclude_rows):
+            mask = np.isin(self._rows, exclude_rows)
         return self._rows[sample_distinct(logits, n, rng, mask)]

@@ -11,7 +11,7 @@ probability sigmoid(a_i), a_i = log P(σ²_i|o=0) − log P(σ²_i|o=1) + logit 
 the MAP set is {i : a_i > 0}, and the most probable hypotheses are found by
 flipping the cheapest features of the MAP set, all without enumerating 2^k
 subsets. A prior that does not factorise is handled by enumeration, up to
-:data:`MAX_ENUMERATED_FEATURES` features.
+:data:`ENUMERATE_PRIOR_UP_TO` features.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import numpy as np
 from scipy.special import expit, log_expit, logsumexp
 
 from .errors import AsqError
-from .reference import ReferenceDistributions
+from .reference import LOGLIK_FLOOR, ReferenceDistributions
 
-MAX_ENUMERATED_FEATURES = 20
+ENUMERATE_PRIOR_UP_TO = 20  # features; a prior that does not factorise enumerates 2^k hypotheses
 ALL_HYPOTHESES_UP_TO = 10
 TOP_HYPOTHESES = 20
 
@@ -96,6 +96,9 @@ class Detection:
     underspecified: the MAP set φ_under, in feature order.
     posterior: (hypothesis, probability) pairs, most probable first; every
         hypothesis for k ≤ 10, else the top 20.
+    floored: features whose variance lies outside the support of both reference
+        fits (both log-likelihoods at the floor): the data say nothing about them
+        and they count as specified only by default. Callers should report them.
     """
 
     names: tuple[str, ...]
@@ -104,6 +107,7 @@ class Detection:
     marginals: np.ndarray
     underspecified: tuple[str, ...]
     posterior: list[tuple[tuple[str, ...], float]]
+    floored: tuple[str, ...] = ()
 
     def marginal(self, name: str) -> float:
         return float(self.marginals[self.names.index(name)])
@@ -187,10 +191,10 @@ def detect(
             mask[free_idx[list(flips)]] ^= True
             posterior.append((as_names(mask), float(np.exp(log_map - cost))))
     else:
-        if k > MAX_ENUMERATED_FEATURES:
+        if k > ENUMERATE_PRIOR_UP_TO:
             raise AsqError(
                 f"a prior that does not factorise needs all 2^k hypotheses; k = {k} is above the "
-                f"limit of {MAX_ENUMERATED_FEATURES} features (use a FactorisedPrior)"
+                f"limit of {ENUMERATE_PRIOR_UP_TO} features (use a FactorisedPrior)"
             )
         codes = np.arange(2**k)[:, None]
         hyp = ((codes >> np.arange(k)) & 1).astype(bool)
@@ -202,4 +206,5 @@ def detect(
         order = np.argsort(-post, kind="stable")[:top]
         map_mask = hyp[order[0]]
         posterior = [(as_names(hyp[j]), float(post[j])) for j in order]
-    return Detection(names, variances, ll, marginals, as_names(map_mask), posterior)
+    floored = as_names(np.all(ll <= LOGLIK_FLOOR, axis=1))
+    return Detection(names, variances, ll, marginals, as_names(map_mask), posterior, floored)

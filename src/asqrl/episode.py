@@ -1,32 +1,179 @@
-"""One whole teaching episode with a simulated human: the `asq demo` story as data.
+"""One teaching episode with a simulated human, the unit of every experiment and of ``asq demo``.
 
-The human neglects some features; the robot reads the variances of the initial
-demonstrations, says what it is unsure about, receives targeted demonstrations
-and learns the reward with ASQ's weighting, before and after asking.
+An episode is a (condition, seed): a simulated person who neglects the
+condition's features gives ``n_init`` initial demonstrations, the detector reads
+their variances, and each method asks for up to ``n_extra`` more. The reward is
+learned after 0, 1, …, ``n_extra`` extra demonstrations (all of an episode's runs in
+one batch, :meth:`WeightedMaxEntIRL.fit_many`) and scored by the normalised top-k
+reward on the evaluation split.
+
+Random streams are derived from the seed and the condition, never shared in
+sequence: the initial demonstrations come from one stream and the answers to
+extra requests from another (restarted for every method, so two methods that ask
+the same questions get the same answers), and each method's own random choices
+(the random baselines' requests) come from a stream of (seed, condition, method).
+So running one method alone gives exactly its rows of a run with all five.
+
+This module knows nothing of environments: it takes the pool, the references,
+the person's true weights and rationality, the rationality levels and the learner.
 """
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .artefacts import artefact_key
 from .demonstrators import SimulatedHuman
 from .detection import Detection, Prior, detect
-from .envs.base import Environment
-from .evaluation import normalized_reward
+from .evaluation import TOP_K, normalized_reward
+from .features import join_names
 from .irl import WeightedMaxEntIRL
-from .methods import make_plan
+from .methods import METHODS, Plan, make_plan
 from .pool import TrajectoryPool
 from .query import Query, explanation, make_query
 from .reference import ReferenceDistributions
 from .weighting import Rationality
 
+#: The methods whose questions come from the detector (the others use the truth or chance).
+USES_DETECTOR = ("ASQ", "ASQ-Unweighted")
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Settings shared by all episodes of a sweep."""
+
+    n_init: int = 10
+    n_extra: int = 5
+    top_k: int = TOP_K
+    split: str = "test"
+    methods: tuple[str, ...] = METHODS
+    eval_points: tuple[int, ...] | None = None  # which numbers of extra demonstrations to learn at (None: all)
+
+    def points(self) -> tuple[int, ...]:
+        return tuple(range(self.n_extra + 1)) if self.eval_points is None else self.eval_points
+
+
+def _code(text: str) -> int:
+    return zlib.crc32(text.encode())
+
+
+def demonstration_streams(seed: int, condition: Sequence[str]) -> tuple[np.random.Generator, np.random.Generator]:
+    """Generators for the initial demonstrations and for the answers to extra requests."""
+    children = np.random.SeedSequence([seed, _code(join_names(condition))]).spawn(2)
+    return np.random.default_rng(children[0]), np.random.default_rng(children[1])
+
+
+def method_stream(seed: int, condition: Sequence[str], method: str) -> np.random.Generator:
+    """The generator of one method's own random choices in one episode."""
+    return np.random.default_rng(np.random.SeedSequence([seed, _code(join_names(condition)), _code(method)]))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One IRL run of an episode: which method, after how many extra demonstrations, believing what."""
+
+    method: str
+    n_extra: int
+    asked: tuple[str, ...]  # the features the method treats as underspecified at this point
+
+
+@dataclass
+class EpisodeRuns:
+    """An episode up to the learning: the demonstrations and one IRL problem per run."""
+
+    condition: tuple[str, ...]
+    seed: int
+    detection: Detection
+    initial: np.ndarray  # pool rows of the initial demonstrations
+    plans: dict[str, Plan]
+    extra: dict[str, np.ndarray]  # pool rows of each method's extra demonstrations, in order
+    runs: list[Run]
+    problems: list[tuple[np.ndarray, np.ndarray]]  # (demo_phi, demo_beta) per run
+
+
+@dataclass
+class EpisodeResult:
+    """A learned episode: every run's θ and normalised reward."""
+
+    episode: EpisodeRuns
+    theta: np.ndarray  # (runs, k)
+    reward: np.ndarray  # (runs,)
+
+    def detected(self, method: str) -> tuple[str, ...] | None:
+        """The detector's MAP set if ``method`` acts on it, else ``None``."""
+        return self.episode.detection.underspecified if method in USES_DETECTOR else None
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Everything a family of teaching episodes shares; one episode is :meth:`run` (condition, seed).
+
+    Parameters
+    ----------
+    pool: the candidate trajectories (demonstrations come from its training split).
+    references: fitted reference distributions of the analysed features.
+    theta_star: the simulated person's true weights.
+    beta: the person's rationality on the features they attend to.
+    levels: β_high/β_low of the weighting rule.
+    irl: the learner (its Adam settings).
+    config: numbers of demonstrations, methods, evaluation split.
+    prior: P(φ_hyp) over the analysed features (uniform when ``None``).
+    """
+
+    pool: TrajectoryPool
+    references: ReferenceDistributions
+    theta_star: np.ndarray
+    beta: float
+    levels: Rationality
+    irl: WeightedMaxEntIRL
+    config: EpisodeConfig = EpisodeConfig()
+    prior: Prior | None = None
+
+    def key(self) -> str:
+        """Content hash of everything that decides an episode's results but its (condition, seed)."""
+        return artefact_key("episodes", self.pool.fingerprint(), self.references.key(), self.theta_star,
+                            float(self.beta), self.levels, self.irl, self.config, self.prior)
+
+    def plan(self, condition: Sequence[str], seed: int) -> EpisodeRuns:
+        """Demonstrate, detect and ask for every method: everything but the learning."""
+        condition = tuple(condition)
+        config, pool = self.config, self.pool
+        rng_init, rng_extra = demonstration_streams(seed, condition)
+        human = SimulatedHuman(pool, self.theta_star, neglected=condition, beta=self.beta)
+        initial = human.demonstrate(config.n_init, rng=rng_init)
+        detection = detect(pool.phi_all[initial], self.references, self.prior, names=pool.names)
+        answers = rng_extra.bit_generator.state
+        plans, extra, runs, problems = {}, {}, [], []
+        for method in config.methods:
+            plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra,
+                             method_stream(seed, condition, method))
+            rng_extra.bit_generator.state = answers
+            given = list(initial)
+            for request in plan.requests:
+                given.extend(human.demonstrate(1, request, rng=rng_extra, exclude_rows=np.asarray(given)))
+            plans[method], extra[method] = plan, np.asarray(given[config.n_init:], dtype=int)
+            for n in config.points():
+                runs.append(Run(method, n, plan.asked(pool.names, n)))
+                problems.append((pool.phi_all[given[: config.n_init + n]],
+                                 plan.rationalities(pool.names, config.n_init, n, self.levels)))
+        return EpisodeRuns(condition, seed, detection, initial, plans, extra, runs, problems)
+
+    def run(self, condition: Sequence[str], seed: int) -> EpisodeResult:
+        """Plan the episode, learn all its runs in one batch, score each on the evaluation split."""
+        episode = self.plan(condition, seed)
+        theta = self.irl.fit_many(episode.problems, self.pool.phi("train")).theta
+        phi = self.pool.phi(self.config.split)
+        reward = np.array([normalized_reward(t, phi, self.theta_star, self.config.top_k) for t in theta])
+        return EpisodeResult(episode, theta, reward)
+
 
 @dataclass
 class EpisodeReport:
-    """What happened in one episode (all indices are pool rows)."""
+    """What ASQ did in one episode, for people (``asq demo``); indices are pool rows."""
 
     neglected: tuple[str, ...]
     initial: np.ndarray
@@ -41,34 +188,18 @@ class EpisodeReport:
     reward_best: float
 
 
-def teach(
-    env: Environment,
-    pool: TrajectoryPool,
-    references: ReferenceDistributions,
-    neglected: Sequence[str],
-    levels: Rationality,
-    rng: np.random.Generator,
-    n_init: int = 10,
-    n_extra: int = 5,
-    prior: Prior | None = None,
-) -> EpisodeReport:
-    """Run ASQ once: initial demonstrations, detection, question, answers, learning."""
-    human = SimulatedHuman(pool, env.theta_star, neglected=neglected, beta=env.beta_ref)
-    initial = human.demonstrate(n_init, rng=rng)
-    detection = detect(pool.phi_all[initial], references, prior)
-    query = make_query(detection.underspecified, pool.features, env.task)
-    extra = human.demonstrate(n_extra, query.features if query else None, rng=rng, exclude=initial)
-    plan = make_plan("ASQ", pool.names, detection.underspecified, neglected, n_extra, rng)
-    irl = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
-    sample = pool.phi("train")
-    demos = pool.phi_all[np.concatenate([initial, extra])]
-    before, after = irl.fit_many([
-        (pool.phi_all[initial], plan.rationalities(pool.names, n_init, 0, levels)),
-        (demos, plan.rationalities(pool.names, n_init, n_extra, levels)),
-    ], sample).theta
-    test = pool.phi("test")
-    return EpisodeReport(
-        tuple(neglected), initial, detection, query, explanation(query), extra, before, after,
-        normalized_reward(before, test, env.theta_star), normalized_reward(after, test, env.theta_star),
-        normalized_reward(env.theta_star, test, env.theta_star),
-    )
+def teach(episodes: Episodes, neglected: Sequence[str], seed: int, task: str) -> EpisodeReport:
+    """Run ASQ alone on one episode and tell its story: detection, question, answers, reward before and after.
+
+    The same episode code as the experiments, so the numbers equal ASQ's rows of
+    an experiment's episode with the same condition and seed.
+    """
+    n_extra = episodes.config.n_extra
+    solo = replace(episodes, config=replace(episodes.config, methods=("ASQ",), eval_points=(0, n_extra)))
+    result = solo.run(neglected, seed)
+    ep = result.episode
+    query = make_query(ep.detection.underspecified, episodes.pool.features, task)
+    phi = episodes.pool.phi(episodes.config.split)
+    best = normalized_reward(episodes.theta_star, phi, episodes.theta_star, episodes.config.top_k)
+    return EpisodeReport(ep.condition, ep.initial, ep.detection, query, explanation(query), ep.extra["ASQ"],
+                         result.theta[0], result.theta[1], float(result.reward[0]), float(result.reward[1]), best)

@@ -78,11 +78,15 @@ def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[
         raise AsqError(f"{label} is a folder, not a CSV file")
     try:
         with open(path, newline="", encoding="utf-8-sig") as handle:
-            rows = [row for row in csv.reader(handle) if any(cell.strip() for cell in row)]
+            reader = csv.reader(handle)
+            # keep each row's line in the file, so that errors name it even after blank lines
+            numbered = [(reader.line_num, row) for row in reader if any(cell.strip() for cell in row)]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise AsqError(f"cannot read {label}: {exc}") from None
-    if not rows:
+    if not numbered:
         raise AsqError(f"{label} is empty")
+    lines = [line for line, _ in numbered]
+    rows = [row for _, row in numbered]
     names = [cell.strip() for cell in rows[0]]
     if any(not n for n in names):
         raise AsqError(f"{label}: the header has an empty column name")
@@ -95,12 +99,12 @@ def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[
     values = np.empty((len(rows) - 1, len(names)))
     for r, row in enumerate(rows[1:]):
         if len(row) != len(names):
-            raise AsqError(f"{label}, row {r + 2}: {len(row)} cells, expected {len(names)}")
+            raise AsqError(f"{label}, line {lines[r + 1]}: {len(row)} cells, expected {len(names)}")
         for c, cell in enumerate(row):
             try:
                 values[r, c] = float(cell)
             except ValueError:
-                raise AsqError(f"{label}, row {r + 2}, column {names[c]!r}: {cell.strip()!r} is not a number") from None
+                raise AsqError(f"{label}, line {lines[r + 1]}, column {names[c]!r}: {cell.strip()!r} is not a number") from None
             if not np.isfinite(values[r, c]):
-                raise AsqError(f"{label}, row {r + 2}, column {names[c]!r}: {cell.strip()} is not a finite number")
+                raise AsqError(f"{label}, line {lines[r + 1]}, column {names[c]!r}: {cell.strip()} is not a finite number")
     return names, values

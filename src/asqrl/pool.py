@@ -10,12 +10,12 @@ so no information leaks from held-out trajectories into learning.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .artefacts import artefact_key
 from .errors import AsqError
 from .features import Feature
 
@@ -150,8 +150,4 @@ class TrajectoryPool:
 
     def fingerprint(self) -> str:
         """Hash of the features and split, to key artefacts built from this pool."""
-        h = hashlib.sha256()
-        h.update(np.ascontiguousarray(self.raw).tobytes())
-        h.update(self.split.tobytes())
-        h.update("\x1f".join(self.names).encode())
-        return h.hexdigest()[:16]
+        return artefact_key(self.raw, self.split, self.names)

@@ -15,8 +15,9 @@ the free df absorbs the non-Gaussian shapes. Variances below
 :data:`VARIANCE_FLOOR` (ties in discrete domains) are raised to it before
 fitting and before scoring, so neither log 0 nor an infinite density occurs.
 
-With more than :data:`MAX_ENUMERATED_FEATURES` features the 2^k subsets are
-replaced by ``max_subsets`` random ones (each feature in with probability ½).
+With more than :data:`ALL_SUBSETS_UP_TO` features (or more than ``max_subsets``
+subsets) the 2^k subsets are replaced by ``max_subsets`` random ones (each feature
+in with probability ½).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ import numpy as np
 from scipy import stats
 from tqdm.auto import tqdm
 
+from .artefacts import artefact_key
+from .cache import cache_path
 from .demonstrators import sample_distinct
 from .errors import AsqError
 from .files import atomic_write
@@ -37,17 +40,19 @@ from .pool import TrajectoryPool
 
 VARIANCE_FLOOR = 1e-10
 LOGLIK_FLOOR = -1e3
-MAX_ENUMERATED_FEATURES = 10
-FORMAT_VERSION = 1
+ALL_SUBSETS_UP_TO = 10  # features; above, the references simulate random subsets
+DEFAULT_MAX_SUBSETS = 2**ALL_SUBSETS_UP_TO
+DEFAULT_DRAWS = 500
+FORMAT_VERSION = 2
 
 
-def subsets(k: int, max_subsets: int = 2**MAX_ENUMERATED_FEATURES, seed: int = 0) -> np.ndarray:
+def subsets(k: int, max_subsets: int = DEFAULT_MAX_SUBSETS, seed: int = 0) -> np.ndarray:
     """All 2^k subsets of k features as a boolean matrix, or ``max_subsets`` random ones.
 
     >>> subsets(2).astype(int).tolist()
     [[0, 0], [1, 0], [0, 1], [1, 1]]
     """
-    if k <= MAX_ENUMERATED_FEATURES and 2**k <= max_subsets:
+    if k <= ALL_SUBSETS_UP_TO and 2**k <= max_subsets:
         codes = np.arange(2**k)[:, None]
         return ((codes >> np.arange(k)) & 1).astype(bool)
     return np.random.default_rng(seed).random((max_subsets, k)) < 0.5
@@ -83,6 +88,7 @@ class ReferenceDistributions:
     n_draws: int
     seed: int
     pool_fingerprint: str
+    max_subsets: int = DEFAULT_MAX_SUBSETS
     samples: list[tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -91,9 +97,9 @@ class ReferenceDistributions:
         pool: TrajectoryPool,
         beta: float,
         n_demos: int = 10,
-        n_draws: int = 500,
+        n_draws: int = DEFAULT_DRAWS,
         seed: int = 0,
-        max_subsets: int = 2**MAX_ENUMERATED_FEATURES,
+        max_subsets: int = DEFAULT_MAX_SUBSETS,
         progress: bool = False,
     ) -> "ReferenceDistributions":
         """Simulate demonstrators for every feature subset and fit the chi-squared pairs.
@@ -104,7 +110,10 @@ class ReferenceDistributions:
         beta: β_ref, the rationality on optimised features (50 Grid, 80 Jaco).
         n_demos: n, the number of demonstrations whose variance will be analysed.
         n_draws: how many size-n draws per subset (500 in the paper).
+        max_subsets: how many random subsets replace the 2^k above :data:`ALL_SUBSETS_UP_TO` features.
         """
+        if n_draws < 1 or max_subsets < 1:
+            raise AsqError(f"need n_draws >= 1 and max_subsets >= 1, got {n_draws} and {max_subsets}")
         if n_demos < 2:
             raise AsqError(f"need at least 2 demonstrations to compute a variance, got {n_demos}")
         phi = pool.phi("train")
@@ -139,7 +148,7 @@ class ReferenceDistributions:
                 df[i, o], scale[i, o] = _fit_chi2(x)
             samples.append(pair)
         return cls(pool.names, df, scale, float(beta), int(n_demos), int(n_draws), int(seed),
-                   pool.fingerprint(), samples)
+                   pool.fingerprint(), int(max_subsets), samples)
 
     def log_likelihood(self, variances: np.ndarray) -> np.ndarray:
         """log P(σ²_i | o_i) as a (k, 2) array, floored at :data:`LOGLIK_FLOOR`."""
@@ -148,10 +157,16 @@ class ReferenceDistributions:
             ll = stats.chi2.logpdf(v, self.df, loc=0, scale=self.scale)
         return np.maximum(np.nan_to_num(ll, nan=LOGLIK_FLOOR, neginf=LOGLIK_FLOOR), LOGLIK_FLOOR)
 
-    def matches(self, pool: TrajectoryPool, beta: float, n_demos: int) -> bool:
-        """True if these references were built for this pool, β_ref and n."""
-        return (self.pool_fingerprint == pool.fingerprint() and self.beta == float(beta)
-                and self.n_demos == int(n_demos) and self.names == pool.names)
+    def matches(self, pool: TrajectoryPool, beta: float, n_demos: int, n_draws: int = DEFAULT_DRAWS,
+                seed: int = 0, max_subsets: int = DEFAULT_MAX_SUBSETS) -> bool:
+        """True if :meth:`build` with these arguments would have made exactly these references."""
+        return (self.pool_fingerprint == pool.fingerprint() and self.names == pool.names
+                and self.beta == float(beta) and self.n_demos == int(n_demos) and self.n_draws == int(n_draws)
+                and self.seed == int(seed) and self.max_subsets == int(max_subsets))
+
+    def key(self) -> str:
+        """Content hash of the fitted references, to key what is computed from them."""
+        return artefact_key(self.to_dict())
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, ReferenceDistributions) and self.to_dict() == other.to_dict()
@@ -161,6 +176,7 @@ class ReferenceDistributions:
             "format": FORMAT_VERSION, "names": list(self.names), "df": self.df.tolist(),
             "scale": self.scale.tolist(), "beta": self.beta, "n_demos": self.n_demos,
             "n_draws": self.n_draws, "seed": self.seed, "pool_fingerprint": self.pool_fingerprint,
+            "max_subsets": self.max_subsets,
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -176,7 +192,7 @@ class ReferenceDistributions:
                 raise AsqError(f"reference file {str(path)!r} has an unknown format")
             return cls(tuple(data["names"]), np.asarray(data["df"], float), np.asarray(data["scale"], float),
                        float(data["beta"]), int(data["n_demos"]), int(data["n_draws"]), int(data["seed"]),
-                       str(data["pool_fingerprint"]))
+                       str(data["pool_fingerprint"]), int(data["max_subsets"]))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise AsqError(f"cannot read reference file {str(path)!r}: {exc}") from None
 
@@ -188,16 +204,37 @@ def build_or_load(
     path: str | os.PathLike[str] | None = None,
     seed: int = 0,
     progress: bool = False,
+    n_draws: int = DEFAULT_DRAWS,
+    max_subsets: int = DEFAULT_MAX_SUBSETS,
 ) -> ReferenceDistributions:
-    """Load references from ``path`` if they fit this pool, β and n; else build and save them."""
+    """Load references from ``path`` if they were built from exactly these inputs; else build and save them."""
     if path is not None and Path(path).exists():
         try:
             ref = ReferenceDistributions.load(path)
-            if ref.matches(pool, beta, n_demos) and ref.seed == seed:
+            if ref.matches(pool, beta, n_demos, n_draws, seed, max_subsets):
                 return ref
         except AsqError:
-            pass  # an unreadable or stale cache is rebuilt, never trusted
-    ref = ReferenceDistributions.build(pool, beta, n_demos, seed=seed, progress=progress)
+            pass  # an unreadable or stale file is rebuilt, never trusted
+    ref = ReferenceDistributions.build(pool, beta, n_demos, n_draws=n_draws, seed=seed, max_subsets=max_subsets,
+                                       progress=progress)
     if path is not None:
         ref.save(path)
     return ref
+
+
+def cached_references(
+    pool: TrajectoryPool,
+    beta: float,
+    n_demos: int = 10,
+    seed: int = 0,
+    use_cache: bool = True,
+    progress: bool = False,
+    n_draws: int = DEFAULT_DRAWS,
+    max_subsets: int = DEFAULT_MAX_SUBSETS,
+) -> ReferenceDistributions:
+    """:func:`build_or_load` in the cache folder, under the content key of every input."""
+    path = None
+    if use_cache:
+        path = cache_path("references", artefact_key(pool.fingerprint(), pool.names, float(beta), int(n_demos),
+                                                     int(seed), int(n_draws), int(max_subsets)))
+    return build_or_load(pool, beta, n_demos, path, seed, progress, n_draws, max_subsets)

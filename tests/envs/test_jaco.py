@@ -185,8 +185,9 @@ def test_detector_recovers_each_planted_task_feature(reduced, neglected):
 
 def test_settings():
     four = get_environment("jaco")
-    eight = get_environment("jaco", features=8)
+    eight = get_environment("jaco8")
     assert four.names == TASK_FEATURES and len(eight.names) == 8
+    assert get_environment("jaco", features=8).names == eight.names
     assert eight.theta_star.tolist() == [1, 1, 1, 1, 0, 0, 0, 0]
     assert (four.beta_ref, four.n_iter, four.lr) == (80.0, 1000, 0.001)
     with pytest.raises(AsqError, match="4 or 8"):

@@ -18,14 +18,42 @@ def test_quick_reproduction_writes_every_output(tmp_path, capsys, monkeypatch):
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["env", "setting", "underspecified", "method", "n_extra", "seed", "normalized_reward",
-                             "detected", "relevance_source"]
+                             "asked", "detected", "relevance_source"]
     conditions = {(r["setting"], r["underspecified"]) for r in rows}
     assert len(conditions) == 2 + 10 + 10  # grid singles; jaco 4 singles + 6 pairs, twice
     assert {r["relevance_source"] for r in rows if r["setting"] == "jaco-8"} == {"static"}
     assert {r["relevance_source"] for r in rows if r["setting"] != "jaco-8"} == {"none"}
     assert len(rows) == len(conditions) * 2 * 5 * 6  # seeds x methods x (0..5 extra)
     assert "beta_high" in report and "## jaco-8" in report
+    asked = {(r["setting"], r["method"]): r for r in rows if r["n_extra"] == "5"}
+    assert all(asked["jaco-4", m]["detected"] == "" for m in ("Oracle", "Random-Demo", "Random-Feat"))
+    assert asked["jaco-4", "ASQ"]["detected"] != ""
     first = (out / "results.csv").read_bytes()
-    # a rerun with one worker resumes from the records and writes the same bytes
+    # a rerun resumes from the episode records and writes the same bytes
     assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "1"]) == 0
     assert (out / "results.csv").read_bytes() == first
+
+
+@pytest.mark.slow
+def test_quick_reproduction_is_the_same_from_scratch_on_every_executor(tmp_path, monkeypatch):
+    """Computed from nothing (a fresh output folder: no references, tuning or episode records)."""
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    monkeypatch.delenv("ASQ_LLM_MODEL", raising=False)
+    runs = {"jobs 2": ["--jobs", "2"], "jobs 1": ["--jobs", "1"]}
+    try:
+        import ray
+    except ImportError:
+        ray = None
+    if ray is not None:
+        runs["ray"] = ["--executor", "ray", "--jobs", "2"]
+    written = {}
+    try:
+        for name, how in runs.items():
+            out = tmp_path / name.replace(" ", "")
+            assert main(["reproduce", "--quick", "--out", str(out), "--quiet", *how]) == 0
+            written[name] = (out / "results.csv").read_bytes()
+    finally:
+        if ray is not None:
+            ray.shutdown()
+    assert len(written) == (3 if ray is not None else 2)
+    assert all(b == written["jobs 2"] for b in written.values())

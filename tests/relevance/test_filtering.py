@@ -39,11 +39,16 @@ def test_detect_filters_irrelevant_features(capsys, noisy_user_data):
     assert main(base) == 0
     unfiltered = json.loads(capsys.readouterr().out)
     assert "noise" in unfiltered["underspecified"] and len(unfiltered["posterior"]) == 8
-    assert main(base + ["--relevance", str(task)]) == 0
+    assert main(base + ["--relevance", "static", "--task-file", str(task)]) == 0
     filtered = json.loads(capsys.readouterr().out)
     assert filtered["underspecified"] == ["obstacle"]
     assert set(filtered["marginals"]) == {"goal", "obstacle"} and len(filtered["posterior"]) == 4
     assert filtered["relevance"]["source"] == "static"
+    # the old spelling still works, with a note on stderr
+    assert main(base + ["--relevance", str(task)]) == 0
+    old = capsys.readouterr()
+    assert json.loads(old.out) == filtered
+    assert old.err == f"asq: note: --relevance FILE is deprecated; write --relevance static --task-file {task}\n"
 
 
 def test_detect_with_the_language_model(capsys, noisy_user_data, llm_server):
@@ -67,13 +72,13 @@ def test_eight_feature_jaco_experiment_filters_and_says_which_source(tmp_path, m
         monkeypatch.setenv("OPENAI_BASE_URL", llm_server.url)
         monkeypatch.setenv("ASQ_LLM_MODEL", "test-model")
         monkeypatch.setenv("OPENAI_API_KEY", "k")
-    result = run_experiment("jaco", tmp_path, seeds=1, n_extra=1, progress=False,
-                            options={"features": 8, "pairs": 300})
+    result = run_experiment("jaco8", tmp_path, seeds=1, n_extra=1, progress=False, options={"pairs": 300})
     with open(tmp_path / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert {r["relevance_source"] for r in rows} == {"llm" if configured else "static"}
     assert {r["underspecified"] for r in rows} == {"laptop", "table", "human", "coffee"}
     asq = [r["detected"] for r in rows if r["method"] == "ASQ"]
+    assert asq and all(r["asked"] == r["detected"] for r in rows if r["method"] == "ASQ")
     assert not any(d in r for r in asq for d in ("apple", "bowl", "fork", "marker"))
     summary = (tmp_path / "summary.md").read_text()
     assert "Relevance source: " + ("llm" if configured else "static") in summary

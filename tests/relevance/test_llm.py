@@ -18,7 +18,6 @@ from asqrl.relevance import load_task, relevance_prior, static_relevance
 from asqrl.relevance.cache import ResponseCache
 from asqrl.relevance.llm import LLMConfig, LLMRelevance, parse_label
 from asqrl.relevance.prompt import feature_prompt
-from asqrl.relevance.sources import environment_task
 
 pytest.importorskip("openai")
 
@@ -27,7 +26,7 @@ PAPER = Path(__file__).parents[3] / "shared" / "paper.tex"
 
 @pytest.fixture
 def task():
-    return environment_task(get_environment("jaco", features=8))
+    return get_environment("jaco8").relevance_task()
 
 
 def asker(server, cache=None, **options):
@@ -154,7 +153,7 @@ def test_cache_survives_a_killed_process(tmp_path):
 
 def test_cli_relevance_against_the_server(llm_server, capsys, monkeypatch, tmp_path):
     monkeypatch.setenv("ASQ_CACHE_DIR", str(tmp_path))
-    argv = ["relevance", "--env", "jaco", "--features", "8", "--source", "llm", "--base-url", llm_server.url,
+    argv = ["relevance", "--env", "jaco8", "--source", "llm", "--base-url", llm_server.url,
             "--model", "test-model", "--api-key", "k", "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)

@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import AsqError
 from ..features import Feature
 from ..pool import TrajectoryPool
+from ..relevance.task import RelevanceTask, load_task
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,19 @@ class Environment:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.features)
+
+    def relevance_task(self) -> RelevanceTask:
+        """The environment's task file, restricted to the features of this setting."""
+        if self.task_file is None:
+            raise AsqError(f"environment {self.name!r} has no task description; give --task-file FILE")
+        task = load_task(self.task_file)
+        missing = [n for n in self.names if n not in task.names]
+        if missing:
+            raise AsqError(f"{task.source} does not describe {', '.join(missing)}")
+        keep = [task.names.index(n) for n in self.names]
+        labels = {n: task.labels[n] for n in self.names} if task.labels else None
+        return RelevanceTask(task.instruction, self.names, tuple(task.descriptions[i] for i in keep), labels,
+                             task.source)
 
 
 _REGISTRY: dict[str, Callable[..., Environment]] = {}

@@ -15,7 +15,8 @@ first. Writes, into the output folder:
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,16 +24,18 @@ from tqdm.auto import tqdm
 
 from ..detection import FactorisedPrior
 from ..envs.base import Environment, get_environment
+from ..episode import EpisodeConfig
 from ..files import atomic_write
 from ..methods import METHODS
 from ..pool import TrajectoryPool
-from ..reference import ReferenceDistributions, build_or_load
+from ..reference import ReferenceDistributions, build_or_load, cached_references
 from ..relevance import relevance_prior
-from ..relevance.sources import environment_task, resolve_relevance
+from ..relevance.sources import resolve_relevance
 from ..weighting import Rationality
+from .executors import Executor, Serial, make_executor
 from .figures import mean_and_se, plot_results
-from .runner import EpisodeConfig, run_sweep, write_results
-from .store import EpisodeStore, sweep_key
+from .results import RowLabels, write_results
+from .runner import environment_episodes, run_sweep, sweep_store
 from .tuning import tuned_rationality
 
 
@@ -76,46 +79,52 @@ class Setting:
     relevance_source: str | None
 
 
-def prepare_setting(env: Environment, out: Path, n_init: int = 10, progress: bool = False) -> Setting:
-    """Make the pool and the references; filter by relevance where the setting has distractors (θ* = 0)."""
+def prepare_setting(env: Environment, out: Path | None, n_init: int = 10, progress: bool = False) -> Setting:
+    """Make the pool and the references; filter by relevance where the setting has distractors (θ* = 0).
+
+    The references are kept in ``out/references.json``, or in the cache folder when ``out`` is ``None``.
+    """
     pool = env.make_pool()
     prior, source, analysed = None, None, pool
     if np.any(env.theta_star == 0):
-        relevance = resolve_relevance(environment_task(env))
+        relevance = resolve_relevance(env.relevance_task())
         kept, prior = relevance_prior(relevance, pool.names)
         analysed, source = pool.select(kept), relevance.source
-    references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
+    if out is None:
+        references = cached_references(analysed, env.beta_ref, n_init, progress=progress)
+    else:
+        references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
     return Setting(env, pool, references, prior, source)
 
 
 def sweep_setting(
     setting: Setting,
     conditions: list[tuple[str, ...]],
-    seeds: int,
+    seeds: Sequence[int],
     config: EpisodeConfig,
     out: Path,
-    jobs: int = 1,
+    executor: Executor = Serial(),
     progress: bool = False,
     quick_tuning: bool = False,
     label: str = "",
-    executor: str = "local",
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
-    Finished episodes are recorded under ``out/episodes`` and reused on a rerun.
+    The tuning is recorded in ``out/tuning.json`` and finished episodes under
+    ``out/episodes``; both are reused on a rerun with the same inputs.
     """
     s = setting
-    levels, table = tuned_rationality(s.env, s.pool, s.references, out / "tuning.json", config, prior=s.prior,
-                                      progress=progress, quick=quick_tuning, jobs=jobs, executor=executor)
-    store = EpisodeStore(out / "episodes", sweep_key("test", s.pool.fingerprint(), s.references.to_dict(), levels,
-                                                     config, s.relevance_source,
-                                                     None if s.prior is None else s.prior.p))
+    labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
+    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior)
+    levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
+                                      quick=quick_tuning, executor=executor)
+    episodes = replace(template, levels=levels)
+    store = sweep_store(out / "episodes", episodes, labels)
     per_episode = len(config.methods) * len(config.points())  # IRL runs learned together in one episode
-    with tqdm(total=len(conditions) * seeds * per_episode, desc=f"{label or s.env.name} IRL runs", unit="run",
-              disable=not progress) as bar:
-        rows = run_sweep(s.env, s.pool, s.references, conditions, range(seeds), levels, config, prior=s.prior,
-                         setting=label, on_episode=lambda: bar.update(per_episode),
-                         relevance_source=s.relevance_source, jobs=jobs, store=store, executor=executor)
+    with tqdm(total=len(conditions) * len(seeds) * per_episode, desc=f"{label or s.env.name} IRL runs",
+              unit="run", disable=not progress) as bar:
+        rows = run_sweep(episodes, conditions, seeds, labels, executor, store,
+                         on_episode=lambda: bar.update(per_episode))
     return rows, levels, table
 
 
@@ -141,8 +150,8 @@ def run_experiment(
     env = get_environment(env_name, **(options or {}))
     setting = prepare_setting(env, out, n_init, progress)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    rows, levels, table = sweep_setting(setting, env.conditions(), seeds, config, out, jobs, progress,
-                                        executor=executor)
+    rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
+                                        make_executor(executor, jobs), progress)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)

@@ -28,9 +28,11 @@ from pathlib import Path
 from ..envs.base import get_environment
 from ..files import atomic_write
 from ..methods import METHODS
+from ..episode import EpisodeConfig
+from .executors import make_executor
 from .experiment import prepare_setting, summary_table, sweep_setting
 from .figures import mean_and_se, plot_results
-from .runner import EpisodeConfig, write_results
+from .results import write_results
 
 
 @dataclass(frozen=True)
@@ -119,8 +121,8 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         folder = out / spec.name
         setting = prepare_setting(env, folder, config.n_init, progress)
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
-        rows, levels, _ = sweep_setting(setting, conditions, seeds, config, folder, jobs, progress,
-                                        quick_tuning=quick, label=spec.name, executor=executor)
+        rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs),
+                                        progress, quick_tuning=quick, label=spec.name)
         for r in rows:
             r.setdefault("relevance_source", "none")
         all_rows += rows

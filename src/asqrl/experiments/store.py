@@ -1,26 +1,20 @@
 """Finished episodes on disk, so that an interrupted sweep resumes where it stopped.
 
 Each episode's result rows are written atomically as one JSON file as soon as the
-episode ends, in a folder named by a hash of everything that determines the
-results (pool, references, β, settings); a rerun of the same sweep reads the
+episode ends, in a folder named by the content key of everything that determines
+the results (:func:`asqrl.experiments.runner.sweep_store`); a rerun of the same sweep reads the
 finished ones back and only runs the rest. A sweep with other settings uses
 another folder, so nothing saved before is overwritten or mixed in.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
 from pathlib import Path
 
 from ..files import atomic_write
-
-
-def sweep_key(*parts: object) -> str:
-    """A short stable hash of the settings of a sweep."""
-    return hashlib.sha256(json.dumps([str(p) for p in parts]).encode()).hexdigest()[:16]
 
 
 class EpisodeStore:

@@ -19,17 +19,16 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
 from tqdm.auto import tqdm
 
-from ..detection import Prior
-from ..envs.base import Environment
+from ..artefacts import artefact_key
+from ..cache import cache_path
+from ..episode import Episodes
 from ..files import atomic_write
-from ..pool import TrajectoryPool
-from ..reference import ReferenceDistributions
 from ..weighting import Rationality
-from .runner import EpisodeConfig, run_sweep
-from .store import EpisodeStore, sweep_key
+from .executors import Executor, Serial
+from .results import RowLabels
+from .runner import run_sweep, sweep_store
 
 BETA_HIGH_GRID = (1.0, 5.0, 20.0, 50.0)
 BETA_LOW_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
@@ -45,40 +44,39 @@ def rationality_grid(
 
 
 def tune_rationality(
-    env: Environment,
-    pool: TrajectoryPool,
-    references: ReferenceDistributions,
+    episodes: Episodes,
     conditions: Sequence[Sequence[str]],
     seeds: Sequence[int] = TUNING_SEEDS,
     grid: Sequence[Rationality] | None = None,
-    config: EpisodeConfig = EpisodeConfig(),
-    prior: Prior | None = None,
     on_step: Callable[[], None] | None = None,
-    jobs: int = 1,
+    executor: Executor = Serial(),
     store_folder: str | Path | None = None,
-    executor: str = "local",
+    labels: RowLabels = RowLabels("", "tuning"),
 ) -> tuple[Rationality, list[dict]]:
     """Pick (β_high, β_low) by ASQ's mean validation reward; returns it and the score table.
 
-    ``jobs`` runs episodes in parallel; with ``store_folder`` finished episodes are
-    kept on disk, so an interrupted tuning resumes.
+    ``episodes`` gives everything but the levels (its own are replaced by each
+    candidate) and the split (always validation). With ``store_folder`` finished
+    episodes are kept on disk, so an interrupted tuning resumes.
     """
     grid = list(grid) if grid is not None else rationality_grid()
-    val_config = replace(config, split="val", methods=("ASQ",))
+    validation = validation_episodes(episodes)
     table = []
     for levels in grid:
-        store = None
-        if store_folder is not None:
-            store = EpisodeStore(store_folder, sweep_key("tuning", pool.fingerprint(), references.to_dict(), levels,
-                                                         val_config, seeds, None if prior is None else prior.p))
-        rows = run_sweep(env, pool, references, conditions, seeds, levels, val_config, prior, jobs=jobs,
-                         store=store, executor=executor)
+        candidate = replace(validation, levels=levels)
+        store = sweep_store(store_folder, candidate, labels) if store_folder is not None else None
+        rows = run_sweep(candidate, conditions, seeds, labels, executor, store)
         table.append({"beta_high": levels.high, "beta_low": levels.low,
                       "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))})
         if on_step is not None:
             on_step()
     best = max(range(len(grid)), key=lambda i: (table[i]["validation_reward"], -i))
     return grid[best], table
+
+
+def validation_episodes(episodes: Episodes) -> Episodes:
+    """The episodes tuning runs: ASQ alone, scored on the validation split."""
+    return replace(episodes, config=replace(episodes.config, split="val", methods=("ASQ",)))
 
 
 def save_tuning(path: str | Path, best: Rationality, table: list[dict], key: str) -> None:
@@ -98,37 +96,42 @@ def load_tuning(path: str | Path, key: str) -> tuple[Rationality, list[dict]] | 
         return None
 
 
+def tuning_key(episodes: Episodes, conditions: Sequence[Sequence[str]], seeds: Sequence[int],
+               grid: Sequence[Rationality], labels: RowLabels) -> str:
+    """Content key of a tuning: every input of every episode it runs, and the grid."""
+    template = replace(validation_episodes(episodes), levels=Rationality())
+    return artefact_key("tuning", template.key(), [tuple(c) for c in conditions], tuple(seeds), tuple(grid), labels)
+
+
 def tuned_rationality(
-    env: Environment,
-    pool: TrajectoryPool,
-    references: ReferenceDistributions,
-    path: str | Path,
-    config: EpisodeConfig = EpisodeConfig(),
-    prior: Prior | None = None,
+    episodes: Episodes,
+    conditions: Sequence[Sequence[str]],
+    path: str | Path | None = None,
+    labels: RowLabels = RowLabels("", "tuning"),
     progress: bool = False,
     quick: bool = False,
-    jobs: int = 1,
-    executor: str = "local",
+    executor: Executor = Serial(),
 ) -> tuple[Rationality, list[dict]]:
-    """Tune on the single-feature conditions, or reuse the result recorded at ``path``.
+    """Tune on ``conditions``, or reuse the tuning recorded at ``path`` if it was made from the same inputs.
 
-    ``quick`` tunes on one seed and scores only 0 and ``n_extra`` extra
-    demonstrations (what ``asq demo`` does for the slower Jaco learner).
+    ``path`` defaults to a file in the cache folder named by the tuning's key;
+    finished tuning episodes are kept in ``episodes/`` beside it, so an
+    interrupted tuning resumes. ``quick`` tunes on one seed and scores only 0 and
+    ``n_extra`` extra demonstrations (what ``asq demo`` does for the slower Jaco learner).
     """
     seeds = QUICK_SEEDS if quick else TUNING_SEEDS
     if quick:
-        config = replace(config, eval_points=(0, config.n_extra))
-    key = (f"{env.name}-{pool.fingerprint()}-n{config.n_init}-x{config.n_extra}-points{config.points()}"
-           f"-seeds{','.join(map(str, seeds))}")
+        n_extra = episodes.config.n_extra
+        episodes = replace(episodes, config=replace(episodes.config, eval_points=(0, n_extra)))
+    grid = rationality_grid()
+    key = tuning_key(episodes, conditions, seeds, grid, labels)
+    path = Path(path) if path is not None else cache_path("tuning", key)
     recorded = load_tuning(path, key)
     if recorded is not None:
         return recorded
-    grid = rationality_grid()
-    conditions = env.conditions()
     with tqdm(total=len(grid), desc="tuning beta on validation", unit="pair", disable=not progress,
               leave=False) as bar:
-        best, table = tune_rationality(env, pool, references, conditions, seeds=seeds, grid=grid, config=config,
-                                       prior=prior, on_step=bar.update, jobs=jobs,
-                                       store_folder=Path(path).parent / "episodes", executor=executor)
+        best, table = tune_rationality(episodes, conditions, seeds=seeds, grid=grid, on_step=bar.update,
+                                       executor=executor, store_folder=path.parent / "episodes", labels=labels)
     save_tuning(path, best, table, key)
     return best, table

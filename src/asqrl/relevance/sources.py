@@ -1,27 +1,13 @@
-"""Choosing a relevance source for an environment."""
+"""Choosing a relevance source: the language model when one is configured, else static labels."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..envs.base import Environment
 from ..errors import AsqError
 from .cache import ResponseCache
 from .llm import LLMRelevance, config_from_environment, llm_configured
-from .task import Relevance, RelevanceTask, load_task, static_relevance
-
-
-def environment_task(env: Environment) -> RelevanceTask:
-    """The environment's task, restricted to the features of its setting."""
-    if env.task_file is None:
-        raise AsqError(f"environment {env.name!r} has no task description; give --task FILE")
-    task = load_task(env.task_file)
-    missing = [n for n in env.names if n not in task.names]
-    if missing:
-        raise AsqError(f"{task.source} does not describe {', '.join(missing)}")
-    keep = [task.names.index(n) for n in env.names]
-    labels = {n: task.labels[n] for n in env.names} if task.labels else None
-    return RelevanceTask(task.instruction, env.names, tuple(task.descriptions[i] for i in keep), labels, task.source)
+from .task import Relevance, RelevanceTask, static_relevance
 
 
 def ask_llm(task: RelevanceTask, use_cache: bool = True, progress: Callable[[], None] | None = None,

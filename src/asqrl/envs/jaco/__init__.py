@@ -90,4 +90,10 @@ def environment(features: int = 4, pairs: int = 5000, progress: bool = False) ->
     )
 
 
+def environment_with_distractors(pairs: int = 5000, progress: bool = False) -> Environment:
+    """JacoRobot's 8-feature setting (``jaco8``): the four task features and four distractors."""
+    return environment(features=8, pairs=pairs, progress=progress)
+
+
 register("jaco", environment)
+register("jaco8", environment_with_distractors)
