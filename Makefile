@@ -20,7 +20,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 experiment: $(STAMP)
-	$(BIN)/asq experiment grid --out runs/grid
+	$(BIN)/asq experiment --env grid --out runs/grid
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache

@@ -62,6 +62,32 @@ def test_build_or_load_reuses_and_rebuilds(grid_pool, tmp_path):
     assert build_or_load(grid_pool, 50.0, 10, path) == first
 
 
+@pytest.mark.parametrize("change", [{"n_draws": 499}, {"seed": 1}, {"max_subsets": 4}, {"beta": 50.0 + 1e-9}])
+def test_build_or_load_rebuilds_when_any_input_differs(grid_pool, tmp_path, change):
+    path = tmp_path / "refs.json"
+    inputs = {"beta": 50.0, "n_draws": 500, "seed": 0, "max_subsets": 1024}
+    first = build_or_load(grid_pool, inputs["beta"], 10, path, seed=inputs["seed"], n_draws=inputs["n_draws"],
+                          max_subsets=inputs["max_subsets"])
+    assert first.matches(grid_pool, inputs["beta"], 10, inputs["n_draws"], inputs["seed"], inputs["max_subsets"])
+    inputs.update(change)
+    assert not first.matches(grid_pool, inputs["beta"], 10, inputs["n_draws"], inputs["seed"], inputs["max_subsets"])
+    second = build_or_load(grid_pool, inputs["beta"], 10, path, seed=inputs["seed"], n_draws=inputs["n_draws"],
+                           max_subsets=inputs["max_subsets"])
+    assert second.matches(grid_pool, inputs["beta"], 10, inputs["n_draws"], inputs["seed"], inputs["max_subsets"])
+    assert ReferenceDistributions.load(path) == second and second.key() != first.key()
+
+
+def test_cached_references_are_named_by_their_inputs(grid_pool, tmp_path, monkeypatch):
+    from asqrl.reference import cached_references
+
+    monkeypatch.setenv("ASQ_CACHE_DIR", str(tmp_path))
+    a = cached_references(grid_pool, 50.0, 10)
+    b = cached_references(grid_pool, 50.0, 10, n_draws=400)
+    assert a.n_draws == 500 and b.n_draws == 400
+    assert len(list((tmp_path / "references").iterdir())) == 2
+    assert cached_references(grid_pool, 50.0, 10) == a  # read back, not rebuilt
+
+
 def test_load_rejects_garbage(tmp_path):
     path = tmp_path / "refs.json"
     path.write_text(json.dumps({"format": 99}))
