@@ -166,7 +166,7 @@ def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["demo", "--initial", "1"], "argument --initial: must be at least 2, got 1 (see 'asq demo --help')"),
     (["demo", "--extra", "x"], "argument --extra: must be an integer, got 'x' (see 'asq demo --help')"),
-    (["demo", "--pairs", "50"], "--pairs applies to the Jaco pool only, not to 'grid'"),
+    (["demo", "--pairs", "50"], "--pairs applies to an arm's pool (jaco, franka), not to 'grid'"),
     (["experiment", "--seeds", "0"], "argument --seeds: must be at least 1, got 0 (see 'asq experiment --help')"),
     (["experiment", "--env", "grid", "--features", "8"], "--features applies to the jaco environment only"),
     (["experiment", "jaco", "--env", "grid"], "two environments given: jaco and --env grid"),
@@ -212,13 +212,61 @@ def test_jaco_pool_stats_and_render(capsys, tmp_path):
 
 
 def test_jaco_bad_scene_and_pool(capsys, tmp_path):
+    from asqrl.envs.arm.scene import package_asset
+
     bad = tmp_path / "scene.json"
+    data = json.loads(package_asset("jaco", "scene.json").read_text())
+    del data["objects"]["fork"]
+    bad.write_text(json.dumps(data))
+    code, _, err = run(capsys, "pool", "--out", str(tmp_path), "--pairs", "5", "--scene", str(bad))
+    assert code == 2 and "missing object 'fork'" in err and err.count("\n") == 1
     bad.write_text('{"table": {"center": [0, 0.5], "size": [1, 1]}, "objects": {}}')
     code, _, err = run(capsys, "pool", "--out", str(tmp_path), "--pairs", "5", "--scene", str(bad))
-    assert code == 2 and "missing object" in err and err.count("\n") == 1
+    assert code == 2 and "has no 'robot' section" in err and err.count("\n") == 1
     assert not (tmp_path / "pool.npz").exists()
     code, _, err = run(capsys, "render", "--pool", str(tmp_path), "--out", "x.png")
     assert code == 2 and "no pool" in err
+
+
+def test_a_feature_added_to_a_copied_scene_file_is_in_the_pool(capsys, tmp_path):
+    """A user's new object and feature, declared in the scene file alone, no Python."""
+    pytest.importorskip("pybullet")
+    from asqrl.envs.arm.scene import package_asset
+
+    data = json.loads(package_asset("franka", "scene.json").read_text())
+    data["objects"]["vase"] = {"position": [0.5, 0.3, 0.0], "size": [0.1, 0.1, 0.3], "shape": "cylinder"}
+    data["features"].append({"name": "vase", "description": "distance to the vase", "kind": "distance",
+                             "object": "vase", "plane": "xyz", "cap": 0.3})
+    scene = tmp_path / "my_scene.json"
+    scene.write_text(json.dumps(data))
+    code, out, err = run(capsys, "pool", "--env", "franka", "--scene", str(scene), "--out", str(tmp_path),
+                         "--pairs", "20", "--quiet")
+    assert code == 0, err
+    code, out, _ = run(capsys, "pool", "--env", "franka", "--stats", str(tmp_path), "--json")
+    stats = json.loads(out)
+    assert list(stats["features"]) == ["laptop", "table", "human", "coffee", "vase"]
+    vase = stats["features"]["vase"]
+    assert 0 < vase["min"] < vase["max"] <= 21 * 0.3 + 1e-9  # capped at 0.3 m on each of 21 waypoints
+    code, out, err = run(capsys, "render", "--env", "franka", "--pool", str(tmp_path), "--index", "3",
+                         "--out", str(tmp_path / "scene.png"), "--top-down", str(tmp_path / "top.png"))
+    assert code == 0, err
+    assert (tmp_path / "scene.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_render_needs_an_arm(capsys, tmp_path):
+    code, _, err = run(capsys, "render", "--env", "grid", "--pool", str(tmp_path), "--out", "x.png")
+    assert code == 2 and "needs an arm environment" in err and "asq demo --plot" in err
+
+
+@pytest.mark.slow
+def test_franka_demo(capsys, tmp_path):
+    code, out, err = run(capsys, "demo", "--env", "franka", "--pairs", "300", "--neglect", "laptop", "--json")
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["env"] == "franka" and set(result["marginals"]) == {"laptop", "table", "human", "coffee"}
+    assert result["detected"] == ["laptop"]
+    assert result["explanation"] == ("I am uncertain how to handle distance to the laptop. Show me how best to move "
+                                     "the mug to the edge of the table, focusing on distance to the laptop.")
 
 
 @pytest.mark.slow

@@ -1,14 +1,18 @@
-"""Write src/asqrl/envs/jaco/assets/j2s7s300.urdf from the joint table of asqrl.envs.jaco.kinematics.
+"""Write src/asqrl/envs/jaco/assets/j2s7s300.urdf from Kinova's joint table.
 
-Run once after changing the table (`.venv/bin/python tools/make_jaco_urdf.py`); the URDF is shipped.
+The table lives with the hand-written reference kinematics in tests/envs/jaco_reference.py,
+against which the tests hold the URDF chain. Run once after changing the table
+(`.venv/bin/python tools/make_jaco_urdf.py`); the URDF is shipped.
 Links are drawn as cylinders from each joint to the next, with a sphere at each joint;
 the end effector carries a gripper block and the cup (its up axis along the end effector x axis).
 """
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from asqrl.envs.jaco.kinematics import JOINT_ORIGINS, END_EFFECTOR_ORIGIN, JOINT_LIMITS
+sys.path.insert(0, str(Path(__file__).parents[1] / "tests" / "envs"))
+from jaco_reference import END_EFFECTOR_ORIGIN, JOINT_LIMITS, JOINT_ORIGINS  # noqa: E402
 
 def seg_rpy(v):
     # rpy that turns the z axis onto v

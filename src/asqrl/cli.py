@@ -76,8 +76,8 @@ def _env_options(args: argparse.Namespace) -> dict:
     """Environment options from the command line (``--pairs`` is the Jaco pool's)."""
     if args.pairs is None:
         return {}
-    if not args.env.startswith("jaco"):
-        raise AsqError(f"--pairs applies to the Jaco pool only, not to {args.env!r}")
+    if args.env not in ("jaco", "jaco8", "franka"):
+        raise AsqError(f"--pairs applies to an arm's pool (jaco, franka), not to {args.env!r}")
     return {"pairs": args.pairs}
 
 
@@ -86,7 +86,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     progress = not args.json and sys.stderr.isatty()
     options = _env_options(args)
-    if args.env.startswith("jaco"):
+    if args.env in ("jaco", "jaco8", "franka"):
         options["progress"] = progress
     demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress)
     env, pool, levels, report = demo.env, demo.pool, demo.levels, demo.report
@@ -149,8 +149,14 @@ def cmd_detect(args: argparse.Namespace) -> int:
     from .query import explanation, make_query
     from .reference import cached_references
 
-    pool_names, pool_raw = read_feature_csv(args.pool, "pool")
-    demo_names, demo_raw = read_feature_csv(args.demos, "demonstrations")
+    if args.env:
+        pool, demo_names, demo_raw = _environment_demonstrations(args.env, args.demos, args.pairs)
+        pool_names, pool_raw = list(pool.names), pool.raw
+    elif not args.pool:
+        raise AsqError("give --pool POOL.csv (your candidate trajectories) or --env ENV (a built-in environment's pool)")
+    else:
+        pool_names, pool_raw = read_feature_csv(args.pool, "pool")
+        demo_names, demo_raw = read_feature_csv(args.demos, "demonstrations")
     if set(demo_names) != set(pool_names):
         missing = [n for n in pool_names if n not in demo_names]
         extra = [n for n in demo_names if n not in pool_names]
@@ -159,7 +165,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
     demo_raw = demo_raw[:, [demo_names.index(n) for n in pool_names]]
     if len(demo_raw) < 2:
         raise AsqError(f"need at least 2 demonstrations to compute a variance, got {len(demo_raw)}")
-    pool = TrajectoryPool(pool_raw, [Feature(n) for n in pool_names], split_seed=args.seed)
+    if not args.env:
+        pool = TrajectoryPool(pool_raw, [Feature(n) for n in pool_names], split_seed=args.seed)
     demos = pool.normalize(demo_raw)
     n = len(demos)
     prior, analysed, relevance = None, pool, None
@@ -196,6 +203,140 @@ def cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _environment_demonstrations(env_name: str, path: str, pairs: int | None = None):
+    """An arm environment's pool, and the feature names and sums of a ``demos.npz`` made for it."""
+    from .envs.arm.demos import load_demonstrations
+    from .envs.base import get_environment
+
+    env = get_environment(env_name, **({"pairs": pairs} if pairs else {}))
+    if env.arm is None:
+        raise AsqError(f"{env_name!r} is not an arm environment; recorded demonstrations need one (jaco, franka)")
+    demos = load_demonstrations(path)
+    missing = [n for n in env.names if n not in demos.feature_names]
+    if missing:
+        raise AsqError(f"{path} was imported for another scene: it lacks the features {', '.join(missing)}")
+    columns = [demos.feature_names.index(n) for n in env.names]
+    return env.make_pool(), list(env.names), demos.features[:, columns]
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from .envs.arm.demos import import_demonstrations, load_joint_map, save_demonstrations
+    from .envs.base import get_environment
+
+    env = get_environment(args.env)
+    if env.arm is None:
+        raise AsqError(f"{args.env!r} is not an arm environment; recordings need one (jaco, franka)")
+    joint_map = load_joint_map(args.joint_map) if args.joint_map else None
+    if args.split_gap is not None and not args.split_gap > 0:
+        raise AsqError(f"--split-gap must be a positive number of seconds, got {args.split_gap}")
+    demos = import_demonstrations(env.arm, args.paths, args.topic, joint_map, args.split_gap)
+    path = save_demonstrations(demos, args.out)
+    if args.json:
+        print(json.dumps({"path": str(path), "demonstrations": len(demos), "source": list(demos.source),
+                          "features": dict(zip(demos.feature_names, demos.features.T.tolist()))}, indent=2))
+        return 0
+    ends = [*demos.raw_start[1:], len(demos.raw_t)]
+    print(f"Wrote {path}: {len(demos)} demonstration(s), each resampled to {demos.q.shape[1]} waypoints "
+          "uniformly in time")
+    width = max(len(s) for s in demos.source)
+    for source, a, b, feats in zip(demos.source, demos.raw_start, ends, demos.features):
+        seconds = demos.raw_t[b - 1] - demos.raw_t[a]
+        values = ", ".join(f"{n} {v:.2f}" for n, v in zip(demos.feature_names, feats))
+        print(f"  {source:<{width}}  {b - a:6d} samples, {seconds:6.2f} s   {values}")
+    return 0
+
+
+def _levels(args: argparse.Namespace, env, pool, n_init: int):
+    """β_high/β_low: as given, else the environment's tuning (as `asq demo` tunes, cached)."""
+    from .weighting import Rationality
+
+    if (args.beta_high is None) != (args.beta_low is None):
+        raise AsqError("give both --beta-high and --beta-low, or neither (the environment's tuning)")
+    if args.beta_high is not None:
+        return Rationality(args.beta_high, args.beta_low)
+    from .episode import EpisodeConfig
+    from .experiments.results import RowLabels
+    from .experiments.runner import environment_episodes
+    from .experiments.tuning import tuned_rationality
+    from .reference import cached_references
+
+    references = cached_references(pool, env.beta_ref, n_init, progress=sys.stderr.isatty())
+    template = environment_episodes(env, pool, references, Rationality(), EpisodeConfig(n_init=n_init))
+    levels, _ = tuned_rationality(template, env.conditions(), None, RowLabels(env.name, "demo"),
+                                  progress=sys.stderr.isatty(), quick=env.quick_demo_tuning)
+    return levels
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from .files import atomic_write
+    from .irl import WeightedMaxEntIRL
+    from .weighting import demonstration_rationalities
+
+    pool, names, initial = _environment_demonstrations(args.env, args.demos, args.pairs)
+    targeted = np.zeros((0, len(names)))
+    if args.targeted:
+        targeted = _environment_demonstrations(args.env, args.targeted, args.pairs)[2]
+    elif args.asked:
+        raise AsqError("--asked names what the targeted demonstrations focus on; give them with --targeted FILE")
+    asked = tuple(a.strip() for a in args.asked.split(",") if a.strip()) if args.asked else ()
+    from .envs.base import get_environment
+
+    env = get_environment(args.env, **_env_options(args))
+    levels = _levels(args, env, pool, max(2, len(initial)))
+    betas = demonstration_rationalities(tuple(names), len(initial), len(targeted), asked, levels, args.weights)
+    demos = pool.normalize(np.concatenate([initial, targeted]))
+    theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(demos, betas, pool.phi("train")).theta_
+    record = {"env": env.name, "features": list(names), "theta": theta.tolist(), "weights": args.weights,
+              "beta_high": levels.high, "beta_low": levels.low, "asked": list(asked),
+              "initial_demonstrations": len(initial), "targeted_demonstrations": len(targeted),
+              "normalisation": {"low": pool.low.tolist(), "span": pool.span.tolist()}}
+    atomic_write(args.out, lambda f: json.dump(record, f, indent=1))
+    print(f"Learned reward weights (features normalised on the {env.name} pool's training split):")
+    for name, value in zip(names, theta):
+        print(f"  {name:<8} {value:8.3f}")
+    print(f"beta_high {levels.high:g}, beta_low {levels.low:g}, weighting {args.weights}; wrote {args.out}")
+    return 0
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    from .envs.base import get_environment
+    from .files import read_mapping
+    from .rollout import best_trajectory, time_scale, write_trajectory
+
+    env = get_environment(args.env, **_env_options(args))
+    if env.arm is None:
+        raise AsqError(f"{args.env!r} is not an arm environment")
+    record = read_mapping(args.theta, f"theta file {args.theta!r}")
+    if not isinstance(record, dict) or record.get("features") != list(env.names) or "theta" not in record:
+        raise AsqError(f"{args.theta} is not a theta file for {env.name} (features {', '.join(env.names)})")
+    theta = np.asarray(record["theta"], dtype=float)
+    if theta.shape != (len(env.names),) or not np.all(np.isfinite(theta)):
+        raise AsqError(f"{args.theta}: theta must be {len(env.names)} finite numbers")
+    pool = env.make_pool()
+    targets = np.asarray(pool.info["target"])
+    named = sorted(set(targets) - {""})
+    if not named:
+        raise AsqError(f"{env.name}'s trajectories have no named targets (its goals are sampled)")
+    if args.target not in named:
+        raise AsqError(f"unknown target {args.target!r}; {env.name}'s targets: {', '.join(named)}")
+    rows = np.flatnonzero(targets == args.target)
+    row = int(rows[best_trajectory(theta, pool.phi_all[rows])])
+    q = pool.info["q"][row]
+    chain = env.arm.chain
+    if args.start:
+        from .recordings import read_recording
+
+        start = read_recording(args.start, chain.joint_names).q[-1]
+        lead = np.linspace(start, q[0], 11)[:-1]
+        q = np.concatenate([lead, q])
+    t = time_scale(q, chain.velocity, args.speed)
+    path = write_trajectory(args.out, t, q, chain.joint_names)
+    print(f"Wrote {path}: pool trajectory {row} to target {args.target}, the best of {len(rows)} under the learned "
+          f"reward{', after a straight move from the given start' if args.start else ''}; {len(q)} waypoints over "
+          f"{t[-1]:.2f} s, every joint at most {args.speed:g} of its velocity limit")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from .experiments.experiment import run_experiment
 
@@ -207,25 +348,36 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def _jaco_pool_summary(data) -> str:
+def _pool_summary(data) -> str:
     n_train = int((data.split == "train").sum())
     return (f"{len(data.q)} trajectories of {data.q.shape[1]} waypoints from {len(np.unique(data.pair))} "
             f"start-goal pairs ({n_train} train / {int((data.split == 'val').sum())} val / "
             f"{int((data.split == 'test').sum())} test)")
 
 
-def cmd_pool(args: argparse.Namespace) -> int:
-    from .envs.jaco import generate_pool, load_pool, load_scene, pool_stats, save_pool
+def _arm(args: argparse.Namespace):
+    """The arm of ``--env`` (in ``--scene`` when given); a one-line error for an environment without one."""
+    from .envs.arm import Arm, load_scene
+    from .envs.base import get_environment
 
-    if args.env != "jaco":
-        raise AsqError(f"`asq pool` builds the Jaco pool; {args.env!r} makes its pool on the fly")
+    env = get_environment(args.env)
+    if env.arm is None:
+        raise AsqError(f"`asq {args.command}` needs an arm environment (jaco, jaco8, franka); "
+                       f"{args.env!r} has none" + (": use `asq demo --plot`" if args.command == "render" else ""))
+    return Arm.from_scene(load_scene(args.scene)) if getattr(args, "scene", None) else env.arm
+
+
+def cmd_pool(args: argparse.Namespace) -> int:
+    from .envs.arm import generate_pool, load_pool, pool_stats, save_pool
+
+    arm = _arm(args)
     if args.stats:
-        data = load_pool(args.stats)
+        data = load_pool(args.stats, arm.chain.dof)
         stats = pool_stats(data)
         if args.json:
             print(json.dumps(stats, indent=2))
             return 0
-        print(_jaco_pool_summary(data))
+        print(_pool_summary(data))
         print("\nTrajectory feature sums (larger is better), before normalisation:")
         print(f"  {'feature':<8} {'min':>9} {'max':>9} {'mean':>9} {'std':>8}")
         for name, st in stats["features"].items():
@@ -238,41 +390,38 @@ def cmd_pool(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise AsqError("give --out DIR to build a pool, or --stats DIR to describe one")
-    if args.pairs < 1 or args.per_pair < 1:
-        raise AsqError("--pairs and --per-pair must be at least 1")
-    scene = load_scene(args.scene)
     import time
 
     start = time.perf_counter()
-    data = generate_pool(args.pairs, args.per_pair, args.seed, scene, progress=not args.quiet)
+    data = generate_pool(arm, args.pairs, args.per_pair, args.seed, progress=not args.quiet, label=args.env)
     path = save_pool(data, args.out)
     seconds = time.perf_counter() - start
     size = path.stat().st_size / 1e6
     if args.json:
         print(json.dumps({"path": str(path), "trajectories": len(data.q), "seconds": seconds, "megabytes": size}))
     else:
-        print(f"Wrote {path}: {_jaco_pool_summary(data)}, {size:.1f} MB, in {seconds:.1f} s")
+        print(f"Wrote {path}: {_pool_summary(data)}, {size:.1f} MB, in {seconds:.1f} s")
     return 0
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from .envs.jaco import load_pool, load_scene
-    from .envs.jaco.render import plot_paths, render_trajectory
+    from .envs.arm import Arm, load_pool, pool_scene
+    from .envs.arm.render import plot_paths, render_trajectory
 
-    if args.env != "jaco":
-        raise AsqError(f"`asq render` draws the Jaco scene; for {args.env!r} use `asq demo --plot`")
-    data = load_pool(args.pool)
+    arm = _arm(args)
+    data = load_pool(args.pool, arm.chain.dof)
     if not 0 <= args.index < len(data.q):
         raise AsqError(f"--index must be between 0 and {len(data.q) - 1}, got {args.index}")
-    scene = load_scene(args.scene) if args.scene else data.scene()
+    if not args.scene:
+        arm = Arm.from_scene(pool_scene(data))
     if args.out:
-        render_trajectory(data.q[args.index], scene, args.out)
+        render_trajectory(arm, data.q[args.index], args.out)
         print(f"Wrote {args.out}: the arm along trajectory {args.index} (start, middle, end) and its path")
     if args.top_down:
         rows = np.flatnonzero(data.pair == data.pair[args.index])
-        plot_paths(data.q[rows], scene, args.top_down,
+        plot_paths(arm, data.q[rows], args.top_down,
                    title=f"the {len(rows)} trajectories of start-goal pair {int(data.pair[args.index])}, from above")
-        print(f"Wrote {args.top_down}: end-effector paths of trajectory {args.index}'s start-goal pair")
+        print(f"Wrote {args.top_down}: tool paths of trajectory {args.index}'s start-goal pair")
     if not args.out and not args.top_down:
         raise AsqError("give --out FILE.png and/or --top-down FILE.png")
     return 0
@@ -444,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
                           description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
-    demo.add_argument("--env", default="grid", help="environment: grid, jaco or jaco8 (default: grid)")
+    demo.add_argument("--env", default="grid", help="environment: grid, jaco, jaco8 or franka (default: grid)")
     demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
                       help="features the simulated person neglects (default: one at random)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -460,8 +609,11 @@ def build_parser() -> argparse.ArgumentParser:
                             description="Detect underspecified features in your own demonstrations. Both CSV files "
                                         "have a header of feature names and one row per trajectory (trajectory "
                                         "feature sums, larger is better).")
-    detect.add_argument("--pool", required=True, help="CSV of candidate trajectories (builds the references)")
-    detect.add_argument("--demos", required=True, help="CSV of the initial demonstrations")
+    detect.add_argument("--pool", help="CSV of candidate trajectories (builds the references)")
+    detect.add_argument("--demos", required=True,
+                        help="CSV of the initial demonstrations, or with --env a demos.npz from `asq demos import`")
+    detect.add_argument("--env", help="an arm environment whose pool builds the references (instead of --pool)")
+    detect.add_argument("--pairs", type=_int_at_least(1), help="with --env: start-goal pairs of its pool (default: 5000)")
     detect.add_argument("--beta", type=_positive_float, default=50.0,
                         help="rationality of the reference demonstrators (default: 50)")
     detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
@@ -479,10 +631,60 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--json", action="store_true", help="print one JSON document")
     detect.set_defaults(func=cmd_detect)
 
-    pool = sub.add_parser("pool", help="build or describe the Jaco trajectory pool",
-                          description="Build the JacoRobot pool (pool.npz: joint angles, features, split, pair) "
-                                      "or print its feature statistics.")
-    _add_env_argument(pool, "jaco", "environment (jaco)")
+    demos = sub.add_parser("demos", help="recorded demonstrations in (ROS 2 bags, CSV, NPZ)",
+                           description="Work with recorded joint trajectories of an arm environment.")
+    demos_sub = demos.add_subparsers(dest="action", required=True, metavar="ACTION")
+    importer = demos_sub.add_parser(
+        "import", help="read recordings into demos.npz",
+        description="Read recordings (a ROS 2 bag folder, a .db3 or .mcap bag file, a CSV with t and joint "
+                    "columns, an NPZ with t and q), resample each demonstration to the pool's waypoints uniformly "
+                    "in time, compute the environment's features, and write demos.npz. Nothing is written when any "
+                    "input is refused.")
+    importer.add_argument("--env", required=True, help="arm environment: jaco or franka")
+    importer.add_argument("paths", nargs="+", metavar="PATH", help="recordings, one demonstration each unless "
+                                                                   "--split-gap cuts them")
+    importer.add_argument("--out", required=True, help="the demos.npz to write")
+    importer.add_argument("--topic", default="/joint_states", help="JointState topic in bags (default: /joint_states)")
+    importer.add_argument("--joint-map", metavar="FILE", help="TOML/JSON: robot joint name -> recorded name")
+    importer.add_argument("--split-gap", type=float, metavar="SECONDS",
+                          help="cut recordings where the arm rests (or no sample arrives) this long")
+    importer.add_argument("--json", action="store_true", help="print one JSON document")
+    importer.set_defaults(func=cmd_demos)
+
+    learn = sub.add_parser("learn", help="learn a reward from recorded demonstrations",
+                           description="Weighted MaxEnt IRL on an environment's pool from demos.npz; with "
+                                       "--targeted, ASQ's weighting (beta_low on the asked features in the initial "
+                                       "demonstrations, beta_high on them in the targeted ones).")
+    learn.add_argument("--env", required=True, help="arm environment: jaco or franka")
+    learn.add_argument("--demos", required=True, help="demos.npz of the initial demonstrations")
+    learn.add_argument("--targeted", metavar="FILE", help="demos.npz of targeted demonstrations")
+    learn.add_argument("--asked", metavar="F1,F2", help="the features the targeted demonstrations were asked about")
+    learn.add_argument("--weights", choices=("asq", "uniform"), default="asq", help="weighting (default: asq)")
+    learn.add_argument("--beta-high", type=_positive_float, help="beta_high (default: the environment's tuning)")
+    learn.add_argument("--beta-low", type=float, help="beta_low (default: the environment's tuning)")
+    learn.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: 5000)")
+    learn.add_argument("--out", required=True, help="theta.json to write")
+    learn.set_defaults(func=cmd_learn)
+
+    rollout = sub.add_parser("rollout", help="the trajectory a learned reward ranks best, timed for a controller",
+                             description="Pick the pool trajectory to --target that the learned reward ranks best, "
+                                         "time it so that no joint exceeds --speed of its velocity limit, and "
+                                         "write it as CSV, JSON (trajectory_msgs/JointTrajectory) or an MCAP bag.")
+    rollout.add_argument("--env", required=True, help="arm environment with named targets: franka")
+    rollout.add_argument("--theta", required=True, help="theta.json from `asq learn`")
+    rollout.add_argument("--target", required=True, help="target name, e.g. C")
+    rollout.add_argument("--start", metavar="FILE", help="a recording whose last sample is the arm's current pose "
+                                                         "(the rollout first moves from it in a straight line)")
+    rollout.add_argument("--speed", type=float, default=0.5,
+                         help="fraction of each joint's velocity limit (default: 0.5)")
+    rollout.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: 5000)")
+    rollout.add_argument("--out", required=True, help="FILE.csv, FILE.json or FILE.mcap")
+    rollout.set_defaults(func=cmd_rollout)
+
+    pool = sub.add_parser("pool", help="build or describe an arm's trajectory pool",
+                          description="Build an arm environment's pool (pool.npz: joint positions, features, split, "
+                                      "pair, target) or print its feature statistics.")
+    _add_env_argument(pool, "jaco", "arm environment: jaco or franka")
     pool.add_argument("--out", help="folder to write pool.npz into")
     pool.add_argument("--pairs", type=_int_at_least(1), default=5000, help="start-goal pairs (default: 5000)")
     pool.add_argument("--per-pair", type=_int_at_least(1), default=10,
@@ -494,10 +696,10 @@ def build_parser() -> argparse.ArgumentParser:
     pool.add_argument("--json", action="store_true", help="print one JSON document")
     pool.set_defaults(func=cmd_pool)
 
-    render = sub.add_parser("render", help="pictures of the Jaco scene and trajectories",
+    render = sub.add_parser("render", help="pictures of an arm's scene and trajectories",
                             description="Draw the scene with the arm along one trajectory (PyBullet, headless) "
-                                        "and/or a top-down plot of end-effector paths.")
-    _add_env_argument(render, "jaco", "environment (jaco)")
+                                        "and/or a top-down plot of tool paths.")
+    _add_env_argument(render, "jaco", "arm environment: jaco or franka")
     render.add_argument("--pool", required=True, help="folder with pool.npz")
     render.add_argument("--index", type=int, default=0, help="trajectory to draw (default: 0)")
     render.add_argument("--out", help="PNG of the 3-D scene")
@@ -523,7 +725,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
                                 description="Each feature underspecified in turn, 10 initial and 0-5 extra "
                                             "demonstrations, the five methods; writes results.csv, figure.png, summary.md.")
-    _add_env_argument(experiment, "grid", "environment: grid, jaco or jaco8 (8 features, filtered by relevance)")
+    _add_env_argument(experiment, "grid", "environment: grid, jaco, jaco8 (8 features, filtered by relevance) or "
+                                          "franka")
     experiment.add_argument("--seeds", type=_int_at_least(1), default=5, help="number of seeds (default: 5)")
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
     _add_features_argument(experiment)
@@ -537,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
-    for command in sub.choices.values():
+    for command in [*sub.choices.values(), *demos_sub.choices.values()]:
         command.set_defaults(subparser=command)
     return parser
 

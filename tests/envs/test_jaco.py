@@ -7,25 +7,23 @@ import pytest
 from asqrl.demonstrators import SimulatedHuman
 from asqrl.detection import detect
 from asqrl.envs import get_environment
-from asqrl.envs.jaco import (
-    FEATURES,
-    STATE_DIM,
-    TASK_FEATURES,
-    forward_kinematics,
-    generate_pool,
-    inverse_kinematics,
-    load_pool,
-    load_scene,
-    save_pool,
-    states,
-    to_trajectory_pool,
-    trajectory_features,
-)
-from asqrl.envs.jaco.kinematics import END_EFFECTOR_ORIGIN, JOINT_LIMITS, JOINT_ORIGINS, LIMITED, LOWER, UPPER
-from asqrl.envs.jaco.pool import N_WAYPOINTS, deformation_basis, over_table, perturb, straight_paths
-from asqrl.envs.jaco.render import urdf_path
+from asqrl.envs.arm.pool import N_WAYPOINTS, deformation_basis, perturb, straight_paths
+from asqrl.envs.arm.scene import package_asset
+from asqrl.envs.jaco import STATE_DIM, TASK_FEATURES, arm, generate_pool, load_pool, load_scene, save_pool
+from asqrl.envs.jaco import to_trajectory_pool
 from asqrl.errors import AsqError
 from asqrl.reference import ReferenceDistributions
+from jaco_reference import END_EFFECTOR_ORIGIN, JOINT_LIMITS, JOINT_ORIGINS, LIMITED, LOWER, UPPER
+from jaco_reference import forward_kinematics as reference_fk
+
+JACO = arm()
+CHAIN = JACO.chain
+FEATURES = JACO.features
+forward_kinematics = CHAIN.forward_kinematics
+
+
+def urdf_path():
+    return package_asset("jaco", "j2s7s300.urdf")
 
 
 def random_q(n, seed=0):
@@ -70,6 +68,14 @@ def test_shipped_urdf_follows_the_joint_table():
     assert np.allclose([float(v) for v in ee.get("xyz").split()], END_EFFECTOR_ORIGIN[0])
 
 
+def test_the_urdf_chain_equals_the_hand_written_kinematics():
+    q = random_q(2000, seed=4)
+    pos, rot = forward_kinematics(q)
+    ref_pos, ref_rot = reference_fk(q)
+    assert np.abs(pos - ref_pos).max() <= 1e-12 and np.abs(rot - ref_rot).max() <= 1e-12
+    assert CHAIN.link_names[-1] == "end_effector" and CHAIN.joint_names == tuple(f"joint_{i}" for i in range(1, 8))
+
+
 def test_kinematics_are_rigid_and_shaped():
     pos, rot = forward_kinematics(random_q(50).reshape(5, 10, 7))
     assert pos.shape == (5, 10, 8, 3) and rot.shape == (5, 10, 8, 3, 3)
@@ -93,7 +99,7 @@ def test_bad_joint_arrays(bad, message):
 def test_inverse_kinematics_reaches_targets_with_the_cup_upright():
     q0 = np.tile([0.3, 3.0, 0.3, 3.0, 0.3, 3.0, 0.3], (3, 1))  # mid-range for the limited joints
     targets = np.array([[0.3, 0.4, 0.2], [-0.3, 0.5, 0.1], [0.0, 0.7, 0.3]])
-    q, err = inverse_kinematics(targets, q0, up=np.array([0.0, 0.0, 1.0]), iterations=150)
+    q, err = CHAIN.inverse_kinematics(targets, q0, axis=0, direction=np.array([0.0, 0.0, 1.0]), iterations=150)
     assert np.all(err < 0.01)
     _, rot = forward_kinematics(q)
     assert np.all(rot[:, 7, 2, 0] > 0.99)
@@ -103,7 +109,7 @@ def test_deformations_are_smooth_and_keep_the_ends():
     basis = deformation_basis()
     assert basis.shape == (19, 19) and np.allclose(basis.max(axis=0), 1)
     rng = np.random.default_rng(0)
-    paths = straight_paths(random_q(3, 1), random_q(3, 2))
+    paths = straight_paths(CHAIN, random_q(3, 1), random_q(3, 2))
     assert paths.shape == (3, N_WAYPOINTS, 7)
     bent = perturb(paths, 4, rng, basis)
     assert np.allclose(bent[:, :, 0], paths[:, None, 0]) and np.allclose(bent[:, :, -1], paths[:, None, -1])
@@ -115,7 +121,7 @@ def test_deformations_are_smooth_and_keep_the_ends():
 def test_continuous_joints_take_the_short_way():
     start, goal = np.zeros((1, 7)), np.zeros((1, 7))
     goal[0, 0] = 2 * np.pi - 0.1
-    assert np.isclose(straight_paths(start, goal)[0, -1, 0], -0.1)
+    assert np.isclose(straight_paths(CHAIN, start, goal)[0, -1, 0], -0.1)
 
 
 @pytest.fixture(scope="module")
@@ -129,9 +135,9 @@ def test_reduced_pool_shapes_and_constraints(reduced):
     assert np.bincount(reduced.pair).tolist() == [10] * 1000
     assert set(np.unique(reduced.split)) == {"train", "val", "test"}
     scene = load_scene()
-    feats, ee = trajectory_features(reduced.q, scene)
+    feats, ee = JACO.trajectory_features(reduced.q)
     assert np.allclose(feats, reduced.features)
-    assert ee[..., 2].min() >= 0.0 and over_table(ee[..., :2], scene).all()
+    assert ee[..., 2].min() >= 0.0 and scene.over_table(ee[..., :2]).all()
     limited = reduced.q[..., LIMITED]
     assert np.all((limited >= LOWER[LIMITED]) & (limited <= UPPER[LIMITED]))
     # ten distinct perturbations of one straight line: shared ends, different middles
@@ -153,7 +159,7 @@ def test_generation_is_deterministic():
 
 def test_states_have_the_papers_109_numbers_in_order(reduced):
     q = reduced.q[:3]
-    s = states(q, load_scene())
+    s = JACO.states(q)
     assert s.shape == (3, N_WAYPOINTS, STATE_DIM) and STATE_DIM == 109
     pos, rot = forward_kinematics(q)
     assert np.array_equal(s[..., :7], q)
@@ -167,7 +173,7 @@ def test_save_and_load(reduced, tmp_path):
     assert path.name == "pool.npz" and path.stat().st_size < 15e6
     back = load_pool(tmp_path)
     assert np.array_equal(back.q, reduced.q) and np.array_equal(back.features, reduced.features)
-    assert back.meta["pairs"] == 1000 and back.scene().objects["laptop"].position.tolist() == [0.32, 0.55, 0.0]
+    assert back.meta["pairs"] == 1000 and back.meta["scene"]["objects"]["laptop"]["position"] == [0.32, 0.55, 0.0]
     (tmp_path / "pool.npz").write_bytes(b"not a zip")
     with pytest.raises(AsqError, match="cannot read pool"):
         load_pool(tmp_path)
@@ -202,7 +208,7 @@ def write(path, data):
 
 
 def scene_data():
-    return json.loads((urdf_path().parent / "scene.json").read_text())
+    return json.loads(package_asset("jaco", "scene.json").read_text())
 
 
 def test_scene_errors(tmp_path):
@@ -210,6 +216,14 @@ def test_scene_errors(tmp_path):
     del data["objects"]["fork"]
     with pytest.raises(AsqError, match="missing object 'fork'"):
         load_scene(write(tmp_path / "a.json", data))
+    data = scene_data()
+    data["features"][0]["kind"] = "closeness"
+    with pytest.raises(AsqError, match="feature 'laptop': kind must be one of distance, height, alignment"):
+        load_scene(write(tmp_path / "e.json", data))
+    data = scene_data()
+    data["robot"]["tool"] = "gripper"
+    with pytest.raises(AsqError, match="'gripper'"):
+        arm(load_scene(write(tmp_path / "f.json", data)))
     data = scene_data()
     data["objects"]["laptop"]["position"] = [0.3, "far"]
     with pytest.raises(AsqError, match="laptop.position"):
@@ -226,9 +240,15 @@ def test_scene_errors(tmp_path):
 
 
 def test_scene_in_toml(tmp_path):
-    lines = ['safety_radius = 0.4', '[table]', 'center = [0.0, 0.5]', 'size = [1.6, 1.1]']
-    for name, spec in scene_data()["objects"].items():
+    data = scene_data()
+    lines = ['safety_radius = 0.4', 'upright = "x"', '[robot]', 'urdf = "package:jaco/j2s7s300.urdf"',
+             'tool = "end_effector"', '[endpoints]', f"sample = {data['endpoints']['sample']}",
+             '[table]', 'center = [0.0, 0.5]', 'size = [1.6, 1.1]']
+    for name, spec in data["objects"].items():
         lines += [f"[objects.{name}]", f"position = {spec['position']}", f"size = {spec['size']}"]
+    for f in data["features"]:
+        lines += ["[[features]]"] + [f"{k} = {json.dumps(v)}" for k, v in f.items()]
     (tmp_path / "s.toml").write_text("\n".join(lines) + "\n")
     scene = load_scene(tmp_path / "s.toml")
     assert scene.safety_radius == 0.4 and scene.objects["human"].position[0] == -0.85
+    assert [f["name"] for f in scene.features] == [f.name for f in FEATURES] and scene.features[0]["cap"] == 0.4

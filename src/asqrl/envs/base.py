@@ -33,6 +33,8 @@ class Environment:
         relevance labels) for :mod:`asqrl.relevance`.
     quick_demo_tuning: tune β for ``asq demo`` on one seed and 0/n extra
         demonstrations only (for learners too slow for the full grid there).
+    arm: for a robot arm, its :class:`asqrl.envs.arm.Arm` (chain, scene,
+        features): what pool files, pictures and recorded demonstrations need.
     """
 
     name: str
@@ -46,6 +48,7 @@ class Environment:
     plot_demonstrations: Callable[..., None] | None = field(default=None, repr=False)
     task_file: str | None = None
     quick_demo_tuning: bool = False
+    arm: object | None = field(default=None, repr=False)
 
     def conditions(self, size: int = 1) -> list[tuple[str, ...]]:
         """Every set of ``size`` task-relevant features (θ* ≠ 0), each underspecified in turn."""
@@ -80,7 +83,7 @@ def register(name: str, factory: Callable[..., Environment]) -> None:
 
 def get_environment(name: str, **options) -> Environment:
     """Look an environment up by name; ``options`` go to its factory (e.g. ``features=8``)."""
-    from . import grid, jaco  # noqa: F401  (they register themselves)
+    from . import franka, grid, jaco  # noqa: F401  (they register themselves)
 
     if name not in _REGISTRY:
         raise AsqError(f"unknown environment {name!r}; available: {', '.join(sorted(_REGISTRY))}")

@@ -1,30 +1,25 @@
-"""Pictures of JacoRobot: the PyBullet scene with the arm along a trajectory, and a
-top-down plot of end-effector paths over the object layout.
+"""Pictures of an arm scene: the PyBullet scene with the arm along a trajectory, and a
+top-down plot of tool paths over the object layout.
 
 The 3-D picture uses PyBullet's headless TinyRenderer (no screen, no GPU). The arm
 is drawn at the start, middle and end of the trajectory (lighter = earlier) and
-the end-effector path as a string of beads from blue (start) to red (end).
+the tool's path as a string of beads from blue (start) to red (end). Where the
+scene's URDF is the shipped FR3 and PyBullet's data package is installed, the arm
+is drawn with the Panda's meshes from that package (the FR3 looks the same),
+else with the URDF's own shapes.
 """
 
 from __future__ import annotations
 
 import os
-from importlib import resources
+import re
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ...errors import AsqError
 from ...files import atomic_path
-from .kinematics import forward_kinematics
-from .scene import OBJECTS, Scene
-
-URDF = "j2s7s300.urdf"
-
-
-def urdf_path() -> Path:
-    """The shipped URDF of the arm."""
-    return Path(str(resources.files("asqrl.envs.jaco") / "assets" / URDF))
 
 
 def _pybullet():
@@ -51,24 +46,23 @@ def _cylinder(p, cid, center, radius, length, rgba):
     return p.createMultiBody(baseVisualShapeIndex=shape, basePosition=list(center), physicsClientId=cid)
 
 
-def build_scene(p, cid: int, scene: Scene) -> None:
-    """Table, floor and the six objects as visual-only bodies."""
+def build_scene(p, cid: int, scene) -> None:
+    """Table, floor and the objects as visual-only bodies, each drawn by its shape."""
     cx, cy = scene.table_center
     sx, sy = scene.table_size
     t = scene.table_thickness
     floor = -scene.table_height_above_floor
-    _box(p, cid, (0, 0.5, floor - 0.01), (3, 3, 0.01), (0.82, 0.8, 0.76, 1))
+    _box(p, cid, (cx, cy, floor - 0.01), (3, 3, 0.01), (0.82, 0.8, 0.76, 1))
     _box(p, cid, (cx, cy, -t / 2), (sx / 2, sy / 2, t / 2), (0.62, 0.45, 0.3, 1))
     for dx in (-1, 1):
         for dy in (-1, 1):
             leg = (cx + dx * (sx / 2 - 0.05), cy + dy * (sy / 2 - 0.05), (floor - t) / 2)
             _box(p, cid, leg, (0.025, 0.025, (-floor - t) / 2), (0.45, 0.32, 0.2, 1))
-    for name in OBJECTS:
-        o = scene.objects[name]
+    for name, o in scene.objects.items():
         rgba = (*o.color, 1)
         x, y, z = o.position
         w, d, h = o.size
-        if name == "human":
+        if o.shape == "person":
             trousers, shirt = (0.2, 0.25, 0.4, 1), (0.3, 0.55, 0.35, 1)
             for side in (-1, 1):
                 _box(p, cid, (x, y + side * d / 4, z + 0.25 * h), (w / 4, d / 5, 0.25 * h), trousers)
@@ -76,27 +70,61 @@ def build_scene(p, cid: int, scene: Scene) -> None:
             for side in (-1, 1):
                 _box(p, cid, (x, y + side * (d / 2 + 0.04), z + 0.64 * h), (0.04, 0.04, 0.15 * h), shirt)
             _sphere(p, cid, (x, y, z + 0.9 * h), 0.1, rgba)
-        elif name == "laptop":
+        elif o.shape == "laptop":
             _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)
             _box(p, cid, (x, y + d / 2, z + h + 0.1), (w / 2, 0.01, 0.1), (0.1, 0.12, 0.16, 1))
-        elif name == "apple":
+        elif o.shape == "sphere":
             _sphere(p, cid, (x, y, z + h / 2), h / 2, rgba)
-        elif name == "bowl":
+        elif o.shape == "cylinder":
             _cylinder(p, cid, (x, y, z + h / 2), w / 2, h, rgba)
         else:
             _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)
+    targets = getattr(scene.endpoints, "targets", {}) or {}
+    for name, xyz in targets.items():  # the study's targets as small flat markers on the table
+        _cylinder(p, cid, (xyz[0], xyz[1], 0.002), 0.03, 0.004, (0.95, 0.75, 0.1, 1))
+
+
+def _drawable_urdf(urdf: Path, folder: Path) -> Path:
+    """The URDF to draw: the shipped FR3 with the Panda's meshes from pybullet_data if installed, else as is."""
+    if urdf.name != "fr3.urdf":
+        return urdf
+    try:
+        import pybullet_data
+    except ImportError:
+        return urdf
+    meshes = Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes" / "visual"
+    if not meshes.is_dir():
+        return urdf
+    text = urdf.read_text()
+
+    def with_mesh(match: re.Match) -> str:
+        index, body = match.group(1), match.group(2)
+        mesh = meshes / f"link{index}.obj"
+        if not mesh.is_file():
+            return match.group(0)
+        body = re.sub(r"<visual>.*?</visual>|<visual><origin[^>]*/><geometry>.*?</visual>", "", body, flags=re.S)
+        visual = (f'<visual><origin xyz="0 0 0"/><geometry><mesh filename="{mesh}"/></geometry>'
+                  '<material name="white"/></visual>')
+        return f'<link name="fr3_link{index}">{body}{visual}</link>'
+
+    text = re.sub(r'<link name="fr3_link(\d)">(.*?)</link>', with_mesh, text, flags=re.S)
+    out = folder / "fr3_meshes.urdf"
+    out.write_text(text)
+    return out
 
 
 def render_trajectory(
+    arm,
     q: np.ndarray,
-    scene: Scene,
     path: str | os.PathLike[str],
     size: tuple[int, int] = (1024, 768),
     camera: tuple[float, float, float] = (2.3, 35.0, -24.0),
+    target: tuple[float, float, float] | None = None,
 ) -> None:
-    """Render the scene with the arm along one (T, 7) trajectory to a PNG.
+    """Render the scene with the arm along one (T, dof) trajectory to a PNG.
 
-    ``camera`` is (distance, yaw, pitch) in PyBullet's convention, looking at the table.
+    ``camera`` is (distance, yaw, pitch) in PyBullet's convention, looking at ``target``
+    (default: above the table's centre).
     """
     import matplotlib
 
@@ -104,27 +132,35 @@ def render_trajectory(
     import matplotlib.pyplot as plt
 
     p = _pybullet()
-    q = np.asarray(q, dtype=float)
+    q = arm.chain.check(np.asarray(q, dtype=float))
+    scene = arm.scene
+    look = target if target is not None else (float(scene.table_center[0]) - 0.1, float(scene.table_center[1]) - 0.05,
+                                              0.15)
     cid = p.connect(p.DIRECT)
     try:
-        build_scene(p, cid, scene)
-        poses = [0, len(q) // 2, len(q) - 1]
-        for k, t in enumerate(poses):
-            robot = p.loadURDF(str(urdf_path()), useFixedBase=True, physicsClientId=cid)
-            for j in range(7):
-                p.resetJointState(robot, j, float(q[t, j]), physicsClientId=cid)
-            if k < len(poses) - 1:  # lighter ghosts for the earlier poses
-                shade = 0.55 + 0.15 * k
-                for link in range(8):  # the base is shared: recolouring it would make the copies flicker
-                    p.changeVisualShape(robot, link, rgbaColor=[shade, shade, shade + 0.05, 1], physicsClientId=cid)
-        ee = forward_kinematics(q)[0][:, 7]
-        for t, xyz in enumerate(ee):
-            w = t / max(1, len(ee) - 1)
+        with tempfile.TemporaryDirectory() as scratch:
+            urdf = _drawable_urdf(scene.urdf, Path(scratch))
+            build_scene(p, cid, scene)
+            poses = [0, len(q) // 2, len(q) - 1]
+            for k, t in enumerate(poses):
+                robot = p.loadURDF(str(urdf), useFixedBase=True, physicsClientId=cid)
+                index = {p.getJointInfo(robot, i, physicsClientId=cid)[1].decode(): i
+                         for i in range(p.getNumJoints(robot, physicsClientId=cid))}
+                for name, value in zip(arm.chain.joint_names, q[t]):
+                    p.resetJointState(robot, index[name], float(value), physicsClientId=cid)
+                if k < len(poses) - 1:  # lighter ghosts for the earlier poses
+                    shade = 0.55 + 0.15 * k
+                    for link in range(p.getNumJoints(robot, physicsClientId=cid)):  # not the shared base
+                        p.changeVisualShape(robot, link, rgbaColor=[shade, shade, shade + 0.05, 1],
+                                            physicsClientId=cid)
+        tool = arm.chain.forward_kinematics(q)[0][:, -1]
+        for t, xyz in enumerate(tool):
+            w = t / max(1, len(tool) - 1)
             _sphere(p, cid, xyz, 0.012, (w, 0.2, 1 - w, 1))
         width, height = size
-        view = p.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=[-0.1, 0.45, 0.15],
-                                                   distance=camera[0], yaw=camera[1], pitch=camera[2], roll=0,
-                                                   upAxisIndex=2, physicsClientId=cid)
+        view = p.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=list(look), distance=camera[0],
+                                                   yaw=camera[1], pitch=camera[2], roll=0, upAxisIndex=2,
+                                                   physicsClientId=cid)
         proj = p.computeProjectionMatrixFOV(fov=45, aspect=width / height, nearVal=0.05, farVal=10,
                                             physicsClientId=cid)
         _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER,
@@ -136,9 +172,9 @@ def render_trajectory(
         plt.imsave(tmp, image, format="png")
 
 
-def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels: list[str] | None = None,
+def plot_paths(arm, q: np.ndarray, path: str | os.PathLike[str], labels: list[str] | None = None,
                title: str = "", groups: list[str] | None = None) -> None:
-    """Top-down view: end-effector paths of (M, T, 7) trajectories over the table and objects.
+    """Top-down view: tool paths of (M, T, dof) trajectories over the table, the objects and the targets.
 
     With ``groups`` (one name per path) paths are coloured by group and the legend
     names groups; otherwise each path has its own colour.
@@ -148,38 +184,41 @@ def plot_paths(q: np.ndarray, scene: Scene, path: str | os.PathLike[str], labels
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ee = forward_kinematics(np.asarray(q, dtype=float))[0][..., 7, :]
+    scene = arm.scene
+    tool = arm.chain.forward_kinematics(np.asarray(q, dtype=float))[0][..., -1, :]
     fig, ax = plt.subplots(figsize=(7.5, 6.0))
     cx, cy = scene.table_center
     sx, sy = scene.table_size
     ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="#d9c3a5", zorder=0))
     ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
     ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=9)
-    for name in OBJECTS:
-        o = scene.objects[name]
+    for name, o in scene.objects.items():
         w, d = o.size[:2]
         x, y = o.position[:2]
         ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
         ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=10, va="center", zorder=4)
+    for name, xyz in (scene.endpoints.targets or {}).items():
+        ax.plot(xyz[0], xyz[1], marker="x", color="#b8860b", ms=8, zorder=4)
+        ax.annotate(name, (xyz[0], xyz[1]), xytext=(xyz[0] + 0.015, xyz[1] + 0.015), fontsize=9, color="#8b6508")
     if groups:
         palette = dict(zip(dict.fromkeys(groups), ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]))
         colors = [palette[g] for g in groups]
         legend = [g if g not in groups[:i] else None for i, g in enumerate(groups)]
     else:
-        colors = plt.cm.viridis(np.linspace(0, 0.9, len(ee)))
-        legend = labels or [None] * len(ee)
-    for xyz, c, name in zip(ee, colors, legend):
+        colors = plt.cm.viridis(np.linspace(0, 0.9, len(tool)))
+        legend = labels or [None] * len(tool)
+    for xyz, c, name in zip(tool, colors, legend):
         ax.plot(xyz[:, 0], xyz[:, 1], color=c, lw=1.6, zorder=3, label=name)
         ax.plot(*xyz[0, :2], "o", color=c, ms=5, zorder=4)
         ax.plot(*xyz[-1, :2], "s", color=c, ms=5, zorder=4)
     ax.set_aspect("equal")
-    xs = [cx - sx / 2, cx + sx / 2] + [scene.objects[n].position[0] for n in OBJECTS]
-    ys = [cy - sy / 2, cy + sy / 2] + [scene.objects[n].position[1] for n in OBJECTS]
+    xs = [cx - sx / 2, cx + sx / 2] + [o.position[0] for o in scene.objects.values()]
+    ys = [cy - sy / 2, cy + sy / 2] + [o.position[1] for o in scene.objects.values()]
     ax.set_xlim(min(xs) - 0.3, max(xs) + 0.3)
     ax.set_ylim(min(ys) - 0.2, max(ys) + 0.2)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or "end-effector paths, top view (○ start, □ goal)")
+    ax.set_title(title or "tool paths, top view (○ start, □ goal)")
     if groups or labels:
         ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()

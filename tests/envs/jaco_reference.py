@@ -1,20 +1,17 @@
-"""Kinova Jaco 2, 7 DoF, spherical wrist (``j2s7s300``): vectorised kinematics.
+"""The hand-written JacoRobot kinematics, kept as the reference the URDF chain is held to.
 
-Joint origins (xyz in m, rpy in rad, in the parent link) are those of Kinova's
-published description; every joint turns about its local z axis, so joint
-angles logged on a real Jaco give the same poses here. The URDF shipped in
-``assets/`` is written from the same table and a test holds this module against
-PyBullet on it.
-
-Frames: links 1–7 and the end effector, in the robot's base frame. The cup is
-held so that its up axis is the end effector's x axis (:data:`CUP_UP_AXIS`).
+Joint origins (xyz in m, rpy in rad, in the parent link) from Kinova's published
+description of the ``j2s7s300``; every joint turns about its local z axis. The
+shipped URDF (``asqrl/envs/jaco/assets/j2s7s300.urdf``) was written from this
+table, and the package computes Jaco's frames from that URDF with
+:class:`asqrl.robots.Chain`; the tests hold the two to each other.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...errors import AsqError
+from asqrl.errors import AsqError
 
 PI = np.pi
 JOINT_ORIGINS = (
@@ -118,60 +115,3 @@ def forward_kinematics(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(lead) != 1:
         return pos.reshape(lead + (N_FRAMES, 3)), rot.reshape(lead + (N_FRAMES, 3, 3))
     return pos, rot
-
-
-def wrap_to_limits(q: np.ndarray) -> np.ndarray:
-    """Wrap limited joints into [0, 2π) where their limits live, continuous ones into (−π, π]."""
-    q = np.asarray(q, dtype=float)
-    wrapped = np.where(LIMITED, np.mod(q, 2 * PI), np.mod(q + PI, 2 * PI) - PI)
-    return wrapped
-
-
-def within_limits(q: np.ndarray) -> np.ndarray:
-    """True where every limited joint of (..., 7) ``q`` is inside its range."""
-    return np.all((q >= LOWER) & (q <= UPPER), axis=-1)
-
-
-def inverse_kinematics(
-    targets: np.ndarray,
-    q0: np.ndarray,
-    up: np.ndarray | None = None,
-    iterations: int = 150,
-    damping: float = 0.05,
-    up_weight: float = 0.3,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Damped least squares IK for many end-effector targets at once.
-
-    Parameters
-    ----------
-    targets: (M, 3) end-effector positions in the base frame.
-    q0: (M, 7) initial configurations.
-    up: optional (3,) direction the cup's up axis should point to (weighted by ``up_weight``).
-
-    Returns
-    -------
-    q (M, 7), wrapped to the joints' ranges, and the position error (M,) in metres.
-    """
-    targets = np.asarray(targets, dtype=float)
-    q = check_joints(q0).copy()
-    eye = np.eye(6 if up is not None else 3)
-    for _ in range(iterations):
-        pos, rot = forward_kinematics(q)
-        axes = rot[:, :7, :, 2]  # joint axes in the base frame
-        ee = pos[:, 7]
-        j_pos = np.cross(axes, (ee[:, None, :] - pos[:, :7]))  # (M, 7, 3)
-        err = targets - ee
-        if up is not None:
-            cup = rot[:, 7, :, CUP_UP_AXIS]
-            j_up = np.cross(axes, cup[:, None, :])
-            jac = np.concatenate([j_pos, up_weight * j_up], axis=2).transpose(0, 2, 1)  # (M, 6, 7)
-            err = np.concatenate([err, up_weight * (up - cup)], axis=1)
-        else:
-            jac = j_pos.transpose(0, 2, 1)
-        jjt = jac @ jac.transpose(0, 2, 1) + damping**2 * eye
-        step = jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, err[..., None])
-        q = q + np.clip(step[..., 0], -0.3, 0.3)
-        # keep limited joints inside their range while iterating
-        q = np.where(LIMITED, np.clip(np.mod(q, 2 * PI), LOWER, UPPER), q)
-    q = wrap_to_limits(q)
-    return q, np.linalg.norm(targets - forward_kinematics(q)[0][:, 7], axis=1)
