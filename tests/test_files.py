@@ -47,3 +47,13 @@ def test_bad_csv(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(AsqError, match="does not exist"):
         read_feature_csv(tmp_path / "nope.csv")
+
+
+def test_outputs_get_the_usual_file_mode(tmp_path):
+    import os
+    import stat
+
+    from asqrl.files import UMASK
+
+    atomic_write(tmp_path / "out.json", lambda f: f.write("{}"))
+    assert stat.S_IMODE(os.stat(tmp_path / "out.json").st_mode) == 0o666 & ~UMASK

@@ -113,6 +113,20 @@ def test_bad_csv_and_npz(tmp_path):
     (tmp_path / "c.txt").write_text("x")
     with pytest.raises(AsqError, match="not a bag"):
         read_recording(tmp_path / "c.txt", JOINTS)
+    t, q = motion(10)
+    np.savez(tmp_path / "d.npz", t=t, q=np.column_stack([q, np.zeros(10)]), names=list(JOINTS))
+    with pytest.raises(AsqError, match="7 names for the 8 columns of q"):
+        read_recording(tmp_path / "d.npz", JOINTS)
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(AsqError, match="is a folder but not a ROS 2 bag"):
+        read_recording(tmp_path / "folder", JOINTS)
+
+
+def test_a_finger_is_never_taken_for_a_joint(tmp_path):
+    t, q = motion(10)
+    np.savez(tmp_path / "r.npz", t=t, q=q, names=["finger_1", *[f"joint_{i}" for i in range(2, 8)]])
+    with pytest.raises(AsqError, match="joints missing: joint_1"):
+        read_recording(tmp_path / "r.npz", tuple(f"joint_{i}" for i in range(1, 8)))
 
 
 def test_split_at_pauses_and_resample():

@@ -149,6 +149,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
     from .query import explanation, make_query
     from .reference import cached_references
 
+    if args.env and args.pool:
+        raise AsqError("give --pool or --env, not both: --env uses the environment's own pool")
+    if args.pairs and not args.env:
+        raise AsqError("--pairs sets the size of an environment's pool; it applies with --env only")
     if args.env:
         pool, demo_names, demo_raw = _environment_demonstrations(args.env, args.demos, args.pairs)
         pool_names, pool_raw = list(pool.names), pool.raw
@@ -212,6 +216,9 @@ def _environment_demonstrations(env_name: str, path: str, pairs: int | None = No
     if env.arm is None:
         raise AsqError(f"{env_name!r} is not an arm environment; recorded demonstrations need one (jaco, franka)")
     demos = load_demonstrations(path)
+    if demos.scene_key != env.arm.scene_key():
+        raise AsqError(f"{path} was imported for another scene or robot than {env_name}'s; import the recordings "
+                       f"again with --env {env_name}")
     missing = [n for n in env.names if n not in demos.feature_names]
     if missing:
         raise AsqError(f"{path} was imported for another scene: it lacks the features {', '.join(missing)}")
@@ -286,7 +293,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     betas = demonstration_rationalities(tuple(names), len(initial), len(targeted), asked, levels, args.weights)
     demos = pool.normalize(np.concatenate([initial, targeted]))
     theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(demos, betas, pool.phi("train")).theta_
-    record = {"env": env.name, "features": list(names), "theta": theta.tolist(), "weights": args.weights,
+    record = {"env": env.name, "scene_key": env.arm.scene_key(), "pool": pool.fingerprint(),
+              "features": list(names), "theta": theta.tolist(), "weights": args.weights,
               "beta_high": levels.high, "beta_low": levels.low, "asked": list(asked),
               "initial_demonstrations": len(initial), "targeted_demonstrations": len(targeted),
               "normalisation": {"low": pool.low.tolist(), "span": pool.span.tolist()}}
@@ -306,34 +314,73 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     env = get_environment(args.env, **_env_options(args))
     if env.arm is None:
         raise AsqError(f"{args.env!r} is not an arm environment")
-    record = read_mapping(args.theta, f"theta file {args.theta!r}")
-    if not isinstance(record, dict) or record.get("features") != list(env.names) or "theta" not in record:
-        raise AsqError(f"{args.theta} is not a theta file for {env.name} (features {', '.join(env.names)})")
-    theta = np.asarray(record["theta"], dtype=float)
-    if theta.shape != (len(env.names),) or not np.all(np.isfinite(theta)):
-        raise AsqError(f"{args.theta}: theta must be {len(env.names)} finite numbers")
-    pool = env.make_pool()
-    targets = np.asarray(pool.info["target"])
-    named = sorted(set(targets) - {""})
+    from .rollout import FORMATS
+
+    if Path(args.out).suffix not in FORMATS:
+        raise AsqError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
+    named = list(env.arm.scene.endpoints.targets)
     if not named:
         raise AsqError(f"{env.name}'s trajectories have no named targets (its goals are sampled)")
     if args.target not in named:
         raise AsqError(f"unknown target {args.target!r}; {env.name}'s targets: {', '.join(named)}")
+    record = read_mapping(args.theta, f"theta file {args.theta!r}")
+    if not isinstance(record, dict) or record.get("features") != list(env.names) or "theta" not in record:
+        raise AsqError(f"{args.theta} is not a theta file for {env.name} (features {', '.join(env.names)})")
+    if record.get("scene_key", env.arm.scene_key()) != env.arm.scene_key():
+        raise AsqError(f"{args.theta} was learned in another scene or robot than {env.name}'s")
+    try:
+        theta = np.asarray(record["theta"], dtype=float)
+    except (TypeError, ValueError):
+        theta = np.full(0, np.nan)
+    if theta.shape != (len(env.names),) or not np.all(np.isfinite(theta)):
+        raise AsqError(f"{args.theta}: theta must be {len(env.names)} finite numbers")
+    pool = env.make_pool()
+    targets = np.asarray(pool.info["target"])
     rows = np.flatnonzero(targets == args.target)
-    row = int(rows[best_trajectory(theta, pool.phi_all[rows])])
+    phi = pool.phi_all[rows]
+    scale = record.get("normalisation")
+    if isinstance(scale, dict):  # rank in the units the reward was learned in, whatever this pool's range
+        try:
+            low, span = np.asarray(scale["low"], dtype=float), np.asarray(scale["span"], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            raise AsqError(f"{args.theta}: its normalisation must hold low and span") from None
+        if low.shape != theta.shape or span.shape != theta.shape or not np.all(span > 0):
+            raise AsqError(f"{args.theta}: its normalisation must hold {len(theta)} lows and positive spans")
+        phi = (pool.raw[rows] - low) / span
+    row = int(rows[best_trajectory(theta, phi)])
     q = pool.info["q"][row]
     chain = env.arm.chain
     if args.start:
         from .recordings import read_recording
 
         start = read_recording(args.start, chain.joint_names).q[-1]
-        lead = np.linspace(start, q[0], 11)[:-1]
-        q = np.concatenate([lead, q])
+        if not chain.within_limits(start, tolerance=1e-6):
+            raise AsqError(f"the start pose from {args.start} is outside the joint limits")
+        delta = np.where(chain.continuous, np.mod(q[0] - start + np.pi, 2 * np.pi) - np.pi, q[0] - start)
+        lead = start + np.linspace(0.0, 1.0, 11)[:-1, None] * delta  # continuous joints the short way
+        turns = np.where(chain.continuous, start + delta - q[0], 0.0)  # whole turns, so the path joins up
+        q = np.concatenate([lead, q + turns])
     t = time_scale(q, chain.velocity, args.speed)
     path = write_trajectory(args.out, t, q, chain.joint_names)
     print(f"Wrote {path}: pool trajectory {row} to target {args.target}, the best of {len(rows)} under the learned "
           f"reward{', after a straight move from the given start' if args.start else ''}; {len(q)} waypoints over "
           f"{t[-1]:.2f} s, every joint at most {args.speed:g} of its velocity limit")
+    return 0
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from .files import atomic_write
+    from .study.protocol import default_protocol, load_protocol, session_steps
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise AsqError(f"{out} exists; give --force to replace it")
+    atomic_write(out, lambda f: f.write(default_protocol()))
+    protocol = load_protocol(out)
+    steps = session_steps(protocol, protocol.order_for(0))
+    print(f"Wrote {out}: {len(protocol.conditions)} conditions ({', '.join(protocol.condition_names)}), "
+          f"{len(protocol.tasks)} tasks, {protocol.demonstrations_per_task} demonstrations each, "
+          f"{len(protocol.orders())} counterbalanced orders, {len(steps)} steps per participant")
     return 0
 
 
@@ -681,6 +728,17 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--out", required=True, help="FILE.csv, FILE.json or FILE.mcap")
     rollout.set_defaults(func=cmd_rollout)
 
+    study = sub.add_parser("study", help="the user study: its protocol file",
+                           description="The paper's within-subjects user study as software.")
+    study_sub = study.add_subparsers(dest="action", required=True, metavar="ACTION")
+    init = study_sub.add_parser("init", help="write the paper's protocol as a study file",
+                                description="Write the paper's study protocol (conditions, their introductions and "
+                                            "prompts word for word, objectives, tasks, targets, environment) as a "
+                                            "TOML file to edit.")
+    init.add_argument("--out", required=True, help="the study file to write, e.g. study.toml")
+    init.add_argument("--force", action="store_true", help="replace an existing file")
+    init.set_defaults(func=cmd_study)
+
     pool = sub.add_parser("pool", help="build or describe an arm's trajectory pool",
                           description="Build an arm environment's pool (pool.npz: joint positions, features, split, "
                                       "pair, target) or print its feature statistics.")
@@ -740,7 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
-    for command in [*sub.choices.values(), *demos_sub.choices.values()]:
+    for command in [*sub.choices.values(), *demos_sub.choices.values(), *study_sub.choices.values()]:
         command.set_defaults(subparser=command)
     return parser
 

@@ -40,6 +40,9 @@ from .weighting import Rationality
 
 #: The methods whose questions come from the detector (the others use the truth or chance).
 USES_DETECTOR = ("ASQ", "ASQ-Unweighted")
+#: Part of every episode's key: bump it when the episode code changes what an episode gives, so that
+#: stored episodes and tunings made by older code are not reused.
+EPISODE_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -135,8 +138,8 @@ class Episodes:
 
     def key(self) -> str:
         """Content hash of everything that decides an episode's results but its (condition, seed)."""
-        return artefact_key("episodes", self.pool.fingerprint(), self.references.key(), self.theta_star,
-                            float(self.beta), self.levels, self.irl, self.config, self.prior)
+        return artefact_key("episodes", EPISODE_VERSION, self.pool.fingerprint(), self.references.key(),
+                            self.theta_star, float(self.beta), self.levels, self.irl, self.config, self.prior)
 
     def plan(self, condition: Sequence[str], seed: int) -> EpisodeRuns:
         """Demonstrate, detect and ask for every method: everything but the learning."""

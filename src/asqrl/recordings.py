@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,12 +63,18 @@ class Recording:
                            f"({self.t[row - 1]:.6f} s, then {self.t[row]:.6f} s)")
 
 
+_JOINT_SUFFIX = re.compile(r"^(?:[A-Za-z0-9]+_)?(joint_?\d+)$")  # an arm's prefix and jointN: not a finger's
+
+
 def _same_joint(name: str, recorded: Sequence[str]) -> str:
-    """``name`` if recorded, else the one recorded joint with its suffix (``panda_joint3`` for ``fr3_joint3``)."""
+    """``name`` if recorded, else the one recorded joint of the same ``jointN`` under another arm's prefix
+    (``panda_joint3`` for ``fr3_joint3``); nothing else is guessed."""
     if name in recorded:
         return name
-    suffix = name.split("_", 1)[-1]
-    candidates = [r for r in recorded if r == suffix or r.split("_", 1)[-1] == suffix]
+    mine = _JOINT_SUFFIX.search(name)
+    if mine is None:
+        return name
+    candidates = [r for r in recorded if (m := _JOINT_SUFFIX.search(r)) and m.group(1) == mine.group(1)]
     return candidates[0] if len(candidates) == 1 else name
 
 
@@ -180,6 +187,8 @@ def read_npz(path: str | os.PathLike[str], joint_names: Sequence[str],
     if q.ndim != 2:
         raise AsqError(f"{where}: q must be (samples, joints), got shape {q.shape}")
     if names is not None:
+        if len(names) != q.shape[1]:
+            raise AsqError(f"{where}: {len(names)} names for the {q.shape[1]} columns of q")
         q = q[:, joint_index(names, joint_names, where, joint_map)]
     elif q.shape[1] != len(joint_names):
         raise AsqError(f"{where}: q has {q.shape[1]} columns for the robot's {len(joint_names)} joints "
@@ -195,6 +204,8 @@ def read_recording(path: str | os.PathLike[str], joint_names: Sequence[str], top
     path = Path(path)
     if not path.exists():
         raise AsqError(f"{str(path)!r} does not exist")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise AsqError(f"{str(path)!r} is a folder but not a ROS 2 bag (it has no metadata.yaml)")
     if path.is_dir() or path.suffix in (".db3", ".mcap"):
         return read_bag(path, joint_names, topic, joint_map)
     if path.suffix == ".csv":

@@ -70,9 +70,9 @@ def trajectory_message(t: np.ndarray, q: np.ndarray, joint_names: Sequence[str])
     v = velocities(t, q)
     points = []
     for time, pos, vel in zip(t, q, v):
-        sec = int(np.floor(time))
+        sec, nanosec = divmod(int(round(time * 1e9)), 10**9)
         points.append({"positions": pos.tolist(), "velocities": vel.tolist(),
-                       "time_from_start": {"sec": sec, "nanosec": int(round((time - sec) * 1e9))}})
+                       "time_from_start": {"sec": sec, "nanosec": nanosec}})
     return {"joint_names": list(joint_names), "points": points}
 
 

@@ -160,3 +160,44 @@ def test_bad_inputs_name_the_problem_and_write_nothing(franka, tmp_path, capsys)
                  "--target", "Z", "--out", str(tmp_path / "r.csv")])
     assert code == 2 and "unknown target 'Z'; franka's targets: A, B, C, D, E, F, G, H" in capsys.readouterr().err
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_files_made_for_another_scene_or_malformed_are_refused(franka, tmp_path, capsys):
+    """Jaco and Franka share feature names: a demos.npz or theta.json says which scene it belongs to."""
+    env, pool = franka
+    jaco = get_environment("jaco", pairs=60)
+    jaco_pool = jaco.make_pool()
+    t, q = timed(jaco_pool.info["q"][0])
+    np.savez(tmp_path / "jaco_rec.npz", t=t, q=q)
+    assert main(["demos", "import", "--env", "jaco", str(tmp_path / "jaco_rec.npz"), str(tmp_path / "jaco_rec.npz"),
+                 "--out", str(tmp_path / "jaco_demos.npz")]) == 0
+    capsys.readouterr()
+    code = main(["detect", "--env", "franka", "--pairs", PAIRS, "--demos", str(tmp_path / "jaco_demos.npz")])
+    assert code == 2 and "was imported for another scene or robot than franka's" in capsys.readouterr().err
+    code = main(["detect", "--env", "franka", "--pool", "x.csv", "--demos", str(tmp_path / "jaco_demos.npz")])
+    assert code == 2 and "not both" in capsys.readouterr().err
+    (tmp_path / "theta.json").write_text(json.dumps({"features": list(env.names), "theta": "1, 1, 1, 1"}))
+    code = main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
+                 "--target", "A", "--out", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and "theta must be 4 finite numbers" in err and err.count("\n") == 1
+    (tmp_path / "theta.json").write_text(json.dumps({"features": list(env.names), "theta": [1, 1, 1, 1],
+                                                     "scene_key": "another"}))
+    code = main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
+                 "--target", "A", "--out", str(tmp_path / "r.csv")])
+    assert code == 2 and "learned in another scene" in capsys.readouterr().err
+
+
+def test_a_rollout_ranks_in_the_units_the_reward_was_learned_in(franka, tmp_path, capsys):
+    env, pool = franka
+    rows = np.flatnonzero(np.asarray(pool.info["target"]) == "B")
+    theta = np.array([1.0, 0.0, 0.0, 0.0])
+    low, span = pool.low.copy(), pool.span.copy()
+    low[0] -= 100.0  # another pool's normalisation: the ranking by laptop alone cannot change
+    record = {"features": list(env.names), "theta": theta.tolist(), "normalisation": {"low": low.tolist(),
+                                                                                       "span": span.tolist()}}
+    (tmp_path / "theta.json").write_text(json.dumps(record))
+    assert main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
+                 "--target", "B", "--out", str(tmp_path / "r.json")]) == 0
+    best = rows[np.argmax(pool.raw[rows, 0])]
+    assert f"pool trajectory {best} to target B" in capsys.readouterr().out

@@ -93,6 +93,10 @@ class Arm:
         return np.concatenate([q, rot[..., moving, :, :].reshape(lead + (9 * len(moving),)),
                                pos[..., moving, :].reshape(lead + (3 * len(moving),)), objects], axis=-1)
 
+    def scene_key(self) -> str:
+        """Content key of the scene and its robot: what recorded demonstrations and learned rewards belong to."""
+        return artefact_key("arm-scene", self.scene.raw, self.scene.urdf.read_bytes())
+
     def pool_key(self, pairs: int, per_pair: int, seed: int) -> str:
         """Content key of a generated pool: the scene, the URDF's bytes, the sizes, the seed."""
         return artefact_key("arm-pool", GENERATOR_VERSION, self.scene.raw, self.scene.urdf.read_bytes(),
@@ -101,7 +105,7 @@ class Arm:
     def cached_pool(self, name: str, pairs: int = 5000, per_pair: int = 10, seed: int = 0,
                     progress: bool = False) -> ArmPoolData:
         """The pool of this scene, generated once and kept in the cache folder under its content key."""
-        path = cache_path("pools", f"{name}-{self.pool_key(pairs, per_pair, seed)}", ".npz")
+        path = cache_path("pools", f"arm-{self.pool_key(pairs, per_pair, seed)}", ".npz")  # one file per scene
         if path.exists():
             try:
                 return load_pool(path, self.chain.dof)

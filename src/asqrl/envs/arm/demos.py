@@ -36,6 +36,7 @@ class Demonstrations:
     raw_t: np.ndarray
     raw_q: np.ndarray
     raw_start: np.ndarray
+    scene_key: str = ""  # the scene and robot they were featurised in (Arm.scene_key)
 
     def __len__(self) -> int:
         return len(self.q)
@@ -79,7 +80,8 @@ def import_demonstrations(
     features, _ = arm.trajectory_features(q)
     starts = np.cumsum([0] + [len(p.t) for p in pieces])[:-1]
     return Demonstrations(q, features, arm.names, names, tuple(p.source for p in pieces),
-                          np.concatenate([p.t for p in pieces]), np.concatenate([p.q for p in pieces]), starts)
+                          np.concatenate([p.t for p in pieces]), np.concatenate([p.q for p in pieces]), starts,
+                          arm.scene_key())
 
 
 def save_demonstrations(demos: Demonstrations, path: str | os.PathLike[str]) -> Path:
@@ -90,7 +92,8 @@ def save_demonstrations(demos: Demonstrations, path: str | os.PathLike[str]) -> 
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez_compressed(handle, q=demos.q, features=demos.features, feature_names=np.array(demos.feature_names),
                             joint_names=np.array(demos.joint_names), source=np.array(demos.source),
-                            raw_t=demos.raw_t, raw_q=demos.raw_q, raw_start=demos.raw_start)
+                            raw_t=demos.raw_t, raw_q=demos.raw_q, raw_start=demos.raw_start,
+                            scene_key=np.array(demos.scene_key))
     return path
 
 
@@ -100,13 +103,16 @@ def load_demonstrations(path: str | os.PathLike[str]) -> Demonstrations:
     where = f"demonstrations {str(path)!r}"
     if not path.is_file():
         raise AsqError(f"{where} do not exist")
+    if path.suffix != ".npz":
+        raise AsqError(f"{where}: expected a demos.npz from `asq demos import`")
     try:
         with np.load(path, allow_pickle=False) as f:
             demos = Demonstrations(f["q"], f["features"], tuple(str(n) for n in f["feature_names"]),
                                    tuple(str(n) for n in f["joint_names"]), tuple(str(s) for s in f["source"]),
-                                   f["raw_t"], f["raw_q"], f["raw_start"])
+                                   f["raw_t"], f["raw_q"], f["raw_start"],
+                                   str(f["scene_key"]) if "scene_key" in f.files else "")
     except (OSError, ValueError, KeyError, EOFError) as exc:
-        raise AsqError(f"cannot read {where}: {exc}") from None
+        raise AsqError(f"cannot read {where} (a demos.npz from `asq demos import`?): {exc}") from None
     if demos.q.ndim != 3 or demos.features.shape != (len(demos.q), len(demos.feature_names)) \
             or not np.all(np.isfinite(demos.features)):
         raise AsqError(f"{where} have inconsistent or non-finite arrays")
