@@ -8,7 +8,7 @@ import pytest
 from asqrl.envs.base import _REGISTRY, get_environment
 
 PACKAGE = Path(__file__).parents[1] / "src" / "asqrl"
-OUTSIDE_THE_CORE = ("envs", "experiments", "cli.py")
+OUTSIDE_THE_CORE = ("envs", "experiments", "study", "cli.py")  # the applications on top of the core
 
 
 def _imports(path: Path) -> set[str]:

@@ -1,0 +1,327 @@
+"""The user study's protocol as data and as a state machine: which step comes next, what it must contain.
+
+The protocol is a file (:func:`default_protocol` writes the paper's, appendix "User
+Study Details", word for word): the conditions with their introductions and the
+robot's prompts, the objectives read before each condition, the tasks (each with
+its underspecified feature), the number of demonstrations per task, the targets
+and the environment. A lab edits the file to run another study (a fourth
+condition, another robot) without touching code.
+
+A participant's session is the list of :class:`Step` of their condition order
+(:func:`session_steps`): consent, demographics, then for each condition its
+introduction (with the objectives), for each task the robot's request, the choice
+of a target, the demonstrations and the question which features they emphasised,
+NASA-TLX after the condition, and at the end the forced-choice preference.
+:func:`check_answer` says whether an answer fits its step. Nothing here knows of
+HTTP or SQL; the web layer and the store sit on top.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import AsqError
+
+TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
+#: NASA-TLX subscales with their standard anchors (Hart & Staveland 1988), rated 0–100 in steps of 5
+TLX_ANCHORS = {
+    "mental": ("Mental demand", "How mentally demanding was the task?", "Very low", "Very high"),
+    "physical": ("Physical demand", "How physically demanding was the task?", "Very low", "Very high"),
+    "temporal": ("Temporal demand", "How hurried or rushed was the pace of the task?", "Very low", "Very high"),
+    "performance": ("Performance", "How successful were you in accomplishing what you were asked to do?",
+                    "Perfect", "Failure"),
+    "effort": ("Effort", "How hard did you have to work to accomplish your level of performance?",
+               "Very low", "Very high"),
+    "frustration": ("Frustration", "How insecure, discouraged, irritated, stressed, and annoyed were you?",
+                    "Very low", "Very high"),
+}
+EXPERIENCE_SCALE = (1, 7)
+
+# The paper's protocol (appendix "User Study Details"), word for word.
+PAPER_PROTOCOL = '''\
+# The user study of the ASQ paper (appendix "User Study Details"), as asqrl runs it.
+# Edit freely: add or remove conditions and tasks, change the words, the targets or the robot.
+
+[study]
+title = "Teaching a robot to carry a mug of coffee"
+environment = "franka"
+demonstrations_per_task = 3
+targets = ["A", "B", "C", "D", "E", "F", "G", "H"]
+objectives = [
+  "keeping the mug upright",
+  "staying close to the table",
+  "staying away from electronics",
+  "staying away from people",
+]
+instructions = "The robot is learning to carry a mug of coffee across the table, and it is bad at this task. \
+You will teach it in three modes. Your job is to provide the most specific demonstration that you possibly can \
+that explicitly focuses on just what the robot doesn't understand."
+consent = "I have read the information about this study and agree to take part. I know that I can stop at any time."
+
+[[conditions]]
+name = "Unguided"
+introduction = "The robot will ask you to show it how to move the mug to the edge of the table. It won't say or \
+show you anything. Choose any target, from the positions A through H, that allows you to best demonstrate the task."
+prompt = "Show me how to move the mug to the edge of the table."
+
+[[conditions]]
+name = "Rollout"
+introduction = "The robot will show you how it thinks it should move, and then ask you to demonstrate. You should \
+focus your demonstration on just what it seems the robot doesn't understand. Choose any target, from the positions \
+A through H, that allows you to best demonstrate to the robot just what it doesn't understand."
+before_rollout = "This is how I think I should do it"
+rollout = true
+prompt = "Show me how best to move to the edge of the table."
+
+[[conditions]]
+name = "Explanation"
+introduction = "The robot will provide an explanation that specifies the part of the task that it doesn't \
+understand. You should focus your demonstration on just what the robot says that it doesn't understand. Choose any \
+target, from the positions A through H, that allows you to best demonstrate to the robot what it doesn't understand."
+prompt = "I am uncertain how to handle {feature}. Show me how best to move to the edge of the table, focusing on \
+{feature}."
+
+[[tasks]]
+name = "familiarisation"
+underspecified = "coffee"
+practice = true
+
+[[tasks]]
+name = "human"
+underspecified = "human"
+
+[[tasks]]
+name = "laptop"
+underspecified = "laptop"
+
+[current_reward]
+# each task's "current reward" (what Rollout shows) is learned from these initial demonstrations of a simulated
+# person who neglects the task's feature
+initial_demonstrations = 10
+seed = 0
+'''
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    introduction: str
+    prompt: str
+    rollout: bool = False
+    before_rollout: str = ""
+
+    def request(self, feature_words: str) -> str:
+        """The robot's words for one task ({feature} filled in)."""
+        return self.prompt.replace("{feature}", feature_words)
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str
+    underspecified: str
+    practice: bool = False
+
+
+@dataclass(frozen=True)
+class Protocol:
+    title: str
+    environment: str
+    demonstrations_per_task: int
+    targets: tuple[str, ...]
+    objectives: tuple[str, ...]
+    instructions: str
+    consent: str
+    conditions: tuple[Condition, ...]
+    tasks: tuple[Task, ...]
+    initial_demonstrations: int = 10
+    seed: int = 0
+    source: str = field(default="", compare=False)
+
+    @property
+    def condition_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.conditions)
+
+    def condition(self, name: str) -> Condition:
+        return self.conditions[self.condition_names.index(name)]
+
+    def orders(self) -> list[tuple[str, ...]]:
+        """Every order of the conditions (6 for three), in a fixed sequence."""
+        return list(itertools.permutations(self.condition_names))
+
+    def order_for(self, index: int) -> tuple[str, ...]:
+        """The condition order of the ``index``-th participant (0-based): the orders in turn, so any multiple
+        of their number (12 participants for three conditions) is balanced."""
+        orders = self.orders()
+        return orders[index % len(orders)]
+
+
+def default_protocol() -> str:
+    """The paper's protocol as a study file (TOML)."""
+    return PAPER_PROTOCOL
+
+
+def _text(section: dict, key: str, where: str, default: str | None = None) -> str:
+    value = section.get(key, default)
+    if not isinstance(value, str) or (default is None and not value.strip()):
+        raise AsqError(f"{where}: {key} must be a non-empty text")
+    return value
+
+
+def parse_protocol(data: object, label: str = "study file") -> Protocol:
+    """Validate a study file's contents; every problem names its field."""
+    if not isinstance(data, dict) or not isinstance(data.get("study"), dict):
+        raise AsqError(f"{label} has no [study] section")
+    study = data["study"]
+    n_demos = study.get("demonstrations_per_task", 3)
+    if not isinstance(n_demos, int) or isinstance(n_demos, bool) or not 1 <= n_demos <= 20:
+        raise AsqError(f"{label}: study.demonstrations_per_task must be a whole number from 1 to 20")
+    targets = study.get("targets")
+    if not isinstance(targets, list) or not targets or not all(isinstance(t, str) and t for t in targets) \
+            or len(set(targets)) != len(targets):
+        raise AsqError(f"{label}: study.targets must be a list of distinct names")
+    objectives = study.get("objectives", [])
+    if not isinstance(objectives, list) or not all(isinstance(o, str) for o in objectives):
+        raise AsqError(f"{label}: study.objectives must be a list of texts")
+    conditions = []
+    for i, spec in enumerate(data.get("conditions") or []):
+        where = f"{label}: conditions[{i}]"
+        if not isinstance(spec, dict):
+            raise AsqError(f"{where} must be a table")
+        rollout = spec.get("rollout", False)
+        if not isinstance(rollout, bool):
+            raise AsqError(f"{where}: rollout must be true or false")
+        conditions.append(Condition(_text(spec, "name", where), _text(spec, "introduction", where),
+                                    _text(spec, "prompt", where), rollout,
+                                    _text(spec, "before_rollout", where, "")))
+    if len(conditions) < 2:
+        raise AsqError(f"{label} needs at least two [[conditions]]")
+    if len({c.name for c in conditions}) != len(conditions):
+        raise AsqError(f"{label}: two conditions share a name")
+    if len(conditions) > 6:
+        raise AsqError(f"{label}: at most 6 conditions (their orders are counterbalanced: 720 orders for 6)")
+    tasks = []
+    for i, spec in enumerate(data.get("tasks") or []):
+        where = f"{label}: tasks[{i}]"
+        if not isinstance(spec, dict):
+            raise AsqError(f"{where} must be a table")
+        practice = spec.get("practice", False)
+        if not isinstance(practice, bool):
+            raise AsqError(f"{where}: practice must be true or false")
+        tasks.append(Task(_text(spec, "name", where), _text(spec, "underspecified", where), practice))
+    if not tasks:
+        raise AsqError(f"{label} needs at least one [[tasks]]")
+    if len({t.name for t in tasks}) != len(tasks):
+        raise AsqError(f"{label}: two tasks share a name")
+    reward = data.get("current_reward", {})
+    n_init, seed = reward.get("initial_demonstrations", 10), reward.get("seed", 0)
+    if not isinstance(n_init, int) or isinstance(n_init, bool) or n_init < 2 or not isinstance(seed, int):
+        raise AsqError(f"{label}: current_reward needs initial_demonstrations (at least 2) and a whole-number seed")
+    return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
+                    n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
+                    _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
+                    label)
+
+
+def load_protocol(path: str | os.PathLike[str]) -> Protocol:
+    """Read a study file (TOML)."""
+    path = Path(path)
+    label = f"study file {str(path)!r}"
+    if not path.is_file():
+        raise AsqError(f"{label} does not exist")
+    try:
+        return parse_protocol(tomllib.loads(path.read_text()), label)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise AsqError(f"cannot read {label}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Step:
+    """One screen of a participant's session."""
+
+    kind: str  # consent, demographics, introduction, request, target, demonstration, emphasis, tlx, preference
+    position: int = 0  # 1-based position of the condition in the participant's order (0: outside any condition)
+    condition: str = ""
+    task: str = ""
+    demo: int = 0  # 1-based number of the demonstration
+
+    @property
+    def key(self) -> str:
+        """A stable name of the step, e.g. ``2/Rollout/laptop/demonstration/3``."""
+        parts = [str(self.position), self.condition, self.task, self.kind] + ([str(self.demo)] if self.demo else [])
+        return "/".join(p for p in parts if p and p != "0")
+
+
+def session_steps(protocol: Protocol, order: tuple[str, ...]) -> list[Step]:
+    """Every step of a session with this condition order, in order."""
+    unknown = [c for c in order if c not in protocol.condition_names]
+    if unknown or sorted(order) != sorted(protocol.condition_names):
+        raise AsqError(f"an order must hold each condition once: {', '.join(protocol.condition_names)}")
+    steps = [Step("consent"), Step("demographics")]
+    for position, condition in enumerate(order, start=1):
+        steps.append(Step("introduction", position, condition))
+        for task in protocol.tasks:
+            steps += [Step("request", position, condition, task.name), Step("target", position, condition, task.name)]
+            steps += [Step("demonstration", position, condition, task.name, d)
+                      for d in range(1, protocol.demonstrations_per_task + 1)]
+            steps.append(Step("emphasis", position, condition, task.name))
+        steps.append(Step("tlx", position, condition))
+    steps.append(Step("preference"))
+    return steps
+
+
+def raw_tlx(answer: dict) -> float:
+    """The raw TLX: the mean of the six subscales."""
+    return sum(float(answer[s]) for s in TLX_SCALES) / len(TLX_SCALES)
+
+
+def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[str, ...] = ()) -> None:
+    """Raise :class:`AsqError` naming the problem if ``answer`` does not fit ``step``.
+
+    Demonstrations are checked by the layer that receives them (a recording), so
+    their answer here only has to be a mapping.
+    """
+    if not isinstance(answer, dict):
+        raise AsqError(f"{step.kind}: the answer must be a JSON object")
+    if step.kind == "consent":
+        if answer.get("agree") is not True:
+            raise AsqError("consent: the study can only start with agree = true")
+    elif step.kind == "demographics":
+        age = answer.get("age")
+        if not isinstance(age, int) or isinstance(age, bool) or not 18 <= age <= 120:
+            raise AsqError("demographics: age must be a whole number from 18 to 120")
+        if not isinstance(answer.get("gender"), str) or len(answer["gender"]) > 100:
+            raise AsqError("demographics: gender must be a text of at most 100 characters")
+        low, high = EXPERIENCE_SCALE
+        exp = answer.get("robot_experience")
+        if not isinstance(exp, int) or isinstance(exp, bool) or not low <= exp <= high:
+            raise AsqError(f"demographics: robot_experience must be a whole number from {low} to {high}")
+    elif step.kind == "target":
+        if answer.get("target") not in protocol.targets:
+            raise AsqError(f"target: choose one of {', '.join(protocol.targets)}")
+    elif step.kind == "emphasis":
+        chosen = answer.get("emphasised")
+        if not isinstance(chosen, list) or not all(isinstance(f, str) for f in chosen) \
+                or (features and any(f not in features for f in chosen)) or len(set(chosen)) != len(chosen):
+            raise AsqError(f"emphasis: emphasised must be a list of distinct features ({', '.join(features)})")
+    elif step.kind == "tlx":
+        for scale in TLX_SCALES:
+            value = answer.get(scale)
+            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 100 or value % 5:
+                raise AsqError(f"tlx: {scale} must be a whole number from 0 to 100 in steps of 5")
+    elif step.kind == "preference":
+        if answer.get("preference") not in protocol.condition_names:
+            raise AsqError(f"preference: choose one of {', '.join(protocol.condition_names)}")
+        reason = answer.get("reason", "")
+        if not isinstance(reason, str) or len(reason) > 5000:
+            raise AsqError("preference: reason must be a text of at most 5000 characters")
+
+
+def emphasis_category(emphasised: list[str] | tuple[str, ...], underspecified: str) -> str:
+    """``underspecified`` (only the task's feature), ``other`` (only others), ``both`` or ``none``."""
+    named = underspecified in emphasised
+    others = any(f != underspecified for f in emphasised)
+    return "both" if named and others else "underspecified" if named else "other" if others else "none"
