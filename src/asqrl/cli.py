@@ -368,6 +368,56 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_serve(args: argparse.Namespace) -> int:
+    import secrets
+
+    from .envs.base import get_environment
+    from .study.protocol import load_protocol
+    from .study.server import create_app
+    from .study.store import Store
+
+    protocol = load_protocol(args.study)
+    env = get_environment(protocol.environment)
+    if env.arm is None:
+        raise AsqError(f"the study's environment {protocol.environment!r} has no arm to demonstrate with")
+    token = args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN")
+    if not token:
+        token = secrets.token_urlsafe(24)
+        print(f"admin token (give it to the experimenter's page): {token}", flush=True)
+    try:
+        import uvicorn
+    except ImportError:
+        raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
+    store = Store(args.db)
+    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text())
+    print(f"serving {protocol.title!r} on http://{args.host}:{args.port} (database {args.db})", flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
+    return 0
+
+
+def cmd_study_export(args: argparse.Namespace) -> int:
+    from .study.export import export
+    from .study.store import Store
+
+    if not Path(args.db).is_file():
+        raise AsqError(f"study database {args.db!r} does not exist")
+    counts = export(Store(args.db), args.out)
+    print(f"Wrote {', '.join(f'{k}.csv ({v} rows)' for k, v in counts.items())} to {args.out}")
+    return 0
+
+
+def cmd_study_simulate(args: argparse.Namespace) -> int:
+    from .study.simulate import simulate
+
+    result = simulate(args.url, args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN", ""), args.participants,
+                      args.seed, args.pairs)
+    lat = np.array(result["latencies"]) * 1e3
+    print(f"{result['participants']} participants ({result['took_part_now']} took part now) in "
+          f"{result['seconds']:.1f} s; {len(lat)} requests, median {np.median(lat):.1f} ms, "
+          f"99th percentile {np.percentile(lat, 99):.1f} ms")
+    return 0
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from .files import atomic_write
     from .study.protocol import default_protocol, load_protocol, session_steps
@@ -738,6 +788,31 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--out", required=True, help="the study file to write, e.g. study.toml")
     init.add_argument("--force", action="store_true", help="replace an existing file")
     init.set_defaults(func=cmd_study)
+    serve = study_sub.add_parser("serve", help="run the study server",
+                                 description="Serve the study (JSON API under /api/) from a study file, keeping "
+                                             "every record in an SQLite database.")
+    serve.add_argument("--study", required=True, help="the study file (from `asq study init`)")
+    serve.add_argument("--db", required=True, help="the SQLite database (created if missing)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine)")
+    serve.add_argument("--port", type=_int_at_least(1), default=8000, help="port (default: 8000)")
+    serve.add_argument("--admin-token", help="the experimenter's token (default: $ASQ_STUDY_ADMIN_TOKEN, else a "
+                                             "random one, printed)")
+    serve.set_defaults(func=cmd_study_serve)
+    export = study_sub.add_parser("export", help="the study's data as tidy CSVs",
+                                  description="Write participants.csv, demonstrations.csv (and trajectories/), "
+                                              "tlx.csv and emphasis.csv.")
+    export.add_argument("--db", required=True, help="the study database")
+    export.add_argument("--out", required=True, help="folder to write into")
+    export.set_defaults(func=cmd_study_export)
+    sim = study_sub.add_parser("simulate", help="simulated participants through the study server's API",
+                               description="Take simulated participants through a running study server, over its "
+                                           "HTTP API; running it again resumes.")
+    sim.add_argument("--url", required=True, help="the server, e.g. http://127.0.0.1:8000")
+    sim.add_argument("--admin-token", help="the experimenter's token (default: $ASQ_STUDY_ADMIN_TOKEN)")
+    sim.add_argument("--participants", type=_int_at_least(1), required=True, help="how many people in all")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    sim.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
+    sim.set_defaults(func=cmd_study_simulate)
 
     pool = sub.add_parser("pool", help="build or describe an arm's trajectory pool",
                           description="Build an arm environment's pool (pool.npz: joint positions, features, split, "

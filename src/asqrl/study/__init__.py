@@ -1,8 +1,7 @@
-"""The user study as software: the protocol (a file and a state machine) first; the web layer sits on top.
-
-Only :mod:`asqrl.study.protocol` exists so far: `asq study init` writes the paper's
-protocol, and the state machine says which step of a session comes next and what
-an answer must contain.
+"""The user study as software, in layers: :mod:`~asqrl.study.protocol` (the study file and the session as a
+state machine, no HTTP, no SQL), :mod:`~asqrl.study.store` (SQLite), :mod:`~asqrl.study.session` (the protocol
+over the store), :mod:`~asqrl.study.server` (a thin FastAPI app), :mod:`~asqrl.study.simulate` (participants
+over HTTP) and :mod:`~asqrl.study.export` (tidy CSVs). The browser pages are not built yet.
 """
 
 from .protocol import Protocol, Step, check_answer, default_protocol, load_protocol, session_steps

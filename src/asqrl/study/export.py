@@ -1,0 +1,85 @@
+"""The study's data out as tidy CSVs, one row per observation (``asq study export``).
+
+* ``participants.csv``: participant, order (conditions joined by ``+``), age, gender,
+  robot_experience, preference, preference_reason;
+* ``demonstrations.csv``: participant, condition, position (1–3), task, demo (1–3),
+  target, duration_s, source (sim | bag | simulated), one column per feature (the
+  trajectory's feature sums), trajectory (the raw samples, a CSV under
+  ``trajectories/``);
+* ``tlx.csv``: participant, condition, position, the six subscales, raw_tlx (their mean);
+* ``emphasis.csv``: participant, condition, position, task, emphasised (features
+  joined by ``+``), category (underspecified | other | both | none).
+
+Only recorded answers are exported, so a participant who has not finished has the
+rows of the steps they answered. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tomllib
+from pathlib import Path
+
+from ..errors import AsqError
+from ..files import atomic_write
+from .protocol import TLX_SCALES, emphasis_category, parse_protocol, raw_tlx
+from .store import Store
+
+
+def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
+    def write(handle) -> None:
+        out = csv.DictWriter(handle, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
+        out.writeheader()
+        out.writerows(rows)
+
+    atomic_write(path, write)
+
+
+def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
+    """Write the four tables (and the trajectories) to ``out``; returns the number of rows of each."""
+    text = store.meta("protocol")
+    if not text:
+        raise AsqError(f"{store.path} records no study file; was it served by `asq study serve`?")
+    protocol = parse_protocol(tomllib.loads(text), "the study file stored in the database")
+    underspecified = {t.name: t.underspecified for t in protocol.tasks}
+    out = Path(out)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    people = {p["participant"]: {"participant": p["participant"], "order": "+".join(p["conditions"])}
+              for p in store.participants()}
+    demos, tlx, emphasis, features = [], [], [], []
+    for row in store.rows():
+        answer, who = row["answer"], row["participant"]
+        base = {"participant": who, "condition": row["condition"], "position": row["position"]}
+        if row["kind"] == "demographics":
+            people[who].update(age=answer["age"], gender=answer["gender"], robot_experience=answer["robot_experience"])
+        elif row["kind"] == "preference":
+            people[who].update(preference=answer["preference"], preference_reason=answer.get("reason", ""))
+        elif row["kind"] == "tlx":
+            tlx.append({**base, **{s: answer[s] for s in TLX_SCALES}, "raw_tlx": f"{raw_tlx(answer):.4g}"})
+        elif row["kind"] == "emphasis":
+            chosen = answer["emphasised"]
+            emphasis.append({**base, "task": row["task"], "emphasised": "+".join(chosen),
+                             "category": emphasis_category(chosen, underspecified.get(row["task"], ""))})
+        elif row["kind"] == "demonstration":
+            name = f"p{who}_{row['position']}_{row['condition']}_{row['task']}_{row['demo']}.csv"
+            q = answer["q"]
+
+            def write_trajectory(handle, t=answer["t"], q=q) -> None:
+                out_csv = csv.writer(handle, lineterminator="\n")
+                out_csv.writerow(["t", *(f"q{j + 1}" for j in range(len(q[0])))])
+                out_csv.writerows([[f"{a:.9f}", *(f"{v:.12g}" for v in row)] for a, row in zip(t, q)])
+
+            atomic_write(out / "trajectories" / name, write_trajectory)
+            features = features or list(answer["features"])
+            demos.append({**base, "task": row["task"], "demo": row["demo"], "target": answer["target"],
+                          "duration_s": f"{answer['duration_s']:.4f}", "source": answer["source"],
+                          **{f: f"{v:.10g}" for f, v in answer["features"].items()},
+                          "trajectory": f"trajectories/{name}"})
+    _write(out / "participants.csv", ["participant", "order", "age", "gender", "robot_experience", "preference",
+                                      "preference_reason"], list(people.values()))
+    _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",
+                                        "duration_s", "source", *features, "trajectory"], demos)
+    _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)
+    _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)
+    return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis)}

@@ -1,0 +1,143 @@
+"""A running study: the protocol over the store, step by step, for every participant (no HTTP here).
+
+:class:`Study` answers two questions for the web layer: what does this participant
+see now (:meth:`Study.view`), and does this answer fit, and if so record it
+(:meth:`Study.submit`). A participant's place is the first step of their session
+that has no recorded answer, so a session resumes anywhere (a reload, another
+browser, a restarted server). Demonstrations arrive as timed joint positions; they
+are checked and turned into features by the same code as ``asq demos import``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import AsqError
+from ..recordings import Recording, resample
+from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, session_steps
+from .store import Store
+
+MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
+SOURCES = ("sim", "bag", "simulated")
+
+
+class Conflict(Exception):
+    """The submission is for a step that is not the participant's current one."""
+
+
+class Study:
+    """The protocol, the store and the environment's arm, together."""
+
+    def __init__(self, protocol: Protocol, store: Store, arm) -> None:
+        self.protocol, self.store, self.arm = protocol, store, arm
+        self.features = tuple(arm.names)
+        self.descriptions = {f.name: f.description for f in arm.features}
+
+    def steps(self, participant: int, order: tuple[str, ...]) -> list[Step]:
+        return session_steps(self.protocol, order)
+
+    def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
+        """The participant's current step (None when done), its index and the number of steps."""
+        steps = self.steps(participant, order)
+        done = self.store.answered_steps(participant)
+        for i, step in enumerate(steps):
+            if step.key not in done:
+                return step, i, len(steps)
+        return None, len(steps), len(steps)
+
+    def view(self, participant: int, order: tuple[str, ...]) -> dict:
+        """What the participant's screen shows now, as plain data."""
+        step, index, total = self.current(participant, order)
+        out: dict = {"participant": participant, "step": index, "steps": total, "order": list(order)}
+        if step is None:
+            return {**out, "kind": "done", "text": "Thank you: you have finished the study."}
+        out.update(kind=step.kind, key=step.key, position=step.position, condition=step.condition, task=step.task,
+                   demo=step.demo)
+        p = self.protocol
+        if step.kind == "consent":
+            out["text"] = p.consent
+        elif step.kind == "introduction":
+            out.update(text=p.condition(step.condition).introduction, objectives=list(p.objectives),
+                       instructions=p.instructions)
+        elif step.kind == "request":
+            condition = p.condition(step.condition)
+            task = next(t for t in p.tasks if t.name == step.task)
+            words = self.descriptions.get(task.underspecified, task.underspecified)
+            out.update(text=condition.request(words), rollout=condition.rollout,
+                       before_rollout=condition.before_rollout)
+        elif step.kind == "target":
+            out["targets"] = list(p.targets)
+        elif step.kind == "demonstration":  # the target chosen for this task, so that a resumed client knows it
+            chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
+            out["target"] = (chosen or {}).get("target", "")
+        elif step.kind == "emphasis":
+            out["features"] = [{"name": f, "description": self.descriptions[f]} for f in self.features]
+        elif step.kind == "tlx":
+            out["scales"] = [{"name": s, "title": TLX_ANCHORS[s][0], "question": TLX_ANCHORS[s][1],
+                              "low": TLX_ANCHORS[s][2], "high": TLX_ANCHORS[s][3]} for s in TLX_SCALES]
+        elif step.kind == "preference":
+            out["conditions"] = list(p.condition_names)
+        return out
+
+    def _demonstration(self, participant: int, step: Step, answer: dict) -> dict:
+        t, q = answer.get("t"), answer.get("q")
+        source = answer.get("source", "sim")
+        if source not in SOURCES:
+            raise AsqError(f"demonstration: source must be one of {', '.join(SOURCES)}")
+        if not isinstance(t, list) or not isinstance(q, list) or len(t) != len(q) or len(t) > MAX_SAMPLES:
+            raise AsqError(f"demonstration: t and q must be lists of the same length (at most {MAX_SAMPLES} samples)")
+        try:
+            t_arr, q_arr = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            raise AsqError("demonstration: t and q must hold numbers") from None
+        chain = self.arm.chain
+        if q_arr.ndim != 2 or q_arr.shape[1] != chain.dof:
+            raise AsqError(f"demonstration: q must be samples × {chain.dof} joint positions")
+        recording = Recording(t_arr, q_arr, chain.joint_names, "demonstration")
+        outside = ~chain.within_limits(q_arr, tolerance=1e-6)
+        if np.any(outside):
+            raise AsqError(f"demonstration: sample {int(np.argmax(outside))} is outside the joint limits")
+        from ..envs.arm.pool import N_WAYPOINTS
+
+        path = resample(recording, N_WAYPOINTS)
+        features, _ = self.arm.trajectory_features(path[None])
+        chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
+        target = (chosen or {}).get("target", "")
+        return {"t": t, "q": q, "source": source, "target": target, "waypoints": path.tolist(),
+                "duration_s": float(t_arr[-1] - t_arr[0]), "features": dict(zip(self.arm.names, features[0].tolist()))}
+
+    @staticmethod
+    def _same(step: Step, stored: dict, answer: dict) -> bool:
+        """Is ``answer`` the one already recorded (a retried submission)?"""
+        if step.kind != "demonstration":
+            return stored == answer
+        return (stored.get("t") == answer.get("t") and stored.get("q") == answer.get("q")
+                and stored.get("source") == answer.get("source", "sim"))
+
+    def submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
+        """Check and record the answer to step ``key``; returns the next view.
+
+        The same answer sent again (a retry after a lost reply) is acknowledged
+        without a second record; an answer for any other step than the current
+        one is a :class:`Conflict`.
+        """
+        with self.store.lock:  # two tabs of one participant submit one after the other
+            return self._submit(participant, order, key, answer)
+
+    def _submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
+        steps = {s.key: s for s in self.steps(participant, order)}
+        if key not in steps:
+            raise AsqError(f"no step {key!r} in this session")
+        recorded = self.store.answer(participant, key)
+        if recorded is not None:
+            if self._same(steps[key], recorded, answer):
+                return self.view(participant, order)
+            raise Conflict(f"step {key!r} is already answered")
+        step, _, _ = self.current(participant, order)
+        if step is None or step.key != key:
+            raise Conflict(f"step {key!r} is not the current one ({step.key if step else 'the study is finished'})")
+        check_answer(self.protocol, step, answer, self.features)
+        stored = self._demonstration(participant, step, answer) if step.kind == "demonstration" else dict(answer)
+        if not self.store.record(participant, step, stored):
+            raise Conflict(f"step {key!r} is already answered")
+        return self.view(participant, order)

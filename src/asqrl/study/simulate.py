@@ -1,0 +1,196 @@
+"""Simulated participants who take the study through its HTTP API, as a browser would (never the database).
+
+The model (its parameters in the study file's ``[simulation]`` table, defaults below):
+
+* a participant attends to features with rationality ``beta`` and picks each
+  demonstration among the pool's trajectories to their chosen target (uniform over
+  the targets) by the Boltzmann model of the paper's Eq. 2, never one twice;
+* under a condition whose request names a feature (Explanation) they attend to the
+  named feature and relax the others to ``relax``·β; under one that shows a rollout
+  (Rollout) they identify the task's neglected feature with probability ``identify``
+  (else they take another of the features at random) and attend to it the same way;
+  under any other (Unguided) they attend to all the features;
+* a demonstration is sent as the chosen trajectory's 21 waypoints played over
+  ``seconds`` s and sampled at ``rate`` Hz (linear in between);
+* they report having emphasised the features they attended to;
+* each NASA-TLX subscale is drawn from a normal distribution with mean ``tlx_mean``
+  and standard deviation ``tlx_sd``, rounded to a multiple of 5 and kept in 0–100;
+* the final preference is uniform over the conditions.
+
+Running it again against the same server resumes: participants are only added up
+to the number asked for, and each goes on from their current step (the server
+keeps the place), so nobody is duplicated and nobody finishes twice. A request that
+fails because the server is down is retried until it is back (up to ``patience`` s).
+Up to 12 participants take part at once, each in their own thread.
+"""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import AsqError
+from .protocol import TLX_SCALES, parse_protocol
+
+DEFAULTS = {"beta": 80.0, "relax": 0.1, "identify": 0.6, "seconds": 4.0, "rate": 50.0, "tlx_mean": 30.0,
+            "tlx_sd": 15.0}
+
+
+@dataclass
+class Model:
+    beta: float = 80.0
+    relax: float = 0.1
+    identify: float = 0.6
+    seconds: float = 4.0
+    rate: float = 50.0
+    tlx_mean: float = 30.0
+    tlx_sd: float = 15.0
+
+    @classmethod
+    def from_study(cls, data: dict) -> "Model":
+        spec = {**DEFAULTS, **(data.get("simulation") or {})}
+        unknown = set(spec) - set(DEFAULTS)
+        if unknown:
+            raise AsqError(f"unknown [simulation] settings: {', '.join(sorted(unknown))}")
+        return cls(**{k: float(v) for k, v in spec.items()})
+
+
+class _Client:
+    """HTTP with retries while the server restarts."""
+
+    def __init__(self, url: str, patience: float) -> None:
+        import httpx
+
+        self.httpx = httpx
+        self.client = httpx.Client(base_url=url.rstrip("/"), timeout=30.0)
+        self.patience = patience
+        self.latencies: list[float] = []
+
+    def call(self, method: str, path: str, headers: dict, json: dict | None = None):
+        deadline = time.monotonic() + self.patience
+        while True:
+            try:
+                start = time.perf_counter()
+                reply = self.client.request(method, path, headers=headers, json=json)
+                self.latencies.append(time.perf_counter() - start)
+            except (self.httpx.TransportError, self.httpx.TimeoutException):
+                if time.monotonic() > deadline:
+                    raise AsqError(f"the study server at {self.client.base_url} does not answer") from None
+                time.sleep(0.2)
+                continue
+            if reply.status_code >= 400 and reply.status_code != 409:
+                detail = reply.json().get("detail") if reply.headers.get("content-type", "").startswith(
+                    "application/json") else reply.text
+                raise AsqError(f"{method} {path}: {reply.status_code} {detail}")
+            return reply
+
+
+def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs: int | None = None,
+             patience: float = 120.0, concurrent: int = 12) -> dict:
+    """Take ``participants`` simulated people through the study at ``url``, up to ``concurrent`` at once;
+    returns counts and every request's latency."""
+    from ..envs.base import get_environment
+
+    if participants < 1:
+        raise AsqError("--participants must be at least 1")
+    http = _Client(url, patience)
+    admin = {"X-Admin-Token": admin_token}
+    info = http.call("GET", "/api/admin/study", admin).json()
+    data = tomllib.loads(info["protocol"])
+    protocol = parse_protocol(data, "the server's study file")
+    model = Model.from_study(data)
+    env = get_environment(protocol.environment, **({"pairs": pairs} if pairs else {}))
+    pool = env.make_pool()
+    names = list(env.names)
+    targets = np.asarray(pool.info["target"])
+    train = set(pool.indices("train").tolist())
+    people = http.call("GET", "/api/admin/participants", admin).json()
+    while len(people) < participants:
+        http.call("POST", "/api/admin/participants", admin)
+        people = http.call("GET", "/api/admin/participants", admin).json()
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo = [p for p in people[:participants] if not p["done"]]
+    started = time.perf_counter()
+
+    def one(person: dict) -> None:
+        rng = np.random.default_rng([seed, person["participant"], person["step"]])
+        _take_part(http, {"X-Token": person["token"]}, protocol, model, env, pool, names, targets, train, rng)
+
+    with ThreadPoolExecutor(max_workers=max(1, min(len(todo), concurrent))) as workers:
+        for done in [workers.submit(one, p) for p in todo]:
+            done.result()  # a participant's error stops the run with its message
+    finished = len(todo)
+    return {"participants": participants, "took_part_now": finished, "seconds": time.perf_counter() - started,
+            "latencies": http.latencies}
+
+
+def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tuple[str, ...]:
+    condition = protocol.condition(view["condition"])
+    task = next(t for t in protocol.tasks if t.name == view["task"])
+    if "{feature}" in condition.prompt:
+        return (task.underspecified,)
+    if condition.rollout:
+        if rng.random() < model.identify:
+            return (task.underspecified,)
+        return (str(rng.choice([n for n in names if n != task.underspecified])),)
+    return tuple(names)
+
+
+def _take_part(http, token, protocol, model, env, pool, names, targets, train, rng) -> None:
+    attended: dict[tuple[int, str], tuple[str, ...]] = {}
+    chosen: dict[tuple[int, str], str] = {}
+    given: list[int] = []
+    view = http.call("GET", "/api/session", token).json()
+    while view["kind"] != "done":
+        kind = view["kind"]
+        if kind == "consent":
+            answer = {"agree": True}
+        elif kind == "demographics":
+            answer = {"age": int(rng.integers(19, 65)), "gender": str(rng.choice(["female", "male", "non-binary"])),
+                      "robot_experience": int(rng.integers(1, 8))}
+        elif kind in ("introduction", "request"):
+            answer = {}
+            if kind == "request":
+                attended[view["position"], view["task"]] = _attention(view, protocol, model, names, rng)
+        elif kind == "target":
+            answer = {"target": str(rng.choice(protocol.targets))}
+            chosen[view["position"], view["task"]] = answer["target"]
+        elif kind == "demonstration":
+            answer = _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng)
+        elif kind == "emphasis":
+            answer = {"emphasised": list(attended.get((view["position"], view["task"]), ()))}
+        elif kind == "tlx":
+            answer = {s: int(np.clip(5 * round(rng.normal(model.tlx_mean, model.tlx_sd) / 5), 0, 100))
+                      for s in TLX_SCALES}
+        elif kind == "preference":
+            answer = {"preference": str(rng.choice(protocol.condition_names)), "reason": "simulated participant"}
+        else:
+            raise AsqError(f"the simulated participant does not know the step kind {kind!r}")
+        reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
+        view = reply.json() if reply.status_code == 200 else http.call("GET", "/api/session", token).json()
+
+
+def _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng) -> dict:
+    focus = attended.get((view["position"], view["task"]))
+    if focus is None:  # resumed past the request: the person takes the request again
+        focus = tuple(names)
+    target = view.get("target") or chosen.get((view["position"], view["task"]))
+    if not target:
+        target = str(rng.choice(sorted(set(targets) - {""})))
+    rows = np.array([r for r in np.flatnonzero(targets == target) if r in train and r not in given])
+    attends = np.isin(names, focus)
+    beta = np.where(attends, model.beta, model.relax * model.beta if len(focus) < len(names) else model.beta)
+    logits = pool.phi_all[rows] @ (beta * env.theta_star)
+    logits = logits - logits.max()
+    p = np.exp(logits) / np.exp(logits).sum()
+    row = int(rng.choice(rows, p=p))
+    given.append(row)
+    q = pool.info["q"][row]
+    t = np.linspace(0, model.seconds, len(q))
+    fine = np.arange(0, int(model.seconds * model.rate) + 1) / model.rate
+    samples = np.column_stack([np.interp(fine, t, q[:, j]) for j in range(q.shape[1])])
+    return {"t": fine.tolist(), "q": samples.tolist(), "source": "simulated"}

@@ -1,0 +1,167 @@
+"""The study's records in SQLite: one file, WAL, a transaction per submission, committed before the answer.
+
+Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
+
+* ``meta``: the study file the data were collected under (``protocol``), and such;
+* ``participants``: number, private token, condition order, when added;
+* ``answers``: one row per answered step (participant, step key, its kind,
+  condition, position, task and demonstration number, the answer as JSON, when).
+
+A step is answered at most once (the primary key), so a retried submission can
+never duplicate a record; a submission and everything derived from it go in in
+one transaction, so a killed server leaves either all of it or none.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..errors import AsqError
+from .protocol import Step
+
+SCHEMA_VERSION = 1
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS participants (
+    number INTEGER PRIMARY KEY,
+    token TEXT NOT NULL UNIQUE,
+    conditions TEXT NOT NULL,
+    created REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS answers (
+    participant INTEGER NOT NULL REFERENCES participants(number),
+    step TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    position INTEGER NOT NULL,
+    condition TEXT NOT NULL,
+    task TEXT NOT NULL,
+    demo INTEGER NOT NULL,
+    answer TEXT NOT NULL,
+    created REAL NOT NULL,
+    PRIMARY KEY (participant, step)
+);
+"""
+
+
+class Store:
+    """The study database; open it once per process. Every call holds one lock, so the web server's
+    worker threads use the connection one at a time."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.lock = threading.RLock()
+        try:
+            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            version = self.db.execute("PRAGMA user_version").fetchone()[0]
+            if version not in (0, SCHEMA_VERSION):
+                raise AsqError(f"study database {str(self.path)!r} has schema version {version}; this asqrl "
+                               f"reads version {SCHEMA_VERSION}")
+            if version == 0:
+                with self.transaction() as db:
+                    for statement in filter(str.strip, SCHEMA.split(";")):
+                        db.execute(statement)
+                    db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        except sqlite3.DatabaseError as exc:
+            raise AsqError(f"cannot open study database {str(self.path)!r}: {exc}") from None
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE … COMMIT (or ROLLBACK on any error)."""
+        with self.lock:
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self.db
+            except BaseException:
+                self.db.execute("ROLLBACK")
+                raise
+            self.db.execute("COMMIT")
+
+    def _read(self, sql: str, params: tuple = ()) -> list[tuple]:
+        with self.lock:
+            return self.db.execute(sql, params).fetchall()
+
+    def add_participant(self, conditions: tuple[str, ...] | None = None, order_for=None) -> tuple[int, str]:
+        """A new participant with a fresh private token; ``order_for(index)`` gives their condition order."""
+        token = secrets.token_urlsafe(24)
+        with self.transaction() as db:
+            index = db.execute("SELECT COUNT(*) FROM participants").fetchone()[0]
+            order = conditions if conditions is not None else order_for(index)
+            cursor = db.execute("INSERT INTO participants (token, conditions, created) VALUES (?, ?, ?)",
+                                (token, json.dumps(list(order)), time.time()))
+        return int(cursor.lastrowid), token
+
+    def participant_by_token(self, token: str) -> tuple[int, tuple[str, ...]] | None:
+        """The participant whose token this is, compared in constant time."""
+        rows = self._read("SELECT number, token, conditions FROM participants")
+        found = None
+        for number, stored, conditions in rows:  # compare with every row: the time does not depend on the match
+            if secrets.compare_digest(stored.encode(), token.encode()):
+                found = (int(number), tuple(json.loads(conditions)))
+        return found
+
+    def participants(self) -> list[dict]:
+        rows = self._read("SELECT p.number, p.token, p.conditions, COUNT(a.step) FROM participants p "
+                          "LEFT JOIN answers a ON a.participant = p.number GROUP BY p.number ORDER BY p.number")
+        return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k)}
+                for n, t, c, k in rows]
+
+    def answered_steps(self, participant: int) -> set[str]:
+        """The keys of the steps one participant has answered (without reading the answers)."""
+        return {row[0] for row in self._read("SELECT step FROM answers WHERE participant = ?", (participant,))}
+
+    def answer(self, participant: int, step: str) -> dict | None:
+        """One recorded answer, or ``None``."""
+        rows = self._read("SELECT answer FROM answers WHERE participant = ? AND step = ?", (participant, step))
+        return json.loads(rows[0][0]) if rows else None
+
+    def answered(self, participant: int) -> dict[str, dict]:
+        """Step key → answer, for one participant."""
+        rows = self._read("SELECT step, answer FROM answers WHERE participant = ?", (participant,))
+        return {step: json.loads(answer) for step, answer in rows}
+
+    def record(self, participant: int, step: Step, answer: dict) -> bool:
+        """Store one answer in its own transaction; False if that step was already answered (nothing changes)."""
+        try:
+            with self.transaction() as db:
+                db.execute("INSERT INTO answers VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                           (participant, step.key, step.kind, step.position, step.condition, step.task, step.demo,
+                            json.dumps(answer), time.time()))
+        except sqlite3.IntegrityError:
+            return False
+        return True
+
+    def rows(self) -> list[dict]:
+        """Every answer of every participant, in participant and answering order."""
+        rows = self._read("SELECT participant, step, kind, position, condition, task, demo, answer FROM answers "
+                          "ORDER BY participant, rowid")
+        keys = ("participant", "step", "kind", "position", "condition", "task", "demo")
+        return [{**dict(zip(keys, r[:7])), "answer": json.loads(r[7])} for r in rows]
+
+    def set_meta(self, key: str, value: str) -> None:
+        with self.transaction() as db:
+            db.execute("INSERT INTO meta VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                       (key, value))
+
+    def meta(self, key: str) -> str | None:
+        rows = self._read("SELECT value FROM meta WHERE key = ?", (key,))
+        return rows[0][0] if rows else None
+
+    def integrity(self) -> str:
+        return self._read("PRAGMA integrity_check")[0][0]
+
+    def close(self) -> None:
+        self.db.close()

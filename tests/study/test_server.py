@@ -1,0 +1,235 @@
+"""The study server: its API through FastAPI's TestClient, then a real uvicorn killed with SIGKILL mid-study."""
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+
+fastapi = pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from asqrl.envs import get_environment  # noqa: E402
+from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
+from asqrl.study.server import MAX_BODY, create_app  # noqa: E402
+from asqrl.study.store import Store  # noqa: E402
+
+import tomllib  # noqa: E402
+
+ADMIN = {"X-Admin-Token": "admin-secret"}
+
+
+@pytest.fixture
+def app(tmp_path):
+    protocol = parse_protocol(tomllib.loads(default_protocol()))
+    store = Store(tmp_path / "study.sqlite")
+    arm = get_environment("franka", pairs=60).arm
+    client = TestClient(create_app(protocol, store, arm, "admin-secret", default_protocol()))
+    yield client, store, arm
+    store.close()
+
+
+def new_participant(client):
+    reply = client.post("/api/admin/participants", headers=ADMIN)
+    assert reply.status_code == 200
+    return reply.json(), {"X-Token": reply.json()["token"]}
+
+
+def answer(client, headers, step, body):
+    return client.post("/api/session", headers=headers, json={"step": step, "answer": body})
+
+
+def test_tokens_guard_every_record(app):
+    client, store, _ = app
+    assert client.get("/api/session").status_code == 401
+    assert client.get("/api/session", headers={"X-Token": "guess"}).status_code == 401
+    assert client.post("/api/admin/participants").status_code == 401
+    assert client.post("/api/admin/participants", headers={"X-Admin-Token": "admin-secre"}).status_code == 401
+    assert client.get("/api/admin/participants", headers={"X-Token": "x"}).status_code == 401
+    (a, ha), (b, hb) = new_participant(client), new_participant(client)
+    assert answer(client, ha, "consent", {"agree": True}).status_code == 200
+    # each token sees its own session only
+    assert client.get("/api/session", headers=ha).json()["kind"] == "demographics"
+    assert client.get("/api/session", headers=hb).json()["kind"] == "consent"
+    assert a["order"] != b["order"]
+
+
+def test_bad_answers_are_4xx_and_change_nothing(app):
+    client, store, _ = app
+    _, h = new_participant(client)
+    before = store.rows()
+    for step, body, status, message in [
+        ("consent", {"agree": "yes"}, 422, "agree = true"),
+        ("demographics", {"age": 30, "gender": "f", "robot_experience": 4}, 409, "not the current one"),
+        ("nowhere", {}, 422, "no step 'nowhere'"),
+    ]:
+        reply = answer(client, h, step, body)
+        assert reply.status_code == status and message in reply.json()["detail"]
+    reply = client.post("/api/session", headers=h, json={"answer": {}})  # no step
+    assert reply.status_code == 422
+    reply = client.post("/api/session", headers={**h, "Content-Type": "application/json"}, content=b"{not json")
+    assert reply.status_code == 422
+    reply = client.post("/api/session", headers={**h, "Content-Length": str(MAX_BODY + 1)}, content=b"x")
+    assert reply.status_code == 413
+    assert store.rows() == before
+
+
+def test_a_retried_answer_is_recorded_once_and_a_changed_one_refused(app):
+    client, store, _ = app
+    _, h = new_participant(client)
+    assert answer(client, h, "consent", {"agree": True}).status_code == 200
+    assert answer(client, h, "consent", {"agree": True}).status_code == 200  # the reply was lost: sent again
+    demo = {"age": 30, "gender": "female", "robot_experience": 4}
+    assert answer(client, h, "demographics", demo).status_code == 200
+    assert answer(client, h, "demographics", {**demo, "age": 31}).status_code == 409
+    assert [r["step"] for r in store.rows()] == ["consent", "demographics"]
+
+
+def test_a_demonstration_is_checked_and_featurised(app):
+    client, store, arm = app
+    _, h = new_participant(client)
+    view = client.get("/api/session", headers=h).json()
+    while view["kind"] != "demonstration":
+        body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4},
+                "target": {"target": "C"}}.get(view["kind"], {})
+        view = answer(client, h, view["key"], body).json()
+    assert view["target"] == "C"
+    q = np.tile([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8], (50, 1)) + np.linspace(0, 0.3, 50)[:, None]
+    t = np.linspace(0, 2.5, 50)
+    bad = q.copy()
+    bad[10, 3] = 0.5
+    reply = answer(client, h, view["key"], {"t": t.tolist(), "q": bad.tolist()})
+    assert reply.status_code == 422 and "outside the joint limits" in reply.json()["detail"]
+    reply = answer(client, h, view["key"], {"t": t[::-1].tolist(), "q": q.tolist()})
+    assert reply.status_code == 422 and "not increasing" in reply.json()["detail"]
+    assert answer(client, h, view["key"], {"t": t.tolist(), "q": q.tolist()}).status_code == 200
+    stored = store.rows()[-1]["answer"]
+    assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "sim"
+    assert set(stored["features"]) == {"laptop", "table", "human", "coffee"} and len(stored["waypoints"]) == 21
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve(folder, port):
+    env = {**os.environ, "ASQ_STUDY_ADMIN_TOKEN": "admin-secret"}
+    return subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "serve", "--study", str(folder / "study.toml"),
+                             "--db", str(folder / "study.sqlite"), "--port", str(port)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def wait_up(port, proc, seconds=30):
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.1)
+    raise AssertionError("the server did not start")
+
+
+@pytest.mark.slow
+def test_twelve_simulated_participants_survive_a_sigkill_and_the_export_has_every_row_once(tmp_path):
+    from asqrl.cli import main
+
+    assert main(["study", "init", "--out", str(tmp_path / "study.toml")]) == 0
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    server = serve(tmp_path, port)
+    sim = None
+    try:
+        wait_up(port, server)
+        sim = subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "simulate", "--url", url,
+                                "--admin-token", "admin-secret", "--participants", "12", "--pairs", "60"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        db = tmp_path / "study.sqlite"
+        deadline = time.time() + 120
+        while time.time() < deadline:  # kill the server when about a third of the study is in
+            with _Reader(db) as rows:
+                if rows >= 12 * 63 // 3:
+                    break
+            time.sleep(0.2)
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait()
+        time.sleep(1.0)
+        server = serve(tmp_path, port)
+        wait_up(port, server)
+        out, err = sim.communicate(timeout=300)
+        assert sim.returncode == 0, err
+        # run again: nobody is duplicated, nobody finishes twice
+        again = subprocess.run([sys.executable, "-m", "asqrl.cli", "study", "simulate", "--url", url,
+                                "--admin-token", "admin-secret", "--participants", "12", "--pairs", "60"],
+                               capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0 and "(0 took part now)" in again.stdout
+    finally:
+        for proc in (server, sim):
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL) if proc is server else proc.kill()
+                proc.wait()
+    store = Store(tmp_path / "study.sqlite")
+    assert store.integrity() == "ok"
+    assert main(["study", "export", "--db", str(tmp_path / "study.sqlite"), "--out", str(tmp_path / "export")]) == 0
+
+    def read(name):
+        with open(tmp_path / "export" / name) as f:
+            return list(csv.DictReader(f))
+
+    people, demos, tlx, emphasis = (read(n) for n in ("participants.csv", "demonstrations.csv", "tlx.csv",
+                                                      "emphasis.csv"))
+    assert len(people) == 12 and all(p["preference"] for p in people)
+    assert set(Counter(p["order"] for p in people).values()) == {2} and len({p["order"] for p in people}) == 6
+    assert len(demos) == 12 * 3 * 3 * 3 and len(tlx) == 36 and len(emphasis) == 12 * 3 * 3
+    keys = [(d["participant"], d["condition"], d["task"], d["demo"]) for d in demos]
+    assert len(set(keys)) == len(keys)  # every demonstration exactly once
+    assert all((tmp_path / "export" / d["trajectory"]).is_file() for d in demos[:5])
+    assert json.loads(json.dumps(people[0]))["participant"] == "1"
+
+
+class _Reader:
+    """Count the answers in a study database without holding it open."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __enter__(self):
+        import sqlite3
+
+        self.db = sqlite3.connect(self.path)
+        try:
+            return self.db.execute("SELECT COUNT(*) FROM answers").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
+
+    def __exit__(self, *exc):
+        self.db.close()
+
+
+def test_the_commands_refuse_bad_input_in_one_line(tmp_path, capsys):
+    from asqrl.cli import main
+
+    assert main(["study", "export", "--db", str(tmp_path / "none.sqlite"), "--out", str(tmp_path / "x")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "study.toml").write_text("[study]\ntitle = 'x'\n")
+    assert main(["study", "serve", "--study", str(tmp_path / "study.toml"), "--db", str(tmp_path / "s.sqlite")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("asq: error: ") and err.count("\n") == 1
+    assert not (tmp_path / "s.sqlite").exists()
+
+
+def test_the_server_listens_on_this_machine_by_default():
+    from asqrl.cli import build_parser
+
+    args = build_parser().parse_args(["study", "serve", "--study", "s.toml", "--db", "d.sqlite"])
+    assert args.host == "127.0.0.1"
