@@ -377,7 +377,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     from .study.store import Store
 
     protocol = load_protocol(args.study)
-    env = get_environment(protocol.environment)
+    env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     if env.arm is None:
         raise AsqError(f"the study's environment {protocol.environment!r} has no arm to demonstrate with")
     token = args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN")
@@ -389,7 +389,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     except ImportError:
         raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
     store = Store(args.db)
-    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text())
+    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env)
     print(f"serving {protocol.title!r} on http://{args.host}:{args.port} (database {args.db})", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
     return 0
@@ -797,6 +797,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_int_at_least(1), default=8000, help="port (default: 8000)")
     serve.add_argument("--admin-token", help="the experimenter's token (default: $ASQ_STUDY_ADMIN_TOKEN, else a "
                                              "random one, printed)")
+    serve.add_argument("--pairs", type=_int_at_least(1),
+                       help="start-goal pairs of the environment's pool, for the Rollout condition (default: 5000)")
     serve.set_defaults(func=cmd_study_serve)
     export = study_sub.add_parser("export", help="the study's data as tidy CSVs",
                                   description="Write participants.csv, demonstrations.csv (and trajectories/), "

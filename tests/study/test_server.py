@@ -31,9 +31,9 @@ ADMIN = {"X-Admin-Token": "admin-secret"}
 def app(tmp_path):
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     store = Store(tmp_path / "study.sqlite")
-    arm = get_environment("franka", pairs=60).arm
-    client = TestClient(create_app(protocol, store, arm, "admin-secret", default_protocol()))
-    yield client, store, arm
+    env = get_environment("franka", pairs=60)
+    client = TestClient(create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env))
+    yield client, store, env.arm
     store.close()
 
 
@@ -125,7 +125,7 @@ def free_port() -> int:
 def serve(folder, port):
     env = {**os.environ, "ASQ_STUDY_ADMIN_TOKEN": "admin-secret"}
     return subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "serve", "--study", str(folder / "study.toml"),
-                             "--db", str(folder / "study.sqlite"), "--port", str(port)], env=env,
+                             "--db", str(folder / "study.sqlite"), "--port", str(port), "--pairs", "60"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
@@ -233,3 +233,22 @@ def test_the_server_listens_on_this_machine_by_default():
 
     args = build_parser().parse_args(["study", "serve", "--study", "s.toml", "--db", "d.sqlite"])
     assert args.host == "127.0.0.1"
+
+
+def test_the_rollout_condition_shows_the_current_best_trajectory(app):
+    client, store, arm = app
+    while True:
+        info, h = new_participant(client)
+        if info["order"][0] == "Rollout":
+            break
+    view = client.get("/api/session", headers=h).json()
+    while view["kind"] != "request":
+        body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
+        view = answer(client, h, view["key"], body.get(view["kind"], {})).json()
+    assert view["before_rollout"] == "This is how I think I should do it" and view["rollout"]
+    trajectory = view["trajectory"]
+    q, t = np.array(trajectory["q"]), np.array(trajectory["t"])
+    assert q.shape == (21, 7) and trajectory["target"] in "ABCDEFGH" and t[0] == 0
+    assert np.all(np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None] <= 0.5 * arm.chain.velocity + 1e-9)
+    again = client.get("/api/session", headers=h).json()["trajectory"]
+    assert again == trajectory  # learned once per task, from the study file's fixed initial demonstrations

@@ -37,9 +37,14 @@ class Submission(BaseModel):
     answer: dict = Field(description="the answer; its fields depend on the step's kind")
 
 
-def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "") -> FastAPI:
-    """The study app over an open store; ``admin_token`` guards the experimenter's endpoints."""
-    study = Study(protocol, store, arm)
+def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "",
+               env=None) -> FastAPI:
+    """The study app over an open store; ``admin_token`` guards the experimenter's endpoints.
+
+    With ``env`` (the study's environment) the Rollout condition's requests carry the
+    robot's current best trajectory.
+    """
+    study = Study(protocol, store, arm, env)
     if protocol_text:
         store.set_meta("protocol", protocol_text)
     app = FastAPI(title="asqrl study", version="1", docs_url=None, redoc_url=None)

@@ -28,10 +28,41 @@ class Conflict(Exception):
 class Study:
     """The protocol, the store and the environment's arm, together."""
 
-    def __init__(self, protocol: Protocol, store: Store, arm) -> None:
-        self.protocol, self.store, self.arm = protocol, store, arm
+    def __init__(self, protocol: Protocol, store: Store, arm, env=None) -> None:
+        self.protocol, self.store, self.arm, self.env = protocol, store, arm, env
         self.features = tuple(arm.names)
         self.descriptions = {f.name: f.description for f in arm.features}
+        self._rollouts: dict[str, dict] = {}
+
+    def rollout(self, task_name: str) -> dict | None:
+        """What the robot shows under Rollout for a task: its current best trajectory, timed.
+
+        The current reward is learned (plain MaxEnt IRL, every feature weighted
+        alike) from the study file's initial demonstrations of a simulated person who
+        neglects the task's feature (fixed seed), and the trajectory is the pool's
+        best under it. Computed once per task and kept while the server runs.
+        """
+        if self.env is None:
+            return None
+        if task_name not in self._rollouts:
+            from ..demonstrators import SimulatedHuman
+            from ..irl import WeightedMaxEntIRL
+            from ..rollout import time_scale
+
+            task = next(t for t in self.protocol.tasks if t.name == task_name)
+            env, pool = self.env, self.env.make_pool()
+            human = SimulatedHuman(pool, env.theta_star, neglected=(task.underspecified,), beta=env.beta_ref)
+            rows = human.demonstrate(self.protocol.initial_demonstrations,
+                                     rng=np.random.default_rng(self.protocol.seed))
+            theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(
+                pool.phi_all[rows], np.ones(pool.k), pool.phi("train")).theta_
+            best = int(np.argmax(pool.phi_all @ theta))
+            q = pool.info["q"][best]
+            t = time_scale(q, self.arm.chain.velocity)
+            self._rollouts[task_name] = {"target": str(pool.info["target"][best]), "t": t.tolist(),
+                                         "q": q.tolist(), "joint_names": list(self.arm.chain.joint_names),
+                                         "theta": dict(zip(pool.names, theta.tolist()))}
+        return self._rollouts[task_name]
 
     def steps(self, participant: int, order: tuple[str, ...]) -> list[Step]:
         return session_steps(self.protocol, order)
@@ -65,6 +96,8 @@ class Study:
             words = self.descriptions.get(task.underspecified, task.underspecified)
             out.update(text=condition.request(words), rollout=condition.rollout,
                        before_rollout=condition.before_rollout)
+            if condition.rollout:
+                out["trajectory"] = self.rollout(task.name)
         elif step.kind == "target":
             out["targets"] = list(p.targets)
         elif step.kind == "demonstration":  # the target chosen for this task, so that a resumed client knows it
