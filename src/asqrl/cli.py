@@ -434,6 +434,49 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stats_lmm(args: argparse.Namespace) -> int:
+    import csv
+
+    from .stats.mixed import design, fit_lmm
+
+    path = Path(args.table)
+    if not path.is_file():
+        raise AsqError(f"table {args.table!r} does not exist")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            rows = list(csv.DictReader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise AsqError(f"cannot read table {args.table!r}: {exc}") from None
+    if not rows:
+        raise AsqError(f"table {args.table!r} has no rows")
+    table = {c: [r[c] for r in rows] for c in rows[0]}
+    covariates = tuple(c.strip() for c in args.covariates.split(",") if c.strip())
+    levels = tuple(v.strip() for v in args.levels.split(",")) if args.levels else None
+    if args.engine == "r":
+        from .stats.r_engine import fit_lmm_r
+
+        order = design(table, args.outcome, args.group, args.factor, covariates, levels).levels
+        result = fit_lmm_r(table, args.outcome, args.group, args.factor, covariates, order)
+    else:
+        result = fit_lmm(table, args.outcome, args.group, args.factor, covariates, levels)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    rhs = " + ".join([args.factor, *covariates, f"(1 | {args.group})"])
+    a = result["anova"]
+    print(f"{args.outcome} ~ {rhs}, REML ({args.engine}); {result['n']} observations, {result['groups']} groups")
+    print(f"variance: {args.group} {result['variance']['group']:.6g}, residual {result['variance']['residual']:.6g}")
+    print(f"type III F({a['num_df']:g}, {a['den_df']:.2f}) = {a['F']:.3f}, p = {a['p']:.4g} (Satterthwaite)")
+    print("estimated marginal means" + (f" ({', '.join(covariates)} at the mean)" if covariates else "") + ":")
+    for e in result["emmeans"]:
+        print(f"  {e['level']:<14} {e['emmean']:10.4f}  SE {e['se']:.4f}  df {e['df']:.2f}")
+    print("pairwise contrasts, Tukey-adjusted:")
+    for c in result["contrasts"]:
+        print(f"  {c['contrast']:<24} {c['estimate']:9.4f}  SE {c['se']:.4f}  df {c['df']:.2f}  "
+              f"t {c['t']:7.3f}  p {c['p']:.4g}")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from .experiments.experiment import run_experiment
 
@@ -816,6 +859,25 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
     sim.set_defaults(func=cmd_study_simulate)
 
+    stats_p = sub.add_parser("stats", help="statistics as a study paper reports them",
+                             description="Mixed models as lme4/lmerTest/emmeans compute them.")
+    stats_sub = stats_p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    lmm = stats_sub.add_parser("lmm", help="outcome ~ factor + covariates + (1 | group), REML",
+                               description="Fit a random-intercept linear mixed model by REML; type-III F test "
+                                           "of the factor (Satterthwaite df), estimated marginal means and "
+                                           "Tukey-adjusted pairwise contrasts (each at its Satterthwaite df).")
+    lmm.add_argument("--table", required=True, help="a tidy CSV, one row per observation")
+    lmm.add_argument("--outcome", required=True, help="the numeric outcome column")
+    lmm.add_argument("--group", default="participant", help="the random-intercept grouping (default: participant)")
+    lmm.add_argument("--factor", default="condition", help="the factor tested (default: condition)")
+    lmm.add_argument("--covariates", default="position", help="numeric covariates, comma-separated (default: "
+                                                              "position; '' for none)")
+    lmm.add_argument("--levels", help="the factor's levels in order, comma-separated (default: first appearance)")
+    lmm.add_argument("--engine", choices=("python", "r"), default="python",
+                     help="python (default) or r (Rscript with lme4, lmerTest, emmeans)")
+    lmm.add_argument("--json", action="store_true", help="print one JSON document")
+    lmm.set_defaults(func=cmd_stats_lmm)
+
     pool = sub.add_parser("pool", help="build or describe an arm's trajectory pool",
                           description="Build an arm environment's pool (pool.npz: joint positions, features, split, "
                                       "pair, target) or print its feature statistics.")
@@ -875,7 +937,8 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
-    for command in [*sub.choices.values(), *demos_sub.choices.values(), *study_sub.choices.values()]:
+    for command in [*sub.choices.values(), *demos_sub.choices.values(), *study_sub.choices.values(),
+                    *stats_sub.choices.values()]:
         command.set_defaults(subparser=command)
     return parser
 
