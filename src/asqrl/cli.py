@@ -465,7 +465,9 @@ def cmd_stats_lmm(args: argparse.Namespace) -> int:
     rhs = " + ".join([args.factor, *covariates, f"(1 | {args.group})"])
     a = result["anova"]
     print(f"{args.outcome} ~ {rhs}, REML ({args.engine}); {result['n']} observations, {result['groups']} groups")
-    print(f"variance: {args.group} {result['variance']['group']:.6g}, residual {result['variance']['residual']:.6g}")
+    singular = " (a singular fit: the groups add no variance)" if result["variance"]["group"] == 0 else ""
+    print(f"variance: {args.group} {result['variance']['group']:.6g}, residual "
+          f"{result['variance']['residual']:.6g}{singular}")
     print(f"type III F({a['num_df']:g}, {a['den_df']:.2f}) = {a['F']:.3f}, p = {a['p']:.4g} (Satterthwaite)")
     print("estimated marginal means" + (f" ({', '.join(covariates)} at the mean)" if covariates else "") + ":")
     for e in result["emmeans"]:
