@@ -297,8 +297,11 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how):
     whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
     out = tmp_path / "cut"
+    # a run started in the background by a shell without job control inherits SIGINT ignored (and so would
+    # this child, and Python keeps an ignored SIGINT ignored): give it the default, as a terminal would
     proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while time.time() < deadline and len(list(out.glob("episodes/*/*.json"))) < 10:
         time.sleep(0.05)
