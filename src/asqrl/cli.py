@@ -1,10 +1,13 @@
 """The ``asq`` command line.
 
 Commands: ``demo`` (one teaching episode with a simulated human), ``detect`` (your
-own demonstrations), ``relevance`` (which features matter, from a language model
-or labels), ``experiment`` (the single-feature experiment on one environment),
-``reproduce`` (every simulated experiment of the paper), ``pool`` and ``render``
-(the Jaco pool and its pictures).
+own demonstrations), ``demos import``, ``learn`` and ``rollout`` (recorded joint
+trajectories in, a learned reward, a timed trajectory out), ``study`` (the user
+study's protocol, server, simulated participants and export), ``stats`` (mixed
+models as lme4/lmerTest/emmeans report them), ``relevance`` (which features matter,
+from a language model or labels), ``experiment`` (the single-feature experiment on
+one environment), ``reproduce`` (every simulated experiment of the paper), ``pool``
+and ``render`` (an arm's pool and its pictures).
 
 Output is for people unless ``--json`` is given, in which case stdout carries
 one JSON document and progress bars go to stderr. Bad input ends with one line,
@@ -823,7 +826,7 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--out", required=True, help="FILE.csv, FILE.json or FILE.mcap")
     rollout.set_defaults(func=cmd_rollout)
 
-    study = sub.add_parser("study", help="the user study: its protocol file",
+    study = sub.add_parser("study", help="the user study: protocol, server, simulated participants, export",
                            description="The paper's within-subjects user study as software.")
     study_sub = study.add_subparsers(dest="action", required=True, metavar="ACTION")
     init = study_sub.add_parser("init", help="write the paper's protocol as a study file",
