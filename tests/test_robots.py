@@ -153,3 +153,27 @@ def test_unknown_tip_and_missing_file(tmp_path):
         Chain.from_urdf(JACO_URDF, tip="hand")
     with pytest.raises(AsqError, match="does not exist"):
         Chain.from_urdf(tmp_path / "none.urdf")
+
+
+def test_the_jacobian_is_the_derivative_of_forward_kinematics(odd_urdf):
+    chain = Chain.from_urdf(odd_urdf)
+    q = random_q(chain, 3, seed=2)
+    jac, pos, _ = chain.jacobian(q, link="d")
+    index = chain.link_index("d")
+    h = 1e-6
+    for j in range(chain.dof):
+        step = np.zeros(chain.dof)
+        step[j] = h
+        moved = (chain.forward_kinematics(q + step)[0] - chain.forward_kinematics(q - step)[0])[:, index] / (2 * h)
+        assert np.allclose(jac[:, :3, j], moved, atol=1e-7)
+    assert np.all(jac[:, :, chain.joint_names.index("wrist")] == 0)  # the wrist lies beyond link d
+
+
+def test_ik_reaches_targets_on_a_chain_with_tilted_axes(odd_urdf):
+    chain = Chain.from_urdf(odd_urdf)
+    goal = random_q(chain, 40, seed=4)
+    targets = chain.forward_kinematics(goal)[0][:, -1]
+    start = np.clip(goal + np.random.default_rng(4).normal(scale=0.2, size=goal.shape),
+                    np.where(np.isfinite(chain.lower), chain.lower, -9), np.where(np.isfinite(chain.upper), chain.upper, 9))
+    q, err = chain.inverse_kinematics(targets, start, iterations=200)
+    assert np.median(err) < 1e-5 and chain.within_limits(q).all()

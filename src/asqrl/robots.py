@@ -315,9 +315,10 @@ class Chain:
         """World axes (N, dof, 3) and origins (N, dof, 3) of the movable joints, and the FK of ``q``."""
         pos, rot = self.forward_kinematics(q)
         frames = [i for i, step in enumerate(self._steps) if step[1] is not None]
-        local = np.array([self._steps[i][5] if self._steps[i][0] == "prismatic" else (0.0, 0.0, 1.0) for i in frames])
+        # a joint's axis is fixed by its own motion, so in its child link's frame it is the URDF axis as written
+        local = np.array([self._steps[i][5] for i in frames])
         if np.all(local == (0.0, 0.0, 1.0)):
-            axes = rot[:, frames][..., 2]  # every joint turns about its frame's z (after any alignment)
+            axes = rot[:, frames][..., 2]  # the common case: every axis is its frame's z
         else:
             axes = np.einsum("nfij,fj->nfi", rot[:, frames], local)
         return axes, pos[:, frames], pos, rot

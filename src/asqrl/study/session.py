@@ -64,12 +64,9 @@ class Study:
                                          "theta": dict(zip(pool.names, theta.tolist()))}
         return self._rollouts[task_name]
 
-    def steps(self, participant: int, order: tuple[str, ...]) -> list[Step]:
-        return session_steps(self.protocol, order)
-
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
-        steps = self.steps(participant, order)
+        steps = session_steps(self.protocol, order)
         done = self.store.answered_steps(participant)
         for i, step in enumerate(steps):
             if step.key not in done:
@@ -158,7 +155,7 @@ class Study:
             return self._submit(participant, order, key, answer)
 
     def _submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
-        steps = {s.key: s for s in self.steps(participant, order)}
+        steps = {s.key: s for s in session_steps(self.protocol, order)}
         if key not in steps:
             raise AsqError(f"no step {key!r} in this session")
         recorded = self.store.answer(participant, key)

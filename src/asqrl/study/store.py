@@ -128,11 +128,6 @@ class Store:
         rows = self._read("SELECT answer FROM answers WHERE participant = ? AND step = ?", (participant, step))
         return json.loads(rows[0][0]) if rows else None
 
-    def answered(self, participant: int) -> dict[str, dict]:
-        """Step key → answer, for one participant."""
-        rows = self._read("SELECT step, answer FROM answers WHERE participant = ?", (participant,))
-        return {step: json.loads(answer) for step, answer in rows}
-
     def record(self, participant: int, step: Step, answer: dict) -> bool:
         """Store one answer in its own transaction; False if that step was already answered (nothing changes)."""
         try:
