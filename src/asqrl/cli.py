@@ -391,10 +391,25 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         import uvicorn
     except ImportError:
         raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
+    view, bag_folder = None, None
+    if protocol.arm == "simulated":
+        from .study.arm_view import ArmView
+
+        view = ArmView(env.arm)
+    else:
+        bag_folder = Path(args.study).parent / protocol.bag_folder
     store = Store(args.db)
-    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env)
-    print(f"serving {protocol.title!r} on http://{args.host}:{args.port} (database {args.db})", flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
+    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env, view, bag_folder)
+    url = f"http://{args.host}:{args.port}"
+    print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}/admin", flush=True)
+    if bag_folder is not None:
+        print(f"a real arm's bags dropped into {bag_folder}/participant-N/ are participant N's demonstrations",
+              flush=True)
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
+    finally:
+        if view is not None:
+            view.close()
     return 0
 
 

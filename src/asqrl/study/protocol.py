@@ -40,6 +40,7 @@ TLX_ANCHORS = {
                     "Very low", "Very high"),
 }
 EXPERIENCE_SCALE = (1, 7)
+ARMS = ("simulated", "real")
 
 # The paper's protocol (appendix "User Study Details"), word for word.
 PAPER_PROTOCOL = '''\
@@ -98,6 +99,13 @@ underspecified = "human"
 name = "laptop"
 underspecified = "laptop"
 
+[demonstrations]
+# "simulated": the participant drags the arm's cup in the browser's 3D view; "real": the lab's arm records a ROS 2
+# bag, which the experimenter uploads on their page or drops into folder/participant-N/ (relative to this file)
+arm = "simulated"
+folder = "bags"
+topic = "/joint_states"
+
 [current_reward]
 # each task's "current reward" (what Rollout shows) is learned from these initial demonstrations of a simulated
 # person who neglects the task's feature
@@ -139,6 +147,9 @@ class Protocol:
     tasks: tuple[Task, ...]
     initial_demonstrations: int = 10
     seed: int = 0
+    arm: str = "simulated"  # how demonstrations arrive: "simulated" (the browser's 3D arm) or "real" (ROS 2 bags)
+    bag_folder: str = "bags"  # real arm: bags dropped into <folder>/participant-N/, relative to the study file
+    bag_topic: str = "/joint_states"
     source: str = field(default="", compare=False)
 
     @property
@@ -220,10 +231,15 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
     n_init, seed = reward.get("initial_demonstrations", 10), reward.get("seed", 0)
     if not isinstance(n_init, int) or isinstance(n_init, bool) or n_init < 2 or not isinstance(seed, int):
         raise AsqError(f"{label}: current_reward needs initial_demonstrations (at least 2) and a whole-number seed")
+    demos = data.get("demonstrations", {})
+    if not isinstance(demos, dict) or demos.get("arm", "simulated") not in ARMS:
+        raise AsqError(f"{label}: demonstrations.arm must be one of {', '.join(ARMS)}")
+    where = f"{label}: demonstrations"
     return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
                     n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
                     _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
-                    label)
+                    demos.get("arm", "simulated"), _text(demos, "folder", where, "bags"),
+                    _text(demos, "topic", where, "/joint_states"), label)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:

@@ -1,27 +1,45 @@
 """The study's web layer: a thin FastAPI app over :class:`asqrl.study.session.Study`.
 
-JSON API under ``/api/`` (its schema at ``/openapi.json``):
+Pages: ``/`` is the participant's (their private link is ``/#token=…``: the token
+stays in the browser, never in a request line), ``/admin`` the experimenter's.
+Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
 
 * ``GET /api/session`` (participant token in ``X-Token``): the current screen;
 * ``POST /api/session`` ``{"step": KEY, "answer": {...}}``: answer the current step;
   the reply is the next screen, sent only after the answer is committed;
+* ``POST /api/arm``, ``POST /api/arm/record``, ``GET /api/arm/take``,
+  ``POST /api/arm/play`` (participant token): the 3D arm of
+  :mod:`asqrl.study.arm_view`, its take and the robot's rollout; the view itself is
+  viser's client at ``/arm/{key}/`` with its websocket relayed at ``/arm/{key}``,
+  ``key`` a random capability of one participant;
 * ``POST /api/admin/participants`` and ``GET /api/admin/participants`` (admin token
   in ``X-Admin-Token``): add a participant (the next condition order, a private
   token), list everyone's progress;
+* ``POST /api/admin/participants/{n}/recording?kind=mcap|db3|zip``: a real arm's ROS 2
+  bag as participant ``n``'s current demonstration; ``GET /api/admin/rollout/{task}
+  ?format=csv|json|mcap``: the task's rollout as ``asq rollout`` writes it, for the
+  lab's controller; ``GET /api/admin/export``: ``asq study export``'s files as a zip;
 * ``GET /api/admin/study``: the study file the server runs.
 
 Authentication is one dependency per role; tokens are compared in constant time and
 never logged. A bad body is a 4xx naming the problem and changes nothing; bodies
-over :data:`MAX_BODY` bytes are refused before they are read whole; no path comes
-from a request. The app is built by :func:`create_app`, so tests make a fresh one.
+over :data:`MAX_BODY` bytes (uploads: :data:`MAX_UPLOAD`) are refused before they
+are read whole; no path comes from a request. The app is built by
+:func:`create_app`, so tests make a fresh one.
 """
 
 from __future__ import annotations
 
+import asyncio
+import io
 import secrets
+import tempfile
+import zipfile
+from contextlib import asynccontextmanager
+from pathlib import Path
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Request
-from fastapi.responses import JSONResponse
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
 
 from ..errors import AsqError
@@ -30,6 +48,12 @@ from .session import Conflict, Study
 from .store import Store
 
 MAX_BODY = 8 * 1024 * 1024  # bytes: a minute of joint samples at 1 kHz is about 5 MB of JSON
+MAX_UPLOAD = 256 * 1024 * 1024  # bytes: a real arm's bag (an hour of joint states at 1 kHz is about 200 MB)
+WEB = Path(__file__).parent / "web"
+PAGES = {"index.html": "text/html", "admin.html": "text/html", "app.js": "text/javascript",
+         "admin.js": "text/javascript", "common.js": "text/javascript", "style.css": "text/css"}
+UPLOAD_KINDS = ("mcap", "db3", "zip")
+ROLLOUT_FORMATS = {"csv": "text/csv", "json": "application/json", "mcap": "application/octet-stream"}
 
 
 class Submission(BaseModel):
@@ -37,23 +61,71 @@ class Submission(BaseModel):
     answer: dict = Field(description="the answer; its fields depend on the step's kind")
 
 
+class Record(BaseModel):
+    action: str = Field(pattern="^(start|stop|redo)$", description="start, stop or redo the take")
+
+
+def _unzip_bag(data: bytes, folder: Path) -> Path:
+    """A zipped bag folder, unpacked under ``folder``; member names are never trusted as paths."""
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        members = [m for m in archive.infolist() if not m.is_dir()]
+    except zipfile.BadZipFile:
+        raise AsqError("the upload is not a zip file") from None
+    if not members or len(members) > 64:
+        raise AsqError("a zipped bag holds metadata.yaml and its .db3 or .mcap files (at most 64 files)")
+    bag = folder / "bag"
+    bag.mkdir()
+    total = 0
+    for member in members:
+        name = Path(member.filename).name  # flatten: no folder of the archive becomes a path here
+        if not name or name.startswith(".") or (name != "metadata.yaml" and Path(name).suffix not in (".db3",
+                                                                                                      ".mcap")):
+            raise AsqError(f"unexpected file {name!r} in the zipped bag")
+        total += member.file_size
+        if total > MAX_UPLOAD:
+            raise AsqError(f"the unpacked bag is over {MAX_UPLOAD} bytes")
+        (bag / name).write_bytes(archive.read(member))
+    if not (bag / "metadata.yaml").is_file():
+        raise AsqError("the zipped bag has no metadata.yaml")
+    return bag
+
+
 def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "",
-               env=None) -> FastAPI:
+               env=None, view=None, bag_folder: Path | None = None) -> FastAPI:
     """The study app over an open store; ``admin_token`` guards the experimenter's endpoints.
 
     With ``env`` (the study's environment) the Rollout condition's requests carry the
-    robot's current best trajectory.
+    robot's current best trajectory; with ``view`` (an :class:`asqrl.study.arm_view.ArmView`)
+    participants demonstrate on the arm in the browser; with ``bag_folder`` a real arm's
+    bags dropped into ``bag_folder/participant-N/`` become participant N's demonstrations.
     """
     study = Study(protocol, store, arm, env)
     if protocol_text:
         store.set_meta("protocol", protocol_text)
-    app = FastAPI(title="asqrl study", version="1", docs_url=None, redoc_url=None)
+    watcher = None
+    if bag_folder is not None:
+        from .watch import BagWatcher
+
+        watcher = BagWatcher(study, Path(bag_folder))
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if watcher is not None:
+            watcher.start()
+        yield
+        if watcher is not None:
+            watcher.stop()
+
+    app = FastAPI(title="asqrl study", version="1", docs_url=None, redoc_url=None, lifespan=lifespan)
+    app.state.study = study
 
     @app.middleware("http")
     async def limit_body(request: Request, call_next):
         declared = request.headers.get("content-length")
-        if declared is not None and (not declared.isdigit() or int(declared) > MAX_BODY):
-            return JSONResponse({"detail": f"the request body is over {MAX_BODY} bytes"}, status_code=413)
+        limit = MAX_UPLOAD if request.url.path.endswith("/recording") else MAX_BODY
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            return JSONResponse({"detail": f"the request body is over {limit} bytes"}, status_code=413)
         if declared is None and request.method in ("POST", "PUT", "PATCH"):
             return JSONResponse({"detail": "a request body needs a Content-Length"}, status_code=411)
         return await call_next(request)
@@ -76,6 +148,28 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         if not secrets.compare_digest(x_admin_token.encode(), admin_token.encode()):
             raise HTTPException(status_code=401, detail="unknown or missing admin token (X-Admin-Token)")
 
+    def page(name: str) -> Response:
+        return Response((WEB / name).read_bytes(), media_type=PAGES[name],
+                        headers={"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"})
+
+    @app.get("/", include_in_schema=False)
+    def participant_page() -> Response:
+        return page("index.html")
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon() -> Response:
+        return Response(status_code=204)
+
+    @app.get("/admin", include_in_schema=False)
+    def admin_page() -> Response:
+        return page("admin.html")
+
+    @app.get("/static/{name}", include_in_schema=False)
+    def static(name: str) -> Response:
+        if name not in PAGES:  # a fixed set of files: the name is looked up, never used as a path
+            raise HTTPException(status_code=404, detail="no such file")
+        return page(name)
+
     @app.get("/api/session")
     def get_session(who=Depends(participant)) -> dict:
         number, order = who
@@ -84,7 +178,108 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     @app.post("/api/session")
     def post_session(submission: Submission, who=Depends(participant)) -> dict:
         number, order = who
-        return study.submit(number, order, submission.step, submission.answer)
+        current, _, _ = study.current(number, order)
+        out = study.submit(number, order, submission.step, submission.answer)
+        if view is not None and current is not None and current.key == submission.step \
+                and current.kind == "demonstration":
+            view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
+        return out
+
+    def arm_view():
+        if view is None:
+            raise HTTPException(status_code=404, detail="this study has no arm in the browser "
+                                                        "(demonstrations.arm is not 'simulated')")
+        return view
+
+    @app.post("/api/arm")
+    def open_arm(who=Depends(participant)) -> dict:
+        """The participant's 3D view: where to load it, and the take's state."""
+        v = arm_view()
+        return {"view": f"/arm/{v.key_for(who[0])}/", **v.state(who[0])}
+
+    @app.post("/api/arm/record")
+    def record(body: Record, who=Depends(participant)) -> dict:
+        return arm_view().record(who[0], body.action)
+
+    @app.get("/api/arm/take")
+    def take(who=Depends(participant)) -> dict:
+        recorded = arm_view().take(who[0])
+        if recorded is None:
+            raise HTTPException(status_code=404, detail="no take recorded (press Record, move the cup, press Stop)")
+        return recorded
+
+    @app.post("/api/arm/play")
+    def play(who=Depends(participant)) -> dict:
+        """Play the robot's rollout for the participant's current step (a Rollout request)."""
+        number, order = who
+        v = arm_view()
+        screen = study.view(number, order)
+        trajectory = screen.get("trajectory")
+        if screen.get("kind") != "request" or not trajectory:
+            raise Conflict("the robot shows a trajectory only at a Rollout request")
+        v.play(number, trajectory["t"], trajectory["q"])
+        return v.state(number)
+
+    @app.get("/arm/{key}/", include_in_schema=False)
+    def arm_client(key: str) -> Response:
+        arm_view()
+        if view.participant_for(key) is None:
+            raise HTTPException(status_code=404, detail="no such view")
+        from viser import __file__ as viser_init
+
+        return FileResponse(Path(viser_init).parent / "client" / "build" / "index.html", media_type="text/html",
+                            headers={"Cache-Control": "no-store"})
+
+    @app.websocket("/arm/{key}")
+    async def arm_socket(socket: WebSocket, key: str) -> None:
+        """Relay one browser tab's viser connection to the internal viser server (127.0.0.1 only)."""
+        who = view.participant_for(key) if view is not None else None
+        if who is None:
+            await socket.close(code=1008)
+            return
+        import websockets
+
+        requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
+
+        async def to_browser(upstream) -> None:
+            async for message in upstream:
+                if isinstance(message, bytes):
+                    await socket.send_bytes(message)
+                else:
+                    await socket.send_text(message)
+
+        async def to_viser(upstream) -> None:
+            while True:
+                message = await socket.receive()
+                if message["type"] == "websocket.disconnect":
+                    return
+                data = message.get("bytes")
+                await upstream.send(data if data is not None else message.get("text", ""))
+
+        tasks: list[asyncio.Task] = []
+        upstream = None
+        try:
+            async with view.gate:  # one tab connects at a time, so the client viser sees next is this one
+                view.expect(who)
+                upstream = await websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=requested or None,
+                                                    max_size=None, compression=None, open_timeout=10)
+                await socket.accept(subprotocol=upstream.subprotocol)
+                tasks = [asyncio.create_task(to_browser(upstream)), asyncio.create_task(to_viser(upstream))]
+                connected = await asyncio.to_thread(view.wait_connected, 15.0)
+            if connected:
+                await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        except (OSError, websockets.exceptions.WebSocketException):
+            pass
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            if upstream is not None:
+                await upstream.close()
+            try:
+                await socket.close()
+            except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
+                pass
 
     @app.post("/api/admin/participants", dependencies=[Depends(admin)])
     def add_participant() -> dict:
@@ -97,12 +292,84 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         out = []
         for p in store.participants():
             step, index, total = study.current(p["participant"], tuple(p["conditions"]))
-            out.append({**p, "step": index, "steps": total, "done": step is None})
+            out.append({**p, "step": index, "steps": total, "done": step is None,
+                        "current": None if step is None else {"kind": step.kind, "key": step.key,
+                                                              "condition": step.condition, "task": step.task}})
         return out
+
+    def known(number: int) -> tuple[str, ...]:
+        for p in store.participants():
+            if p["participant"] == number:
+                return tuple(p["conditions"])
+        raise HTTPException(status_code=404, detail=f"no participant {number}")
+
+    @app.post("/api/admin/participants/{number}/recording", dependencies=[Depends(admin)])
+    async def upload_recording(number: int, request: Request,
+                               kind: str = Query(pattern="^(mcap|db3|zip)$",
+                                                 description="the upload: one .mcap or .db3 file, or a zipped "
+                                                             "bag folder")) -> dict:
+        """A real arm's bag as the participant's current demonstration (the same reading as ``asq demos import``)."""
+        order = known(number)
+        data = bytearray()
+        async for chunk in request.stream():
+            data += chunk
+            if len(data) > MAX_UPLOAD:
+                raise HTTPException(status_code=413, detail=f"the upload is over {MAX_UPLOAD} bytes")
+        if not data:
+            raise HTTPException(status_code=422, detail="the upload is empty")
+
+        def imported() -> dict:
+            with tempfile.TemporaryDirectory(prefix="asq-upload-") as folder:
+                folder = Path(folder)
+                if kind == "zip":
+                    path = _unzip_bag(bytes(data), folder)
+                else:
+                    path = folder / f"recording.{kind}"
+                    path.write_bytes(data)
+                return study.import_recording(number, order, path)
+
+        return await asyncio.to_thread(imported)
+
+    @app.get("/api/admin/rollout/{task}", dependencies=[Depends(admin)])
+    def rollout_file(task: str, format: str = Query("csv", pattern="^(csv|json|mcap)$")) -> Response:
+        """The task's rollout (what Rollout shows), as ``asq rollout`` writes it, for a real arm's controller."""
+        import numpy as np
+
+        from ..rollout import write_trajectory
+
+        if task not in {t.name for t in protocol.tasks}:
+            raise HTTPException(status_code=404, detail=f"no task {task!r}")
+        trajectory = study.rollout(task)
+        if trajectory is None:
+            raise HTTPException(status_code=404, detail="this server has no environment to roll out in")
+        with tempfile.TemporaryDirectory(prefix="asq-rollout-") as folder:
+            path = write_trajectory(Path(folder) / f"rollout.{format}", np.asarray(trajectory["t"]),
+                                    np.asarray(trajectory["q"]), trajectory["joint_names"])
+            data = path.read_bytes()
+        return Response(data, media_type=ROLLOUT_FORMATS[format],
+                        headers={"Content-Disposition": f'attachment; filename="rollout-{task}.{format}"'})
+
+    @app.get("/api/admin/export", dependencies=[Depends(admin)])
+    def export_zip() -> Response:
+        """``asq study export``'s files, zipped."""
+        from .export import export
+
+        with tempfile.TemporaryDirectory(prefix="asq-export-") as folder:
+            export(store, folder)
+            buffer = io.BytesIO()
+            with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+                for path in sorted(Path(folder).rglob("*")):
+                    if path.is_file():
+                        archive.write(path, path.relative_to(folder).as_posix())
+        return Response(buffer.getvalue(), media_type="application/zip",
+                        headers={"Content-Disposition": 'attachment; filename="study-export.zip"'})
 
     @app.get("/api/admin/study", dependencies=[Depends(admin)])
     def get_study() -> dict:
         return {"protocol": store.meta("protocol") or "", "environment": protocol.environment,
-                "features": list(study.features)}
+                "features": list(study.features), "arm": protocol.arm,
+                "tasks": [t.name for t in protocol.tasks],
+                "rollout_tasks": [t.name for t in protocol.tasks] if any(c.rollout for c in protocol.conditions)
+                else [], "bag_folder": str(bag_folder) if bag_folder else None}
 
     return app

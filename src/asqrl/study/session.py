@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import AsqError
-from ..recordings import Recording, resample
+from ..recordings import Recording, read_recording, resample
 from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, session_steps
 from .store import Store
 
@@ -100,6 +100,8 @@ class Study:
         elif step.kind == "demonstration":  # the target chosen for this task, so that a resumed client knows it
             chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
             out["target"] = (chosen or {}).get("target", "")
+            out["arm"] = p.arm
+            out["demonstrations"] = p.demonstrations_per_task
         elif step.kind == "emphasis":
             out["features"] = [{"name": f, "description": self.descriptions[f]} for f in self.features]
         elif step.kind == "tlx":
@@ -135,6 +137,20 @@ class Study:
         target = (chosen or {}).get("target", "")
         return {"t": t, "q": q, "source": source, "target": target, "waypoints": path.tolist(),
                 "duration_s": float(t_arr[-1] - t_arr[0]), "features": dict(zip(self.arm.names, features[0].tolist()))}
+
+    def import_recording(self, participant: int, order: tuple[str, ...], path, joint_map=None) -> dict:
+        """A real arm's recording (a ROS 2 bag, or any file ``asq demos import`` reads) as the participant's
+        current demonstration, through the same reading and checks as ``asq demos import``."""
+        from ..envs.arm.demos import check_limits
+
+        step, _, _ = self.current(participant, order)
+        if step is None or step.kind != "demonstration":
+            raise Conflict(f"participant {participant} is not at a demonstration "
+                           f"({step.key if step else 'the study is finished'})")
+        recording = read_recording(path, self.arm.chain.joint_names, self.protocol.bag_topic, joint_map)
+        check_limits(self.arm, recording)
+        t = (recording.t - recording.t[0]).tolist()
+        return self.submit(participant, order, step.key, {"t": t, "q": recording.q.tolist(), "source": "bag"})
 
     @staticmethod
     def _same(step: Step, stored: dict, answer: dict) -> bool:

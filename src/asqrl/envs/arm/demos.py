@@ -50,7 +50,8 @@ def load_joint_map(path: str | os.PathLike[str]) -> dict[str, str]:
     return dict(data)
 
 
-def _check_limits(arm, recording: Recording) -> None:
+def check_limits(arm, recording: Recording) -> None:
+    """Refuse a recording whose joints leave their limits, naming the joint and the time."""
     chain = arm.chain
     outside = (recording.q < chain.lower - LIMIT_TOLERANCE) | (recording.q > chain.upper + LIMIT_TOLERANCE)
     if np.any(outside):
@@ -74,7 +75,7 @@ def import_demonstrations(
     pieces: list[Recording] = []
     for path in paths:
         recording = read_recording(path, names, topic, joint_map)
-        _check_limits(arm, recording)
+        check_limits(arm, recording)
         pieces.extend(split_at_pauses(recording, split_gap) if split_gap else [recording])
     q = np.stack([resample(p, N_WAYPOINTS) for p in pieces])
     features, _ = arm.trajectory_features(q)

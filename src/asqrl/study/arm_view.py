@@ -1,0 +1,315 @@
+"""The study's arm in the browser: a 3D scene per participant (viser), dragged by its cup, recorded on buttons.
+
+A :class:`ArmView` runs a viser server on 127.0.0.1 only; the study server
+reaches it for the participant's page through :mod:`asqrl.study.server` (which
+serves viser's client and relays its websocket behind a per-participant key), so
+the 3D view needs no second open port and no unauthenticated connection.
+
+Every participant has one :class:`ArmSession`: the arm's configuration, the take
+being recorded and the viser clients (browser tabs) that show it. Dragging the
+cup's gizmo (position and tilt) moves the arm through the chain's damped least
+squares IK (:meth:`asqrl.robots.Chain.inverse_kinematics`, the cup's up axis
+towards the gizmo's); while recording, every configuration reached is a sample
+(time since the start, joint angles). A take is kept until it is submitted or
+redone; the web page submits it as the demonstration, through the same checks
+and featurisation as any other recording.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import AsqError
+
+UP = np.array([0.0, 0.0, 1.0])
+#: where the page's camera looks from and at (metres, robot base frame): behind and above the robot
+CAMERA_POSITION = (-0.45, -0.75, 0.8)
+CAMERA_LOOK_AT = (0.4, 0.0, 0.0)
+CAMERA_FOV = 0.9  # vertical field of view, radians
+GIZMO_SCALE = 0.18
+IK_ITERATIONS = 40  # warm-started from the previous configuration, so a few dozen steps converge
+MAX_TAKE_S = 120.0
+
+
+def _rotation(wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@dataclass
+class ArmSession:
+    """One participant's arm: where it is, what is being recorded, which browser tabs show it."""
+
+    participant: int
+    q: np.ndarray
+    clients: dict = field(default_factory=dict)  # viser client id -> (client, urdf, gizmo)
+    recording: bool = False
+    t0: float = 0.0
+    t: list = field(default_factory=list)
+    samples: list = field(default_factory=list)
+    take: dict | None = None
+    playing: bool = False
+    lock: threading.RLock = field(default_factory=threading.RLock)
+
+
+class ArmView:
+    """A viser server with one arm scene per participant; see the module's docstring."""
+
+    def __init__(self, arm) -> None:
+        try:
+            import viser
+            from viser.extras import ViserUrdf  # noqa: F401 (needs yourdfpy)
+        except ImportError:
+            raise AsqError("the arm in the browser needs viser and yourdfpy: pip install 'asqrl[study]'") from None
+        self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
+        self.start_q = self._start_configuration()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.port = self.server.get_port()
+        self._keys: dict[str, int] = {}
+        self._sessions: dict[int, ArmSession] = {}
+        self._lock = threading.RLock()
+        self._pending: int | None = None
+        self._connected = threading.Event()
+        self.gate = asyncio.Lock()  # one relay connects at a time, so the next client viser sees is known
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    # -- participants and their keys ------------------------------------------------------------
+    def key_for(self, participant: int) -> str:
+        """The random key of this participant's 3D view (one per participant while the server runs)."""
+        with self._lock:
+            for key, who in self._keys.items():
+                if who == participant:
+                    return key
+            key = secrets.token_urlsafe(24)
+            self._keys[key] = participant
+            return key
+
+    def participant_for(self, key: str) -> int | None:
+        """The participant of a key, compared in constant time."""
+        found = None
+        with self._lock:
+            for stored, who in self._keys.items():
+                if secrets.compare_digest(stored.encode(), key.encode()):
+                    found = who
+        return found
+
+    def session(self, participant: int) -> ArmSession:
+        with self._lock:
+            if participant not in self._sessions:
+                self._sessions[participant] = ArmSession(participant, self.start_q.copy())
+            return self._sessions[participant]
+
+    def expect(self, participant: int) -> None:
+        """The next viser client to connect is ``participant``'s (the relay holds :attr:`gate` meanwhile)."""
+        with self._lock:
+            self._pending = participant
+            self._connected.clear()
+
+    def wait_connected(self, timeout: float) -> bool:
+        """Wait until the expected client has connected (viser counts a client once its camera has spoken)."""
+        ok = self._connected.wait(timeout)
+        with self._lock:
+            self._pending = None
+        return ok
+
+    # -- viser callbacks -----------------------------------------------------------------------
+    def _on_connect(self, client) -> None:
+        with self._lock:
+            participant, self._pending = self._pending, None
+            self._connected.set()
+        if participant is None:  # not through the relay: nothing to show
+            return
+        threading.Thread(target=self._build, args=(participant, client), daemon=True).start()
+
+    def _on_disconnect(self, client) -> None:
+        with self._lock:
+            for session in self._sessions.values():
+                with session.lock:
+                    session.clients.pop(client.client_id, None)
+
+    def _build(self, participant: int, client) -> None:
+        """The scene of one browser tab: the table, the objects, the targets, the arm and the cup's gizmo."""
+        from viser.extras import ViserUrdf
+
+        session = self.session(participant)
+        client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
+                                   show_share_button=False)
+        client.camera.position = CAMERA_POSITION
+        client.camera.look_at = CAMERA_LOOK_AT
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.fov = CAMERA_FOV
+        scene, sc = client.scene, self.scene
+        scene.add_box("/table", color=(200, 180, 150), dimensions=(*sc.table_size, sc.table_thickness),
+                      position=(*sc.table_center, -sc.table_thickness / 2))
+        for name, obj in sc.objects.items():
+            size = np.asarray(obj.size, dtype=float)
+            centre = np.asarray(obj.position, dtype=float) + np.array([0.0, 0.0, size[2] / 2])
+            scene.add_box(f"/objects/{name}", color=tuple(int(255 * c) for c in obj.color), dimensions=tuple(size),
+                          position=tuple(centre))
+            scene.add_label(f"/objects/{name}/label", name, position=(0.0, 0.0, size[2] / 2 + 0.05))
+        for name, xyz in sc.endpoints.targets.items():
+            scene.add_icosphere(f"/targets/{name}", radius=0.015, color=(40, 120, 220), position=tuple(xyz))
+            scene.add_label(f"/targets/{name}/label", name, position=(0.0, 0.0, 0.04))
+        scene.add_icosphere("/start", radius=0.012, color=(60, 170, 80), position=tuple(self._start_position()))
+        urdf = ViserUrdf(client, Path(sc.urdf), root_node_name="/arm")
+        with session.lock:
+            q = session.q.copy()
+        urdf.update_cfg(q)
+        gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, position=tuple(self._tool(q)),
+                                             wxyz=tuple(self._gizmo_wxyz(q)), disable_sliders=True)
+        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target))
+        with session.lock:
+            session.clients[client.client_id] = (client, urdf, gizmo)
+
+    # -- moving, recording, playing ------------------------------------------------------------
+    def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
+        axis = "xyz".index(self.scene.upright)
+        out, _ = self.chain.inverse_kinematics(position[None], q[None], link=self.scene.tool, axis=axis,
+                                               direction=up, iterations=IK_ITERATIONS)
+        return out[0]
+
+    def _start_position(self) -> np.ndarray:
+        ends = self.scene.endpoints
+        return np.asarray(ends.start if ends.start is not None else ends.box.mean(axis=1), dtype=float)
+
+    def _start_configuration(self) -> np.ndarray:
+        from ..envs.arm.pool import reach
+
+        start = self._start_position()[None].repeat(8, axis=0)
+        q, ok = reach(self.chain, self.scene, start, np.random.default_rng(0))
+        if not ok.any():
+            raise AsqError("the arm cannot reach the scene's start position upright")
+        return q[int(np.argmax(ok))]
+
+    def _tool(self, q: np.ndarray) -> np.ndarray:
+        return self.arm.tool_frames(q)[2]
+
+    def _gizmo_wxyz(self, q: np.ndarray) -> np.ndarray:
+        """The gizmo's orientation: world-aligned arrows, its z axis along the cup's up axis."""
+        up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
+        axis = np.cross(UP, up)
+        s, c = np.linalg.norm(axis), float(np.dot(UP, up))
+        if s < 1e-9:
+            return np.array([1.0, 0.0, 0.0, 0.0])
+        angle = np.arctan2(s, c)
+        return np.array([np.cos(angle / 2), *(np.sin(angle / 2) * axis / s)])
+
+    def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
+        for _, urdf, gizmo in list(session.clients.values()):
+            urdf.update_cfg(q)
+            if move_gizmo:
+                gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+
+    def move(self, participant: int, position, wxyz=None) -> np.ndarray:
+        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``); returns the arm's q."""
+        session = self.session(participant)
+        with session.lock:
+            if session.playing:
+                return session.q
+            axis = "xyz".index(self.scene.upright)
+            up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
+            q = self._ik(session.q, np.asarray(position, dtype=float), up)
+            session.q = q
+            if session.recording:
+                now = time.monotonic() - session.t0
+                if now > MAX_TAKE_S:
+                    self._stop(session)
+                else:
+                    session.t.append(now)
+                    session.samples.append(q.tolist())
+            self._show(session, q)
+            return q
+
+    def _dragged(self, session: ArmSession, gizmo) -> None:
+        self.move(session.participant, np.asarray(gizmo.position), np.asarray(gizmo.wxyz))
+
+    def record(self, participant: int, action: str) -> dict:
+        """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take."""
+        session = self.session(participant)
+        with session.lock:
+            if action == "start":
+                if session.playing:
+                    raise AsqError("wait until the robot has finished showing its trajectory")
+                session.recording, session.t0, session.take = True, time.monotonic(), None
+                session.t, session.samples = [0.0], [session.q.tolist()]
+            elif action == "stop":
+                if not session.recording:
+                    raise AsqError("nothing is being recorded")
+                self._stop(session)
+            elif action == "redo":
+                session.recording, session.take, session.t, session.samples = False, None, [], []
+                session.q = self.start_q.copy()
+                self._show(session, session.q, move_gizmo=True)
+            else:
+                raise AsqError("action must be start, stop or redo")
+            return self.state(participant)
+
+    def _stop(self, session: ArmSession) -> None:
+        session.t.append(time.monotonic() - session.t0)
+        session.samples.append(session.q.tolist())
+        session.recording = False
+        session.take = {"t": session.t, "q": session.samples, "source": "sim"}
+        session.t, session.samples = [], []
+
+    def state(self, participant: int) -> dict:
+        """What the page shows of the take: recording or not, and the take's length."""
+        session = self.session(participant)
+        with session.lock:
+            take = session.take
+            return {"recording": session.recording, "playing": session.playing, "views": len(session.clients),
+                    "take": None if take is None else {"samples": len(take["t"]),
+                                                       "duration_s": take["t"][-1] - take["t"][0]}}
+
+    def take(self, participant: int) -> dict | None:
+        """The recorded take (t, q, source), if any."""
+        session = self.session(participant)
+        with session.lock:
+            return None if session.take is None else dict(session.take)
+
+    def submitted(self, participant: int) -> None:
+        """The take is a demonstration now: forget it and put the arm back at the start."""
+        self.record(participant, "redo")
+
+    def play(self, participant: int, t: list[float], q: list[list[float]]) -> None:
+        """Play a timed trajectory on the participant's arm (the robot's rollout), then return to the start."""
+        session = self.session(participant)
+        with session.lock:
+            if session.playing or session.recording:
+                return
+            session.playing = True
+
+        def run() -> None:
+            begin = time.monotonic()
+            try:
+                for ti, qi in zip(t, q):
+                    delay = begin + ti - t[0] - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    with session.lock:
+                        session.q = np.asarray(qi, dtype=float)
+                        self._show(session, session.q, move_gizmo=True)
+                time.sleep(0.5)
+            finally:
+                with session.lock:
+                    session.playing = False
+                    session.q = self.start_q.copy()
+                    self._show(session, session.q, move_gizmo=True)
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def close(self) -> None:
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()

@@ -1,0 +1,90 @@
+// The experimenter's page: add participants, watch everyone's progress live, upload a real arm's bags,
+// fetch the rollout for the lab's controller, download the data. Every call carries the admin token.
+"use strict";
+
+let token = tokenFromLink("asq-admin");
+const headers = () => ({ "X-Admin-Token": token });
+const errorNode = document.getElementById("error");
+let study = null;
+
+function linkFor(p) { return `${location.origin}/#token=${p.token}`; }
+
+function describe(p) {
+  if (p.done) return el("span", { class: "done" }, "finished");
+  const c = p.current;
+  return [c.kind, c.condition, c.task].filter(Boolean).join(" · ");
+}
+
+function uploadCell(p) {
+  if (p.done || !p.current || p.current.kind !== "demonstration" || study.arm !== "real") return "";
+  const input = el("input", { type: "file", accept: ".mcap,.db3,.zip", "data-participant": p.participant });
+  input.addEventListener("change", async () => {
+    const file = input.files[0];
+    if (!file) return;
+    const kind = file.name.split(".").pop().toLowerCase();
+    errorNode.textContent = "";
+    try {
+      const reply = await fetch(`/api/admin/participants/${p.participant}/recording?kind=${encodeURIComponent(kind)}`,
+                                { method: "POST", headers: { ...headers(), "Content-Type": "application/octet-stream" },
+                                  body: file });
+      if (!reply.ok) throw new Error((await reply.json()).detail);
+      refresh();
+    } catch (e) { errorNode.textContent = `participant ${p.participant}: ${e.message}`; }
+  });
+  return el("label", { class: "status" }, "bag: ", input);
+}
+
+async function refresh() {
+  try {
+    const people = await call("GET", "/api/admin/participants", headers());
+    const rows = people.map(p => el("tr", { "data-participant": p.participant },
+      el("td", {}, String(p.participant)),
+      el("td", {}, p.conditions.join(" → ")),
+      el("td", {}, el("div", { class: "progress" }, el("div", { style: `width: ${Math.round(100 * p.step / p.steps)}%` })),
+         `${p.step}/${p.steps}`),
+      el("td", {}, describe(p)),
+      el("td", {}, el("code", { class: "link" }, linkFor(p))),
+      el("td", {}, uploadCell(p))));
+    document.getElementById("people").replaceChildren(...rows);
+    const finished = people.filter(p => p.done).length;
+    document.getElementById("summary").textContent = `${people.length} participants, ${finished} finished`;
+  } catch (e) { errorNode.textContent = e.message; }
+}
+
+async function start() {
+  try {
+    study = await call("GET", "/api/admin/study", headers());
+  } catch (e) {
+    document.getElementById("login").hidden = false;
+    document.getElementById("panel").hidden = true;
+    if (token) document.getElementById("login-error").textContent = e.message;
+    return;
+  }
+  document.getElementById("login").hidden = true;
+  document.getElementById("panel").hidden = false;
+  const rollouts = document.getElementById("rollouts");
+  rollouts.replaceChildren(...(study.rollout_tasks.length ? [el("span", { class: "status" }, "Rollout for the robot: ")] : []),
+    ...study.rollout_tasks.map(task => el("button", { "data-task": task, onclick: () =>
+      download(`/api/admin/rollout/${encodeURIComponent(task)}?format=csv`, headers(), `rollout-${task}.csv`)
+        .catch(e => { errorNode.textContent = e.message; }) }, task)));
+  refresh();
+  setInterval(refresh, 2000);
+}
+
+document.getElementById("add").addEventListener("click", async () => {
+  try {
+    const p = await call("POST", "/api/admin/participants", headers());
+    document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (${p.order.join(" → ")}): `,
+      el("code", { class: "link", id: "new-participant-link" }, linkFor(p)));
+    refresh();
+  } catch (e) { errorNode.textContent = e.message; }
+});
+document.getElementById("export").addEventListener("click", () =>
+  download("/api/admin/export", headers(), "study-export.zip").catch(e => { errorNode.textContent = e.message; }));
+document.getElementById("token-go").addEventListener("click", () => {
+  token = document.getElementById("token-input").value.trim();
+  sessionStorage.setItem("asq-admin", token);
+  start();
+});
+
+start();

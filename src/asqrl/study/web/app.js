@@ -1,0 +1,256 @@
+// The participant's page: one screen per step of the protocol, as the server describes it (GET /api/session).
+// Every answer goes to POST /api/session; the server decides what comes next, so a reload resumes anywhere.
+"use strict";
+
+const token = tokenFromLink("asq-participant");
+const headers = { "X-Token": token };
+const screen = document.getElementById("screen");
+const viewBox = document.getElementById("view-box");
+const viewFrame = document.getElementById("view");
+let current = null;
+let poller = null;
+
+function setProgress(s) {
+  document.getElementById("bar").style.width = `${Math.round(100 * s.step / s.steps)}%`;
+  const parts = [];
+  if (s.position) parts.push(`Part ${s.position} of ${s.order.length}`);
+  if (s.task) parts.push(s.task === "familiarisation" ? "practice task" : `task: ${s.task}`);
+  document.getElementById("where").textContent = parts.join(" · ");
+}
+
+function card(...children) { return el("div", { class: "card" }, ...children); }
+function errorLine() { return el("div", { class: "error", role: "alert" }); }
+
+async function submit(answer, errorNode, button) {
+  if (button) button.disabled = true;
+  try {
+    render(await call("POST", "/api/session", headers, { step: current.key, answer }));
+  } catch (e) {
+    if (e.status === 409) { await load(); return; }  // another tab moved on: show where the session is now
+    errorNode.textContent = e.message;
+    if (button) button.disabled = false;
+  }
+}
+
+async function showArm(on) {
+  if (!on) { viewBox.hidden = true; return null; }
+  const arm = await call("POST", "/api/arm", headers);
+  if (viewFrame.dataset.src !== arm.view) {
+    viewFrame.dataset.src = arm.view;
+    viewFrame.src = arm.view;
+  }
+  viewBox.hidden = false;
+  return arm;
+}
+
+const screens = {
+  consent(s) {
+    const box = el("input", { type: "checkbox", id: "agree" });
+    const err = errorLine();
+    const go = el("button", { class: "primary", id: "next", onclick: () => {
+      if (!box.checked) { err.textContent = "Please tick the box to take part."; return; }
+      submit({ agree: true }, err, go);
+    } }, "Start");
+    return card(el("h2", {}, "Consent"), el("p", {}, s.text),
+                el("label", { class: "choice" }, box, "I agree to take part"), el("div", { class: "actions" }, go), err);
+  },
+  demographics() {
+    const age = el("input", { type: "number", id: "age", min: 18, max: 120, step: 1 });
+    const gender = el("input", { type: "text", id: "gender", maxlength: 100 });
+    const scale = [1, 2, 3, 4, 5, 6, 7].map(v => el("label", { class: "choice" },
+      el("input", { type: "radio", name: "experience", value: v }), String(v)));
+    const err = errorLine();
+    const go = el("button", { class: "primary", id: "next", onclick: () => {
+      const chosen = document.querySelector("input[name=experience]:checked");
+      if (!age.value || !chosen) { err.textContent = "Please give your age and your experience with robots."; return; }
+      submit({ age: Number(age.value), gender: gender.value, robot_experience: Number(chosen.value) }, err, go);
+    } }, "Continue");
+    return card(el("h2", {}, "About you"),
+      el("div", { class: "field" }, el("span", {}, "Age"), age),
+      el("div", { class: "field" }, el("span", {}, "Gender"), gender),
+      el("div", { class: "field" }, el("span", {}, "How much experience do you have with robots? (1 none, 7 a lot)"),
+         el("div", {}, scale)),
+      el("div", { class: "actions" }, go), err);
+  },
+  introduction(s) {
+    const err = errorLine();
+    const go = el("button", { class: "primary", id: "next", onclick: () => submit({}, err, go) }, "I am ready");
+    return card(el("h2", {}, `Part ${s.position}: ${s.condition}`),
+      s.instructions ? el("p", {}, s.instructions) : null, el("p", {}, s.text),
+      el("p", {}, "The robot should carry the mug while:"),
+      el("ul", { class: "objectives" }, s.objectives.map(o => el("li", {}, o))),
+      el("div", { class: "actions" }, go), err);
+  },
+  request(s) {
+    const err = errorLine();
+    const said = el("div", { class: "bubble", id: "robot-says" });
+    const go = el("button", { class: "primary", id: "next", onclick: () => submit({}, err, go) }, "Continue");
+    const body = card(el("h2", {}, s.task === "familiarisation" ? "Practice task" : "The robot asks"),
+      el("div", { class: "robot" }, el("div", { class: "face", "aria-hidden": "true" }, "🤖"), said),
+      el("div", { class: "actions" }, go), err);
+    if (s.rollout) {
+      said.textContent = s.before_rollout || "This is how I think I should do it";
+      go.disabled = true;
+      const show = el("button", { id: "play", onclick: async () => {
+        show.disabled = true;
+        try {
+          await call("POST", "/api/arm/play", headers);
+          const wait = setInterval(async () => {
+            const state = await call("POST", "/api/arm", headers);
+            if (!state.playing) {
+              clearInterval(wait);
+              said.textContent = s.text;
+              go.disabled = false;
+              show.disabled = false;
+              show.textContent = "Show it again";
+            }
+          }, 400);
+        } catch (e) { err.textContent = e.message; show.disabled = false; }
+      } }, "Show me");
+      body.querySelector(".actions").prepend(show);
+      showArm(true).catch(e => { err.textContent = e.message; go.disabled = false; said.textContent = s.text; });
+    } else {
+      said.textContent = s.text;
+    }
+    return body;
+  },
+  target(s) {
+    const err = errorLine();
+    let chosen = null;
+    const go = el("button", { class: "primary", id: "next", disabled: true,
+                              onclick: () => submit({ target: chosen }, err, go) }, "Continue");
+    const buttons = s.targets.map(t => el("button", { "data-target": t, onclick: (e) => {
+      chosen = t;
+      buttons.forEach(b => b.classList.toggle("chosen", b === e.currentTarget));
+      go.disabled = false;
+    } }, t));
+    return card(el("h2", {}, "Choose a target"),
+      el("p", {}, "Where will you move the mug to? The targets are marked along the far edge of the table."),
+      el("div", { class: "targets" }, buttons), el("div", { class: "actions" }, go), err);
+  },
+  demonstration(s) {
+    const err = errorLine();
+    const status = el("span", { class: "status", id: "take-status" });
+    if (s.arm === "real") {
+      poller = setInterval(load, 2000);
+      return card(el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations} (target ${s.target})`),
+        el("p", {}, `Please show the robot now: move the mug to target ${s.target}, guiding the arm by hand. ` +
+                    "Your experimenter records it; this page moves on by itself."),
+        el("div", { class: "actions" }, status), err);
+    }
+    const record = el("button", { class: "record", id: "record" }, "● Record");
+    const redo = el("button", { id: "redo", disabled: true }, "Redo");
+    const go = el("button", { class: "primary", id: "submit", disabled: true }, "Submit this demonstration");
+    let started = 0;
+    let ticker = null;
+    const show = (state) => {
+      record.classList.toggle("on", state.recording);
+      record.textContent = state.recording ? "■ Stop" : "● Record";
+      redo.disabled = state.recording || !state.take;
+      go.disabled = state.recording || !state.take;
+      if (state.recording) status.textContent = "Recording: move the cup to the target, then press Stop.";
+      else if (state.take) status.textContent = `Recorded ${state.take.duration_s.toFixed(1)} s. Submit it, or redo it.`;
+      else status.textContent = "Press Record, move the cup to the target, then press Stop.";
+    };
+    record.addEventListener("click", async () => {
+      try {
+        const state = await call("POST", "/api/arm/record", headers, { action: record.classList.contains("on") ? "stop" : "start" });
+        show(state);
+        clearInterval(ticker);
+        if (state.recording) {
+          started = Date.now();
+          ticker = setInterval(() => { status.textContent = `Recording… ${((Date.now() - started) / 1000).toFixed(1)} s`; }, 200);
+        }
+      } catch (e) { err.textContent = e.message; }
+    });
+    redo.addEventListener("click", async () => {
+      try { show(await call("POST", "/api/arm/record", headers, { action: "redo" })); } catch (e) { err.textContent = e.message; }
+    });
+    go.addEventListener("click", async () => {
+      go.disabled = true;
+      try {
+        const take = await call("GET", "/api/arm/take", headers);
+        await submit(take, err, go);
+      } catch (e) { err.textContent = e.message; go.disabled = false; }
+    });
+    showArm(true).then(show).catch(e => { err.textContent = e.message; });
+    return card(el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations}: move the mug to target ${s.target}`),
+      el("div", { class: "actions" }, record, redo, go, status), err);
+  },
+  emphasis(s) {
+    const err = errorLine();
+    const boxes = s.features.map(f => el("label", { class: "choice" },
+      el("input", { type: "checkbox", name: "emphasised", value: f.name }), f.description));
+    const go = el("button", { class: "primary", id: "next", onclick: () => {
+      const chosen = [...document.querySelectorAll("input[name=emphasised]:checked")].map(b => b.value);
+      submit({ emphasised: chosen }, err, go);
+    } }, "Continue");
+    return card(el("h2", {}, "What did you focus on?"),
+      el("p", {}, "Which of these did you emphasise in your demonstrations of this task? Tick all that apply."),
+      el("div", {}, boxes.map(b => el("div", {}, b))), el("div", { class: "actions" }, go), err);
+  },
+  tlx(s) {
+    const err = errorLine();
+    const sliders = {};
+    const rows = s.scales.map(scale => {
+      const value = el("span", { class: "value" }, "–");
+      const input = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, class: "unset",
+                                  name: scale.name, "aria-label": scale.title });
+      input.addEventListener("input", () => {
+        input.classList.remove("unset");
+        value.textContent = input.value;
+        err.textContent = "";
+      });
+      sliders[scale.name] = input;
+      return el("div", { class: "tlx" }, el("div", {}, el("strong", {}, scale.title), " ", value),
+        el("div", { class: "q" }, scale.question), input,
+        el("div", { class: "anchors" }, el("span", {}, scale.low), el("span", {}, scale.high)));
+    });
+    const go = el("button", { class: "primary", id: "next", onclick: () => {
+      const unset = Object.values(sliders).filter(i => i.classList.contains("unset"));
+      if (unset.length) { err.textContent = "Please rate every scale (move each slider)."; return; }
+      submit(Object.fromEntries(Object.entries(sliders).map(([k, i]) => [k, Number(i.value)])), err, go);
+    } }, "Continue");
+    return card(el("h2", {}, `How was part ${s.position} (${s.condition})?`), rows, el("div", { class: "actions" }, go), err);
+  },
+  preference(s) {
+    const err = errorLine();
+    const options = s.conditions.map(c => el("label", { class: "choice" },
+      el("input", { type: "radio", name: "preference", value: c }), c));
+    const reason = el("textarea", { id: "reason", maxlength: 5000 });
+    const go = el("button", { class: "primary", id: "next", onclick: () => {
+      const chosen = document.querySelector("input[name=preference]:checked");
+      if (!chosen) { err.textContent = "Please choose one."; return; }
+      submit({ preference: chosen.value, reason: reason.value }, err, go);
+    } }, "Finish");
+    return card(el("h2", {}, "Which way of teaching did you prefer?"), el("div", {}, options),
+      el("div", { class: "field" }, el("span", {}, "Why?"), reason), el("div", { class: "actions" }, go), err);
+  },
+  done(s) { return card(el("h2", {}, "Thank you"), el("p", {}, s.text)); },
+};
+
+function render(s) {
+  clearInterval(poller);
+  current = s;
+  setProgress(s);
+  const armScreens = ["target", "demonstration"].includes(s.kind) || (s.kind === "request" && s.rollout);
+  if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
+  else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
+  screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
+  document.body.dataset.step = s.key || "done";
+}
+
+async function load() {
+  if (!token) {
+    screen.replaceChildren(card(el("h2", {}, "No link"), el("p", {}, "Open the private link your experimenter gave you.")));
+    return;
+  }
+  try {
+    const s = await call("GET", "/api/session", headers);
+    if (!current || s.key !== current.key || s.kind === "done") render(s);
+  } catch (e) {
+    screen.replaceChildren(card(el("h2", {}, "This link does not work"), el("p", {}, e.message)));
+  }
+}
+
+load();
