@@ -126,6 +126,7 @@ def shot(page, name):
         if not page.locator("#view-box").is_hidden():
             for close in notices.all():  # "software WebGL" warnings: true here, not for a participant's browser
                 close.click()
+            page.wait_for_timeout(600)
         Path(SHOTS).mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(Path(SHOTS) / f"{name}.png"))
 

@@ -36,7 +36,9 @@ CAMERA_POSITION = (-0.45, -0.75, 0.8)
 CAMERA_LOOK_AT = (0.4, 0.0, 0.0)
 CAMERA_FOV = 0.9  # vertical field of view, radians
 GIZMO_SCALE = 0.18
-IK_ITERATIONS = 40  # warm-started from the previous configuration, so a few dozen steps converge
+IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
+IK_ROUNDS = 6
+IK_TOLERANCE = 1e-3  # metres
 MAX_TAKE_S = 120.0
 
 
@@ -177,22 +179,38 @@ class ArmView:
     # -- moving, recording, playing ------------------------------------------------------------
     def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
         axis = "xyz".index(self.scene.upright)
-        out, _ = self.chain.inverse_kinematics(position[None], q[None], link=self.scene.tool, axis=axis,
-                                               direction=up, iterations=IK_ITERATIONS)
+        out = q[None]
+        for _ in range(IK_ROUNDS):  # a few iterations at a time: small moves stop early, big jumps get more
+            out, err = self.chain.inverse_kinematics(position[None], out, link=self.scene.tool, axis=axis,
+                                                     direction=up, iterations=IK_ITERATIONS)
+            if err[0] < IK_TOLERANCE:
+                break
         return out[0]
 
     def _start_position(self) -> np.ndarray:
         ends = self.scene.endpoints
         return np.asarray(ends.start if ends.start is not None else ends.box.mean(axis=1), dtype=float)
 
-    def _start_configuration(self) -> np.ndarray:
+    def _start_configuration(self, candidates: int = 32, steps: int = 20) -> np.ndarray:
+        """The arm's pose at the start: of several IK solutions (tool at the start, upright), the one from which
+        dragging the cup straight to every target keeps up best (joint limits stop some of them halfway)."""
         from ..envs.arm.pool import reach
 
-        start = self._start_position()[None].repeat(8, axis=0)
-        q, ok = reach(self.chain, self.scene, start, np.random.default_rng(0))
+        start = self._start_position()
+        q, ok = reach(self.chain, self.scene, start[None].repeat(candidates, axis=0), np.random.default_rng(0))
         if not ok.any():
             raise AsqError("the arm cannot reach the scene's start position upright")
-        return q[int(np.argmax(ok))]
+        q = q[ok]
+        goals = np.array(list(self.scene.endpoints.targets.values()) or [start], dtype=float)
+        n, m = len(q), len(goals)
+        path_q = np.repeat(q, m, axis=0)
+        goal = np.tile(goals, (n, 1))
+        axis = "xyz".index(self.scene.upright)
+        for s in np.linspace(0, 1, steps + 1)[1:]:
+            path_q, err = self.chain.inverse_kinematics(start + s * (goal - start), path_q, link=self.scene.tool,
+                                                        axis=axis, direction=UP, iterations=IK_ITERATIONS)
+        worst = err.reshape(n, m).max(axis=1)
+        return q[int(np.argmin(worst))]
 
     def _tool(self, q: np.ndarray) -> np.ndarray:
         return self.arm.tool_frames(q)[2]

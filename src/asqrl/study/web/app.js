@@ -18,6 +18,16 @@ function setProgress(s) {
   document.getElementById("where").textContent = parts.join(" · ");
 }
 
+function robotFace() {  // drawn here: no emoji font is needed
+  const face = el("div", { class: "face", "aria-hidden": "true" });
+  face.innerHTML = '<svg width="40" height="40" viewBox="0 0 40 40"><line x1="20" y1="3" x2="20" y2="9" ' +
+    'stroke="#5b6575" stroke-width="2"/><circle cx="20" cy="3" r="2.5" fill="#2f6fd6"/><rect x="5" y="9" ' +
+    'width="30" height="24" rx="6" fill="#e8eef9" stroke="#5b6575" stroke-width="2"/><circle cx="14" cy="20" ' +
+    'r="3.2" fill="#1d2430"/><circle cx="26" cy="20" r="3.2" fill="#1d2430"/><rect x="13" y="26" width="14" ' +
+    'height="2.6" rx="1.3" fill="#5b6575"/></svg>';
+  return face;
+}
+
 function card(...children) { return el("div", { class: "card" }, ...children); }
 function errorLine() { return el("div", { class: "error", role: "alert" }); }
 
@@ -86,7 +96,7 @@ const screens = {
     const said = el("div", { class: "bubble", id: "robot-says" });
     const go = el("button", { class: "primary", id: "next", onclick: () => submit({}, err, go) }, "Continue");
     const body = card(el("h2", {}, s.task === "familiarisation" ? "Practice task" : "The robot asks"),
-      el("div", { class: "robot" }, el("div", { class: "face", "aria-hidden": "true" }, "🤖"), said),
+      el("div", { class: "robot" }, robotFace(), said),
       el("div", { class: "actions" }, go), err);
     if (s.rollout) {
       said.textContent = s.before_rollout || "This is how I think I should do it";
