@@ -436,6 +436,95 @@ def cmd_study_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_analyze(args: argparse.Namespace) -> int:
+    from .envs.base import get_environment
+    from .study.analysis import StudyData, analyze, f_text, p_text
+
+    data = StudyData.load(args.data)
+    env = get_environment(data.protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
+    pool = env.make_pool()
+    result = analyze(data, env, pool, args.out, args.repeats, args.engine, args.seed, args.samples,
+                     progress=not args.json)
+    if args.json:
+        print(json.dumps(result, indent=1))
+        return 0
+    rule = result["reward"]["rule"]
+    print(f"reward improvement ({result['participants']} participants, {args.repeats} repeats): "
+          f"{f_text(rule.get('anova'))}")
+    for e in rule.get("emmeans", []):
+        print(f"  {e['level']:<12} M = {e['emmean']:+.3f}  SE = {e['se']:.3f}")
+    print(f"raw TLX: {f_text(result['workload']['raw_tlx'].get('anova'))}")
+    pref = result["preference"]
+    if pref["test"]:
+        print(f"preference: {', '.join(f'{c} {n}' for c, n in pref['counts'].items())}; exact multinomial "
+              f"{p_text(pref['test']['p'])}")
+    print(f"wrote {Path(args.out) / 'report.md'}, analysis.json, reward_improvement.csv and "
+          f"{len(result['figures'])} figures")
+    return 0
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be whole numbers separated by commas, got {text!r}") from None
+    if not values or min(values) < 2:
+        raise argparse.ArgumentTypeError(f"each must be at least 2, got {text!r}")
+    return values
+
+
+def cmd_study_power(args: argparse.Namespace) -> int:
+    import tomllib
+
+    from .envs.base import get_environment
+    from .study.power import plot_power, power
+    from .study.protocol import default_protocol, parse_protocol
+    from .study.simulate import Model
+
+    if not 0 < args.alpha < 1:
+        raise AsqError(f"--alpha must be between 0 and 1, got {args.alpha}")
+    if args.study:
+        path = Path(args.study)
+        if not path.is_file():
+            raise AsqError(f"study file {args.study!r} does not exist")
+        text = path.read_text()
+    else:
+        text = default_protocol()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise AsqError(f"cannot read study file {args.study!r}: {exc}") from None
+    protocol = parse_protocol(data, f"study file {args.study!r}" if args.study else "the paper's protocol")
+    model = Model.from_study(data)
+    env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
+    pool = env.make_pool()
+    rows = power(protocol, model, env, pool, args.participants, args.simulations, args.alpha, args.seed,
+                 args.samples, progress=not args.json)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from .files import atomic_write
+
+    def write(handle) -> None:
+        import csv
+
+        w = csv.DictWriter(handle, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+
+    atomic_write(out / "power.csv", write)
+    plot_power(rows, out / "power.png", args.alpha)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(f"power to detect the condition effect on reward improvement (p < {args.alpha:g}), "
+          f"{args.simulations} simulated studies each:")
+    for r in rows:
+        print(f"  N = {r['participants']:>3}: {r['power']:.3f} ± {r['mc_se']:.3f} (Monte Carlo SE); "
+              f"median p {r['median_p']:.3g}" + (f"; {r['failed']} not fitted" if r["failed"] else ""))
+    print(f"wrote {out / 'power.csv'} and {out / 'power.png'}")
+    return 0
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from .files import atomic_write
     from .study.protocol import default_protocol, load_protocol, session_steps
@@ -878,6 +967,41 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     sim.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
     sim.set_defaults(func=cmd_study_simulate)
+    ana = study_sub.add_parser("analyze", help="the study's analysis as the paper ran it",
+                               description="Analyse `asq study export`'s files as the paper did: reward improvement "
+                                           "(learned from each participant's demonstrations, repeated, median), "
+                                           "mixed models for reward, workload and duration, the preference test, "
+                                           "emphasis and demonstration statistics; writes report.md, "
+                                           "analysis.json and the figures.")
+    ana.add_argument("--data", required=True, help="the folder `asq study export` wrote")
+    ana.add_argument("--out", required=True, help="where to write the report, the tables and the figures")
+    ana.add_argument("--repeats", type=_int_at_least(1), default=100,
+                     help="repeats of reward learning, of which the median is taken (default: 100, the paper's)")
+    ana.add_argument("--samples", type=_int_at_least(20), default=2000,
+                     help="training trajectories drawn afresh per repeat as MaxEnt's sample set (default: 2000)")
+    ana.add_argument("--engine", choices=("python", "r"), default="python",
+                     help="fit the mixed models in Python (default) or in R (lme4, lmerTest, emmeans)")
+    ana.add_argument("--seed", type=int, default=0, help="random seed of the repeats (default: 0)")
+    ana.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
+    ana.add_argument("--json", action="store_true", help="print the results as JSON")
+    ana.set_defaults(func=cmd_study_analyze)
+    pw = study_sub.add_parser("power", help="how many participants: simulated studies, analysed",
+                              description="Simulate whole studies in process with the simulated participants' model "
+                                          "and analyse each as `asq study analyze` does; report for each number of "
+                                          "participants the probability of detecting the condition effect on "
+                                          "reward improvement.")
+    pw.add_argument("--participants", type=_int_list, default=[6, 12, 24],
+                    help="numbers of participants to try, comma-separated (default: 6,12,24)")
+    pw.add_argument("--simulations", type=_int_at_least(2), default=200, help="studies per number (default: 200)")
+    pw.add_argument("--study", help="the study file (default: the paper's protocol)")
+    pw.add_argument("--alpha", type=float, default=0.05, help="significance level (default: 0.05)")
+    pw.add_argument("--samples", type=_int_at_least(20), default=2000,
+                    help="training trajectories per batch as MaxEnt's sample set (default: 2000)")
+    pw.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    pw.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
+    pw.add_argument("--out", default="study-power", help="folder for power.csv and power.png (default: study-power)")
+    pw.add_argument("--json", action="store_true", help="print the table as JSON")
+    pw.set_defaults(func=cmd_study_power)
 
     stats_p = sub.add_parser("stats", help="statistics as a study paper reports them",
                              description="Mixed models as lme4/lmerTest/emmeans compute them.")

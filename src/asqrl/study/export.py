@@ -8,7 +8,9 @@
   ``trajectories/``);
 * ``tlx.csv``: participant, condition, position, the six subscales, raw_tlx (their mean);
 * ``emphasis.csv``: participant, condition, position, task, emphasised (features
-  joined by ``+``), category (underspecified | other | both | none).
+  joined by ``+``), category (underspecified | other | both | none);
+* ``study.toml``: the study file the data were collected under (``asq study analyze``
+  reads the tasks, the environment and the initial demonstrations from it).
 
 Only recorded answers are exported, so a participant who has not finished has the
 rows of the steps they answered. Every file is written atomically.
@@ -81,5 +83,6 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",
                                         "duration_s", "source", *features, "trajectory"], demos)
     _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)
+    atomic_write(out / "study.toml", lambda handle: handle.write(text))
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)
     return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis)}

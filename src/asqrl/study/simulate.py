@@ -128,9 +128,10 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
             "latencies": http.latencies}
 
 
-def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tuple[str, ...]:
-    condition = protocol.condition(view["condition"])
-    task = next(t for t in protocol.tasks if t.name == view["task"])
+def attention(protocol, condition_name: str, task_name: str, model: Model, names: list[str], rng) -> tuple[str, ...]:
+    """The features a simulated participant attends to under a condition, for a task (see the module)."""
+    condition = protocol.condition(condition_name)
+    task = next(t for t in protocol.tasks if t.name == task_name)
     if "{feature}" in condition.prompt:
         return (task.underspecified,)
     if condition.rollout:
@@ -138,6 +139,25 @@ def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tup
             return (task.underspecified,)
         return (str(rng.choice([n for n in names if n != task.underspecified])),)
     return tuple(names)
+
+
+def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tuple[str, ...]:
+    return attention(protocol, view["condition"], view["task"], model, names, rng)
+
+
+def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train: set, given: list[int],
+                         focus: tuple[str, ...], target: str, model: Model, rng) -> int:
+    """The pool row a simulated participant demonstrates: a Boltzmann choice among the training trajectories
+    to ``target`` they have not given yet, attending to ``focus`` with β and relaxing the rest to relax·β."""
+    rows = np.array([r for r in np.flatnonzero(targets == target) if r in train and r not in given])
+    if not len(rows):
+        raise AsqError(f"the pool has no training trajectory to target {target!r} left to demonstrate")
+    attends = np.isin(names, focus)
+    beta = np.where(attends, model.beta, model.relax * model.beta if len(focus) < len(names) else model.beta)
+    logits = pool.phi_all[rows] @ (beta * env.theta_star)
+    logits = logits - logits.max()
+    p = np.exp(logits) / np.exp(logits).sum()
+    return int(rng.choice(rows, p=p))
 
 
 def _take_part(http, token, protocol, model, env, pool, names, targets, train, rng) -> None:
@@ -181,13 +201,7 @@ def _demonstrate(view, model, env, pool, names, targets, train, given, attended,
     target = view.get("target") or chosen.get((view["position"], view["task"]))
     if not target:
         target = str(rng.choice(sorted(set(targets) - {""})))
-    rows = np.array([r for r in np.flatnonzero(targets == target) if r in train and r not in given])
-    attends = np.isin(names, focus)
-    beta = np.where(attends, model.beta, model.relax * model.beta if len(focus) < len(names) else model.beta)
-    logits = pool.phi_all[rows] @ (beta * env.theta_star)
-    logits = logits - logits.max()
-    p = np.exp(logits) / np.exp(logits).sum()
-    row = int(rng.choice(rows, p=p))
+    row = choose_demonstration(env, pool, names, targets, train, given, focus, target, model, rng)
     given.append(row)
     q = pool.info["q"][row]
     t = np.linspace(0, model.seconds, len(q))

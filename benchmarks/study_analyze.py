@@ -1,0 +1,113 @@
+"""`asq study analyze` on a 12-participant study: how long the whole analysis takes, and its learning part.
+
+A study of 12 simulated participants is run in this process through the real
+server (uvicorn on 127.0.0.1) on the full FR3 pool (5000 pairs, cached after the
+first run), exported, then analysed with the paper's 100 repeats. Printed: the
+wall time of the analysis, the number of IRL runs (participant × condition × task
+× {weighted, unweighted} plus the baselines, per repeat), the learning time per
+repeat, and the same analysis with the batched engine replaced by one ``fit`` per
+run on a few repeats (the ratio is what batching buys).
+
+Run: `.venv/bin/python benchmarks/study_analyze.py [--repeats 100] [--samples 2000]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+
+def simulated_export(folder: Path, participants: int) -> Path:
+    import uvicorn
+
+    from asqrl.envs import get_environment
+    from asqrl.study.export import export
+    from asqrl.study.protocol import default_protocol, load_protocol
+    from asqrl.study.server import create_app
+    from asqrl.study.simulate import simulate
+    from asqrl.study.store import Store
+
+    (folder / "study.toml").write_text(default_protocol())
+    protocol = load_protocol(folder / "study.toml")
+    env = get_environment("franka")
+    store = Store(folder / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "bench", default_protocol(), env)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", access_log=False))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        simulate(f"http://127.0.0.1:{port}", "bench", participants, 0)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+    export(store, folder / "export")
+    store.close()
+    return folder / "export"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--participants", type=int, default=12)
+    parser.add_argument("--repeats", type=int, default=100)
+    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--plain-repeats", type=int, default=2, help="repeats timed with one fit() per run")
+    args = parser.parse_args()
+
+    from asqrl import irl
+    from asqrl.envs import get_environment
+    from asqrl.study.analysis import StudyData, analyze, reward_improvement
+
+    env = get_environment("franka")
+    start = time.perf_counter()
+    pool = env.make_pool()
+    print(f"FR3 pool: {len(pool.phi_all)} trajectories ({len(pool.phi('train'))} training), "
+          f"{time.perf_counter() - start:.1f} s to load or generate")
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        data_dir = simulated_export(Path(tmp), args.participants)
+        print(f"simulated study, {args.participants} participants: {time.perf_counter() - start:.1f} s")
+        data = StudyData.load(data_dir)
+        cells = len({(d["participant"], d["condition"], d["task"]) for d in data.demonstrations
+                     if d["task"] != "familiarisation"})
+        runs = args.repeats * (2 * cells + 2 * 2)
+        start = time.perf_counter()
+        analyze(data, env, pool, Path(tmp) / "analysis", args.repeats, "python", 0, args.samples)
+        total = time.perf_counter() - start
+        print(f"analyze, {args.repeats} repeats, sample set {args.samples}: {total:.1f} s "
+              f"({runs} IRL runs of {env.n_iter} iterations; {total / args.repeats:.2f} s per repeat)")
+
+        calls = []
+        original = irl.WeightedMaxEntIRL.fit_many
+
+        def one_at_a_time(self, problems, sample_phi):  # the plain path: every run alone
+            import numpy as np
+
+            calls.append(len(problems))
+            fits = [original(self, [p], sample_phi) for p in problems]
+            return irl.BatchFit(np.vstack([f.theta for f in fits]), np.vstack([f.loss for f in fits]), len(fits))
+
+        irl.WeightedMaxEntIRL.fit_many = one_at_a_time
+        try:
+            start = time.perf_counter()
+            reward_improvement(data, env, pool, args.plain_repeats, 0, args.samples)
+            plain = (time.perf_counter() - start) / args.plain_repeats
+        finally:
+            irl.WeightedMaxEntIRL.fit_many = original
+        start = time.perf_counter()
+        reward_improvement(data, env, pool, args.plain_repeats, 0, args.samples)
+        batched = (time.perf_counter() - start) / args.plain_repeats
+        print(f"learning per repeat ({calls[0]} runs): batched {batched:.2f} s, one fit per run {plain:.2f} s, "
+              f"ratio {plain / batched:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

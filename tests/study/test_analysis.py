@@ -1,0 +1,180 @@
+"""`asq study analyze` on a simulated study: simulate (over HTTP) → export → analyze, and what it must hold."""
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+from asqrl.cli import main  # noqa: E402
+from asqrl.envs import get_environment  # noqa: E402
+from asqrl.study.analysis import StudyData, _lmm, _mean_over_tasks, p_text, reward_improvement  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def export(tmp_path_factory):
+    import uvicorn
+
+    from asqrl.study.export import export as write_export
+    from asqrl.study.protocol import default_protocol, load_protocol
+    from asqrl.study.server import create_app
+    from asqrl.study.simulate import simulate
+    from asqrl.study.store import Store
+
+    folder = tmp_path_factory.mktemp("study")
+    (folder / "study.toml").write_text(default_protocol())
+    protocol = load_protocol(folder / "study.toml")
+    env = get_environment("franka", pairs=60)
+    store = Store(folder / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", access_log=False))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        simulate(f"http://127.0.0.1:{port}", "admin-secret", 12, 0, 60)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+    write_export(store, folder / "export")
+    store.close()
+    return folder / "export"
+
+
+def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
+    out = tmp_path / "analysis"
+    assert main(["study", "analyze", "--data", str(export), "--out", str(out), "--repeats", "3", "--pairs", "60",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for name in ("report.md", "analysis.json", "reward_improvement.csv", "reward_improvement.png", "emphasis.png",
+                 "features.png", "paths.png"):
+        assert (out / name).is_file(), name
+    rows = result["reward_improvement"]
+    assert len(rows) == 12 * 3 * 2  # participant × condition × experimental task (not the practice task)
+    assert {r["task"] for r in rows} == {"human", "laptop"}
+    for r in rows:
+        assert r["rule"] == (r["weighted"] if r["condition"] == "Explanation" else r["unweighted"])
+    rule = result["reward"]["rule"]
+    assert rule["n"] == 36 and rule["groups"] == 12 and [e["level"] for e in rule["emmeans"]] == [
+        "Unguided", "Rollout", "Explanation"]
+    assert len(rule["contrasts"]) == 3 and 0 <= rule["anova"]["p"] <= 1
+    assert result["weighted_vs_unweighted"]["Explanation"]["df"] == 23  # 12 participants × 2 tasks, paired
+    assert sum(result["preference"]["counts"].values()) == 12
+    assert result["preference"]["test"]["n"] == 12
+    assert all(sum(c.values()) == 12 * 3 for c in result["emphasis"].values())
+    assert set(result["workload"]) == {"raw_tlx", "mental", "physical", "temporal", "performance", "effort",
+                                       "frustration"}
+    assert "error" in result["duration"]  # simulated demonstrations all last 4 s: said, not a crash
+    report = (out / "report.md").read_text()
+    anova = rule["anova"]
+    assert f"F({anova['num_df']:.0f}, {anova['den_df']:.2f}) = {anova['F']:.2f}, {p_text(anova['p'])}" in report
+    assert "![reward improvement](reward_improvement.png)" in report and "χ²(2, N = 12)" in report
+
+
+def test_repeats_change_only_what_they_should(export):
+    """More repeats move the medians, not the rows; the same seed gives the same numbers."""
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    pool = env.make_pool()
+    a = reward_improvement(data, env, pool, repeats=2, seed=1)
+    b = reward_improvement(data, env, pool, repeats=2, seed=1)
+    assert a == b
+    c = reward_improvement(data, env, pool, repeats=2, seed=2)
+    assert [(r["participant"], r["task"]) for r in c] == [(r["participant"], r["task"]) for r in a]
+    assert any(x["weighted"] != y["weighted"] for x, y in zip(a, c))
+
+
+def test_one_cell_against_plain_learning(export):
+    """The batched engine's improvement for one cell equals learning that cell alone with fit()."""
+    from asqrl.demonstrators import SimulatedHuman
+    from asqrl.evaluation import normalized_reward
+    from asqrl.irl import WeightedMaxEntIRL
+    from asqrl.weighting import Rationality, demonstration_rationalities
+
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    pool = env.make_pool()
+    rows = reward_improvement(data, env, pool, repeats=1, seed=0, sample_set=10**9)  # the whole training split
+    cell = rows[0]
+    own = [d for d in data.demonstrations if int(d["participant"]) == cell["participant"]
+           and d["condition"] == cell["condition"] and d["task"] == cell["task"]]
+    own_phi = pool.normalize(np.array([[float(d[f]) for f in pool.names] for d in own]))
+    task_index = [t.name for t in data.protocol.tasks if not t.practice].index(cell["task"])
+    under = next(t.underspecified for t in data.protocol.tasks if t.name == cell["task"])
+    initial = SimulatedHuman(pool, env.theta_star, neglected=(under,), beta=env.beta_ref).demonstrate(
+        data.protocol.initial_demonstrations, rng=np.random.default_rng([data.protocol.seed, 0, task_index, 0]))
+    init = pool.phi_all[initial]
+    learner = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
+
+    def score(phi, beta):
+        theta = learner.fit(phi, beta, pool.phi("train")).theta_
+        return normalized_reward(theta, pool.phi("test"), env.theta_star)
+
+    for weights, column in (("asq", "weighted"), ("uniform", "unweighted")):
+        with_own = score(np.vstack([init, own_phi]), demonstration_rationalities(
+            pool.names, len(init), len(own_phi), (under,), Rationality(), weights))
+        alone = score(init, demonstration_rationalities(pool.names, len(init), 0, (under,), Rationality(), weights))
+        assert cell[column] == pytest.approx(with_own - alone, abs=1e-9)
+
+
+def test_python_and_r_agree_on_the_studys_models(export):
+    from asqrl.stats.r_engine import r_available
+
+    if not r_available():
+        pytest.skip("R with lme4, lmerTest and emmeans is not installed")
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    rows = reward_improvement(data, env, env.make_pool(), repeats=2)
+    levels = data.protocol.condition_names
+    table = _mean_over_tasks(rows, "rule")
+    py, r = _lmm(table, "rule", levels, "python"), _lmm(table, "rule", levels, "r")
+    for key in ("F", "num_df", "den_df", "p"):
+        assert py["anova"][key] == pytest.approx(r["anova"][key], rel=1e-6)
+    for a, b in zip(py["contrasts"], r["contrasts"]):
+        assert a["contrast"] == b["contrast"] and a["p"] == pytest.approx(b["p"], rel=1e-6, abs=1e-12)
+
+
+def test_bad_folders_are_one_line_errors(tmp_path, capsys, export):
+    assert main(["study", "analyze", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) != 0
+    assert "is not a folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["study", "analyze", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) != 0
+    err = capsys.readouterr().err
+    assert "study.toml" in err and err.count("\n") == 1
+
+
+def test_power_rises_with_participants_and_says_its_error(tmp_path, capsys):
+    assert main(["study", "power", "--participants", "4,16", "--simulations", "12", "--pairs", "60", "--out",
+                 str(tmp_path / "power"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["participants"] for r in rows] == [4, 16] and all(r["simulations"] == 12 for r in rows)
+    for r in rows:
+        assert r["fitted"] + r["failed"] == 12 and 0 <= r["power"] <= 1
+        assert r["mc_se"] == pytest.approx(np.sqrt(r["power"] * (1 - r["power"]) / r["fitted"]))
+    assert rows[1]["power"] >= rows[0]["power"]  # more participants, more power (the model has an effect)
+    assert (tmp_path / "power" / "power.png").is_file() and (tmp_path / "power" / "power.csv").is_file()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--participants", "1,6"], "at least 2"),
+    (["--participants", "six"], "whole numbers"),
+    (["--alpha", "1.5"], "--alpha must be between 0 and 1"),
+    (["--study", "missing.toml"], "does not exist"),
+])
+def test_power_refuses_bad_input_in_one_line(argv, message, capsys, tmp_path):
+    try:
+        code = main(["study", "power", "--out", str(tmp_path / "p"), *argv])
+    except SystemExit as exit_:  # argparse's usage errors
+        code = exit_.code
+    assert code != 0
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
