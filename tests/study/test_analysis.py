@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("fastapi")
 from asqrl.cli import main  # noqa: E402
 from asqrl.envs import get_environment  # noqa: E402
-from asqrl.study.analysis import StudyData, _lmm, _mean_over_tasks, p_text, reward_improvement  # noqa: E402
+from asqrl.study.analysis import StudyData, _lmm, _mean_over_tasks, f_text, reward_improvement  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -76,7 +76,9 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     assert "error" in result["duration"]  # simulated demonstrations all last 4 s: said, not a crash
     report = (out / "report.md").read_text()
     anova = rule["anova"]
-    assert f"F({anova['num_df']:.0f}, {anova['den_df']:.2f}) = {anova['F']:.2f}, {p_text(anova['p'])}" in report
+    assert f_text(anova) in report and f_text(anova).startswith(f"F(2, {anova['den_df']:.2f}".rstrip("0").rstrip("."))
+    assert f_text({"num_df": 2, "den_df": 22.0, "F": 14.941, "p": 0.0001}) == "F(2, 22) = 14.94, p < .001"
+    assert f_text({"num_df": 2, "den_df": 21.374, "F": 1.5, "p": 0.2466}) == "F(2, 21.37) = 1.50, p = .247"
     assert "![reward improvement](reward_improvement.png)" in report and "χ²(2, N = 12)" in report
 
 

@@ -209,7 +209,8 @@ def p_text(p: float) -> str:
 def f_text(anova: dict | None) -> str:
     if anova is None:
         return "not fitted"
-    return f"F({anova['num_df']:.0f}, {anova['den_df']:.2f}) = {anova['F']:.2f}, {p_text(anova['p'])}"
+    den = f"{anova['den_df']:.2f}".rstrip("0").rstrip(".")
+    return f"F({anova['num_df']:.0f}, {den}) = {anova['F']:.2f}, {p_text(anova['p'])}"
 
 
 def demonstration_stats(data: StudyData, names: tuple[str, ...]) -> dict:

@@ -118,6 +118,8 @@ def _model_lines(fit: dict) -> list[str]:
     if "error" in fit:
         return [f"Not fitted: {fit['error']}."]
     lines = [f"{f_text(fit['anova'])}."]
+    if fit["variance"]["group"] <= 1e-12 * max(fit["variance"]["residual"], 1e-300):
+        lines.append("(The participant variance is estimated at 0: a singular fit, as lme4 would say.)")
     lines.append("Estimated marginal means: " + "; ".join(
         f"{e['level']} M = {e['emmean']:.3f}, SE = {e['se']:.3f}" for e in fit["emmeans"]) + ".")
     lines.append("Tukey-adjusted contrasts: " + "; ".join(
