@@ -12,6 +12,14 @@ the MAP set is {i : a_i > 0}, and the most probable hypotheses are found by
 flipping the cheapest features of the MAP set, all without enumerating 2^k
 subsets. A prior that does not factorise is handled by enumeration, up to
 :data:`ENUMERATE_PRIOR_UP_TO` features.
+
+That is the paper's detector (``independent``): it assumes the features' variances
+are independent given the hypothesis. Given ``joint`` references
+(:class:`asqrl.joint.JointReferences`) the detector is ``joint``: each hypothesis's
+likelihood is the density of the whole log-variance vector under a Gaussian fitted
+to its simulated demonstrators, and the posterior P(φ_hyp) · P(σ² | φ_hyp) is
+normalised over the hypotheses: all 2^k of them up to 10 features, the sampled
+subsets above (``Detection.scored`` says how many).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from .errors import AsqError
 from .reference import LOGLIK_FLOOR, ReferenceDistributions
 
 ENUMERATE_PRIOR_UP_TO = 20  # features; a prior that does not factorise enumerates 2^k hypotheses
+DETECTORS = ("independent", "joint")
 ALL_HYPOTHESES_UP_TO = 10
 TOP_HYPOTHESES = 20
 
@@ -108,6 +117,8 @@ class Detection:
     underspecified: tuple[str, ...]
     posterior: list[tuple[tuple[str, ...], float]]
     floored: tuple[str, ...] = ()
+    detector: str = "independent"
+    scored: int = 0  # hypotheses the joint detector scored (2^k up to 10 features, else the sampled subsets)
 
     def marginal(self, name: str) -> float:
         return float(self.marginals[self.names.index(name)])
@@ -146,6 +157,7 @@ def detect(
     prior: Prior | None = None,
     top: int | None = None,
     names: tuple[str, ...] | None = None,
+    joint=None,
 ) -> Detection:
     """Infer the underspecified features of some demonstrations.
 
@@ -157,6 +169,9 @@ def detect(
     top: how many hypotheses to list (default: all for k ≤ 10, else 20).
     names: the feature names of ``demo_phi``'s columns, when the references
         analyse only some of them (features filtered out as irrelevant).
+    joint: :class:`asqrl.joint.JointReferences` of the same features: use the joint
+        detector (the log-variance vector's density under each hypothesis) instead
+        of the paper's (per-feature likelihoods, multiplied).
     """
     if names is not None and tuple(names) != tuple(references.names):
         missing = [n for n in references.names if n not in names]
@@ -176,6 +191,24 @@ def detect(
     def as_names(mask: np.ndarray) -> tuple[str, ...]:
         return tuple(n for n, m in zip(names, mask) if m)
 
+    if joint is not None:
+        if tuple(joint.names) != tuple(names):
+            raise AsqError(f"the joint references are of {', '.join(joint.names)}, the references of "
+                           f"{', '.join(names)}")
+        if isinstance(prior, FactorisedPrior) and prior.p.shape != (k,):
+            raise AsqError(f"the prior has {prior.p.shape[0]} features, the references {k}")
+        hyp, log_lik = joint.log_likelihood(variances)
+        log_post = log_lik + prior.log_prob(hyp)
+        if not np.any(np.isfinite(log_post)):
+            raise AsqError("the prior gives zero probability to every hypothesis the references hold")
+        post = np.exp(log_post - logsumexp(log_post))
+        marginals = post @ hyp
+        order = np.argsort(-post, kind="stable")[:top]
+        map_mask = hyp[order[0]]
+        posterior = [(as_names(hyp[j]), float(post[j])) for j in order]
+        floored = as_names(np.all(ll <= LOGLIK_FLOOR, axis=1))
+        return Detection(names, variances, ll, marginals, as_names(map_mask), posterior, floored, "joint",
+                         int(len(hyp)))
     if isinstance(prior, FactorisedPrior):
         if prior.p.shape != (k,):
             raise AsqError(f"the prior has {prior.p.shape[0]} features, the references {k}")

@@ -119,3 +119,28 @@ def test_the_command_prints_json_and_for_people(tmp_path, capsys):
     assert main(["stats", "lmm", "--table", str(path), "--outcome", "y"]) == 0
     out = capsys.readouterr().out
     assert "type III F(2, " in out and "Tukey" in out
+
+
+def singular_hessian_table():
+    """A simulated study's reward improvements (asq study power) whose fit is singular and whose deviance is
+    flat in θ at θ = 0: the Hessian in (θ, σ) has a zero eigenvalue, which lmerTest leaves out of its inverse."""
+    from pathlib import Path
+
+    with open(Path(__file__).with_name("singular_hessian.csv"), newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return {k: [r[k] for r in rows] for k in rows[0]}
+
+
+def test_a_flat_direction_of_the_deviance_is_left_out_as_lmertest_does():
+    table = singular_hessian_table()
+    ours = fit_lmm(table, "rule")
+    assert ours["variance"]["group"] == 0.0 and np.isfinite(ours["anova"]["den_df"])
+    assert ours["anova"]["den_df"] == pytest.approx(14.0, rel=1e-6)  # n − p at a singular fit
+    if r_available():
+        theirs = fit_lmm_r(table, "rule", "participant", "condition", ("position",),
+                           tuple(dict.fromkeys(table["condition"])))
+        # Tukey p-values of ~1e-14 are at both libraries' precision floor (1 − cdf near 1 here; R's ptukey has
+        # its own): there they agree to 1e-12 absolute, not relative
+        off = [(path, x, y) for path, x, y in numbers(ours, theirs) if abs(x - y) > 1e-6 * max(abs(y), 1e-12)
+               and not (path.endswith(".p") and max(x, y) < 1e-12)]
+        assert off == [], off

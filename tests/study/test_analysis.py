@@ -121,10 +121,10 @@ def test_one_cell_against_plain_learning(export):
         theta = learner.fit(phi, beta, pool.phi("train")).theta_
         return normalized_reward(theta, pool.phi("test"), env.theta_star)
 
+    alone = score(init, np.ones((len(init), len(pool.names))))  # the current reward: plain MaxEnt IRL
     for weights, column in (("asq", "weighted"), ("uniform", "unweighted")):
         with_own = score(np.vstack([init, own_phi]), demonstration_rationalities(
             pool.names, len(init), len(own_phi), (under,), Rationality(), weights))
-        alone = score(init, demonstration_rationalities(pool.names, len(init), 0, (under,), Rationality(), weights))
         assert cell[column] == pytest.approx(with_own - alone, abs=1e-9)
 
 

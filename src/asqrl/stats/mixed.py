@@ -95,6 +95,17 @@ def design(table: dict[str, list], outcome: str, group: str, factor: str, covari
                   tuple(range(1, len(order))), {c: float(v.mean()) for c, v in zip(covariates, covs)})
 
 
+HESSIAN_TOL = 1e-8  # lmerTest's tolerance on the Hessian's eigenvalues
+
+
+def _positive_inverse(h: np.ndarray) -> np.ndarray:
+    """The Moore–Penrose inverse of a symmetric matrix over its eigenvalues above :data:`HESSIAN_TOL`,
+    as lmerTest inverts the deviance's Hessian (a flat direction at a singular fit adds nothing)."""
+    values, vectors = np.linalg.eigh((h + h.T) / 2)
+    keep = values > HESSIAN_TOL
+    return (vectors[:, keep] / values[keep]) @ vectors[:, keep].T
+
+
 class RandomIntercept:
     """The REML fit of a :class:`Design`, and the inference on it."""
 
@@ -108,7 +119,7 @@ class RandomIntercept:
         self.beta, self.C = self._beta_cov(self.tau2, self.sigma2)
         # inference in lmerTest's variance parameters: θ = σ_b/σ (the relative standard deviation) and σ
         self.varpar = np.array([np.sqrt(self.lam), np.sqrt(self.sigma2)])
-        self.A = 2.0 * np.linalg.inv(self._hessian())
+        self.A = 2.0 * _positive_inverse(self._hessian())
 
     # --- H = I + λ ZZᵀ by blocks ---------------------------------------------------------------------
     def _hinv_dot(self, lam: float, M: np.ndarray) -> np.ndarray:

@@ -5,7 +5,8 @@ From ``asq study export``'s files:
 * **reward improvement** per participant × condition × task: weighted MaxEnt IRL on
   the task's initial demonstrations plus the participant's, the normalised true
   reward of the top-20 test trajectories under the learned reward, minus the same
-  for the initial demonstrations alone (:func:`reward_improvement`). The paper's
+  for the initial demonstrations alone, unweighted: the robot's current reward
+  (:func:`reward_improvement`). The paper's
   rule weights (ASQ's β rule, the task's feature named) only under the condition
   that named the feature (a condition whose prompt has ``{feature}``); the two
   ablations weight every condition, or none. Learning is repeated and the median
@@ -91,7 +92,10 @@ class StudyData:
 def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, ...], samples) -> dict:
     """One repeat of learning, in one batch: for every cell ``key → (own φ (n, k), initial key, feature)`` and
     ``initial[initial key]`` (pool rows of the initial demonstrations), the change in normalised reward that the
-    cell's own demonstrations bring, under each weighting (``asq``: the feature named; ``uniform``)."""
+    cell's own demonstrations bring, under each weighting (``asq``: the feature named; ``uniform``).
+
+    The baseline is the same for every weighting: the reward learned from the initial demonstrations alone,
+    unweighted (the robot's current reward, the one Rollout shows)."""
     from ..evaluation import normalized_reward
     from ..irl import WeightedMaxEntIRL
     from ..weighting import Rationality, demonstration_rationalities
@@ -99,11 +103,9 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     names, levels = tuple(pool.names), Rationality()
     problems, index = [], []
     for init_key, rows in initial.items():
-        feature = next(f for own, k, f in cells.values() if k == init_key)
-        for weights in weightings:
-            index.append(("baseline", init_key, weights))
-            problems.append((pool.phi_all[rows], demonstration_rationalities(names, len(rows), 0, (feature,), levels,
-                                                                              weights)))
+        index.append(("baseline", init_key))
+        problems.append((pool.phi_all[rows], demonstration_rationalities(names, len(rows), 0, (), levels,
+                                                                          "uniform")))
     for key, (own, init_key, feature) in cells.items():
         init = pool.phi_all[initial[init_key]]
         for weights in weightings:
@@ -113,7 +115,7 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     thetas = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit_many(problems, samples).theta
     test = pool.phi("test")
     score = {i: normalized_reward(theta, test, env.theta_star) for i, theta in zip(index, thetas)}
-    return {(key, weights): score[(key, weights)] - score[("baseline", init_key, weights)]
+    return {(key, weights): score[(key, weights)] - score[("baseline", init_key)]
             for key, (_, init_key, _) in cells.items() for weights in weightings}
 
 

@@ -142,7 +142,8 @@ def report(data, result: dict) -> str:
            "## Reward improvement", "",
            f"Per participant × condition × task: weighted MaxEnt IRL on the task's initial demonstrations plus the "
            f"participant's, the normalised true reward of the top 20 test trajectories, minus the same for the "
-           f"initial demonstrations alone; the median over {result['repeats']} repeats (each with fresh initial "
+           f"reward learned from the initial demonstrations alone, unweighted (the robot's current reward); "
+           f"the median over {result['repeats']} repeats (each with fresh initial "
            f"demonstrations and a fresh sample set of {result['sample_set']} training trajectories), averaged over "
            "the experimental tasks.", "", "![reward improvement](reward_improvement.png)", ""]
     for variant, fit in result["reward"].items():

@@ -11,6 +11,7 @@ features (``jaco``) and all eight (``jaco8``).
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from ...pool import TrajectoryPool
 from ..arm import Arm, ArmPoolData, ArmScene, arm_environment, load_pool, pool_stats, save_pool
 from ..arm import generate_pool as generate_arm_pool
 from ..arm import load_scene as load_arm_scene
-from ..arm.scene import package_asset
+from ..arm.scene import package_asset, parse_scene
 from ..base import Environment, register
 
 TASK = "carry the cup across the table"
@@ -74,6 +75,25 @@ def environment_with_distractors(pairs: int = 5000, progress: bool = False) -> E
     return environment(features=8, pairs=pairs, progress=progress)
 
 
+def plain_distance_environment(pairs: int = 5000, progress: bool = False) -> Environment:
+    """JacoRobot with plain (uncapped) distances to the laptop and the person (``jaco-plain``).
+
+    Uncapped, the two distances trade off across the whole table (away from one is
+    towards the other), so their variances are correlated: the case where the
+    paper's detector, which takes them as independent, fails and the joint one is
+    needed (:mod:`asqrl.joint`).
+    """
+    data = json.loads(default_scene_path().read_text())
+    for spec in data["features"]:
+        if spec.get("kind") == "distance":
+            spec["cap"] = 0  # the plain distance
+    scene = parse_scene(data, "JacoRobot's scene with plain distances", str(default_scene_path()),
+                        default_scene_path().parent)
+    return arm_environment("jaco-plain", scene, TASK, features=4, pairs=pairs, progress=progress,
+                           task_file=str(package_asset("jaco", "task.toml")))
+
+
 register("jaco", environment)
 register("jaco8", environment_with_distractors)
+register("jaco-plain", plain_distance_environment)
 
