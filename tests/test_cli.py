@@ -38,14 +38,21 @@ def test_detect_json(capsys, user_data):
                          "--task", "navigate to the goal")
     assert code == 0, err
     result = json.loads(out)
-    assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored"}
-    assert result["floored"] == []
+    assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored",
+                           "detector"}
+    assert result["floored"] == [] and result["detector"] == "independent"
     assert result["underspecified"] == ["obstacle"]
     assert len(result["posterior"]) == 4 and result["posterior"][0]["features"] == ["obstacle"]
     probs = [h["probability"] for h in result["posterior"]]
     assert probs == sorted(probs, reverse=True) and abs(sum(probs) - 1) < 1e-9
     assert result["marginals"]["obstacle"] > 0.9 > result["marginals"]["goal"]
     assert result["explanation"].startswith("I am uncertain how to handle obstacle. Show me how best to navigate")
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--json",
+                         "--task", "navigate to the goal", "--detector", "joint")
+    assert code == 0, err
+    joint = json.loads(out)
+    assert joint["detector"] == "joint" and joint["hypotheses_scored"] == 4
+    assert joint["underspecified"] == ["obstacle"] and abs(sum(h["probability"] for h in joint["posterior"]) - 1) < 1e-9
 
 
 def test_detect_columns_may_come_in_another_order(capsys, user_data, tmp_path):

@@ -72,6 +72,8 @@ def _detection_json(detection) -> dict:
         "marginals": dict(zip(detection.names, map(float, detection.marginals))),
         "variances": dict(zip(detection.names, map(float, detection.variances))),
         "floored": list(detection.floored),
+        "detector": detection.detector,
+        **({"hypotheses_scored": detection.scored} if detection.detector == "joint" else {}),
     }
 
 
@@ -89,9 +91,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     progress = not args.json and sys.stderr.isatty()
     options = _env_options(args)
-    if args.env in ("jaco", "jaco8", "franka"):
+    if args.env in ("jaco", "jaco8", "jaco-plain", "franka"):
         options["progress"] = progress
-    demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress)
+    demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress, args.detector)
     env, pool, levels, report = demo.env, demo.pool, demo.levels, demo.report
     if args.plot:
         if env.plot_demonstrations is None:
@@ -186,7 +188,16 @@ def cmd_detect(args: argparse.Namespace) -> int:
         analysed = pool.select(kept)
     references = cached_references(analysed, args.beta, n, seed=args.seed, use_cache=not args.no_cache,
                                    progress=not args.json and sys.stderr.isatty())
-    detection = detect(demos, references, prior, names=pool.names)
+    joint = None
+    if args.detector == "joint":
+        from .joint import cached_joint_references
+
+        joint = cached_joint_references(analysed, args.beta, n, seed=args.seed, use_cache=not args.no_cache,
+                                        progress=not args.json and sys.stderr.isatty())
+        if not joint.all_hypotheses:
+            print(f"asq: note: {len(references.names)} features: the joint detector scores the {len(joint.masks)} "
+                  f"sampled hypotheses of the references, not all 2^{len(references.names)}", file=sys.stderr)
+    detection = detect(demos, references, prior, names=pool.names, joint=joint)
     text = explanation(make_query(detection.underspecified, pool.features, args.task))
     _warn_floored(detection)
     if args.json:
@@ -590,8 +601,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from .experiments.experiment import run_experiment
 
     out = args.out or f"runs/{args.env}"
-    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=args.jobs,
-                            executor=args.executor)
+    jobs, address = _run_resources(args)
+    result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=jobs,
+                            executor=args.executor, detector=args.detector, ray_address=address)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -717,21 +729,45 @@ def cmd_relevance(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_resources(args: argparse.Namespace) -> tuple[int, str | None]:
+    """--jobs and the Ray cluster's address, checked together; a note when --jobs cannot apply."""
+    from .experiments.executors import ray_address
+
+    if args.ray_address and args.executor != "ray":
+        raise AsqError("--ray-address needs --executor ray")
+    address = ray_address(args.ray_address) if args.executor == "ray" else None
+    if address and args.jobs is not None:
+        print(f"asq: note: --jobs is ignored on the Ray cluster at {address} (its CPUs decide)", file=sys.stderr)
+    return args.jobs or os.cpu_count() or 1, address
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments.reproduce import reproduce
 
-    result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=not args.quiet, executor=args.executor)
+    jobs, address = _run_resources(args)
+    result = reproduce(args.out, quick=args.quick, jobs=jobs, progress=not args.quiet, executor=args.executor,
+                       detector=args.detector, seeds=args.seeds, ray_address=address)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
     return 0
 
 
+def _add_detector_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--detector", choices=("independent", "joint"), default="independent",
+                        help="independent: the paper's (each feature's variance alone, multiplied; the default); "
+                             "joint: the variances' joint density per hypothesis (for correlated features)")
+
+
 def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--jobs", type=_int_at_least(1), default=os.cpu_count() or 1,
+    _add_detector_argument(parser)
+    parser.add_argument("--jobs", type=_int_at_least(1), default=None,
                         help="worker processes (default: one per core); results do not depend on it")
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
                         help="local process pool (default) or ray (pip install 'asqrl[ray]')")
+    parser.add_argument("--ray-address", metavar="ADDRESS",
+                        help="with --executor ray: the existing Ray cluster to run on (default: $RAY_ADDRESS; "
+                             "none: a private local instance)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -852,6 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="Jaco only: start-goal pairs of the pool (default: 5000)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
+    _add_detector_argument(demo)
     demo.set_defaults(func=cmd_demo)
 
     detect = sub.add_parser("detect", help="which features do my demonstrations underspecify?",
@@ -878,6 +915,7 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions, ask the model anew")
     _add_llm_arguments(detect)
     detect.add_argument("--json", action="store_true", help="print one JSON document")
+    _add_detector_argument(detect)
     detect.set_defaults(func=cmd_detect)
 
     demos = sub.add_parser("demos", help="recorded demonstrations in (ROS 2 bags, CSV, NPZ)",
@@ -1079,6 +1117,8 @@ def build_parser() -> argparse.ArgumentParser:
                                            "filtering; five methods, 0-5 extra demonstrations, 5 seeds. Resumable.")
     reproduce.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
+    reproduce.add_argument("--seeds", type=_int_at_least(1),
+                           help="seeds per condition (default: 5, the paper's; 2 with --quick)")
     _add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
     for command in [*sub.choices.values(), *demos_sub.choices.values(), *study_sub.choices.values(),

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .artefacts import artefact_key
+from .joint import JointReferences
 from .demonstrators import SimulatedHuman
 from .detection import Detection, Prior, detect
 from .evaluation import TOP_K, normalized_reward
@@ -135,11 +136,13 @@ class Episodes:
     irl: WeightedMaxEntIRL
     config: EpisodeConfig = EpisodeConfig()
     prior: Prior | None = None
+    joint: JointReferences | None = None  # given: the joint detector (asqrl.joint) instead of the paper's
 
     def key(self) -> str:
         """Content hash of everything that decides an episode's results but its (condition, seed)."""
-        return artefact_key("episodes", EPISODE_VERSION, self.pool.fingerprint(), self.references.key(),
-                            self.theta_star, float(self.beta), self.levels, self.irl, self.config, self.prior)
+        parts = ("episodes", EPISODE_VERSION, self.pool.fingerprint(), self.references.key(), self.theta_star,
+                 float(self.beta), self.levels, self.irl, self.config, self.prior)
+        return artefact_key(*parts, *(("joint", self.joint.key()) if self.joint is not None else ()))
 
     def plan(self, condition: Sequence[str], seed: int) -> EpisodeRuns:
         """Demonstrate, detect and ask for every method: everything but the learning."""
@@ -148,7 +151,7 @@ class Episodes:
         rng_init, rng_extra = demonstration_streams(seed, condition)
         human = SimulatedHuman(pool, self.theta_star, neglected=condition, beta=self.beta)
         initial = human.demonstrate(config.n_init, rng=rng_init)
-        detection = detect(pool.phi_all[initial], self.references, self.prior, names=pool.names)
+        detection = detect(pool.phi_all[initial], self.references, self.prior, names=pool.names, joint=self.joint)
         answers = rng_extra.bit_generator.state
         plans, extra, runs, problems = {}, {}, [], []
         for method in config.methods:

@@ -13,18 +13,19 @@ def test_quick_reproduction_writes_every_output(tmp_path, capsys, monkeypatch):
     assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "2"]) == 0
     report = capsys.readouterr().out
     for name in ("results.csv", "summary.csv", "summary.md", "detection.csv", "detection.md", "report.md",
-                 "grid_base.png", "jaco_base.png", "jaco_extra.png"):
+                 "grid_base.png", "jaco_base.png", "jaco_extra.png", "jaco_plain.png"):
         assert (out / name).exists(), name
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["env", "setting", "underspecified", "method", "n_extra", "seed", "normalized_reward",
                              "asked", "detected", "relevance_source"]
     conditions = {(r["setting"], r["underspecified"]) for r in rows}
-    assert len(conditions) == 2 + 10 + 10  # grid singles; jaco 4 singles + 6 pairs, twice
+    assert len(conditions) == 2 + 10 + 10 + 10  # grid singles; jaco 4 singles + 6 pairs, three settings
     assert {r["relevance_source"] for r in rows if r["setting"] == "jaco-8"} == {"static"}
     assert {r["relevance_source"] for r in rows if r["setting"] != "jaco-8"} == {"none"}
     assert len(rows) == len(conditions) * 2 * 5 * 6  # seeds x methods x (0..5 extra)
-    assert "beta_high" in report and "## jaco-8" in report
+    assert "beta_high" in report and "## jaco-8" in report and "## jaco-plain" in report
+    assert "Detector: the paper's" in report
     asked = {(r["setting"], r["method"]): r for r in rows if r["n_extra"] == "5"}
     assert all(asked["jaco-4", m]["detected"] == "" for m in ("Oracle", "Random-Demo", "Random-Feat"))
     assert asked["jaco-4", "ASQ"]["detected"] != ""

@@ -8,6 +8,7 @@ from asqrl.episode import EpisodeConfig
 from asqrl.experiments.results import RowLabels
 from asqrl.experiments.runner import environment_episodes
 from asqrl.experiments.tuning import load_tuning, rationality_grid, tuned_rationality, tuning_key
+from asqrl.joint import JointReferences
 from asqrl.reference import ReferenceDistributions
 from asqrl.weighting import Rationality
 
@@ -36,6 +37,7 @@ def test_the_tuning_key_changes_with_every_input(template, grid_pool):
         "seeds": key(template, seeds=(1000, 1001)),
         "conditions": key(template, conditions=CONDITIONS[:1]),
         "grid": key(template, grid=rationality_grid(highs=(1.0,))),
+        "detector": key(replace(template, joint=JointReferences.build(grid_pool, 50.0, 10, n_draws=20))),
     }
     assert len(set(changed.values())) == len(changed) and key(template) not in changed.values()
     # the levels being tuned are not an input of the tuning

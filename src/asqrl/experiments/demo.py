@@ -51,13 +51,15 @@ def run_demo(
     n_extra: int = 5,
     options: dict | None = None,
     progress: bool = False,
+    detector: str = "independent",
 ) -> Demo:
     """Prepare (or reuse from the cache) pool, references and β, then run one ASQ episode."""
     env = get_environment(env_name, **(options or {}))
     neglected = choose_neglected(env, neglect, seed)
-    setting = prepare_setting(env, None, n_init, progress)
+    setting = prepare_setting(env, None, n_init, progress, detector)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    template = environment_episodes(env, setting.pool, setting.references, Rationality(), config, setting.prior)
+    template = environment_episodes(env, setting.pool, setting.references, Rationality(), config, setting.prior,
+                                    setting.joint)
     labels = RowLabels(env.name, "demo", setting.relevance_source)
     levels, _ = tuned_rationality(template, env.conditions(), None, labels, progress=progress,
                                   quick=env.quick_demo_tuning)

@@ -13,6 +13,7 @@ argument of their process, Ray workers read it from the object store.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import multiprocessing.connection
 import pickle
 import signal
@@ -136,14 +137,24 @@ class LocalProcesses:
                 conn.close()
 
 
+def ray_address(address: str | None = None) -> str | None:
+    """The cluster to connect to: ``address``, else ``$RAY_ADDRESS`` (as Ray itself reads it), else none."""
+    return address or os.environ.get("RAY_ADDRESS") or None
+
+
 @dataclass(frozen=True)
 class Ray:
-    """Tasks as Ray tasks: on the Ray instance this process is connected to, else a local one with ``jobs`` CPUs.
+    """Tasks as Ray tasks: on an existing cluster when there is an address (``address``, else
+    ``$RAY_ADDRESS``), else on a private local instance with ``jobs`` CPUs.
 
-    The context is put in the object store once; every task reads it from there.
+    Connected to a cluster, nothing about resources is passed: the cluster's CPUs
+    decide the parallelism. The context is put in the object store once and every
+    task reads it from there; tasks touch no file and results come back to the
+    caller, so workers may be on other machines (with asqrl installed).
     """
 
     jobs: int = 1
+    address: str | None = None
 
     def map(self, fn: Job, context: Any, tasks: Sequence[Task]) -> Iterator[tuple[int, Any]]:
         if not tasks:
@@ -153,7 +164,15 @@ class Ray:
         except ImportError:
             raise AsqError("the ray executor needs Ray: pip install 'asqrl[ray]'") from None
         if not ray.is_initialized():
-            ray.init(num_cpus=self.jobs, include_dashboard=False, log_to_driver=False)
+            address = ray_address(self.address)
+            if address:
+                try:
+                    ray.init(address=address, log_to_driver=False)
+                except (ConnectionError, ValueError, RuntimeError) as exc:
+                    raise AsqError(f"cannot connect to the Ray cluster at {address!r}: "
+                                   f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+            else:
+                ray.init(num_cpus=self.jobs, include_dashboard=False, log_to_driver=False)
         remote = ray.remote(_indexed)
         shared = ray.put(context)
         pending = [remote.remote(fn, shared, i, task) for i, task in enumerate(tasks)]
@@ -176,10 +195,12 @@ def _indexed(fn: Job, context: Any, index: int, task: Task) -> tuple[int, Any]:
 EXECUTORS = ("local", "ray")
 
 
-def make_executor(name: str, jobs: int = 1) -> Executor:
-    """The executor called ``name`` ("local" or "ray") with ``jobs`` workers."""
+def make_executor(name: str, jobs: int = 1, address: str | None = None) -> Executor:
+    """The executor called ``name`` ("local" or "ray") with ``jobs`` workers (Ray: or the cluster at ``address``)."""
     if name == "local":
+        if address:
+            raise AsqError("a Ray cluster's address needs the ray executor (--executor ray)")
         return LocalProcesses(jobs)
     if name == "ray":
-        return Ray(jobs)
+        return Ray(jobs, address)
     raise AsqError(f"unknown executor {name!r}; choose {' or '.join(EXECUTORS)}")

@@ -22,12 +22,14 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..detection import FactorisedPrior
+from ..detection import DETECTORS, FactorisedPrior
 from ..envs.base import Environment, get_environment
 from ..episode import EpisodeConfig
 from ..files import atomic_write
 from ..methods import METHODS
 from ..pool import TrajectoryPool
+from ..errors import AsqError
+from ..joint import JointReferences, cached_joint_references
 from ..reference import ReferenceDistributions, build_or_load, cached_references
 from ..relevance import relevance_prior
 from ..relevance.sources import resolve_relevance
@@ -77,13 +79,18 @@ class Setting:
     references: ReferenceDistributions
     prior: FactorisedPrior | None
     relevance_source: str | None
+    joint: JointReferences | None = None  # the joint detector's references, when it is the one chosen
 
 
-def prepare_setting(env: Environment, out: Path | None, n_init: int = 10, progress: bool = False) -> Setting:
+def prepare_setting(env: Environment, out: Path | None, n_init: int = 10, progress: bool = False,
+                    detector: str = "independent") -> Setting:
     """Make the pool and the references; filter by relevance where the setting has distractors (θ* = 0).
 
-    The references are kept in ``out/references.json``, or in the cache folder when ``out`` is ``None``.
+    The references are kept in ``out/references.json`` (the joint detector's in
+    ``out/joint_references.json``), or in the cache folder when ``out`` is ``None``.
     """
+    if detector not in DETECTORS:
+        raise AsqError(f"unknown detector {detector!r}; choose {' or '.join(DETECTORS)}")
     pool = env.make_pool()
     prior, source, analysed = None, None, pool
     if np.any(env.theta_star == 0):
@@ -94,7 +101,12 @@ def prepare_setting(env: Environment, out: Path | None, n_init: int = 10, progre
         references = cached_references(analysed, env.beta_ref, n_init, progress=progress)
     else:
         references = build_or_load(analysed, env.beta_ref, n_init, out / "references.json", progress=progress)
-    return Setting(env, pool, references, prior, source)
+    joint = None
+    if detector == "joint":
+        joint = cached_joint_references(analysed, env.beta_ref, n_init, progress=progress)
+        if out is not None:
+            joint.save(out / "joint_references.json")
+    return Setting(env, pool, references, prior, source, joint)
 
 
 def sweep_setting(
@@ -115,7 +127,7 @@ def sweep_setting(
     """
     s = setting
     labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
-    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior)
+    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint)
     levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
                                       quick=quick_tuning, executor=executor)
     episodes = replace(template, levels=levels)
@@ -138,6 +150,8 @@ def run_experiment(
     options: dict | None = None,
     jobs: int = 1,
     executor: str = "local",
+    detector: str = "independent",
+    ray_address: str | None = None,
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -148,14 +162,15 @@ def run_experiment(
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
-    setting = prepare_setting(env, out, n_init, progress)
+    setting = prepare_setting(env, out, n_init, progress, detector)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
     rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
-                                        make_executor(executor, jobs), progress)
+                                        make_executor(executor, jobs, ray_address), progress)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)
     text = summary_markdown(rows, levels, title)
+    text += f"\nDetector: {detector}.\n"
     if setting.relevance_source:
         text += (f"\nRelevance source: {setting.relevance_source}; features analysed by the detector: "
                  f"{', '.join(setting.references.names)}.\n")

@@ -6,7 +6,10 @@ conditions), then run on the test split:
 * ``grid``: GridRobot, each feature underspecified (paper figure ``fig:grid_base``);
 * ``jaco-4``: JacoRobot, 4 task features, each single feature and each pair (``fig:jaco_base``);
 * ``jaco-8``: JacoRobot with 4 distractors, relevance filtering first, singles and pairs
-  (``fig:jaco_extra``).
+  (``fig:jaco_extra``);
+* ``jaco-plain``: JacoRobot's 4 task features with plain (uncapped) distances,
+  singles and pairs: not in the paper; the setting where its detector's
+  independence assumption fails (``--detector joint`` is the one made for it).
 
 Outputs in the folder: ``results.csv`` (the runner's columns plus ``relevance_source``),
 ``summary.csv``/``summary.md`` (mean ± standard error per setting × condition × method ×
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..envs.base import get_environment
+from ..errors import AsqError
 from ..files import atomic_write
 from ..methods import METHODS
 from ..episode import EpisodeConfig
@@ -53,6 +57,8 @@ def settings(quick: bool) -> list[SettingSpec]:
                     "JacoRobot, (a) one and (b) two features underspecified"),
         SettingSpec("jaco-8", "jaco", {"features": 8, **pairs}, (1, 2), "jaco_extra",
                     "JacoRobot with 4 distractors, (a) one and (b) two features underspecified"),
+        SettingSpec("jaco-plain", "jaco-plain", {**pairs}, (1, 2), "jaco_plain",
+                    "JacoRobot with plain distances (not in the paper), (a) one and (b) two features underspecified"),
     ]
 
 
@@ -107,21 +113,29 @@ def _markdown_summary(summary: list[dict]) -> str:
 
 
 def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int = 1,
-              progress: bool = True, executor: str = "local") -> dict:
-    """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes."""
+              progress: bool = True, executor: str = "local", detector: str = "independent",
+              seeds: int | None = None, ray_address: str | None = None) -> dict:
+    """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes.
+
+    ``seeds`` defaults to the paper's 5 (2 when ``quick``); the summaries' standard
+    errors and the figures use however many were run.
+    """
     out = Path(out)
-    seeds = 2 if quick else 5
+    if seeds is not None and seeds < 1:
+        raise AsqError(f"seeds must be at least 1, got {seeds}")
+    seeds = seeds if seeds is not None else (2 if quick else 5)
     config = EpisodeConfig(n_init=10, n_extra=5)
     all_rows: list[dict] = []
     info = {}
     started = time.perf_counter()
     for spec in settings(quick):
         t0 = time.perf_counter()
-        env = get_environment(spec.env, **({**spec.options, "progress": progress} if spec.env == "jaco" else {}))
+        env = get_environment(spec.env, **({**spec.options, "progress": progress} if spec.env.startswith("jaco")
+                                           else {}))
         folder = out / spec.name
-        setting = prepare_setting(env, folder, config.n_init, progress)
+        setting = prepare_setting(env, folder, config.n_init, progress, detector)
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
-        rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs),
+        rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs, ray_address),
                                         progress, quick_tuning=quick, label=spec.name)
         for r in rows:
             r.setdefault("relevance_source", "none")
@@ -143,14 +157,17 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         f"| {d['setting']} | {d['underspecified']} | {d['correct']} / {d['episodes']} |" for d in detection]
     atomic_write(out / "detection.md", lambda f: f.write("\n".join(det_md) + "\n"))
     total = time.perf_counter() - started
-    atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds)))
-    return {"settings": info, "seconds": total}
+    atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds, detector)))
+    return {"settings": info, "seconds": total, "detector": detector}
 
 
-def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int) -> str:
+def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int,
+            detector: str = "independent") -> str:
+    which = ("the paper's (independent per-feature likelihoods)" if detector == "independent"
+             else "the joint one (a Gaussian of the log-variance vector per hypothesis), not the paper's")
     lines = ["# ASQ: the paper's simulated experiments", "",
              f"{'Quick (reduced) run' if quick else 'Full-scale run'}: {seeds} seeds, 10 initial and 0-5 extra "
-             f"demonstrations, five methods. Total time {total:.0f} s.", "",
+             f"demonstrations, five methods. Detector: {which}. Total time {total:.0f} s.", "",
              "| setting | trajectories | relevance | analysed features | beta_high | beta_low | time (s) |",
              "|---|---|---|---|---|---|---|"]
     for name, s in info.items():

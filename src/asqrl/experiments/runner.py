@@ -34,10 +34,12 @@ def environment_episodes(
     levels: Rationality,
     config: EpisodeConfig = EpisodeConfig(),
     prior: Prior | None = None,
+    joint=None,
 ) -> Episodes:
-    """The episodes of an environment: its simulated person (θ*, β_ref) and its learner settings."""
+    """The episodes of an environment: its simulated person (θ*, β_ref) and its learner settings; with
+    ``joint`` (:class:`asqrl.joint.JointReferences`) they detect with the joint detector."""
     return Episodes(pool, references, env.theta_star, env.beta_ref, levels,
-                    WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr), config, prior)
+                    WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr), config, prior, joint)
 
 
 def run_episode(episodes: Episodes, condition: Sequence[str], seed: int, labels: RowLabels) -> list[dict]:
