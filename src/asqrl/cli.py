@@ -509,8 +509,12 @@ def cmd_study_power(args: argparse.Namespace) -> int:
     model = Model.from_study(data)
     env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     pool = env.make_pool()
+    from .experiments.executors import make_executor
+
+    jobs, address = _run_resources(args)
     rows = power(protocol, model, env, pool, args.participants, args.simulations, args.alpha, args.seed,
-                 args.samples, progress=not args.json)
+                 args.samples, progress=not (args.json or args.quiet), executor=make_executor(args.executor, jobs,
+                                                                                            address))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     from .files import atomic_write
@@ -759,8 +763,9 @@ def _add_detector_argument(parser: argparse.ArgumentParser) -> None:
                              "joint: the variances' joint density per hypothesis (for correlated features)")
 
 
-def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    _add_detector_argument(parser)
+def _add_run_arguments(parser: argparse.ArgumentParser, detector: bool = True) -> None:
+    if detector:
+        _add_detector_argument(parser)
     parser.add_argument("--jobs", type=_int_at_least(1), default=None,
                         help="worker processes (default: one per core); results do not depend on it")
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
@@ -1039,6 +1044,7 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
     pw.add_argument("--out", default="study-power", help="folder for power.csv and power.png (default: study-power)")
     pw.add_argument("--json", action="store_true", help="print the table as JSON")
+    _add_run_arguments(pw, detector=False)
     pw.set_defaults(func=cmd_study_power)
 
     stats_p = sub.add_parser("stats", help="statistics as a study paper reports them",

@@ -180,3 +180,12 @@ def test_power_refuses_bad_input_in_one_line(argv, message, capsys, tmp_path):
     assert code != 0
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_power_does_not_depend_on_the_executor(tmp_path, capsys):
+    tables = []
+    for jobs in ("1", "2"):
+        assert main(["study", "power", "--participants", "4", "--simulations", "20", "--pairs", "60", "--out",
+                     str(tmp_path / jobs), "--json", "--jobs", jobs]) == 0
+        tables.append(json.loads(capsys.readouterr().out))
+    assert tables[0] == tables[1]

@@ -15,6 +15,8 @@ p < α, with its Monte Carlo standard error √(p(1−p)/S).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import AsqError
@@ -47,55 +49,85 @@ def simulate_cells(protocol, model: Model, env, pool, n: int, study: int, rng) -
     return cells
 
 
-def power(protocol, model: Model, env, pool, participants: list[int], simulations: int = 200, alpha: float = 0.05,
-          seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False) -> list[dict]:
-    """Per N: the share of simulated studies whose condition effect on reward improvement has p < ``alpha``."""
-    if simulations < 2 or not participants or min(participants) < 2:
-        raise AsqError("power needs at least 2 simulations and at least 2 participants per study")
+@dataclass(frozen=True)
+class Learner:
+    """What the analysis needs of an environment, as plain data (it travels to worker processes and Ray)."""
+
+    name: str
+    theta_star: np.ndarray
+    beta_ref: float
+    n_iter: int
+    lr: float
+
+    @classmethod
+    def of(cls, env) -> "Learner":
+        return cls(env.name, np.asarray(env.theta_star, dtype=float), float(env.beta_ref), int(env.n_iter),
+                   float(env.lr))
+
+
+STUDIES_PER_TASK = 10  # simulated studies learned together in one batch (one task of the executor)
+
+
+def _studies(context: tuple, task: tuple[int, int, int, int]) -> list[float | None]:
+    """One task: simulate ``count`` studies of ``n`` participants, analyse each; their p-values (None: not fitted)."""
+    protocol, model, learner, pool, sample_set = context
+    n, first, count, seed = task
+    rng = np.random.default_rng([seed, n, first])
     naming = {c.name for c in protocol.conditions if "{feature}" in c.prompt}
     tasks = [t for t in protocol.tasks if not t.practice]
-    if not tasks:
-        raise AsqError("the study has no experimental task (every task is marked practice)")
+    batch, initial = {}, {}
+    for s in range(first, first + count):
+        batch.update(simulate_cells(protocol, model, learner, pool, n, s, rng))
+        for i, t in enumerate(tasks):
+            initial[(s, t.name)] = initial_demonstrations(protocol, learner, pool, i, rng)
     train = pool.phi("train")
-    levels = protocol.condition_names
+    samples = train[rng.choice(len(train), size=min(sample_set, len(train)), replace=False)]
+    rule = {}
+    for weights in ("asq", "uniform"):  # the paper's rule: weighted where the feature was named
+        cells = {k: v for k, v in batch.items() if (k[2] in naming) == (weights == "asq")}
+        if cells:
+            inits = {k: initial[k] for k in {v[1] for v in cells.values()}}
+            rule.update({k: v for (k, _), v in improvements(learner, pool, cells, inits, (weights,), samples).items()})
+    out: list[float | None] = []
+    for study in range(first, first + count):
+        rows = [{"participant": k[1], "condition": k[2], "position": k[3], "rule": v}
+                for k, v in rule.items() if k[0] == study]
+        fit = _lmm(_mean_over_tasks(rows, "rule"), "rule", protocol.condition_names, "python")
+        out.append(None if "error" in fit else float(fit["anova"]["p"]))
+    return out
+
+
+def power(protocol, model: Model, env, pool, participants: list[int], simulations: int = 200, alpha: float = 0.05,
+          seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False, executor=None) -> list[dict]:
+    """Per N: the share of simulated studies whose condition effect on reward improvement has p < ``alpha``.
+
+    The studies are cut into tasks of :data:`STUDIES_PER_TASK`, each with its own
+    random stream, so the result does not depend on the executor or its workers.
+    """
+    from ..experiments.executors import Serial
+
+    if simulations < 2 or not participants or min(participants) < 2:
+        raise AsqError("power needs at least 2 simulations and at least 2 participants per study")
+    if not [t for t in protocol.tasks if not t.practice]:
+        raise AsqError("the study has no experimental task (every task is marked practice)")
+    context = (protocol, model, Learner.of(env), pool, sample_set)
+    tasks = [(n, first, min(STUDIES_PER_TASK, simulations - first), seed)
+             for n in participants for first in range(0, simulations, STUDIES_PER_TASK)]
+    results: dict[int, list[float | None]] = {n: [] for n in participants}
+    from tqdm.auto import tqdm
+
+    with tqdm(total=len(tasks) * 1, desc="simulated studies", unit="batch", disable=not progress) as bar:
+        for index, pvalues in (executor or Serial()).map(_studies, context, tasks):
+            results[tasks[index][0]].extend(pvalues)
+            bar.update(1)
     out = []
     for n in participants:
-        rng = np.random.default_rng([seed, n])
-        significant, pvalues, failed = 0, [], 0
-        studies = range(simulations)
-        if progress:
-            from tqdm import tqdm
-
-            studies = tqdm(studies, desc=f"N = {n}", unit="study")
-        batch: dict = {}
-        initial: dict = {}
-        for s in studies:
-            batch.update(simulate_cells(protocol, model, env, pool, n, s, rng))
-            for i, t in enumerate(tasks):
-                initial[(s, t.name)] = initial_demonstrations(protocol, env, pool, i, rng)
-            if len(batch) >= 600 or s == simulations - 1:  # learn many studies in one batch
-                samples = train[rng.choice(len(train), size=min(sample_set, len(train)), replace=False)]
-                rule = {}
-                for weights in ("asq", "uniform"):
-                    cells = {k: v for k, v in batch.items() if (k[2] in naming) == (weights == "asq")}
-                    inits = {k: initial[k] for k in {v[1] for v in cells.values()}}
-                    if cells:
-                        rule.update({k: v for (k, _), v in improvements(env, pool, cells, inits, (weights,),
-                                                                        samples).items()})
-                for study in sorted({k[0] for k in batch}):
-                    rows = [{"participant": k[1], "condition": k[2], "position": k[3], "rule": v}
-                            for k, v in rule.items() if k[0] == study]
-                    fit = _lmm(_mean_over_tasks(rows, "rule"), "rule", levels, "python")
-                    if "error" in fit:
-                        failed += 1
-                        continue
-                    pvalues.append(fit["anova"]["p"])
-                    significant += fit["anova"]["p"] < alpha
-                batch, initial = {}, {}
+        pvalues = [p for p in results[n] if p is not None]
         fitted = len(pvalues)
-        share = significant / fitted if fitted else float("nan")
-        out.append({"participants": n, "simulations": simulations, "fitted": fitted, "failed": failed,
-                    "power": share, "mc_se": float(np.sqrt(share * (1 - share) / fitted)) if fitted else float("nan"),
+        share = sum(p < alpha for p in pvalues) / fitted if fitted else float("nan")
+        out.append({"participants": n, "simulations": simulations, "fitted": fitted,
+                    "failed": simulations - fitted, "power": share,
+                    "mc_se": float(np.sqrt(share * (1 - share) / fitted)) if fitted else float("nan"),
                     "median_p": float(np.median(pvalues)) if pvalues else float("nan")})
     return out
 
