@@ -14,20 +14,16 @@ Run: `.venv/bin/python benchmarks/study_analyze.py [--repeats 100] [--samples 20
 from __future__ import annotations
 
 import argparse
-import socket
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 
 def simulated_export(folder: Path, participants: int) -> Path:
-    import uvicorn
-
     from asqrl.envs import get_environment
     from asqrl.study.export import export
     from asqrl.study.protocol import default_protocol, load_protocol
-    from asqrl.study.server import create_app
+    from asqrl.study.server import create_app, running
     from asqrl.study.simulate import simulate
     from asqrl.study.store import Store
 
@@ -36,19 +32,8 @@ def simulated_export(folder: Path, participants: int) -> Path:
     env = get_environment("franka")
     store = Store(folder / "study.sqlite")
     app = create_app(protocol, store, env.arm, "bench", default_protocol(), env)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", access_log=False))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.05)
-    try:
-        simulate(f"http://127.0.0.1:{port}", "bench", participants, 0)
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
+    with running(app) as url:
+        simulate(url, "bench", participants, 0)
     export(store, folder / "export")
     store.close()
     return folder / "export"

@@ -517,16 +517,9 @@ def cmd_study_power(args: argparse.Namespace) -> int:
                                                                                             address))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from .files import atomic_write
+    from .files import write_rows
 
-    def write(handle) -> None:
-        import csv
-
-        w = csv.DictWriter(handle, fieldnames=list(rows[0]), lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-
-    atomic_write(out / "power.csv", write)
+    write_rows(out / "power.csv", rows)
     plot_power(rows, out / "power.png", args.alpha)
     if args.json:
         print(json.dumps(rows, indent=1))
@@ -627,7 +620,7 @@ def _arm(args: argparse.Namespace):
 
     env = get_environment(args.env)
     if env.arm is None:
-        raise AsqError(f"`asq {args.command}` needs an arm environment (jaco, jaco8, franka); "
+        raise AsqError(f"`asq {args.command}` needs an arm environment (jaco, jaco8, jaco-plain, franka); "
                        f"{args.env!r} has none" + (": use `asq demo --plot`" if args.command == "render" else ""))
     return Arm.from_scene(load_scene(args.scene)) if getattr(args, "scene", None) else env.arm
 
@@ -883,7 +876,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
                           description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
-    demo.add_argument("--env", default="grid", help="environment: grid, jaco, jaco8 or franka (default: grid)")
+    demo.add_argument("--env", default="grid", help="environment: grid, jaco, jaco8, jaco-plain or franka (default: grid)")
     demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
                       help="features the simulated person neglects (default: one at random)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")

@@ -151,6 +151,16 @@ def _k_cheapest_flips(costs: np.ndarray, limit: int) -> Iterator[tuple[float, tu
             heapq.heappush(heap, (total - float(c[last]) + nxt, last + 1, chosen[:-1] + (last + 1,)))
 
 
+def _normalised(hyp: np.ndarray, log_post: np.ndarray, top: int, as_names) -> tuple:
+    """Marginals, MAP mask and the ``top`` most probable (names, probability) of enumerated hypotheses
+    (H, k) with unnormalised log-posteriors (H,)."""
+    if not np.any(np.isfinite(log_post)):
+        raise AsqError("the prior gives zero probability to every hypothesis")
+    post = np.exp(log_post - logsumexp(log_post))
+    order = np.argsort(-post, kind="stable")[:top]
+    return post @ hyp, hyp[order[0]], [(as_names(hyp[j]), float(post[j])) for j in order]
+
+
 def detect(
     demo_phi: np.ndarray,
     references: ReferenceDistributions,
@@ -198,14 +208,7 @@ def detect(
         if isinstance(prior, FactorisedPrior) and prior.p.shape != (k,):
             raise AsqError(f"the prior has {prior.p.shape[0]} features, the references {k}")
         hyp, log_lik = joint.log_likelihood(variances)
-        log_post = log_lik + prior.log_prob(hyp)
-        if not np.any(np.isfinite(log_post)):
-            raise AsqError("the prior gives zero probability to every hypothesis the references hold")
-        post = np.exp(log_post - logsumexp(log_post))
-        marginals = post @ hyp
-        order = np.argsort(-post, kind="stable")[:top]
-        map_mask = hyp[order[0]]
-        posterior = [(as_names(hyp[j]), float(post[j])) for j in order]
+        marginals, map_mask, posterior = _normalised(hyp, log_lik + prior.log_prob(hyp), top, as_names)
         floored = as_names(np.all(ll <= LOGLIK_FLOOR, axis=1))
         return Detection(names, variances, ll, marginals, as_names(map_mask), posterior, floored, "joint",
                          int(len(hyp)))
@@ -232,12 +235,6 @@ def detect(
         codes = np.arange(2**k)[:, None]
         hyp = ((codes >> np.arange(k)) & 1).astype(bool)
         log_post = np.where(hyp, ll[:, 0], ll[:, 1]).sum(axis=1) + prior.log_prob(hyp)
-        if not np.any(np.isfinite(log_post)):
-            raise AsqError("the prior gives zero probability to every hypothesis")
-        post = np.exp(log_post - logsumexp(log_post))
-        marginals = post @ hyp
-        order = np.argsort(-post, kind="stable")[:top]
-        map_mask = hyp[order[0]]
-        posterior = [(as_names(hyp[j]), float(post[j])) for j in order]
+        marginals, map_mask, posterior = _normalised(hyp, log_post, top, as_names)
     floored = as_names(np.all(ll <= LOGLIK_FLOOR, axis=1))
     return Detection(names, variances, ll, marginals, as_names(map_mask), posterior, floored)

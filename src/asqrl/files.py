@@ -54,6 +54,19 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None])
         write(handle)
 
 
+def write_rows(path: str | os.PathLike[str], rows: list[dict], columns: list[str] | None = None) -> None:
+    """A CSV of dict rows (columns: the first row's keys unless given), written atomically."""
+    import csv
+
+    def write(handle: IO[str]) -> None:
+        writer = csv.DictWriter(handle, fieldnames=columns or list(rows[0]), lineterminator="\n",
+                                extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+    atomic_write(path, write)
+
+
 def read_mapping(path: str | os.PathLike[str], label: str) -> object:
     """Parse a TOML (by suffix) or JSON file; a missing or malformed file raises :class:`AsqError`."""
     path = Path(path)

@@ -144,3 +144,12 @@ def test_a_flat_direction_of_the_deviance_is_left_out_as_lmertest_does():
         off = [(path, x, y) for path, x, y in numbers(ours, theirs) if abs(x - y) > 1e-6 * max(abs(y), 1e-12)
                and not (path.endswith(".p") and max(x, y) < 1e-12)]
         assert off == [], off
+
+
+def test_a_table_the_model_explains_exactly_is_a_one_line_error():
+    orders = ORDERS[:4]  # positions vary, so only the fit is exact, not the design singular
+    table = {"participant": [str(i) for i, o in enumerate(orders) for _ in o],
+             "condition": [c for o in orders for c in o], "position": [p for o in orders for p in (1, 2, 3)]}
+    table["y"] = [{"U": 0.1, "R": 0.2, "E": 0.3}[c] for c in table["condition"]]
+    with pytest.raises(AsqError, match="explain the outcome exactly"):
+        fit_lmm(table, "y")

@@ -1,9 +1,6 @@
 """`asq study analyze` on a simulated study: simulate (over HTTP) → export → analyze, and what it must hold."""
 
 import json
-import socket
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -18,11 +15,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def export(tmp_path_factory):
-    import uvicorn
-
     from asqrl.study.export import export as write_export
     from asqrl.study.protocol import default_protocol, load_protocol
-    from asqrl.study.server import create_app
+    from asqrl.study.server import create_app, running
     from asqrl.study.simulate import simulate
     from asqrl.study.store import Store
 
@@ -32,19 +27,8 @@ def export(tmp_path_factory):
     env = get_environment("franka", pairs=60)
     store = Store(folder / "study.sqlite")
     app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", access_log=False))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.05)
-    try:
-        simulate(f"http://127.0.0.1:{port}", "admin-secret", 12, 0, 60)
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
+    with running(app) as url:
+        simulate(url, "admin-secret", 12, 0, 60)
     write_export(store, folder / "export")
     store.close()
     return folder / "export"

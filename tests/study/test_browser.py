@@ -11,8 +11,6 @@ import csv
 import io
 import os
 import shutil
-import socket
-import threading
 import time
 import zipfile
 from pathlib import Path
@@ -43,12 +41,10 @@ def study_file(folder: Path) -> Path:
 
 @pytest.fixture
 def live(tmp_path):
-    import uvicorn
-
     from asqrl.envs import get_environment
     from asqrl.study.arm_view import ArmView
     from asqrl.study.protocol import load_protocol
-    from asqrl.study.server import create_app
+    from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
 
     path = study_file(tmp_path)
@@ -58,19 +54,8 @@ def live(tmp_path):
     view = ArmView(env.arm)
     store = Store(tmp_path / "study.sqlite")
     app = create_app(protocol, store, env.arm, "admin-secret", path.read_text(), env, view)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", access_log=False))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.time() + 30
-    while not server.started and time.time() < deadline:
-        time.sleep(0.05)
-    assert server.started
-    yield f"http://127.0.0.1:{port}", view, store, env
-    server.should_exit = True
-    thread.join(timeout=10)
+    with running(app) as url:
+        yield url, view, store, env
     view.close()
     store.close()
 

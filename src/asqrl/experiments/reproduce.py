@@ -22,7 +22,6 @@ resumes. ``quick`` is a reduced version for CI: 2 seeds, a 300-pair Jaco pool an
 
 from __future__ import annotations
 
-import csv
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from pathlib import Path
 
 from ..envs.base import get_environment
 from ..errors import AsqError
-from ..files import atomic_write
+from ..files import atomic_write, write_rows
 from ..methods import METHODS
 from ..episode import EpisodeConfig
 from .executors import make_executor
@@ -72,15 +71,6 @@ def _summary_rows(rows: list[dict]) -> list[dict]:
         out.append({"setting": setting, "underspecified": condition, "method": method, "n_extra": n,
                     "mean": f"{mean:.6f}", "se": f"{se:.6f}", "runs": len(values)})
     return out
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    def write(handle) -> None:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]), lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-
-    atomic_write(path, write)
 
 
 def _detection_rows(rows: list[dict]) -> list[dict]:
@@ -149,10 +139,10 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
                            "table": summary_table(rows)}
     write_results(out / "results.csv", all_rows)
     summary = _summary_rows(all_rows)
-    _write_csv(out / "summary.csv", summary)
+    write_rows(out / "summary.csv", summary)
     atomic_write(out / "summary.md", lambda f: f.write(_markdown_summary(summary)))
     detection = _detection_rows(all_rows)
-    _write_csv(out / "detection.csv", detection)
+    write_rows(out / "detection.csv", detection)
     det_md = ["| setting | underspecified | correct / episodes |", "|---|---|---|"] + [
         f"| {d['setting']} | {d['underspecified']} | {d['correct']} / {d['episodes']} |" for d in detection]
     atomic_write(out / "detection.md", lambda f: f.write("\n".join(det_md) + "\n"))

@@ -115,6 +115,9 @@ class RandomIntercept:
         self.sizes = np.bincount(d.groups)
         self.lam = self._fit_lambda()
         self.sigma2 = self._profile(self.lam)[1]
+        if not self.sigma2 > 1e-14 * max(float(np.var(d.y)), 1e-300):
+            raise AsqError("the factor and covariates explain the outcome exactly (no residual "
+                           "variance), so the model's tests are undefined")
         self.tau2 = self.lam * self.sigma2  # σ_b²
         self.beta, self.C = self._beta_cov(self.tau2, self.sigma2)
         # inference in lmerTest's variance parameters: θ = σ_b/σ (the relative standard deviation) and σ

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AsqError
-from ..files import atomic_write
+from ..files import atomic_write, write_rows
 from .protocol import TLX_SCALES, Protocol, parse_protocol
 
 VARIANTS = {"rule": "rule", "all_weighted": "weighted", "all_unweighted": "unweighted"}  # name: column
@@ -287,7 +287,7 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
             emphasis[e["condition"]][e["category"]] += 1
     result["emphasis"] = emphasis
     result["demonstrations"] = demonstration_stats(data, names)
-    _write_rows(out / "reward_improvement.csv", improvement)
+    write_rows(out / "reward_improvement.csv", improvement)
     from .report import figures, report
 
     result["figures"] = figures(data, improvement, result, env, out)
@@ -295,12 +295,3 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     atomic_write(out / "analysis.json", lambda h: json.dump(result, h, indent=1))
     result["reward_improvement"] = improvement
     return result
-
-
-def _write_rows(path: Path, rows: list[dict]) -> None:
-    def write(handle) -> None:
-        w = csv.DictWriter(handle, fieldnames=list(rows[0]), lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-
-    atomic_write(path, write)

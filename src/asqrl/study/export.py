@@ -24,18 +24,13 @@ import tomllib
 from pathlib import Path
 
 from ..errors import AsqError
-from ..files import atomic_write
+from ..files import atomic_write, write_rows
 from .protocol import TLX_SCALES, emphasis_category, parse_protocol, raw_tlx
 from .store import Store
 
 
 def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
-    def write(handle) -> None:
-        out = csv.DictWriter(handle, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
-        out.writeheader()
-        out.writerows(rows)
-
-    atomic_write(path, write)
+    write_rows(path, rows, columns)
 
 
 def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:

@@ -35,7 +35,8 @@ import io
 import secrets
 import tempfile
 import zipfile
-from contextlib import asynccontextmanager
+from collections.abc import Iterator
+from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
@@ -89,6 +90,31 @@ def _unzip_bag(data: bytes, folder: Path) -> Path:
     if not (bag / "metadata.yaml").is_file():
         raise AsqError("the zipped bag has no metadata.yaml")
     return bag
+
+
+@contextmanager
+def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0) -> Iterator[str]:
+    """Serve ``app`` with uvicorn in a background thread while the block runs (tests, benchmarks, notebooks);
+    yields its URL. ``port`` 0 takes a free one."""
+    import threading
+    import time
+
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False))
+    thread = threading.Thread(target=server.run, name="asq-study-server", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise AsqError(f"the study server did not start on {host}:{port}")
+        time.sleep(0.02)
+    bound = server.servers[0].sockets[0].getsockname()[1]
+    try:
+        yield f"http://{host}:{bound}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
 
 
 def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "",
