@@ -58,3 +58,14 @@ def test_quick_reproduction_is_the_same_from_scratch_on_every_executor(tmp_path,
             ray.shutdown()
     assert len(written) == (3 if ray is not None else 2)
     assert all(b == written["jobs 2"] for b in written.values())
+
+
+def test_the_report_says_how_many_seeds_ran_and_bad_seeds_are_refused(tmp_path, capsys):
+    from asqrl.errors import AsqError
+    from asqrl.experiments.reproduce import _report, reproduce
+
+    assert "Full-scale run: 20 seeds" in _report({}, [], 1.0, False, 20)
+    with pytest.raises(AsqError, match="seeds must be at least 1"):
+        reproduce(tmp_path / "r", seeds=0, progress=False)
+    assert main(["reproduce", "--seeds", "0", "--out", str(tmp_path / "r")]) != 0
+    assert "--seeds: must be at least 1" in capsys.readouterr().err
