@@ -3,7 +3,8 @@
 Commands: ``demo`` (one teaching episode with a simulated human), ``detect`` (your
 own demonstrations), ``demos import``, ``learn`` and ``rollout`` (recorded joint
 trajectories in, a learned reward, a timed trajectory out), ``study`` (the user
-study's protocol, server, simulated participants and export), ``stats`` (mixed
+study's protocol, server and pages, simulated participants, export, analysis and
+power), ``stats`` (mixed
 models as lme4/lmerTest/emmeans report them), ``relevance`` (which features matter,
 from a language model or labels), ``experiment`` (the single-feature experiment on
 one environment), ``reproduce`` (every simulated experiment of the paper), ``pool``
@@ -966,7 +967,8 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--out", required=True, help="FILE.csv, FILE.json or FILE.mcap")
     rollout.set_defaults(func=cmd_rollout)
 
-    study = sub.add_parser("study", help="the user study: protocol, server, simulated participants, export",
+    study = sub.add_parser("study",
+                           help="the user study: protocol, server, simulated participants, export, analysis, power",
                            description="The paper's within-subjects user study as software.")
     study_sub = study.add_subparsers(dest="action", required=True, metavar="ACTION")
     init = study_sub.add_parser("init", help="write the paper's protocol as a study file",
@@ -976,7 +978,7 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--out", required=True, help="the study file to write, e.g. study.toml")
     init.add_argument("--force", action="store_true", help="replace an existing file")
     init.set_defaults(func=cmd_study)
-    serve = study_sub.add_parser("serve", help="run the study server",
+    serve = study_sub.add_parser("serve", help="run the study server (participant and experimenter pages)",
                                  description="Serve the study (JSON API under /api/) from a study file, keeping "
                                              "every record in an SQLite database.")
     serve.add_argument("--study", required=True, help="the study file (from `asq study init`)")
