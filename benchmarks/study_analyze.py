@@ -61,9 +61,11 @@ def main() -> None:
         data_dir = simulated_export(Path(tmp), args.participants)
         print(f"simulated study, {args.participants} participants: {time.perf_counter() - start:.1f} s")
         data = StudyData.load(data_dir)
+        practice = {t.name for t in data.protocol.tasks if t.practice}
         cells = len({(d["participant"], d["condition"], d["task"]) for d in data.demonstrations
-                     if d["task"] != "familiarisation"})
-        runs = args.repeats * (2 * cells + 2 * 2)
+                     if d["task"] not in practice})
+        tasks = sum(not t.practice for t in data.protocol.tasks)
+        runs = args.repeats * (2 * cells + tasks)  # weighted and unweighted per cell, one baseline per task
         start = time.perf_counter()
         analyze(data, env, pool, Path(tmp) / "analysis", args.repeats, "python", 0, args.samples)
         total = time.perf_counter() - start

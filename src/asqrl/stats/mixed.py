@@ -142,7 +142,8 @@ class RandomIntercept:
         sigma2 = float(r @ self._hinv_dot(lam, r)) / (self.n - self.p)
         logdet_h = float(np.sum(np.log1p(lam * self.sizes)))
         logdet_x = float(np.linalg.slogdet(xhx)[1])
-        deviance = (self.n - self.p) * (1.0 + np.log(2 * np.pi * sigma2)) + logdet_h + logdet_x
+        with np.errstate(divide="ignore"):  # σ² = 0 (an exact fit): −∞, and the fit is refused after the search
+            deviance = (self.n - self.p) * (1.0 + np.log(2 * np.pi * sigma2)) + logdet_h + logdet_x
         return deviance, sigma2
 
     def _fit_lambda(self) -> float:
