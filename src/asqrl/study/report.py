@@ -77,7 +77,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
             ax.plot(range(1, len(levels) + 1), ys, color="grey", alpha=0.35, lw=0.8, marker="o", ms=2)
         ax.set_xticks(range(1, len(levels) + 1), levels, rotation=20)
         ax.set_title(feature)
-    axes[0][0].set_ylabel("feature sum (mean over a participant's demonstrations)")
+    axes[0][0].set_ylabel("feature sum, participant mean")
     fig.tight_layout()
     fig.savefig(out / "features.png", dpi=130)
     plt.close(fig)
