@@ -42,15 +42,21 @@ def real(tmp_path, env):
     store.close()
 
 
-def to_first_demonstration(client):
-    info = client.post("/api/admin/participants", headers=ADMIN).json()
-    h = {"X-Token": info["token"]}
+def answer_until_demonstration(client, h, target):
+    """Answer a participant's screens (choosing ``target``) up to their first demonstration; that screen."""
     view = client.get("/api/session", headers=h).json()
     answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 2},
-               "target": {"target": "B"}}
+               "target": {"target": target}}
     while view["kind"] != "demonstration":
         view = client.post("/api/session", headers=h, json={"step": view["key"],
                                                              "answer": answers.get(view["kind"], {})}).json()
+    return view
+
+
+def to_first_demonstration(client):
+    info = client.post("/api/admin/participants", headers=ADMIN).json()
+    h = {"X-Token": info["token"]}
+    view = answer_until_demonstration(client, h, "B")
     assert view["arm"] == "real" and view["demonstrations"] == 3
     return info["participant"], h, view
 
@@ -220,12 +226,7 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     view.move(number, goal)
     client.post("/api/arm/record", headers=h, json={"action": "stop"})
     take = client.get("/api/arm/take", headers=h).json()
-    screen = client.get("/api/session", headers=h).json()
-    answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 2},
-               "target": {"target": "D"}}
-    while screen["kind"] != "demonstration":
-        screen = client.post("/api/session", headers=h, json={"step": screen["key"],
-                                                               "answer": answers.get(screen["kind"], {})}).json()
+    screen = answer_until_demonstration(client, h, "D")
     reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": take})
     assert reply.status_code == 200 and reply.json()["demo"] == 2
     recorded = store.answer(number, screen["key"])
