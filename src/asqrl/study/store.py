@@ -27,31 +27,35 @@ from pathlib import Path
 from ..errors import AsqError
 from .protocol import Step
 
-SCHEMA_VERSION = 1
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS participants (
-    number INTEGER PRIMARY KEY,
-    token TEXT NOT NULL UNIQUE,
-    conditions TEXT NOT NULL,
-    created REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS meta (
-    key TEXT PRIMARY KEY,
-    value TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS answers (
-    participant INTEGER NOT NULL REFERENCES participants(number),
-    step TEXT NOT NULL,
-    kind TEXT NOT NULL,
-    position INTEGER NOT NULL,
-    condition TEXT NOT NULL,
-    task TEXT NOT NULL,
-    demo INTEGER NOT NULL,
-    answer TEXT NOT NULL,
-    created REAL NOT NULL,
-    PRIMARY KEY (participant, step)
-);
-"""
+#: each schema version's statements, applied in order to bring a database from the version before up to it
+#: (a new table or column is a new version here, never an edit of an old one, so old databases open)
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    1: (
+        """CREATE TABLE IF NOT EXISTS participants (
+            number INTEGER PRIMARY KEY,
+            token TEXT NOT NULL UNIQUE,
+            conditions TEXT NOT NULL,
+            created REAL NOT NULL
+        )""",
+        """CREATE TABLE IF NOT EXISTS meta (
+            key TEXT PRIMARY KEY,
+            value TEXT NOT NULL
+        )""",
+        """CREATE TABLE IF NOT EXISTS answers (
+            participant INTEGER NOT NULL REFERENCES participants(number),
+            step TEXT NOT NULL,
+            kind TEXT NOT NULL,
+            position INTEGER NOT NULL,
+            condition TEXT NOT NULL,
+            task TEXT NOT NULL,
+            demo INTEGER NOT NULL,
+            answer TEXT NOT NULL,
+            created REAL NOT NULL,
+            PRIMARY KEY (participant, step)
+        )""",
+    ),
+}
+SCHEMA_VERSION = max(MIGRATIONS)
 
 
 class Store:
@@ -67,16 +71,30 @@ class Store:
             self.db.execute("PRAGMA synchronous=FULL")
             self.db.execute("PRAGMA foreign_keys=ON")
             version = self.db.execute("PRAGMA user_version").fetchone()[0]
-            if version not in (0, SCHEMA_VERSION):
-                raise AsqError(f"study database {str(self.path)!r} has schema version {version}; this asqrl "
-                               f"reads version {SCHEMA_VERSION}")
-            if version == 0:
-                with self.transaction() as db:
-                    for statement in filter(str.strip, SCHEMA.split(";")):
-                        db.execute(statement)
-                    db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            if version > SCHEMA_VERSION:
+                raise AsqError(f"study database {str(self.path)!r} has schema version {version}, newer than this "
+                               f"asqrl reads ({SCHEMA_VERSION}): upgrade asqrl")
+            if version < SCHEMA_VERSION:
+                self._migrate(version)
         except sqlite3.DatabaseError as exc:
             raise AsqError(f"cannot open study database {str(self.path)!r}: {exc}") from None
+
+    def _migrate(self, version: int) -> None:
+        """Bring the database from ``version`` up to :data:`SCHEMA_VERSION` in one transaction; a database
+        with data in it is first copied beside itself (``NAME.vN.bak``), so nothing recorded can be lost."""
+        if version > 0:
+            backup = self.path.with_name(f"{self.path.name}.v{version}.bak")
+            if not backup.exists():
+                copy = sqlite3.connect(backup)
+                try:
+                    self.db.backup(copy)
+                finally:
+                    copy.close()
+        with self.transaction() as db:
+            for target in range(version + 1, SCHEMA_VERSION + 1):
+                for statement in MIGRATIONS[target]:
+                    db.execute(statement)
+            db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
@@ -85,10 +103,11 @@ class Store:
             self.db.execute("BEGIN IMMEDIATE")
             try:
                 yield self.db
+                self.db.execute("COMMIT")
             except BaseException:
-                self.db.execute("ROLLBACK")
+                if self.db.in_transaction:  # an error in the block, or a COMMIT that failed (disk full, I/O)
+                    self.db.execute("ROLLBACK")
                 raise
-            self.db.execute("COMMIT")
 
     def _read(self, sql: str, params: tuple = ()) -> list[tuple]:
         with self.lock:
