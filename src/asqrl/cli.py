@@ -412,6 +412,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         bag_folder = Path(args.study).parent / protocol.bag_folder
     store = Store(args.db)
     app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env, view, bag_folder)
+    app.state.study.prepare(progress=True)  # the rollouts are learned before anyone can connect
     url = f"http://{args.host}:{args.port}"
     print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}/admin", flush=True)
     if bag_folder is not None:
@@ -440,11 +441,15 @@ def cmd_study_simulate(args: argparse.Namespace) -> int:
     from .study.simulate import simulate
 
     result = simulate(args.url, args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN", ""), args.participants,
-                      args.seed, args.pairs)
+                      args.seed, args.pairs, concurrent=args.concurrency, arm=args.arm)
     lat = np.array(result["latencies"]) * 1e3
     print(f"{result['participants']} participants ({result['took_part_now']} took part now) in "
           f"{result['seconds']:.1f} s; {len(lat)} requests, median {np.median(lat):.1f} ms, "
           f"99th percentile {np.percentile(lat, 99):.1f} ms")
+    if result["scene_s"]:
+        scene = np.array(result["scene_s"])
+        print(f"3D views: {len(scene)} opened, first scene frame after median {np.median(scene) * 1e3:.0f} ms, "
+              f"at most {scene.max() * 1e3:.0f} ms")
     return 0
 
 
@@ -1004,6 +1009,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--participants", type=_int_at_least(1), required=True, help="how many people in all")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     sim.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
+    sim.add_argument("--concurrency", type=_int_at_least(1), default=12,
+                     help="how many take part at once, each in a thread (default: 12)")
+    sim.add_argument("--arm", action="store_true",
+                     help="each also opens the 3D view, as a browser tab would, while taking part")
     sim.set_defaults(func=cmd_study_simulate)
     ana = study_sub.add_parser("analyze", help="the study's analysis as the paper ran it",
                                description="Analyse `asq study export`'s files as the paper did: reward improvement "

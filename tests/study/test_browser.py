@@ -54,6 +54,7 @@ def live(tmp_path):
     view = ArmView(env.arm)
     store = Store(tmp_path / "study.sqlite")
     app = create_app(protocol, store, env.arm, "admin-secret", path.read_text(), env, view)
+    app.state.study.prepare()
     with running(app) as url:
         yield url, view, store, env
     view.close()
@@ -107,11 +108,6 @@ def drag_cup(page, view, participant, goal, steps=25):
 
 def shot(page, name):
     if SHOTS:
-        notices = page.frame_locator("#view").locator(".mantine-Notification-closeButton")
-        if not page.locator("#view-box").is_hidden():
-            for close in notices.all():  # "software WebGL" warnings: true here, not for a participant's browser
-                close.click()
-            page.wait_for_timeout(600)
         Path(SHOTS).mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(Path(SHOTS) / f"{name}.png"))
 

@@ -38,6 +38,7 @@ def real(tmp_path, env):
     assert protocol.arm == "real"
     store = Store(tmp_path / "study.sqlite")
     app = create_app(protocol, store, env.arm, "admin-secret", REAL, env)
+    app.state.study.prepare()
     yield TestClient(app), store, app.state.study
     store.close()
 
@@ -105,6 +106,16 @@ def test_an_uploaded_bag_is_the_participants_demonstration(real, tmp_path):
     assert reply.status_code == 422 and "run.sh" in reply.json()["detail"]
     too_big = client.post(url + "?kind=mcap", content=b"x", headers={**ADMIN, "Content-Length": str(MAX_UPLOAD + 1)})
     assert too_big.status_code == 413
+
+
+def test_in_a_real_arm_study_a_participant_cannot_post_a_demonstration(real):
+    client, store, _ = real
+    number, h, view = to_first_demonstration(client)
+    t, q = motion()
+    for body in ({"t": t.tolist(), "q": q.tolist()}, {"take": "x"}):
+        reply = client.post("/api/session", headers=h, json={"step": view["key"], "answer": body})
+        assert reply.status_code == 403 and "experimenter records" in reply.json()["detail"]
+    assert store.answer(number, view["key"]) is None
 
 
 def test_a_bag_dropped_into_the_folder_is_imported_once(real, tmp_path):
@@ -183,7 +194,9 @@ def simulated(tmp_path, env):
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     store = Store(tmp_path / "study.sqlite")
     view = ArmView(env.arm)
-    yield TestClient(create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env, view)), store, view
+    app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env, view)
+    app.state.study.prepare()
+    yield TestClient(app), store, view
     view.close()
     store.close()
 
@@ -227,8 +240,18 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     client.post("/api/arm/record", headers=h, json={"action": "stop"})
     take = client.get("/api/arm/take", headers=h).json()
     screen = answer_until_demonstration(client, h, "D")
-    reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": take})
+    for forged, status, message in [  # the page names the take; it never sends samples or their source
+        ({"t": take["t"], "q": take["q"]}, 422, "submit {\"take\": ID}"),
+        ({"take": take["id"], "source": "bag"}, 422, "submit {\"take\": ID}"),
+        ({"take": "an-old-take"}, 409, "no longer held"),
+    ]:
+        reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": forged})
+        assert reply.status_code == status and message in reply.json()["detail"], reply.json()
+    assert store.answer(number, screen["key"]) is None
+    reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": take["id"]}})
     assert reply.status_code == 200 and reply.json()["demo"] == 2
+    again = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": take["id"]}})
+    assert again.status_code == 200 and again.json()["demo"] == 2  # a retry after a lost reply: acknowledged
     recorded = store.answer(number, screen["key"])
     assert recorded["source"] == "sim" and recorded["q"] == take["q"] and recorded["target"] == "D"
     assert client.get("/api/arm/take", headers=h).status_code == 404  # submitted: the arm is back at the start

@@ -32,7 +32,9 @@ def app(tmp_path):
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     store = Store(tmp_path / "study.sqlite")
     env = get_environment("franka", pairs=60)
-    client = TestClient(create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env))
+    made = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
+    made.state.study.prepare()  # as `asq study serve` does before it listens
+    client = TestClient(made)
     yield client, store, env.arm
     store.close()
 
@@ -82,6 +84,32 @@ def test_bad_answers_are_4xx_and_change_nothing(app):
     assert store.rows() == before
 
 
+def test_every_answer_is_typed_and_names_its_field(app, tmp_path):
+    client, store, _ = app
+    _, h = new_participant(client)
+    assert answer(client, h, "consent", {"agree": True}).status_code == 200
+    demographics = {"age": 30, "gender": "f", "robot_experience": 4}
+    for body, message in [({**demographics, "age": "30"}, "age must be a whole number from 18 to 120, not a text"),
+                          ({**demographics, "age": 30.5}, "age must be a whole number"),
+                          ({**demographics, "robot_experience": True}, "robot_experience must be a whole number"),
+                          ({**demographics, "gender": 3}, "gender must be a text, not a number"),
+                          ({**demographics, "note": "x" * 100}, "unexpected field 'note'"),
+                          ({"age": 30, "gender": "f"}, "robot_experience is missing")]:
+        reply = answer(client, h, "demographics", body)
+        assert reply.status_code == 422 and message in reply.json()["detail"], reply.json()
+    reply = client.post("/api/session", headers=h, json={"step": "demographics", "answer": demographics,
+                                                         "extra": 1})
+    assert reply.status_code == 422  # the envelope, too, has only its own keys
+    big = client.post("/api/session", headers=h, json={"step": "demographics",
+                                                       "answer": {**demographics, "gender": "x" * 70_000}})
+    assert big.status_code == 413  # a participant's answer is small: the body is refused before it is read
+    assert [r["step"] for r in store.rows()] == ["consent"]
+    assert answer(client, h, "demographics", demographics).status_code == 200
+    from asqrl.study.export import export
+
+    export(store, tmp_path / "export")  # every stored answer is typed, so the export writes it
+
+
 def test_a_retried_answer_is_recorded_once_and_a_changed_one_refused(app):
     client, store, _ = app
     _, h = new_participant(client)
@@ -106,13 +134,27 @@ def test_a_demonstration_is_checked_and_featurised(app):
     t = np.linspace(0, 2.5, 50)
     bad = q.copy()
     bad[10, 3] = 0.5
-    reply = answer(client, h, view["key"], {"t": t.tolist(), "q": bad.tolist()})
+    url = f"/api/admin/participants/{view['participant']}/demonstration"
+
+    def demonstrate(t, q, headers=ADMIN, **extra):
+        return client.post(url, headers=headers, json={"step": view["key"], "t": t, "q": q, **extra})
+
+    # raw samples come only with the admin token (simulated participants); a participant's page names a take
+    assert demonstrate(t.tolist(), q.tolist(), headers=h).status_code == 401
+    reply = answer(client, h, view["key"], {"t": t.tolist(), "q": q.tolist(), "source": "bag"})
+    assert reply.status_code == 422 and "the id of the take" in reply.json()["detail"]
+    reply = demonstrate(t.tolist(), bad.tolist())
     assert reply.status_code == 422 and "outside the joint limits" in reply.json()["detail"]
-    reply = answer(client, h, view["key"], {"t": t[::-1].tolist(), "q": q.tolist()})
+    reply = demonstrate(t[::-1].tolist(), q.tolist())
     assert reply.status_code == 422 and "not increasing" in reply.json()["detail"]
-    assert answer(client, h, view["key"], {"t": t.tolist(), "q": q.tolist()}).status_code == 200
+    for t_bad, q_bad, extra in [([str(v) for v in t], q.tolist(), {}),  # "0.1" is not a number
+                                (t.tolist(), [[str(v) for v in row] for row in q], {}),
+                                (t.tolist(), q.tolist(), {"source": "bag"})]:  # the server sets the source
+        reply = demonstrate(t_bad, q_bad, **extra)
+        assert reply.status_code == 422, reply.json()
+    assert demonstrate(t.tolist(), q.tolist()).status_code == 200
     stored = store.rows()[-1]["answer"]
-    assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "sim"
+    assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "simulated"
     assert set(stored["features"]) == {"laptop", "table", "human", "coffee"} and len(stored["waypoints"]) == 21
 
 

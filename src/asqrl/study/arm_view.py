@@ -11,13 +11,13 @@ cup's gizmo (position and tilt) moves the arm through the chain's damped least
 squares IK (:meth:`asqrl.robots.Chain.inverse_kinematics`, the cup's up axis
 towards the gizmo's); while recording, every configuration reached is a sample
 (time since the start, joint angles). A take is kept until it is submitted or
-redone; the web page submits it as the demonstration, through the same checks
-and featurisation as any other recording.
+redone; the page submits it by its id, and the server records the take it holds
+(never samples the page sends) through the same checks and featurisation as any
+other recording.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import io
 import secrets
@@ -82,9 +82,7 @@ class ArmView:
         self._keys: dict[str, int] = {}
         self._sessions: dict[int, ArmSession] = {}
         self._lock = threading.RLock()
-        self._pending: int | None = None
-        self._connected = threading.Event()
-        self.gate = asyncio.Lock()  # one relay connects at a time, so the next client viser sees is known
+        self._admitted: dict[str, int] = {}  # relay secret -> participant, each used by one connection
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -114,27 +112,45 @@ class ArmView:
                 self._sessions[participant] = ArmSession(participant, self.start_q.copy())
             return self._sessions[participant]
 
-    def expect(self, participant: int) -> None:
-        """The next viser client to connect is ``participant``'s (the relay holds :attr:`gate` meanwhile)."""
+    def admit(self, participant: int) -> str:
+        """A fresh secret the relay presents on its connection to viser, so that viser's next client with it is
+        ``participant``'s (see :mod:`asqrl.study.relay`)."""
+        secret = secrets.token_urlsafe(32)
         with self._lock:
-            self._pending = participant
-            self._connected.clear()
+            self._admitted[secret] = participant
+        return secret
 
-    def wait_connected(self, timeout: float) -> bool:
-        """Wait until the expected client has connected (viser counts a client once its camera has spoken)."""
-        ok = self._connected.wait(timeout)
+    def forget(self, secret: str) -> None:
+        """The relay's connection has ended: its secret admits nobody any more."""
         with self._lock:
-            self._pending = None
-        return ok
+            self._admitted.pop(secret, None)
+
+    def _participant_of(self, client) -> int | None:
+        """Whose connection this viser client is: the participant of the secret in its handshake, if issued.
+
+        viser 1.1.1 exposes no public way to read a connection's request; its websocket server keeps the
+        connection by client id (``_live_connections``), whose handshake carries the relay's header. The
+        version is pinned and a test fails if this ever stops finding the secret.
+        """
+        from .relay import RELAY_HEADER
+
+        connection = getattr(self.server._websock_server, "_live_connections", {}).get(client.client_id)
+        request = getattr(connection, "request", None)
+        secret = request.headers.get(RELAY_HEADER) if request is not None else None
+        if not secret:
+            return None
+        with self._lock:
+            for issued in list(self._admitted):
+                if secrets.compare_digest(issued.encode(), secret.encode()):
+                    return self._admitted.pop(issued)
+        return None
 
     # -- viser callbacks -----------------------------------------------------------------------
     def _on_connect(self, client) -> None:
-        with self._lock:
-            participant, self._pending = self._pending, None
-            self._connected.set()
-        if participant is None:  # not through the relay: nothing to show
+        participant = self._participant_of(client)
+        if participant is None:  # not through the relay, or a secret already used: nothing to show
             return
-        threading.Thread(target=self._build, args=(participant, client), daemon=True).start()
+        self._build(participant, client)
 
     def _on_disconnect(self, client) -> None:
         with self._lock:
@@ -175,6 +191,9 @@ class ArmView:
         gizmo.on_update(lambda event, s=session: self._dragged(s, event.target))
         with session.lock:
             session.clients[client.client_id] = (client, urdf, gizmo)
+        if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
+            with session.lock:
+                session.clients.pop(client.client_id, None)
 
     # -- moving, recording, playing ------------------------------------------------------------
     def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -279,7 +298,7 @@ class ArmView:
         session.t.append(time.monotonic() - session.t0)
         session.samples.append(session.q.tolist())
         session.recording = False
-        session.take = {"t": session.t, "q": session.samples, "source": "sim"}
+        session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples}
         session.t, session.samples = [], []
 
     def state(self, participant: int) -> dict:
@@ -288,11 +307,11 @@ class ArmView:
         with session.lock:
             take = session.take
             return {"recording": session.recording, "playing": session.playing, "views": len(session.clients),
-                    "take": None if take is None else {"samples": len(take["t"]),
+                    "take": None if take is None else {"id": take["id"], "samples": len(take["t"]),
                                                        "duration_s": take["t"][-1] - take["t"][0]}}
 
     def take(self, participant: int) -> dict | None:
-        """The recorded take (t, q, source), if any."""
+        """The recorded take (its id, t and q), if any."""
         session = self.session(participant)
         with session.lock:
             return None if session.take is None else dict(session.take)

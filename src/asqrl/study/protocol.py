@@ -294,46 +294,92 @@ def raw_tlx(answer: dict) -> float:
     return sum(float(answer[s]) for s in TLX_SCALES) / len(TLX_SCALES)
 
 
-def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[str, ...] = ()) -> None:
-    """Raise :class:`AsqError` naming the problem if ``answer`` does not fit ``step``.
+#: the fields of each step kind's answer: every one is required, no other is accepted (a demonstration's
+#: fields depend on how it arrives, so :class:`asqrl.study.session.Study` checks them)
+ANSWER_FIELDS: dict[str, tuple[str, ...]] = {
+    "consent": ("agree",), "demographics": ("age", "gender", "robot_experience"), "introduction": (),
+    "request": (), "target": ("target",), "emphasis": ("emphasised",), "tlx": TLX_SCALES,
+    "preference": ("preference", "reason"),
+}
+OPTIONAL_FIELDS: dict[str, tuple[str, ...]] = {"preference": ("reason",)}
+MAX_ANSWER_BYTES = 16 * 1024  # one answer other than a demonstration, as JSON (the longest is a 5000-character reason)
 
-    Demonstrations are checked by the layer that receives them (a recording), so
-    their answer here only has to be a mapping.
+
+def _kind_of(value: object) -> str:
+    if isinstance(value, bool):
+        return "true/false"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, str):
+        return "a text"
+    if isinstance(value, list):
+        return "a list"
+    return "an object" if isinstance(value, dict) else "null"
+
+
+def _whole(step: str, name: str, value: object, low: int, high: int, step_by: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise AsqError(f"{step}: {name} must be a whole number from {low} to {high}, not {_kind_of(value)}")
+    if not low <= value <= high or value % step_by:
+        raise AsqError(f"{step}: {name} must be a whole number from {low} to {high}"
+                       + (f" in steps of {step_by}" if step_by > 1 else "") + f", got {value}")
+
+
+def _text_field(step: str, name: str, value: object, limit: int) -> None:
+    if not isinstance(value, str):
+        raise AsqError(f"{step}: {name} must be a text, not {_kind_of(value)}")
+    if len(value) > limit:
+        raise AsqError(f"{step}: {name} must be a text of at most {limit} characters")
+
+
+def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[str, ...] = ()) -> None:
+    """Raise :class:`AsqError` naming the field if ``answer`` does not fit ``step``.
+
+    Every answer is typed: only the step's declared fields (:data:`ANSWER_FIELDS`),
+    each of its declared type (a number is a JSON number, never a text that reads
+    as one), at most :data:`MAX_ANSWER_BYTES` in all. Demonstrations are checked by
+    the layer that receives them (a take, a recording), not here.
     """
+    import json
+
     if not isinstance(answer, dict):
         raise AsqError(f"{step.kind}: the answer must be a JSON object")
+    if step.kind == "demonstration":
+        return
+    declared = ANSWER_FIELDS.get(step.kind)
+    if declared is None:
+        raise AsqError(f"no answer is defined for a step of kind {step.kind!r}")
+    unknown = sorted(str(k)[:40] for k in answer if k not in declared)
+    if unknown:
+        raise AsqError(f"{step.kind}: unexpected field {unknown[0]!r}"
+                       + (f" (this step takes {', '.join(declared)})" if declared else " (this step takes none)"))
+    missing = [k for k in declared if k not in answer and k not in OPTIONAL_FIELDS.get(step.kind, ())]
+    if missing:
+        raise AsqError(f"{step.kind}: {missing[0]} is missing")
+    if len(json.dumps(answer)) > MAX_ANSWER_BYTES:
+        raise AsqError(f"{step.kind}: the answer is over {MAX_ANSWER_BYTES} bytes")
     if step.kind == "consent":
-        if answer.get("agree") is not True:
+        if answer["agree"] is not True:
             raise AsqError("consent: the study can only start with agree = true")
     elif step.kind == "demographics":
-        age = answer.get("age")
-        if not isinstance(age, int) or isinstance(age, bool) or not 18 <= age <= 120:
-            raise AsqError("demographics: age must be a whole number from 18 to 120")
-        if not isinstance(answer.get("gender"), str) or len(answer["gender"]) > 100:
-            raise AsqError("demographics: gender must be a text of at most 100 characters")
-        low, high = EXPERIENCE_SCALE
-        exp = answer.get("robot_experience")
-        if not isinstance(exp, int) or isinstance(exp, bool) or not low <= exp <= high:
-            raise AsqError(f"demographics: robot_experience must be a whole number from {low} to {high}")
+        _whole("demographics", "age", answer["age"], 18, 120)
+        _text_field("demographics", "gender", answer["gender"], 100)
+        _whole("demographics", "robot_experience", answer["robot_experience"], *EXPERIENCE_SCALE)
     elif step.kind == "target":
-        if answer.get("target") not in protocol.targets:
+        if answer["target"] not in protocol.targets:
             raise AsqError(f"target: choose one of {', '.join(protocol.targets)}")
     elif step.kind == "emphasis":
-        chosen = answer.get("emphasised")
+        chosen = answer["emphasised"]
         if not isinstance(chosen, list) or not all(isinstance(f, str) for f in chosen) \
                 or (features and any(f not in features for f in chosen)) or len(set(chosen)) != len(chosen):
             raise AsqError(f"emphasis: emphasised must be a list of distinct features ({', '.join(features)})")
     elif step.kind == "tlx":
         for scale in TLX_SCALES:
-            value = answer.get(scale)
-            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 100 or value % 5:
-                raise AsqError(f"tlx: {scale} must be a whole number from 0 to 100 in steps of 5")
+            _whole("tlx", scale, answer[scale], 0, 100, 5)
     elif step.kind == "preference":
-        if answer.get("preference") not in protocol.condition_names:
+        if answer["preference"] not in protocol.condition_names:
             raise AsqError(f"preference: choose one of {', '.join(protocol.condition_names)}")
-        reason = answer.get("reason", "")
-        if not isinstance(reason, str) or len(reason) > 5000:
-            raise AsqError("preference: reason must be a text of at most 5000 characters")
+        _text_field("preference", "reason", answer.get("reason", ""), 5000)
 
 
 def emphasis_category(emphasised: list[str] | tuple[str, ...], underspecified: str) -> str:

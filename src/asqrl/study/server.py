@@ -6,7 +6,10 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
 
 * ``GET /api/session`` (participant token in ``X-Token``): the current screen;
 * ``POST /api/session`` ``{"step": KEY, "answer": {...}}``: answer the current step;
-  the reply is the next screen, sent only after the answer is committed;
+  the reply is the next screen, sent only after the answer is committed; every
+  answer is typed (:func:`asqrl.study.protocol.check_answer`); a demonstration is
+  ``{"take": ID}``, the take the server holds for the 3D arm (refused with a 403 in
+  a real-arm study, where the experimenter records it);
 * ``POST /api/arm``, ``POST /api/arm/record``, ``GET /api/arm/take``,
   ``POST /api/arm/play`` (participant token): the 3D arm of
   :mod:`asqrl.study.arm_view`, its take and the robot's rollout; the view itself is
@@ -15,6 +18,10 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
 * ``POST /api/admin/participants`` and ``GET /api/admin/participants`` (admin token
   in ``X-Admin-Token``): add a participant (the next condition order, a private
   token), list everyone's progress;
+* ``POST /api/admin/participants/{n}/demonstration`` ``{"step", "t", "q"}``: a simulated
+  participant's demonstration as raw samples (admin token only);
+* ``GET /api/ready``: whether every task's rollout is learned (participants get a 503
+  until then; ``asq study serve`` learns them before it listens);
 * ``POST /api/admin/participants/{n}/recording?kind=mcap|db3|zip``: a real arm's ROS 2
   bag as participant ``n``'s current demonstration; ``GET /api/admin/rollout/{task}
   ?format=csv|json|mcap``: the task's rollout as ``asq rollout`` writes it, for the
@@ -23,8 +30,9 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
 
 Authentication is one dependency per role; tokens are compared in constant time and
 never logged. A bad body is a 4xx naming the problem and changes nothing; bodies
-over :data:`MAX_BODY` bytes (uploads: :data:`MAX_UPLOAD`) are refused before they
-are read whole; no path comes from a request. The app is built by
+over :data:`MAX_ANSWER_BODY` bytes (raw demonstrations: :data:`MAX_BODY`, uploads:
+:data:`MAX_UPLOAD`) are refused before they are read whole; no path comes from a
+request. The app is built by
 :func:`create_app`, so tests make a fresh one.
 """
 
@@ -32,23 +40,29 @@ from __future__ import annotations
 
 import asyncio
 import io
+import logging
 import secrets
+import threading
 import tempfile
 import zipfile
 from collections.abc import Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse, Response
-from pydantic import BaseModel, Field
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt
 
 from ..errors import AsqError
 from .protocol import Protocol
+from .relay import client_page, relay
 from .session import Conflict, Study
 from .store import Store
 
+log = logging.getLogger("asqrl.study")
+
 MAX_BODY = 8 * 1024 * 1024  # bytes: a minute of joint samples at 1 kHz is about 5 MB of JSON
+MAX_ANSWER_BODY = 64 * 1024  # bytes: any other request (a participant's answer is at most 16 KB of JSON)
 MAX_UPLOAD = 256 * 1024 * 1024  # bytes: a real arm's bag (an hour of joint states at 1 kHz is about 200 MB)
 WEB = Path(__file__).parent / "web"
 PAGES = {"index.html": "text/html", "admin.html": "text/html", "app.js": "text/javascript",
@@ -58,8 +72,16 @@ ROLLOUT_FORMATS = {"csv": "text/csv", "json": "application/json", "mcap": "appli
 
 
 class Submission(BaseModel):
+    model_config = ConfigDict(extra="forbid")
     step: str = Field(max_length=200, description="the key of the step answered, as the screen gave it")
     answer: dict = Field(description="the answer; its fields depend on the step's kind")
+
+
+class Trajectory(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    step: str = Field(max_length=200, description="the key of the demonstration step answered")
+    t: list[StrictFloat | StrictInt] = Field(description="seconds since the start, increasing")
+    q: list[list[StrictFloat | StrictInt]] = Field(description="joint positions per sample (radians)")
 
 
 class Record(BaseModel):
@@ -135,8 +157,26 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
 
         watcher = BagWatcher(study, Path(bag_folder))
 
+    preparing = threading.Lock()
+    failed: list[str] = []
+
+    def prepare_in_background() -> None:
+        """Learn the rollouts in a thread (once), unless they are ready: nothing slow runs in a request."""
+        if study.ready or not preparing.acquire(blocking=False):
+            return
+
+        def run() -> None:
+            try:
+                study.prepare()
+            except Exception as exc:  # reported by /api/ready and to participants, never a traceback
+                log.exception("preparing the study")
+                failed.append(str(exc) or type(exc).__name__)
+
+        threading.Thread(target=run, name="asq-study-prepare", daemon=True).start()
+
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        prepare_in_background()
         if watcher is not None:
             watcher.start()
         yield
@@ -149,7 +189,9 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     @app.middleware("http")
     async def limit_body(request: Request, call_next):
         declared = request.headers.get("content-length")
-        limit = MAX_UPLOAD if request.url.path.endswith("/recording") else MAX_BODY
+        path = request.url.path
+        limit = MAX_UPLOAD if path.endswith("/recording") else MAX_BODY if path.endswith("/demonstration") \
+            else MAX_ANSWER_BODY
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return JSONResponse({"detail": f"the request body is over {limit} bytes"}, status_code=413)
         if declared is None and request.method in ("POST", "PUT", "PATCH"):
@@ -168,6 +210,12 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         found = store.participant_by_token(x_token) if x_token else None
         if found is None:
             raise HTTPException(status_code=401, detail="unknown or missing participant token (X-Token)")
+        if not study.ready:
+            prepare_in_background()
+            raise HTTPException(status_code=503, headers={"Retry-After": "5"},
+                                detail=f"the study could not be prepared: {failed[0]}" if failed else
+                                "the study is being prepared (the robot is learning what to show); "
+                                "try again in a minute")
         return found
 
     def admin(x_admin_token: str = Header(default="", max_length=200)) -> None:
@@ -205,10 +253,24 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     def post_session(submission: Submission, who=Depends(participant)) -> dict:
         number, order = who
         current, _, _ = study.current(number, order)
-        out = study.submit(number, order, submission.step, submission.answer)
-        if view is not None and current is not None and current.key == submission.step \
-                and current.kind == "demonstration":
-            view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
+        if current is None or current.key != submission.step or current.kind != "demonstration":
+            return study.submit(number, order, submission.step, submission.answer)
+        if protocol.arm == "real":
+            raise HTTPException(status_code=403, detail="in this study your experimenter records your "
+                                                        "demonstration on the robot; this page moves on by itself")
+        answer = submission.answer
+        if set(answer) != {"take"} or not isinstance(answer["take"], str):
+            raise HTTPException(status_code=422, detail="demonstration: submit {\"take\": ID}, the id of the take "
+                                                        "recorded on the 3D arm")
+        take = arm_view().take(number)
+        if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
+            if study.store.answer(number, current.key) is not None:  # already recorded: a retry
+                return study.submit(number, order, current.key, answer, source="sim")
+            raise Conflict("that take is no longer held (it was redone or replaced): record the demonstration "
+                           "again")
+        out = study.submit(number, order, current.key, {"t": take["t"], "q": take["q"], "take": take["id"]},
+                           source="sim")
+        view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
         return out
 
     def arm_view():
@@ -251,61 +313,16 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         arm_view()
         if view.participant_for(key) is None:
             raise HTTPException(status_code=404, detail="no such view")
-        from viser import __file__ as viser_init
-
-        return FileResponse(Path(viser_init).parent / "client" / "build" / "index.html", media_type="text/html",
-                            headers={"Cache-Control": "no-store"})
+        return Response(client_page(), media_type="text/html", headers={"Cache-Control": "no-store"})
 
     @app.websocket("/arm/{key}")
     async def arm_socket(socket: WebSocket, key: str) -> None:
-        """Relay one browser tab's viser connection to the internal viser server (127.0.0.1 only)."""
+        """Relay one browser tab's viser connection to the internal viser server (:mod:`asqrl.study.relay`)."""
         who = view.participant_for(key) if view is not None else None
         if who is None:
             await socket.close(code=1008)
             return
-        import websockets
-
-        requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
-
-        async def to_browser(upstream) -> None:
-            async for message in upstream:
-                if isinstance(message, bytes):
-                    await socket.send_bytes(message)
-                else:
-                    await socket.send_text(message)
-
-        async def to_viser(upstream) -> None:
-            while True:
-                message = await socket.receive()
-                if message["type"] == "websocket.disconnect":
-                    return
-                data = message.get("bytes")
-                await upstream.send(data if data is not None else message.get("text", ""))
-
-        tasks: list[asyncio.Task] = []
-        upstream = None
-        try:
-            async with view.gate:  # one tab connects at a time, so the client viser sees next is this one
-                view.expect(who)
-                upstream = await websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=requested or None,
-                                                    max_size=None, compression=None, open_timeout=10)
-                await socket.accept(subprotocol=upstream.subprotocol)
-                tasks = [asyncio.create_task(to_browser(upstream)), asyncio.create_task(to_viser(upstream))]
-                connected = await asyncio.to_thread(view.wait_connected, 15.0)
-            if connected:
-                await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-        except (OSError, websockets.exceptions.WebSocketException):
-            pass
-        finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            if upstream is not None:
-                await upstream.close()
-            try:
-                await socket.close()
-            except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
-                pass
+        await relay(socket, view, who)
 
     @app.post("/api/admin/participants", dependencies=[Depends(admin)])
     def add_participant() -> dict:
@@ -322,6 +339,14 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                         "current": None if step is None else {"kind": step.kind, "key": step.key,
                                                               "condition": step.condition, "task": step.task}})
         return out
+
+    @app.get("/api/ready")
+    def ready() -> dict:
+        """Whether the study is ready for participants (every task's rollout learned); no data, no token."""
+        if not study.ready:
+            prepare_in_background()
+        return {"ready": study.ready, "rollout_tasks": len(study.rollout_tasks), "error": failed[0] if failed
+                else None}
 
     def known(number: int) -> tuple[str, ...]:
         for p in store.participants():
@@ -355,6 +380,12 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                 return study.import_recording(number, order, path)
 
         return await asyncio.to_thread(imported)
+
+    @app.post("/api/admin/participants/{number}/demonstration", dependencies=[Depends(admin)])
+    def post_demonstration(number: int, body: Trajectory) -> dict:
+        """A simulated participant's demonstration as raw samples (recorded with ``source`` = simulated)."""
+        order = known(number)
+        return study.submit(number, order, body.step, {"t": body.t, "q": body.q}, source="simulated")
 
     @app.get("/api/admin/rollout/{task}", dependencies=[Depends(admin)])
     def rollout_file(task: str, format: str = Query("csv", pattern="^(csv|json|mcap)$")) -> Response:

@@ -10,6 +10,8 @@ are checked and turned into features by the same code as ``asq demos import``.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from ..errors import AsqError
@@ -18,6 +20,8 @@ from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, ses
 from .store import Store
 
 MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
+#: how a demonstration arrived, set by the server from the path it came by (never by the client): ``sim`` a take on
+#: the browser's 3D arm, ``bag`` a real arm's recording, ``simulated`` a simulated participant's (admin token)
 SOURCES = ("sim", "bag", "simulated")
 
 
@@ -33,6 +37,30 @@ class Study:
         self.features = tuple(arm.names)
         self.descriptions = {f.name: f.description for f in arm.features}
         self._rollouts: dict[str, dict] = {}
+        self._rollout_lock = threading.Lock()  # the rollouts are learned once, outside the store's lock
+        self._locks: dict[int, threading.Lock] = {}
+        self._locks_lock = threading.Lock()
+
+    @property
+    def rollout_tasks(self) -> list[str]:
+        """The tasks whose request shows the robot's rollout (none without an environment or a Rollout condition)."""
+        if self.env is None or not any(c.rollout for c in self.protocol.conditions):
+            return []
+        return [t.name for t in self.protocol.tasks]
+
+    def prepare(self, progress: bool = False) -> None:
+        """Learn every task's rollout (and build the pool it needs) now, so no request ever waits for it;
+        ``progress`` shows a bar on the terminal."""
+        from tqdm.auto import tqdm
+
+        tasks = self.rollout_tasks
+        for name in tqdm(tasks, desc="the robot's rollouts", unit="task", disable=not progress or not tasks):
+            self.rollout(name)
+
+    @property
+    def ready(self) -> bool:
+        """Is every rollout a participant may be shown learned?"""
+        return all(name in self._rollouts for name in self.rollout_tasks)
 
     def rollout(self, task_name: str) -> dict | None:
         """What the robot shows under Rollout for a task: its current best trajectory, timed.
@@ -40,29 +68,34 @@ class Study:
         The current reward is learned (plain MaxEnt IRL, every feature weighted
         alike) from the study file's initial demonstrations of a simulated person who
         neglects the task's feature (fixed seed), and the trajectory is the pool's
-        best under it. Computed once per task and kept while the server runs.
+        best under it. Computed once per task and kept while the server runs
+        (:meth:`prepare` does it before anyone is served).
         """
         if self.env is None:
             return None
-        if task_name not in self._rollouts:
-            from ..demonstrators import SimulatedHuman
-            from ..irl import WeightedMaxEntIRL
-            from ..rollout import time_scale
-
-            task = next(t for t in self.protocol.tasks if t.name == task_name)
-            env, pool = self.env, self.env.make_pool()
-            human = SimulatedHuman(pool, env.theta_star, neglected=(task.underspecified,), beta=env.beta_ref)
-            rows = human.demonstrate(self.protocol.initial_demonstrations,
-                                     rng=np.random.default_rng(self.protocol.seed))
-            theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(
-                pool.phi_all[rows], np.ones(pool.k), pool.phi("train")).theta_
-            best = int(np.argmax(pool.phi_all @ theta))
-            q = pool.info["q"][best]
-            t = time_scale(q, self.arm.chain.velocity)
-            self._rollouts[task_name] = {"target": str(pool.info["target"][best]), "t": t.tolist(),
-                                         "q": q.tolist(), "joint_names": list(self.arm.chain.joint_names),
-                                         "theta": dict(zip(pool.names, theta.tolist()))}
+        if task_name in self._rollouts:
+            return self._rollouts[task_name]
+        with self._rollout_lock:
+            if task_name not in self._rollouts:
+                self._rollouts[task_name] = self._learn_rollout(task_name)
         return self._rollouts[task_name]
+
+    def _learn_rollout(self, task_name: str) -> dict:
+        from ..demonstrators import SimulatedHuman
+        from ..irl import WeightedMaxEntIRL
+        from ..rollout import time_scale
+
+        task = next(t for t in self.protocol.tasks if t.name == task_name)
+        env, pool = self.env, self.env.make_pool()
+        human = SimulatedHuman(pool, env.theta_star, neglected=(task.underspecified,), beta=env.beta_ref)
+        rows = human.demonstrate(self.protocol.initial_demonstrations, rng=np.random.default_rng(self.protocol.seed))
+        theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(
+            pool.phi_all[rows], np.ones(pool.k), pool.phi("train")).theta_
+        best = int(np.argmax(pool.phi_all @ theta))
+        q = pool.info["q"][best]
+        t = time_scale(q, self.arm.chain.velocity)
+        return {"target": str(pool.info["target"][best]), "t": t.tolist(), "q": q.tolist(),
+                "joint_names": list(self.arm.chain.joint_names), "theta": dict(zip(pool.names, theta.tolist()))}
 
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
@@ -111,20 +144,31 @@ class Study:
             out["conditions"] = list(p.condition_names)
         return out
 
-    def _demonstration(self, participant: int, step: Step, answer: dict) -> dict:
-        t, q = answer.get("t"), answer.get("q")
-        source = answer.get("source", "sim")
+    def _demonstration(self, participant: int, step: Step, answer: dict, source: str | None) -> dict:
+        """A demonstration's stored record: the samples checked against the arm, resampled and featurised."""
         if source not in SOURCES:
-            raise AsqError(f"demonstration: source must be one of {', '.join(SOURCES)}")
+            raise AsqError("demonstration: submit the take the server holds (a browser's demonstration), or "
+                           "the experimenter's recording")
+        unknown = sorted(str(k)[:40] for k in answer if k not in ("t", "q", "take"))
+        if unknown:
+            raise AsqError(f"demonstration: unexpected field {unknown[0]!r} (a demonstration is t and q)")
+        t, q = answer.get("t"), answer.get("q")
         if not isinstance(t, list) or not isinstance(q, list) or len(t) != len(q) or len(t) > MAX_SAMPLES:
             raise AsqError(f"demonstration: t and q must be lists of the same length (at most {MAX_SAMPLES} samples)")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in t) or not all(
+                isinstance(row, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row)
+                for row in q):
+            raise AsqError("demonstration: t and q must hold numbers (t a list of seconds, q a list of joint "
+                           "position lists)")
         try:
             t_arr, q_arr = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
-        except (TypeError, ValueError):
-            raise AsqError("demonstration: t and q must hold numbers") from None
+        except ValueError:
+            raise AsqError("demonstration: every q sample must hold one position per joint") from None
         chain = self.arm.chain
         if q_arr.ndim != 2 or q_arr.shape[1] != chain.dof:
             raise AsqError(f"demonstration: q must be samples × {chain.dof} joint positions")
+        if not (np.isfinite(t_arr).all() and np.isfinite(q_arr).all()):
+            raise AsqError("demonstration: t and q must be finite numbers")
         recording = Recording(t_arr, q_arr, chain.joint_names, "demonstration")
         outside = ~chain.within_limits(q_arr, tolerance=1e-6)
         if np.any(outside):
@@ -135,8 +179,12 @@ class Study:
         features, _ = self.arm.trajectory_features(path[None])
         chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
         target = (chosen or {}).get("target", "")
-        return {"t": t, "q": q, "source": source, "target": target, "waypoints": path.tolist(),
-                "duration_s": float(t_arr[-1] - t_arr[0]), "features": dict(zip(self.arm.names, features[0].tolist()))}
+        out = {"t": t_arr.tolist(), "q": q_arr.tolist(), "source": source, "target": target,
+               "waypoints": path.tolist(), "duration_s": float(t_arr[-1] - t_arr[0]),
+               "features": dict(zip(self.arm.names, features[0].tolist()))}
+        if isinstance(answer.get("take"), str):
+            out["take"] = answer["take"]
+        return out
 
     def import_recording(self, participant: int, order: tuple[str, ...], path, joint_map=None) -> dict:
         """A real arm's recording (a ROS 2 bag, or any file ``asq demos import`` reads) as the participant's
@@ -150,40 +198,52 @@ class Study:
         recording = read_recording(path, self.arm.chain.joint_names, self.protocol.bag_topic, joint_map)
         check_limits(self.arm, recording)
         t = (recording.t - recording.t[0]).tolist()
-        return self.submit(participant, order, step.key, {"t": t, "q": recording.q.tolist(), "source": "bag"})
+        return self.submit(participant, order, step.key, {"t": t, "q": recording.q.tolist()}, source="bag")
 
     @staticmethod
     def _same(step: Step, stored: dict, answer: dict) -> bool:
         """Is ``answer`` the one already recorded (a retried submission)?"""
         if step.kind != "demonstration":
             return stored == answer
-        return (stored.get("t") == answer.get("t") and stored.get("q") == answer.get("q")
-                and stored.get("source") == answer.get("source", "sim"))
+        if answer.get("take") is not None:
+            return stored.get("take") == answer["take"]
+        return stored.get("t") == answer.get("t") and stored.get("q") == answer.get("q")
 
-    def submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
+    def _lock(self, participant: int) -> threading.Lock:
+        with self._locks_lock:
+            return self._locks.setdefault(participant, threading.Lock())
+
+    def submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict,
+               source: str | None = None) -> dict:
         """Check and record the answer to step ``key``; returns the next view.
 
-        The same answer sent again (a retry after a lost reply) is acknowledged
-        without a second record; an answer for any other step than the current
-        one is a :class:`Conflict`.
+        A demonstration's ``source`` says how it arrived (:data:`SOURCES`); its caller
+        sets it, never the client. The same answer sent again (a retry after a lost
+        reply) is acknowledged without a second record; an answer for any other step
+        than the current one is a :class:`Conflict`. One participant's submissions
+        go one at a time; nobody waits for anyone else's, and the store's lock is
+        held only for database work.
         """
-        with self.store.lock:  # two tabs of one participant submit one after the other
-            return self._submit(participant, order, key, answer)
+        with self._lock(participant):  # two tabs of one participant submit one after the other
+            self._submit(participant, order, key, answer, source)
+        return self.view(participant, order)
 
-    def _submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
+    def _submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict, source: str | None) -> None:
         steps = {s.key: s for s in session_steps(self.protocol, order)}
         if key not in steps:
             raise AsqError(f"no step {key!r} in this session")
+        if not isinstance(answer, dict):
+            raise AsqError(f"{steps[key].kind}: the answer must be a JSON object")
         recorded = self.store.answer(participant, key)
         if recorded is not None:
             if self._same(steps[key], recorded, answer):
-                return self.view(participant, order)
+                return
             raise Conflict(f"step {key!r} is already answered")
         step, _, _ = self.current(participant, order)
         if step is None or step.key != key:
             raise Conflict(f"step {key!r} is not the current one ({step.key if step else 'the study is finished'})")
         check_answer(self.protocol, step, answer, self.features)
-        stored = self._demonstration(participant, step, answer) if step.kind == "demonstration" else dict(answer)
+        stored = self._demonstration(participant, step, answer, source) if step.kind == "demonstration" \
+            else dict(answer)
         if not self.store.record(participant, step, stored):
             raise Conflict(f"step {key!r} is already answered")
-        return self.view(participant, order)

@@ -21,7 +21,7 @@ Running it again against the same server resumes: participants are only added up
 to the number asked for, and each goes on from their current step (the server
 keeps the place), so nobody is duplicated and nobody finishes twice. A request that
 fails because the server is down is retried until it is back (up to ``patience`` s).
-Up to 12 participants take part at once, each in their own thread.
+Up to ``concurrent`` participants (12 unless told) take part at once, each in their own thread.
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ class _Client:
         import httpx
 
         self.httpx = httpx
-        self.client = httpx.Client(base_url=url.rstrip("/"), timeout=30.0)
+        self.client = httpx.Client(base_url=url.rstrip("/"), timeout=30.0,
+                                   limits=httpx.Limits(max_connections=None, max_keepalive_connections=64))
         self.patience = patience
         self.latencies: list[float] = []
 
@@ -81,6 +82,9 @@ class _Client:
                     raise AsqError(f"the study server at {self.client.base_url} does not answer") from None
                 time.sleep(0.2)
                 continue
+            if reply.status_code == 503 and time.monotonic() < deadline:  # the server is still preparing
+                time.sleep(min(2.0, float(reply.headers.get("retry-after", 1) or 1)))
+                continue
             if reply.status_code >= 400 and reply.status_code != 409:
                 detail = reply.json().get("detail") if reply.headers.get("content-type", "").startswith(
                     "application/json") else reply.text
@@ -89,9 +93,14 @@ class _Client:
 
 
 def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs: int | None = None,
-             patience: float = 120.0, concurrent: int = 12) -> dict:
+             patience: float = 120.0, concurrent: int = 12, arm: bool = False) -> dict:
     """Take ``participants`` simulated people through the study at ``url``, up to ``concurrent`` at once;
-    returns counts and every request's latency."""
+    returns counts and every request's latency. Their demonstrations go in as raw samples with the admin
+    token (the only way the server takes raw samples), recorded with source ``simulated``. With ``arm``
+    each also opens their 3D view as a browser tab would (its websocket through the relay, a camera
+    message) and holds it open while taking part; ``scene_s`` is each one's time to the first scene frame."""
+    if concurrent < 1:
+        raise AsqError("--concurrency must be at least 1")
     from ..envs.base import get_environment
 
     if participants < 1:
@@ -116,16 +125,67 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
     todo = [p for p in people[:participants] if not p["done"]]
     started = time.perf_counter()
 
+    scenes: list[float] = []
+
     def one(person: dict) -> None:
         rng = np.random.default_rng([seed, person["participant"], person["step"]])
-        _take_part(http, {"X-Token": person["token"]}, protocol, model, env, pool, names, targets, train, rng)
+        token = {"X-Token": person["token"]}
+        tab = _ArmTab(http, token) if arm and protocol.arm == "simulated" else None
+        try:
+            _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng)
+        finally:
+            if tab is not None:
+                scenes.append(tab.close())
 
     with ThreadPoolExecutor(max_workers=max(1, min(len(todo), concurrent))) as workers:
         for done in [workers.submit(one, p) for p in todo]:
             done.result()  # a participant's error stops the run with its message
     finished = len(todo)
     return {"participants": participants, "took_part_now": finished, "seconds": time.perf_counter() - started,
-            "latencies": http.latencies}
+            "latencies": http.latencies, "scene_s": scenes}
+
+
+class _ArmTab:
+    """A participant's 3D view as a browser tab holds it: the relayed websocket, a camera message, every frame
+    read (and counted) by a thread until closed."""
+
+    def __init__(self, http: "_Client", token: dict) -> None:
+        import threading
+
+        import msgspec
+        import viser
+        from viser import _messages
+        from websockets.sync.client import connect
+
+        path = http.call("POST", "/api/arm", token).json()["view"].rstrip("/")
+        url = str(http.client.base_url).replace("http://", "ws://").replace("https://", "wss://") + path
+        self.opened = time.perf_counter()
+        self.first: float | None = None
+        self.frames = 0
+        self.socket = connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=30)
+        camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, -0.8, 0.8), fov=0.9,
+                                               near=0.01, far=100.0, image_height=720, image_width=960,
+                                               look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+        self.socket.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            for _ in self.socket:
+                if self.first is None:
+                    self.first = time.perf_counter() - self.opened
+                self.frames += 1
+        except ConnectionClosed:
+            pass
+
+    def close(self) -> float:
+        """Close the tab; returns the seconds it took the first scene frame to arrive (inf if none did)."""
+        self.socket.close()
+        self.reader.join(timeout=5)
+        return float("inf") if self.first is None else self.first
 
 
 def attention(protocol, condition_name: str, task_name: str, model: Model, names: list[str], rng) -> tuple[str, ...]:
@@ -160,7 +220,7 @@ def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train
     return int(rng.choice(rows, p=p))
 
 
-def _take_part(http, token, protocol, model, env, pool, names, targets, train, rng) -> None:
+def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng) -> None:
     attended: dict[tuple[int, str], tuple[str, ...]] = {}
     chosen: dict[tuple[int, str], str] = {}
     given: list[int] = []
@@ -190,7 +250,11 @@ def _take_part(http, token, protocol, model, env, pool, names, targets, train, r
             answer = {"preference": str(rng.choice(protocol.condition_names)), "reason": "simulated participant"}
         else:
             raise AsqError(f"the simulated participant does not know the step kind {kind!r}")
-        reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
+        if kind == "demonstration":
+            reply = http.call("POST", f"/api/admin/participants/{view['participant']}/demonstration", admin,
+                              {"step": view["key"], **answer})
+        else:
+            reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
         view = reply.json() if reply.status_code == 200 else http.call("GET", "/api/session", token).json()
 
 
@@ -207,4 +271,4 @@ def _demonstrate(view, model, env, pool, names, targets, train, given, attended,
     t = np.linspace(0, model.seconds, len(q))
     fine = np.arange(0, int(model.seconds * model.rate) + 1) / model.rate
     samples = np.column_stack([np.interp(fine, t, q[:, j]) for j in range(q.shape[1])])
-    return {"t": fine.tolist(), "q": samples.tolist(), "source": "simulated"}
+    return {"t": fine.tolist(), "q": samples.tolist()}

@@ -153,7 +153,9 @@ const screens = {
     const go = el("button", { class: "primary", id: "submit", disabled: true }, "Submit this demonstration");
     let started = 0;
     let ticker = null;
+    let takeId = null;
     const show = (state) => {
+      takeId = state.take ? state.take.id : null;
       record.classList.toggle("on", state.recording);
       record.textContent = state.recording ? "■ Stop" : "● Record";
       redo.disabled = state.recording || !state.take;
@@ -178,10 +180,7 @@ const screens = {
     });
     go.addEventListener("click", async () => {
       go.disabled = true;
-      try {
-        const take = await call("GET", "/api/arm/take", headers);
-        await submit(take, err, go);
-      } catch (e) { err.textContent = e.message; go.disabled = false; }
+      await submit({ take: takeId }, err, go);  // the server records the take it holds, by its id
     });
     showArm(true).then(show).catch(e => { err.textContent = e.message; });
     return card(el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations}: move the mug to target ${s.target}`),
@@ -259,6 +258,11 @@ async function load() {
     const s = await call("GET", "/api/session", headers);
     if (!current || s.key !== current.key || s.kind === "done") render(s);
   } catch (e) {
+    if (e.status === 503) {  // the study is being prepared: wait and try again
+      screen.replaceChildren(card(el("h2", {}, "One moment"), el("p", {}, e.message)));
+      setTimeout(load, 5000);
+      return;
+    }
     screen.replaceChildren(card(el("h2", {}, "This link does not work"), el("p", {}, e.message)));
   }
 }
