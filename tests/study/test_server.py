@@ -294,3 +294,41 @@ def test_the_rollout_condition_shows_the_current_best_trajectory(app):
     assert np.all(np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None] <= 0.5 * arm.chain.velocity + 1e-9)
     again = client.get("/api/session", headers=h).json()["trajectory"]
     assert again == trajectory  # learned once per task, from the study file's fixed initial demonstrations
+
+
+def test_nothing_slow_runs_in_a_request_or_under_the_stores_lock(tmp_path, monkeypatch):
+    import httpx
+
+    from asqrl.study.server import running
+    from asqrl.study.session import Study
+
+    learn = Study._learn_rollout
+    held = []
+
+    def slow(self, task):  # a cold cache: building the pool and learning take a while
+        held.append(self.store.lock._is_owned())
+        time.sleep(1.5)
+        return learn(self, task)
+
+    monkeypatch.setattr(Study, "_learn_rollout", slow)
+    protocol = parse_protocol(tomllib.loads(default_protocol()))
+    store = Store(tmp_path / "study.sqlite")
+    env = get_environment("franka", pairs=60)
+    app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
+    with running(app) as url, httpx.Client(base_url=url) as http:
+        token = {"X-Token": http.post("/api/admin/participants", headers=ADMIN).json()["token"]}
+        assert http.get("/api/ready").json()["ready"] is False  # learning the three tasks' rollouts, in a thread
+        for _ in range(5):  # meanwhile everything answers at once
+            start = time.perf_counter()
+            assert http.get("/api/admin/participants", headers=ADMIN).status_code == 200
+            reply = http.get("/api/session", headers=token)
+            assert reply.status_code == 503 and "being prepared" in reply.json()["detail"]
+            assert reply.headers["retry-after"]
+            assert time.perf_counter() - start < 0.5
+        deadline = time.time() + 60
+        while not http.get("/api/ready").json()["ready"]:
+            assert time.time() < deadline
+            time.sleep(0.1)
+        assert http.get("/api/session", headers=token).json()["kind"] == "consent"
+    assert len(held) == 3 and not any(held)  # once per task, never under the store's lock
+    store.close()
