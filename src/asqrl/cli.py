@@ -436,6 +436,15 @@ def cmd_study_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_backup(args: argparse.Namespace) -> int:
+    from .study.store import backup
+
+    counts = backup(args.db, args.out, args.force)
+    print(f"Backed up {args.db} to {args.out} (integrity check ok): participants {counts['participants']}, "
+          f"answers {counts['answers']}, schema version {counts['schema_version']}")
+    return 0
+
+
 def cmd_study_simulate(args: argparse.Namespace) -> int:
     from .study.simulate import simulate
 
@@ -996,6 +1005,15 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--db", required=True, help="the study database")
     export.add_argument("--out", required=True, help="folder to write into")
     export.set_defaults(func=cmd_study_export)
+    backup = study_sub.add_parser("backup", help="copy the study database safely, while the study runs",
+                                  description="Copy the study database with SQLite's online backup (one consistent "
+                                              "snapshot; the server goes on writing), check the copy (PRAGMA "
+                                              "integrity_check) and say what it holds. The copy is written beside "
+                                              "--out and renamed into place when complete.")
+    backup.add_argument("--db", required=True, help="the study database")
+    backup.add_argument("--out", required=True, help="the backup file to write, e.g. study-backup.sqlite")
+    backup.add_argument("--force", action="store_true", help="replace --out if it exists")
+    backup.set_defaults(func=cmd_study_backup)
     sim = study_sub.add_parser("simulate", help="simulated participants through the study server's API",
                                description="Take simulated participants through a running study server, over its "
                                            "HTTP API; running it again resumes.")

@@ -55,14 +55,22 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None])
 
 
 def write_rows(path: str | os.PathLike[str], rows: list[dict], columns: list[str] | None = None) -> None:
-    """A CSV of dict rows (columns: the first row's keys unless given), written atomically."""
-    import csv
+    """A CSV of dict rows (columns: the first row's keys unless given; a missing key is an empty cell),
+    written atomically.
+
+    A row with a carriage return in a cell has every cell quoted: Python's csv writer quotes only the
+    characters of its line terminator (``\\n`` here), and an unquoted ``\\r`` would end the line for
+    any reader.
+    """
+    names = columns or list(rows[0])
 
     def write(handle: IO[str]) -> None:
-        writer = csv.DictWriter(handle, fieldnames=columns or list(rows[0]), lineterminator="\n",
-                                extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+        plain = csv.writer(handle, lineterminator="\n")
+        quoted = csv.writer(handle, lineterminator="\n", quoting=csv.QUOTE_ALL)
+        plain.writerow(names)
+        for row in rows:
+            cells = [row.get(name, "") for name in names]
+            (quoted if any(isinstance(c, str) and "\r" in c for c in cells) else plain).writerow(cells)
 
     atomic_write(path, write)
 

@@ -13,7 +13,17 @@
   reads the tasks, the environment and the initial demonstrations from it).
 
 Only recorded answers are exported, so a participant who has not finished has the
-rows of the steps they answered. Every file is written atomically.
+rows of the steps they answered; participants and answers are read in one
+transaction, so a server writing meanwhile cannot make them disagree. Every file is
+written atomically.
+
+What participants typed (:data:`FREE_TEXT`: ``gender`` and ``preference_reason``) is
+written safe to open in a spreadsheet (OWASP's CSV-injection guidance): a cell that
+starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return, or with a single
+quote, gets a single quote in front and is otherwise unchanged, so a spreadsheet shows
+it as text and never runs it as a formula. The original is the cell without its first
+character wherever that is a single quote. Every other column is written by this code
+from checked numbers and names, and is left as it is.
 """
 
 from __future__ import annotations
@@ -29,6 +39,23 @@ from .protocol import TLX_SCALES, emphasis_category, parse_protocol, raw_tlx
 from .store import Store
 
 
+#: the columns of participants.csv that hold what a participant typed
+FREE_TEXT = ("gender", "preference_reason")
+#: a cell starting with one of these is a formula (or may become one) in a spreadsheet; the quote, so that
+#: taking off one leading quote always gives back what the participant typed
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "'")
+
+
+def neutralised(text: str) -> str:
+    """``text`` as a spreadsheet shows it and never evaluates it: a single quote in front of a cell that
+    starts like a formula (OWASP's CSV injection guidance), otherwise unchanged.
+
+    >>> print(neutralised('=HYPERLINK("http://x","y")'), neutralised("-2+3"), neutralised("female"))
+    '=HYPERLINK("http://x","y") '-2+3 female
+    """
+    return "'" + text if text.startswith(FORMULA_STARTS) else text
+
+
 def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
     write_rows(path, rows, columns)
 
@@ -42,10 +69,11 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     underspecified = {t.name: t.underspecified for t in protocol.tasks}
     out = Path(out)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    participants, answers = store.snapshot()  # one transaction: no answer without its participant
     people = {p["participant"]: {"participant": p["participant"], "order": "+".join(p["conditions"])}
-              for p in store.participants()}
+              for p in participants}
     demos, tlx, emphasis, features = [], [], [], []
-    for row in store.rows():
+    for row in answers:
         answer, who = row["answer"], row["participant"]
         base = {"participant": who, "condition": row["condition"], "position": row["position"]}
         if row["kind"] == "demographics":
@@ -73,6 +101,8 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
                           "duration_s": f"{answer['duration_s']:.4f}", "source": answer["source"],
                           **{f: f"{v:.10g}" for f, v in answer["features"].items()},
                           "trajectory": f"trajectories/{name}"})
+    for person in people.values():
+        person.update({c: neutralised(person[c]) for c in FREE_TEXT if c in person})
     _write(out / "participants.csv", ["participant", "order", "age", "gender", "robot_experience", "preference",
                                       "preference_reason"], list(people.values()))
     _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",

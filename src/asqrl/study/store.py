@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import AsqError
+from ..files import atomic_path
 from .protocol import Step
 
 #: each schema version's statements, applied in order to bring a database from the version before up to it
@@ -65,19 +66,24 @@ class Store:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.lock = threading.RLock()
+        self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
         try:
-            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=FULL")
-            self.db.execute("PRAGMA foreign_keys=ON")
+            # the version is read before anything is set, so a database this asqrl cannot read is left as it was
             version = self.db.execute("PRAGMA user_version").fetchone()[0]
             if version > SCHEMA_VERSION:
                 raise AsqError(f"study database {str(self.path)!r} has schema version {version}, newer than this "
                                f"asqrl reads ({SCHEMA_VERSION}): upgrade asqrl")
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")
+            self.db.execute("PRAGMA foreign_keys=ON")
             if version < SCHEMA_VERSION:
                 self._migrate(version)
         except sqlite3.DatabaseError as exc:
+            self.db.close()
             raise AsqError(f"cannot open study database {str(self.path)!r}: {exc}") from None
+        except BaseException:
+            self.db.close()
+            raise
 
     def _migrate(self, version: int) -> None:
         """Bring the database from ``version`` up to :data:`SCHEMA_VERSION` in one transaction; a database
@@ -85,11 +91,11 @@ class Store:
         if version > 0:
             backup = self.path.with_name(f"{self.path.name}.v{version}.bak")
             if not backup.exists():
-                copy = sqlite3.connect(backup)
                 try:
-                    self.db.backup(copy)
-                finally:
-                    copy.close()
+                    _copy(self.db, backup)
+                except AsqError as exc:
+                    raise AsqError(f"cannot copy study database {str(self.path)!r} aside before migrating it: "
+                                   f"{exc}") from None
         with self.transaction() as db:
             for target in range(version + 1, SCHEMA_VERSION + 1):
                 for statement in MIGRATIONS[target]:
@@ -133,10 +139,9 @@ class Store:
         return found
 
     def participants(self) -> list[dict]:
-        rows = self._read("SELECT p.number, p.token, p.conditions, COUNT(a.step) FROM participants p "
-                          "LEFT JOIN answers a ON a.participant = p.number GROUP BY p.number ORDER BY p.number")
-        return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k)}
-                for n, t, c, k in rows]
+        """Every participant: number, token, condition order, how many steps they have answered."""
+        with self.lock:
+            return _participants(self.db)
 
     def answered_steps(self, participant: int) -> set[str]:
         """The keys of the steps one participant has answered (without reading the answers)."""
@@ -160,10 +165,23 @@ class Store:
 
     def rows(self) -> list[dict]:
         """Every answer of every participant, in participant and answering order."""
-        rows = self._read("SELECT participant, step, kind, position, condition, task, demo, answer FROM answers "
-                          "ORDER BY participant, rowid")
-        keys = ("participant", "step", "kind", "position", "condition", "task", "demo")
-        return [{**dict(zip(keys, r[:7])), "answer": json.loads(r[7])} for r in rows]
+        with self.lock:
+            return _answers(self.db)
+
+    def snapshot(self) -> tuple[list[dict], list[dict]]:
+        """:meth:`participants` and :meth:`rows` read in one transaction, so they agree with each other
+        whatever another connection (the server, another process) commits meanwhile: every answer's
+        participant is among the participants, and each participant's ``answered`` counts their rows."""
+        with self.lock:
+            self.db.execute("BEGIN")  # deferred: a read transaction, one snapshot of the WAL for both reads
+            try:
+                people, answers = _participants(self.db), _answers(self.db)
+                self.db.execute("COMMIT")
+            except BaseException:
+                if self.db.in_transaction:
+                    self.db.execute("ROLLBACK")
+                raise
+        return people, answers
 
     def set_meta(self, key: str, value: str) -> None:
         with self.transaction() as db:
@@ -179,3 +197,75 @@ class Store:
 
     def close(self) -> None:
         self.db.close()
+
+
+def _participants(db: sqlite3.Connection) -> list[dict]:
+    rows = db.execute("SELECT p.number, p.token, p.conditions, COUNT(a.step) FROM participants p "
+                      "LEFT JOIN answers a ON a.participant = p.number GROUP BY p.number ORDER BY p.number").fetchall()
+    return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k)} for n, t, c, k in rows]
+
+
+def _answers(db: sqlite3.Connection) -> list[dict]:
+    rows = db.execute("SELECT participant, step, kind, position, condition, task, demo, answer FROM answers "
+                      "ORDER BY participant, rowid").fetchall()
+    keys = ("participant", "step", "kind", "position", "condition", "task", "demo")
+    return [{**dict(zip(keys, r[:7])), "answer": json.loads(r[7])} for r in rows]
+
+
+def _copy(db: sqlite3.Connection, path: Path) -> dict[str, int]:
+    """The whole database of ``db`` copied to ``path`` by SQLite's online backup in one step (one consistent
+    snapshot, while other connections go on writing), as one self-contained file (rollback journal, no -wal);
+    written beside ``path`` and renamed into place only after ``PRAGMA integrity_check`` passes. Returns its
+    schema version and how many participants and answers it holds."""
+    with atomic_path(path) as tmp:
+        copy = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            db.backup(copy)
+            copy.execute("PRAGMA journal_mode=DELETE")
+            problems = [row[0] for row in copy.execute("PRAGMA integrity_check")]
+            if problems != ["ok"]:
+                raise AsqError(f"the copy fails SQLite's integrity check: {'; '.join(problems[:3])}")
+            tables = {row[0] for row in copy.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if not {"participants", "answers"} <= tables:
+                raise AsqError("it is not a study database (no participants and answers tables)")
+            counts = {"schema_version": copy.execute("PRAGMA user_version").fetchone()[0],
+                      "participants": copy.execute("SELECT COUNT(*) FROM participants").fetchone()[0],
+                      "answers": copy.execute("SELECT COUNT(*) FROM answers").fetchone()[0]}
+        finally:
+            copy.close()
+    return counts
+
+
+def backup(source: str | os.PathLike[str], out: str | os.PathLike[str], force: bool = False) -> dict[str, int]:
+    """Copy the study database ``source`` to ``out`` while the study runs (``asq study backup``).
+
+    SQLite's online backup reads one snapshot of the database, so the copy holds every
+    answer committed before it began, and the server goes on writing meanwhile (WAL).
+    The source is opened read-only and never changed. ``out`` is written beside itself
+    and renamed into place only once the copy passes ``PRAGMA integrity_check``, so an
+    interrupted backup never leaves a half-file there; an existing ``out`` is replaced
+    only with ``force``. Returns the copy's schema version and its numbers of
+    participants and answers.
+    """
+    source, out = Path(source), Path(out)
+    if not source.is_file():
+        raise AsqError(f"study database {str(source)!r} does not exist")
+    if out.is_dir():
+        raise AsqError(f"{str(out)!r} is a folder; give the backup's file name")
+    itself = {source.resolve(), *(source.resolve().with_name(source.resolve().name + s) for s in ("-wal", "-shm"))}
+    if out.resolve() in itself or (out.exists() and out.samefile(source)):
+        raise AsqError(f"the backup {str(out)!r} would replace the study database itself; give another file")
+    if out.exists() and not force:
+        raise AsqError(f"{str(out)!r} already exists; pass --force to replace it")
+    try:
+        db = sqlite3.connect(f"{source.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+    except sqlite3.Error as exc:
+        raise AsqError(f"cannot open study database {str(source)!r}: {exc}") from None
+    try:
+        return _copy(db, out)
+    except (sqlite3.Error, AsqError) as exc:
+        raise AsqError(f"cannot back up study database {str(source)!r}: {exc}") from None
+    except OSError as exc:
+        raise AsqError(f"cannot write the backup {str(out)!r}: {exc.strerror or exc}") from None
+    finally:
+        db.close()
