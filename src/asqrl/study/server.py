@@ -33,8 +33,10 @@ from __future__ import annotations
 import asyncio
 import io
 import secrets
+import shutil
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
@@ -67,12 +69,16 @@ class Record(BaseModel):
 
 
 def _unzip_bag(data: bytes, folder: Path) -> Path:
-    """A zipped bag folder, unpacked under ``folder``; member names are never trusted as paths."""
+    """A zipped bag folder, unpacked under ``folder``; member names are never trusted as paths. A damaged
+    member (a bad CRC, a broken or truncated compressed stream) or one that cannot be unpacked (encrypted,
+    an unknown compression) is an :class:`AsqError` naming it, so the upload is a 422, never a 500."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-        members = [m for m in archive.infolist() if not m.is_dir()]
+        members = [m for m in archive.infolist() if not m.filename.endswith("/")]  # not is_dir(): a name may be ""
     except zipfile.BadZipFile:
         raise AsqError("the upload is not a zip file") from None
+    except (NotImplementedError, ValueError, EOFError) as exc:  # a damaged directory (a bad offset or version)
+        raise AsqError(f"the zip file is damaged ({exc}); zip the bag folder again") from None
     if not members or len(members) > 64:
         raise AsqError("a zipped bag holds metadata.yaml and its .db3 or .mcap files (at most 64 files)")
     bag = folder / "bag"
@@ -86,7 +92,13 @@ def _unzip_bag(data: bytes, folder: Path) -> Path:
         total += member.file_size
         if total > MAX_UPLOAD:
             raise AsqError(f"the unpacked bag is over {MAX_UPLOAD} bytes")
-        (bag / name).write_bytes(archive.read(member))
+        try:
+            with archive.open(member) as source, open(bag / name, "wb") as target:
+                shutil.copyfileobj(source, target, 1 << 20)
+        except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as exc:
+            raise AsqError(f"{name!r} in the zipped bag is damaged ({exc}); zip the bag folder again") from None
+        except (NotImplementedError, RuntimeError) as exc:  # an unknown compression method, or encrypted
+            raise AsqError(f"{name!r} in the zipped bag cannot be unpacked: {exc}") from None
     if not (bag / "metadata.yaml").is_file():
         raise AsqError("the zipped bag has no metadata.yaml")
     return bag
