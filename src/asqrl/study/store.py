@@ -66,7 +66,10 @@ class Store:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.lock = threading.RLock()
-        self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
+        try:
+            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
+        except sqlite3.Error as exc:
+            raise AsqError(f"cannot open study database {str(self.path)!r}: {exc}") from None
         try:
             # the version is read before anything is set, so a database this asqrl cannot read is left as it was
             version = self.db.execute("PRAGMA user_version").fetchone()[0]
