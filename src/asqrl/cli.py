@@ -541,12 +541,18 @@ def cmd_study(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise AsqError(f"{out} exists; give --force to replace it")
-    atomic_write(out, lambda f: f.write(default_protocol()))
+    text = default_protocol(args.recruitment)
+    atomic_write(out, lambda f: f.write(text))
     protocol = load_protocol(out)
     steps = session_steps(protocol, protocol.order_for(0))
     print(f"Wrote {out}: {len(protocol.conditions)} conditions ({', '.join(protocol.condition_names)}), "
           f"{len(protocol.tasks)} tasks, {protocol.demonstrations_per_task} demonstrations each, "
           f"{len(protocol.orders())} counterbalanced orders, {len(steps)} steps per participant")
+    r = protocol.recruitment
+    if r is not None:
+        query = "&".join(f"{n}=…" for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n)
+        print(f"[recruitment] {r.platform}: joining open at /join?{query}; replace the placeholder codes "
+              f"({', '.join(r.placeholders)}) with yours")
     return 0
 
 
@@ -977,6 +983,9 @@ def build_parser() -> argparse.ArgumentParser:
                                             "TOML file to edit.")
     init.add_argument("--out", required=True, help="the study file to write, e.g. study.toml")
     init.add_argument("--force", action="store_true", help="replace an existing file")
+    init.add_argument("--recruitment", choices=["prolific"],
+                      help="also write a [recruitment] section: participants join online through an entry link "
+                           "(Prolific's parameters), joining open, placeholder completion codes to replace")
     init.set_defaults(func=cmd_study)
     serve = study_sub.add_parser("serve", help="run the study server (participant and experimenter pages)",
                                  description="Serve the study (JSON API under /api/) from a study file, keeping "

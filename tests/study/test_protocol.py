@@ -83,7 +83,8 @@ def test_answers_are_checked_against_their_step(protocol):
     tlx = {s: 50 for s in TLX_SCALES}
     check_answer(protocol, steps["tlx"], tlx)
     assert raw_tlx({**tlx, "mental": 20}) == 45.0
-    bad = [("consent", {"agree": False}, "agree = true"),
+    check_answer(protocol, steps["consent"], {"agree": False})  # declining is an answer (the session ends)
+    bad = [("consent", {"agree": "no"}, "agree = true"),
            ("demographics", {"age": "thirty", "gender": "f", "robot_experience": 4}, "age"),
            ("demographics", {"age": 30, "gender": "f", "robot_experience": 9}, "robot_experience"),
            ("target", {"target": "Z"}, "choose one of A, B"),

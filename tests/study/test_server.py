@@ -59,7 +59,10 @@ def test_tokens_guard_every_record(app):
     # each token sees its own session only
     assert client.get("/api/session", headers=ha).json()["kind"] == "demographics"
     assert client.get("/api/session", headers=hb).json()["kind"] == "consent"
-    assert a["order"] != b["order"]
+    assert a["order"] == b["order"] == []  # orders are assigned at consent
+    assert answer(client, hb, "consent", {"agree": True}).status_code == 200
+    orders = [client.get("/api/session", headers=h).json()["order"] for h in (ha, hb)]
+    assert orders[0] != orders[1] and all(orders)
 
 
 def test_bad_answers_are_4xx_and_change_nothing(app):
@@ -237,11 +240,11 @@ def test_the_server_listens_on_this_machine_by_default():
 
 def test_the_rollout_condition_shows_the_current_best_trajectory(app):
     client, store, arm = app
-    while True:
+    while True:  # the order is assigned at consent: the third to consent starts with Rollout
         info, h = new_participant(client)
-        if info["order"][0] == "Rollout":
+        view = answer(client, h, "consent", {"agree": True}).json()
+        if view["order"][0] == "Rollout":
             break
-    view = client.get("/api/session", headers=h).json()
     while view["kind"] != "request":
         body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
         view = answer(client, h, view["key"], body.get(view["kind"], {})).json()

@@ -1,7 +1,9 @@
 """The study's data out as tidy CSVs, one row per observation (``asq study export``).
 
-* ``participants.csv``: participant, order (conditions joined by ``+``), age, gender,
-  robot_experience, preference, preference_reason;
+* ``participants.csv``: participant, order (conditions joined by ``+``; empty for one
+  who never consented), age, gender, robot_experience, preference, preference_reason,
+  external_id, study_id, session_id (the entry link's IDs; empty for a participant
+  the experimenter added), consent (agreed | declined | empty: not yet);
 * ``demonstrations.csv``: participant, condition, position (1–3), task, demo (1–3),
   target, duration_s, source (sim | bag | simulated), one column per feature (the
   trajectory's feature sums), trajectory (the raw samples, a CSV under
@@ -42,7 +44,9 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     underspecified = {t.name: t.underspecified for t in protocol.tasks}
     out = Path(out)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
-    people = {p["participant"]: {"participant": p["participant"], "order": "+".join(p["conditions"])}
+    people = {p["participant"]: {"participant": p["participant"], "order": "+".join(p["conditions"]),
+                                 "external_id": p["external_id"] or "", "study_id": p["study_id"] or "",
+                                 "session_id": p["session_id"] or "", "consent": p["consent"] or ""}
               for p in store.participants()}
     demos, tlx, emphasis, features = [], [], [], []
     for row in store.rows():
@@ -74,7 +78,8 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
                           **{f: f"{v:.10g}" for f, v in answer["features"].items()},
                           "trajectory": f"trajectories/{name}"})
     _write(out / "participants.csv", ["participant", "order", "age", "gender", "robot_experience", "preference",
-                                      "preference_reason"], list(people.values()))
+                                      "preference_reason", "external_id", "study_id", "session_id", "consent"],
+           list(people.values()))
     _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",
                                         "duration_s", "source", *features, "trajectory"], demos)
     _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)

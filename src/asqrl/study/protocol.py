@@ -14,15 +14,21 @@ of a target, the demonstrations and the question which features they emphasised,
 NASA-TLX after the condition, and at the end the forced-choice preference.
 :func:`check_answer` says whether an answer fits its step. Nothing here knows of
 HTTP or SQL; the web layer and the store sit on top.
+
+An optional ``[recruitment]`` section (:class:`Recruitment`; ``asq study init
+--recruitment prolific`` writes one) lets participants join online through an entry
+link, and names the codes and addresses they are sent back to at the end.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote, urlsplit
 
 from ..errors import AsqError
 
@@ -113,6 +119,109 @@ initial_demonstrations = 10
 seed = 0
 '''
 
+#: ``asq study init --recruitment NAME``: a ``[recruitment]`` section for an online platform, joining open and
+#: placeholder codes to replace with the platform's
+RECRUITMENT_TEMPLATES = {"prolific": '''
+[recruitment]
+# Participants join online through the entry link (the experimenter's page shows it, to paste into Prolific):
+#   http://HOST:PORT/join?PROLIFIC_PID={{%PROLIFIC_PID%}}&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}
+# Each ID makes one participant, once; the browser that joined resumes, any other needs the private link from
+# the experimenter's page. Replace the two placeholder codes with your study's codes on Prolific.
+platform = "Prolific"
+open = true  # joining at the first start; the experimenter's page closes and reopens it (kept in the database)
+id_parameter = "PROLIFIC_PID"
+study_parameter = "STUDY_ID"
+session_parameter = "SESSION_ID"
+completion_code = "REPLACE-WITH-COMPLETION-CODE"
+completion_url = "https://app.prolific.com/submissions/complete?cc={code}"
+no_consent_code = "REPLACE-WITH-NO-CONSENT-CODE"
+no_consent_url = "https://app.prolific.com/submissions/complete?cc={code}"
+redirect_after_seconds = 5
+dropout_after_minutes = 30  # the experimenter's page marks a consented participant idle this long as dropped out
+'''}
+PLACEHOLDER = "REPLACE-WITH-"  # the templates' codes start with this: the experimenter's page warns while they do
+_PARAMETER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
+_CODE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+@dataclass(frozen=True)
+class Recruitment:
+    """How participants join online (``[recruitment]``): the entry link's query parameters, and where they go at
+    the end. A URL's ``{code}`` is replaced by its code; the URLs come from the study file only."""
+
+    platform: str = ""
+    open: bool = True  # joining at the first start (afterwards the experimenter's switch, kept in the database)
+    id_parameter: str = "PROLIFIC_PID"
+    study_parameter: str = "STUDY_ID"  # "" when the link carries none
+    session_parameter: str = "SESSION_ID"
+    completion_code: str = ""
+    completion_url: str = ""
+    no_consent_code: str = ""
+    no_consent_url: str = ""
+    redirect_after_seconds: float = 5.0
+    dropout_after_minutes: float = 30.0
+
+    def ending(self, finished: bool) -> dict:
+        """What a joined participant is given at the end (``finished``) or on declining consent: the code, the
+        address to go to with the code filled in ("" for none), and after how many seconds."""
+        code = self.completion_code if finished else self.no_consent_code
+        url = self.completion_url if finished else self.no_consent_url
+        return {"code": code, "url": url.replace("{code}", quote(code, safe="")),
+                "after_seconds": self.redirect_after_seconds, "platform": self.platform}
+
+    @property
+    def placeholders(self) -> list[str]:
+        """The codes still holding the template's placeholder."""
+        return [name for name in ("completion_code", "no_consent_code")
+                if getattr(self, name).startswith(PLACEHOLDER)]
+
+
+def _url(value: object, where: str) -> str:
+    if not isinstance(value, str) or len(value) > 2000 or any(c.isspace() or ord(c) < 32 for c in value):
+        raise AsqError(f"{where} must be an http(s) address of at most 2000 characters, without spaces")
+    if value:
+        parts = urlsplit(value)
+        if parts.scheme not in ("http", "https") or not parts.netloc:
+            raise AsqError(f"{where} must be an http(s) address (e.g. https://app.prolific.com/submissions/"
+                           f"complete?cc={{code}}), not {value!r}")
+    return value
+
+
+def parse_recruitment(spec: object, label: str) -> Recruitment:
+    """Validate a study file's ``[recruitment]`` section; every problem names its field."""
+    where = f"{label}: recruitment"
+    if not isinstance(spec, dict):
+        raise AsqError(f"{where} must be a table")
+    defaults = Recruitment()
+    unknown = sorted(set(spec) - set(defaults.__dataclass_fields__))
+    if unknown:
+        raise AsqError(f"{where}: unknown settings {', '.join(unknown)}")
+    values = {**defaults.__dict__, **spec}
+    if not isinstance(values["platform"], str) or len(values["platform"]) > 100:
+        raise AsqError(f"{where}.platform must be a text of at most 100 characters")
+    if not isinstance(values["open"], bool):
+        raise AsqError(f"{where}.open must be true or false")
+    for name in ("id_parameter", "study_parameter", "session_parameter"):
+        value = values[name]
+        if not isinstance(value, str) or not (_PARAMETER.fullmatch(value) or (value == "" and name != "id_parameter")):
+            raise AsqError(f"{where}.{name} must be a query parameter's name (letters, digits, _; at most 40)"
+                           + ("" if name == "id_parameter" else ", or \"\" for none"))
+    named = [values[n] for n in ("id_parameter", "study_parameter", "session_parameter") if values[n]]
+    if len(set(named)) != len(named):
+        raise AsqError(f"{where}: id_parameter, study_parameter and session_parameter must differ")
+    for name in ("completion_code", "no_consent_code"):
+        if not isinstance(values[name], str) or not (values[name] == "" or _CODE.fullmatch(values[name])):
+            raise AsqError(f"{where}.{name} must be letters, digits, - and _ (at most 64)")
+        url = name.replace("_code", "_url")
+        if "{code}" in _url(values[url], f"{where}.{url}") and not values[name]:
+            raise AsqError(f"{where}.{url} fills in {{code}}: give {name}")
+    for name, high in (("redirect_after_seconds", 600), ("dropout_after_minutes", 24 * 60)):
+        value = values[name]
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 <= value <= high:
+            raise AsqError(f"{where}.{name} must be a number from 0 to {high}")
+        values[name] = float(value)
+    return Recruitment(**values)
+
 
 @dataclass(frozen=True)
 class Condition:
@@ -150,6 +259,7 @@ class Protocol:
     arm: str = "simulated"  # how demonstrations arrive: "simulated" (the browser's 3D arm) or "real" (ROS 2 bags)
     bag_folder: str = "bags"  # real arm: bags dropped into <folder>/participant-N/, relative to the study file
     bag_topic: str = "/joint_states"
+    recruitment: Recruitment | None = None  # online joining ([recruitment]); None: participants are added by hand
     source: str = field(default="", compare=False)
 
     @property
@@ -170,9 +280,14 @@ class Protocol:
         return orders[index % len(orders)]
 
 
-def default_protocol() -> str:
-    """The paper's protocol as a study file (TOML)."""
-    return PAPER_PROTOCOL
+def default_protocol(recruitment: str | None = None) -> str:
+    """The paper's protocol as a study file (TOML), with ``recruitment`` (a key of :data:`RECRUITMENT_TEMPLATES`)
+    a ``[recruitment]`` section for that platform."""
+    if recruitment is None:
+        return PAPER_PROTOCOL
+    if recruitment not in RECRUITMENT_TEMPLATES:
+        raise AsqError(f"no recruitment template {recruitment!r} (there is {', '.join(RECRUITMENT_TEMPLATES)})")
+    return PAPER_PROTOCOL + RECRUITMENT_TEMPLATES[recruitment]
 
 
 def _text(section: dict, key: str, where: str, default: str | None = None) -> str:
@@ -235,11 +350,12 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
     if not isinstance(demos, dict) or demos.get("arm", "simulated") not in ARMS:
         raise AsqError(f"{label}: demonstrations.arm must be one of {', '.join(ARMS)}")
     where = f"{label}: demonstrations"
+    recruitment = parse_recruitment(data["recruitment"], label) if "recruitment" in data else None
     return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
                     n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
                     _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
                     demos.get("arm", "simulated"), _text(demos, "folder", where, "bags"),
-                    _text(demos, "topic", where, "/joint_states"), label)
+                    _text(demos, "topic", where, "/joint_states"), recruitment, label)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:
@@ -302,9 +418,9 @@ def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[s
     """
     if not isinstance(answer, dict):
         raise AsqError(f"{step.kind}: the answer must be a JSON object")
-    if step.kind == "consent":
-        if answer.get("agree") is not True:
-            raise AsqError("consent: the study can only start with agree = true")
+    if step.kind == "consent":  # agree = false declines: the session ends there (Study.submit)
+        if not isinstance(answer.get("agree"), bool):
+            raise AsqError("consent: the answer is agree = true (take part) or agree = false (decline)")
     elif step.kind == "demographics":
         age = answer.get("age")
         if not isinstance(age, int) or isinstance(age, bool) or not 18 <= age <= 120:

@@ -13,13 +13,15 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
   viser's client at ``/arm/{key}/`` with its websocket relayed at ``/arm/{key}``,
   ``key`` a random capability of one participant;
 * ``POST /api/admin/participants`` and ``GET /api/admin/participants`` (admin token
-  in ``X-Admin-Token``): add a participant (the next condition order, a private
-  token), list everyone's progress;
+  in ``X-Admin-Token``): add a participant (a private token; their condition
+  order is assigned when they consent), list everyone's progress;
 * ``POST /api/admin/participants/{n}/recording?kind=mcap|db3|zip``: a real arm's ROS 2
   bag as participant ``n``'s current demonstration; ``GET /api/admin/rollout/{task}
   ?format=csv|json|mcap``: the task's rollout as ``asq rollout`` writes it, for the
   lab's controller; ``GET /api/admin/export``: ``asq study export``'s files as a zip;
-* ``GET /api/admin/study``: the study file the server runs.
+* ``GET /api/admin/study``: the study file the server runs;
+* ``/join``, ``/api/join`` and ``/api/admin/recruitment``: online recruitment, see
+  :mod:`asqrl.study.recruitment`.
 
 Authentication is one dependency per role; tokens are compared in constant time and
 never logged. A bad body is a 4xx naming the problem and changes nothing; bodies
@@ -45,6 +47,7 @@ from pydantic import BaseModel, Field
 
 from ..errors import AsqError
 from .protocol import Protocol
+from .recruitment import recruitment_routes
 from .session import Conflict, Study
 from .store import Store
 
@@ -52,7 +55,8 @@ MAX_BODY = 8 * 1024 * 1024  # bytes: a minute of joint samples at 1 kHz is about
 MAX_UPLOAD = 256 * 1024 * 1024  # bytes: a real arm's bag (an hour of joint states at 1 kHz is about 200 MB)
 WEB = Path(__file__).parent / "web"
 PAGES = {"index.html": "text/html", "admin.html": "text/html", "app.js": "text/javascript",
-         "admin.js": "text/javascript", "common.js": "text/javascript", "style.css": "text/css"}
+         "admin.js": "text/javascript", "common.js": "text/javascript", "style.css": "text/css",
+         "join.html": "text/html", "join.js": "text/javascript"}
 UPLOAD_KINDS = ("mcap", "db3", "zip")
 ROLLOUT_FORMATS = {"csv": "text/csv", "json": "application/json", "mcap": "application/octet-stream"}
 
@@ -309,7 +313,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
 
     @app.post("/api/admin/participants", dependencies=[Depends(admin)])
     def add_participant() -> dict:
-        number, token = store.add_participant(order_for=protocol.order_for)
+        number, token = store.add_participant()  # their order is assigned when they consent
         order = store.participant_by_token(token)[1]
         return {"participant": number, "token": token, "order": list(order)}
 
@@ -398,4 +402,5 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                 "rollout_tasks": [t.name for t in protocol.tasks] if any(c.rollout for c in protocol.conditions)
                 else [], "bag_folder": str(bag_folder) if bag_folder else None}
 
+    app.include_router(recruitment_routes(study, admin, page))
     return app

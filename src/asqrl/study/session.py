@@ -6,6 +6,14 @@ see now (:meth:`Study.view`), and does this answer fit, and if so record it
 that has no recorded answer, so a session resumes anywhere (a reload, another
 browser, a restarted server). Demonstrations arrive as timed joint positions; they
 are checked and turned into features by the same code as ``asq demos import``.
+
+A participant's condition order is assigned when they consent (the k-th to consent
+gets ``protocol.order_for(k)``), so those who decline or never consent leave the
+orders balanced; until then their order is ``()`` and their screen is the consent.
+Declining (``{"agree": false}``) ends the session: their screen is ``declined``.
+A participant who joined by link (an external ID) is given the study file's
+completion code and address on the ``done`` screen, its no-consent code on the
+``declined`` one (``"ending"``).
 """
 
 from __future__ import annotations
@@ -64,9 +72,16 @@ class Study:
                                          "theta": dict(zip(pool.names, theta.tolist()))}
         return self._rollouts[task_name]
 
+    def _steps(self, order: tuple[str, ...]) -> list[Step]:
+        """The session's steps; before consent (no order yet) those of any order: the first, consent, is the
+        same for all, and so is their number."""
+        return session_steps(self.protocol, order or self.protocol.condition_names)
+
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
-        steps = session_steps(self.protocol, order)
+        steps = self._steps(order)
+        if not order:  # no order: not consented yet (or declined), so nothing is answered
+            return steps[0], 0, len(steps)
         done = self.store.answered_steps(participant)
         for i, step in enumerate(steps):
             if step.key not in done:
@@ -77,8 +92,15 @@ class Study:
         """What the participant's screen shows now, as plain data."""
         step, index, total = self.current(participant, order)
         out: dict = {"participant": participant, "step": index, "steps": total, "order": list(order)}
+        person = self.store.person(participant) or {}
+        recruitment = self.protocol.recruitment if person.get("external_id") else None
+        if person.get("consent") == "declined":
+            out.update(kind="declined", text="You did not agree to take part, so the study ends here. Thank you "
+                                             "for your time.")
+            return {**out, "ending": recruitment.ending(False)} if recruitment else out
         if step is None:
-            return {**out, "kind": "done", "text": "Thank you: you have finished the study."}
+            out.update(kind="done", text="Thank you: you have finished the study.")
+            return {**out, "ending": recruitment.ending(True)} if recruitment else out
         out.update(kind=step.kind, key=step.key, position=step.position, condition=step.condition, task=step.task,
                    demo=step.demo)
         p = self.protocol
@@ -171,9 +193,15 @@ class Study:
             return self._submit(participant, order, key, answer)
 
     def _submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict) -> dict:
-        steps = {s.key: s for s in session_steps(self.protocol, order)}
+        person = self.store.person(participant) or {}
+        order = order or person.get("conditions", ())  # consent in another tab may have assigned it since
+        steps = {s.key: s for s in self._steps(order)}
         if key not in steps:
             raise AsqError(f"no step {key!r} in this session")
+        if person.get("consent") == "declined":
+            if steps[key].kind == "consent" and isinstance(answer, dict) and answer.get("agree") is False:
+                return self.view(participant, order)  # the refusal, sent again
+            raise Conflict("consent was declined: this session has ended")
         recorded = self.store.answer(participant, key)
         if recorded is not None:
             if self._same(steps[key], recorded, answer):
@@ -183,6 +211,14 @@ class Study:
         if step is None or step.key != key:
             raise Conflict(f"step {key!r} is not the current one ({step.key if step else 'the study is finished'})")
         check_answer(self.protocol, step, answer, self.features)
+        if step.kind == "consent":
+            if answer["agree"] is False:
+                self.store.decline(participant)
+                return self.view(participant, order)
+            order = self.store.consent(participant, step, dict(answer), self.protocol.order_for)
+            if order is None:
+                raise Conflict(f"step {key!r} is already answered")
+            return self.view(participant, order)
         stored = self._demonstration(participant, step, answer) if step.kind == "demonstration" else dict(answer)
         if not self.store.record(participant, step, stored):
             raise Conflict(f"step {key!r} is already answered")

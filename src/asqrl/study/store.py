@@ -2,14 +2,22 @@
 
 Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
 
-* ``meta``: the study file the data were collected under (``protocol``), and such;
-* ``participants``: number, private token, condition order, when added;
+* ``meta``: the study file the data were collected under (``protocol``), whether
+  joining by link is open (``joining``: ``open`` | ``closed``), and such;
+* ``participants``: number, private token, condition order (``[]`` until they
+  consent: the k-th participant to consent gets the k-th order), when added; since
+  version 2 also the external IDs of a participant who joined by link
+  (``external_id``, unique, and ``study_id``, ``session_id``; NULL for one added by
+  the experimenter), and their consent (``agreed`` | ``declined`` | NULL, and when);
 * ``answers``: one row per answered step (participant, step key, its kind,
   condition, position, task and demonstration number, the answer as JSON, when).
 
 A step is answered at most once (the primary key), so a retried submission can
 never duplicate a record; a submission and everything derived from it go in in
-one transaction, so a killed server leaves either all of it or none.
+one transaction, so a killed server leaves either all of it or none. So do the
+two decisions that must not race: a participant bound to an external ID is created
+at most once (:meth:`Store.join`), and consent assigns the next order
+(:meth:`Store.consent`).
 """
 
 from __future__ import annotations
@@ -54,8 +62,30 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             PRIMARY KEY (participant, step)
         )""",
     ),
+    2: (  # online recruitment: external IDs (one participant per ID), consent (the order is assigned at consent)
+        "ALTER TABLE participants ADD COLUMN external_id TEXT",
+        "ALTER TABLE participants ADD COLUMN study_id TEXT",
+        "ALTER TABLE participants ADD COLUMN session_id TEXT",
+        "ALTER TABLE participants ADD COLUMN consent TEXT CHECK (consent IN ('agreed', 'declined'))",
+        "ALTER TABLE participants ADD COLUMN consent_time REAL",
+        "CREATE UNIQUE INDEX IF NOT EXISTS participants_external_id ON participants (external_id)",
+        """UPDATE participants SET consent = 'agreed', consent_time = (
+            SELECT a.created FROM answers a WHERE a.participant = participants.number AND a.kind = 'consent')
+           WHERE EXISTS (SELECT 1 FROM answers a WHERE a.participant = participants.number AND a.kind = 'consent')""",
+    ),
 }
 SCHEMA_VERSION = max(MIGRATIONS)
+NO_ORDER = "[]"  # a participant's conditions until they consent
+_PERSON = ("number", "token", "conditions", "created", "external_id", "study_id", "session_id", "consent",
+           "consent_time")
+
+
+class JoinRefused(Exception):
+    """An entry link that makes no participant: ``status`` is the HTTP status the web layer answers with."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 class Store:
@@ -113,18 +143,97 @@ class Store:
         with self.lock:
             return self.db.execute(sql, params).fetchall()
 
-    def add_participant(self, conditions: tuple[str, ...] | None = None, order_for=None) -> tuple[int, str]:
-        """A new participant with a fresh private token; ``order_for(index)`` gives their condition order."""
+    def add_participant(self, conditions: tuple[str, ...] | None = None) -> tuple[int, str]:
+        """A new participant with a fresh private token; their condition order is assigned when they consent
+        (:meth:`consent`), unless ``conditions`` fixes it now."""
         token = secrets.token_urlsafe(24)
+        order = json.dumps(list(conditions)) if conditions is not None else NO_ORDER
         with self.transaction() as db:
-            index = db.execute("SELECT COUNT(*) FROM participants").fetchone()[0]
-            order = conditions if conditions is not None else order_for(index)
             cursor = db.execute("INSERT INTO participants (token, conditions, created) VALUES (?, ?, ?)",
-                                (token, json.dumps(list(order)), time.time()))
+                                (token, order, time.time()))
         return int(cursor.lastrowid), token
 
+    def join(self, external_id: str, study_id: str, session_id: str, token: str, default_open: bool) -> dict:
+        """The participant bound to ``external_id``, created if there is none (and joining is open).
+
+        In one transaction, so two requests with the same ID at once make one participant (the UNIQUE index
+        is the last word). An ID that has joined is resumed only with its token (the one the joining browser
+        keeps); anything else is :class:`JoinRefused`, so knowing someone's ID is not enough to take over their
+        session. Returns ``{"participant", "token", "resumed"}``; a resumed participant keeps the IDs of their
+        first visit.
+        """
+        with self.transaction() as db:
+            row = db.execute("SELECT number, token FROM participants WHERE external_id = ?",
+                             (external_id,)).fetchone()
+            if row is not None:
+                if not token or not secrets.compare_digest(row[1].encode(), token.encode()):
+                    raise JoinRefused(409, "this ID has already joined the study in another browser: to go on, "
+                                           "open the private link your experimenter sends you")
+                return {"participant": int(row[0]), "token": row[1], "resumed": True}
+            state = db.execute("SELECT value FROM meta WHERE key = 'joining'").fetchone()
+            if not (state[0] == "open" if state else default_open):
+                raise JoinRefused(403, "joining this study is closed")
+            fresh = secrets.token_urlsafe(24)
+            cursor = db.execute("INSERT INTO participants (token, conditions, created, external_id, study_id, "
+                                "session_id) VALUES (?, ?, ?, ?, ?, ?)",
+                                (fresh, NO_ORDER, time.time(), external_id, study_id or None, session_id or None))
+        return {"participant": int(cursor.lastrowid), "token": fresh, "resumed": False}
+
+    def rotate_token(self, participant: int) -> str | None:
+        """A fresh private token for the participant (their old link, and the token a joining browser kept,
+        stop working); None if there is no such participant."""
+        token = secrets.token_urlsafe(24)
+        with self.transaction() as db:
+            changed = db.execute("UPDATE participants SET token = ? WHERE number = ?", (token, participant)).rowcount
+        return token if changed else None
+
+    def consent(self, participant: int, step: Step, answer: dict, order_for) -> tuple[str, ...] | None:
+        """Record the participant's agreement and, if they have none yet, assign their condition order
+        ``order_for(k)``, ``k`` the number of orders assigned before (so the k-th to consent gets the k-th
+        order, and those who decline or never consent take none), all in one transaction. Returns the order;
+        None if consent was already recorded or declined (nothing changes)."""
+        try:
+            with self.transaction() as db:
+                row = db.execute("SELECT conditions, consent FROM participants WHERE number = ?",
+                                 (participant,)).fetchone()
+                if row is None or row[1] is not None:
+                    return None
+                order = tuple(json.loads(row[0]))
+                if not order:
+                    index = db.execute("SELECT COUNT(*) FROM participants WHERE conditions != ?",
+                                       (NO_ORDER,)).fetchone()[0]
+                    order = tuple(order_for(index))
+                now = time.time()
+                db.execute("UPDATE participants SET conditions = ?, consent = 'agreed', consent_time = ? "
+                           "WHERE number = ?", (json.dumps(list(order)), now, participant))
+                db.execute("INSERT INTO answers VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                           (participant, step.key, step.kind, step.position, step.condition, step.task, step.demo,
+                            json.dumps(answer), now))
+        except sqlite3.IntegrityError:
+            return None
+        return order
+
+    def decline(self, participant: int) -> bool:
+        """Record that the participant declined consent (their session ends; they take no order); False if they
+        had already agreed (nothing changes), True if they have declined, now or before."""
+        with self.transaction() as db:
+            row = db.execute("SELECT consent FROM participants WHERE number = ?", (participant,)).fetchone()
+            if row is None or row[0] == "agreed":
+                return False
+            if row[0] is None:
+                db.execute("UPDATE participants SET consent = 'declined', consent_time = ? WHERE number = ?",
+                           (time.time(), participant))
+        return True
+
+    def person(self, participant: int) -> dict | None:
+        """One participant's row (their order as a tuple), or None."""
+        rows = self._read(f"SELECT {', '.join(_PERSON)} FROM participants WHERE number = ?", (participant,))
+        if not rows:
+            return None
+        return {**dict(zip(_PERSON, rows[0])), "conditions": tuple(json.loads(rows[0][2]))}
+
     def participant_by_token(self, token: str) -> tuple[int, tuple[str, ...]] | None:
-        """The participant whose token this is, compared in constant time."""
+        """The participant whose token this is, compared in constant time (their order is () until consent)."""
         rows = self._read("SELECT number, token, conditions FROM participants")
         found = None
         for number, stored, conditions in rows:  # compare with every row: the time does not depend on the match
@@ -133,10 +242,15 @@ class Store:
         return found
 
     def participants(self) -> list[dict]:
-        rows = self._read("SELECT p.number, p.token, p.conditions, COUNT(a.step) FROM participants p "
+        """Everyone, in order: number, token, conditions ([] before consent), answers recorded, the time of the
+        last one (None for none), external IDs (None for a participant added by the experimenter), consent."""
+        rows = self._read("SELECT p.number, p.token, p.conditions, COUNT(a.step), MAX(a.created), p.external_id, "
+                          "p.study_id, p.session_id, p.consent, p.created FROM participants p "
                           "LEFT JOIN answers a ON a.participant = p.number GROUP BY p.number ORDER BY p.number")
-        return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k)}
-                for n, t, c, k in rows]
+        return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k),
+                 "last_answer": last, "external_id": ext, "study_id": sid, "session_id": ses, "consent": consent,
+                 "created": created}
+                for n, t, c, k, last, ext, sid, ses, consent, created in rows]
 
     def answered_steps(self, participant: int) -> set[str]:
         """The keys of the steps one participant has answered (without reading the answers)."""

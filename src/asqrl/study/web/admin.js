@@ -1,16 +1,23 @@
 // The experimenter's page: add participants, watch everyone's progress live, upload a real arm's bags,
-// fetch the rollout for the lab's controller, download the data. Every call carries the admin token.
+// fetch the rollout for the lab's controller, download the data; for online recruitment the entry link, closing
+// and opening joining, each participant's external ID, consent and drop-out, and re-issuing a private link.
+// Every call carries the admin token.
 "use strict";
 
 let token = tokenFromLink("asq-admin");
 const headers = () => ({ "X-Admin-Token": token });
 const errorNode = document.getElementById("error");
 let study = null;
+let recruitment = null;
 
 function linkFor(p) { return `${location.origin}/#token=${p.token}`; }
 
-function describe(p) {
+function describe(p, dropout) {
   if (p.done) return el("span", { class: "done" }, "finished");
+  if (p.consent === "declined") return el("span", { class: "status" }, "declined consent");
+  if (dropout) {
+    return el("span", { class: "error dropout" }, `dropped out? (no answer for ${Math.round(dropout.idle_minutes)} min)`);
+  }
   const c = p.current;
   return [c.kind, c.condition, c.task].filter(Boolean).join(" · ");
 }
@@ -34,20 +41,56 @@ function uploadCell(p) {
   return el("label", { class: "status" }, "bag: ", input);
 }
 
+function consentCell(p) {
+  return { agreed: "consented", declined: "declined" }[p.consent] || "not yet";
+}
+
+function reissueButton(p) {
+  if (p.done || p.consent === "declined") return "";
+  return el("button", { class: "reissue", onclick: async () => {
+    if (!confirm(`A new private link for participant ${p.participant}? Their current link stops working.`)) return;
+    try {
+      const fresh = await call("POST", `/api/admin/participants/${p.participant}/link`, headers());
+      document.getElementById("new-link").replaceChildren(`Participant ${p.participant}'s new link: `,
+        el("code", { class: "link", id: "reissued-link" }, linkFor(fresh)));
+      refresh();
+    } catch (e) { errorNode.textContent = e.message; }
+  } }, "New link");
+}
+
+function showRecruitment(r) {
+  recruitment = r;
+  document.getElementById("recruitment").hidden = !r.configured;
+  if (!r.configured) return;
+  document.getElementById("entry-link").textContent = `${location.origin}${r.link}`;
+  document.getElementById("joining-state").textContent = r.open ? "Joining is open." : "Joining is closed.";
+  document.getElementById("joining").textContent = r.open ? "Close joining" : "Open joining";
+  document.getElementById("placeholders").textContent = r.placeholders.length
+    ? `The study file still has placeholder codes (${r.placeholders.join(", ")}): replace them with the platform's.`
+    : "";
+}
+
 async function refresh() {
   try {
     const people = await call("GET", "/api/admin/participants", headers());
+    showRecruitment(await call("GET", "/api/admin/recruitment", headers()));
+    const dropouts = Object.fromEntries(recruitment.dropouts.map(d => [d.participant, d]));
     const rows = people.map(p => el("tr", { "data-participant": p.participant },
       el("td", {}, String(p.participant)),
-      el("td", {}, p.conditions.join(" → ")),
+      el("td", { class: "external" }, p.external_id || ""),
+      el("td", { class: "consent" }, consentCell(p)),
+      el("td", {}, p.conditions.length ? p.conditions.join(" → ") : "at consent"),
       el("td", {}, el("div", { class: "progress" }, el("div", { style: `width: ${Math.round(100 * p.step / p.steps)}%` })),
          `${p.step}/${p.steps}`),
-      el("td", {}, describe(p)),
+      el("td", {}, describe(p, dropouts[p.participant])),
       el("td", {}, el("code", { class: "link" }, linkFor(p))),
-      el("td", {}, uploadCell(p))));
+      el("td", {}, reissueButton(p), uploadCell(p))));
     document.getElementById("people").replaceChildren(...rows);
     const finished = people.filter(p => p.done).length;
-    document.getElementById("summary").textContent = `${people.length} participants, ${finished} finished`;
+    const declined = people.filter(p => p.consent === "declined").length;
+    document.getElementById("summary").textContent = `${people.length} participants, ${finished} finished` +
+      (declined ? `, ${declined} declined` : "") +
+      (recruitment.dropouts.length ? `, ${recruitment.dropouts.length} dropped out` : "");
   } catch (e) { errorNode.textContent = e.message; }
 }
 
@@ -74,9 +117,15 @@ async function start() {
 document.getElementById("add").addEventListener("click", async () => {
   try {
     const p = await call("POST", "/api/admin/participants", headers());
-    document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (${p.order.join(" → ")}): `,
+    document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (order at consent): `,
       el("code", { class: "link", id: "new-participant-link" }, linkFor(p)));
     refresh();
+  } catch (e) { errorNode.textContent = e.message; }
+});
+document.getElementById("joining").addEventListener("click", async () => {
+  try {
+    const state = await call("POST", "/api/admin/recruitment", headers(), { open: !recruitment.open });
+    showRecruitment({ ...recruitment, ...state });
   } catch (e) { errorNode.textContent = e.message; }
 });
 document.getElementById("export").addEventListener("click", () =>

@@ -61,8 +61,17 @@ const screens = {
       if (!box.checked) { err.textContent = "Please tick the box to take part."; return; }
       submit({ agree: true }, err, go);
     } }, "Start");
+    // declining ends the study: asked twice, so that one slip of the mouse does not
+    const sure = el("button", { id: "decline-confirm", hidden: true,
+                                onclick: () => submit({ agree: false }, err, sure) }, "Yes, end the study here");
+    const decline = el("button", { id: "decline", onclick: () => {
+      decline.hidden = true;
+      sure.hidden = false;
+      err.textContent = "Not taking part ends the study now; you cannot come back to it.";
+    } }, "I do not agree");
     return card(el("h2", {}, "Consent"), el("p", {}, s.text),
-                el("label", { class: "choice" }, box, "I agree to take part"), el("div", { class: "actions" }, go), err);
+                el("label", { class: "choice" }, box, "I agree to take part"),
+                el("div", { class: "actions" }, go, decline, sure), err);
   },
   demographics() {
     const age = el("input", { type: "number", id: "age", min: 18, max: 120, step: 1 });
@@ -236,8 +245,27 @@ const screens = {
     return card(el("h2", {}, "Which way of teaching did you prefer?"), el("div", {}, options),
       el("div", { class: "field" }, el("span", {}, "Why?"), reason), el("div", { class: "actions" }, go), err);
   },
-  done(s) { return card(el("h2", {}, "Thank you"), el("p", {}, s.text)); },
+  done(s) { return card(el("h2", {}, "Thank you"), el("p", {}, s.text), ending(s.ending, "completion")); },
+  declined(s) {
+    return card(el("h2", {}, "You are not taking part"), el("p", {}, s.text), ending(s.ending, "no-consent"));
+  },
 };
+
+let leaving = null;
+// a joined participant's code, and after a few seconds the platform's page (its address from the study file only)
+function ending(e, what) {
+  if (!e) return null;
+  const parts = [];
+  if (e.code) parts.push(el("p", {}, `Your ${what} code: `, el("strong", { id: "ending-code" }, e.code)));
+  if (e.url) {
+    const back = e.platform ? `Taking you back to ${e.platform}` : "Taking you back";
+    parts.push(el("p", { class: "status" }, `${back} in ${e.after_seconds} s… `,
+                  el("a", { href: e.url, id: "ending-link", rel: "noreferrer" }, "go now")));
+    clearTimeout(leaving);
+    leaving = setTimeout(() => location.assign(e.url), 1000 * e.after_seconds);
+  }
+  return el("div", { id: "ending" }, parts);
+}
 
 function render(s) {
   clearInterval(poller);
@@ -247,7 +275,7 @@ function render(s) {
   if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
   else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
   screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
-  document.body.dataset.step = s.key || "done";
+  document.body.dataset.step = s.key || s.kind;
 }
 
 async function load() {

@@ -1,0 +1,146 @@
+"""Online recruitment: participants join through an entry link, once per external ID (the ``[recruitment]`` section).
+
+The platform (Prolific, by default) sends each person to
+``/join?PROLIFIC_PID=…&STUDY_ID=…&SESSION_ID=…`` (the parameters' names are the
+study file's). The page ``/join`` reads them from its query string and posts them,
+as a query string again, to ``POST /api/join``, which
+
+* validates them (:data:`EXTERNAL_ID`: 1–64 letters, digits, ``.``, ``_``, ``-``;
+  the ID is required, the other two may be absent); none is ever used as a path;
+* creates a participant bound to that external ID, at most once
+  (:meth:`asqrl.study.store.Store.join`: one transaction, a UNIQUE index), with a
+  fresh private token, which the joining browser keeps (``localStorage``); the same
+  ID again with that token (``X-Token``) resumes the same participant;
+* refuses the same ID without the token, or with another (409): from another
+  browser the participant opens the private link the experimenter sends them, so
+  knowing someone's ID is not enough to take over their session;
+* refuses new participants while joining is closed (403); those who joined resume.
+
+The experimenter (admin token) reads the recruitment's state, the entry link to
+paste into the platform and the drop-outs (consented, not finished, no answer for
+``dropout_after_minutes``) at ``GET /api/admin/recruitment``, opens or closes
+joining with ``POST /api/admin/recruitment`` ``{"open": true|false}`` (kept in the
+database's ``meta``, so it survives a restart), and re-issues a participant's
+private link with ``POST /api/admin/participants/{n}/link`` (a fresh token: the old
+link, and the token the joining browser kept, stop working).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Callable
+
+from fastapi import APIRouter, Depends, Header, HTTPException, Request
+from pydantic import BaseModel, Field
+
+from .store import JoinRefused
+
+#: an external ID, study ID or session ID as the entry link may carry it (Prolific's are 24 hexadecimal digits)
+EXTERNAL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+MAX_QUERY = 1000  # characters of the entry link's query string
+
+
+class Joining(BaseModel):
+    open: bool = Field(description="true: new participants may join by the entry link; false: only those who "
+                                   "joined resume")
+
+
+def _parameter(request: Request, name: str, required: bool) -> str:
+    """One parameter of the entry link, validated; "" when absent and not required."""
+    if not name:
+        return ""
+    values = request.query_params.getlist(name)
+    if not values and not required:
+        return ""
+    if len(values) != 1:
+        raise HTTPException(status_code=422, detail=f"the entry link needs {name} once (open the link the study's "
+                                                    "platform gave you)")
+    if not EXTERNAL_ID.fullmatch(values[0]):
+        raise HTTPException(status_code=422, detail=f"{name} must be 1 to 64 letters, digits, '.', '_' or '-'")
+    return values[0]
+
+
+def recruitment_routes(study, admin: Callable, page: Callable) -> APIRouter:
+    """The join page and API, and the experimenter's recruitment endpoints, for ``create_app`` to include.
+
+    ``study`` is the app's :class:`asqrl.study.session.Study`, ``admin`` its admin-token dependency and ``page``
+    its function serving one of the fixed pages.
+    """
+    store, protocol = study.store, study.protocol
+    router = APIRouter()
+
+    def configured():
+        if protocol.recruitment is None:
+            raise HTTPException(status_code=404, detail="this study takes no participants by link (its study file "
+                                                        "has no [recruitment] section)")
+        return protocol.recruitment
+
+    def is_open() -> bool:
+        state = store.meta("joining")
+        return state == "open" if state is not None else bool(protocol.recruitment and protocol.recruitment.open)
+
+    @router.get("/join", include_in_schema=False)
+    def join_page():
+        return page("join.html")
+
+    @router.get("/api/join")
+    def join_info() -> dict:
+        """What the join page needs before joining: the study's title, the ID parameter's name, whether open."""
+        r = configured()
+        return {"title": protocol.title, "platform": r.platform, "id_parameter": r.id_parameter, "open": is_open()}
+
+    @router.post("/api/join")
+    def join(request: Request, x_token: str = Header(default="", max_length=200)) -> dict:
+        """Join with the entry link's parameters (this request's query string): a new participant bound to the
+        external ID, or, with the token the joining browser kept (``X-Token``), the same one again."""
+        r = configured()
+        if len(request.url.query) > MAX_QUERY:
+            raise HTTPException(status_code=422, detail=f"the entry link's query is over {MAX_QUERY} characters")
+        external = _parameter(request, r.id_parameter, True)
+        study_id = _parameter(request, r.study_parameter, False)
+        session_id = _parameter(request, r.session_parameter, False)
+        try:
+            joined = store.join(external, study_id, session_id, x_token, r.open)
+        except JoinRefused as exc:
+            raise HTTPException(status_code=exc.status, detail=str(exc)) from None
+        return {**joined, "external_id": external}
+
+    @router.get("/api/admin/recruitment", dependencies=[Depends(admin)])
+    def recruitment_state() -> dict:
+        """Joining's state, the entry link's query, the placeholder codes left, and the drop-outs: consented,
+        not finished, no answer for ``dropout_after_minutes`` (30 without a [recruitment] section)."""
+        r = protocol.recruitment
+        minutes = r.dropout_after_minutes if r else 30.0
+        now, dropouts = time.time(), []
+        for p in store.participants():
+            if p["consent"] != "agreed":
+                continue
+            step, _, _ = study.current(p["participant"], tuple(p["conditions"]))
+            idle = (now - (p["last_answer"] or p["created"])) / 60
+            if step is not None and idle >= minutes:
+                dropouts.append({"participant": p["participant"], "idle_minutes": round(idle, 1)})
+        out = {"configured": r is not None, "open": is_open(), "dropout_after_minutes": minutes,
+               "dropouts": dropouts}
+        if r is not None:
+            names = [n for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n]
+            out.update(platform=r.platform, parameters=names, placeholders=r.placeholders,
+                       link="/join?" + "&".join(f"{n}={{{{%{n}%}}}}" for n in names))
+        return out
+
+    @router.post("/api/admin/recruitment", dependencies=[Depends(admin)])
+    def set_joining(body: Joining) -> dict:
+        """Open or close joining by link (kept in the database); those who joined resume either way."""
+        configured()
+        store.set_meta("joining", "open" if body.open else "closed")
+        return {"open": body.open}
+
+    @router.post("/api/admin/participants/{number}/link", dependencies=[Depends(admin)])
+    def reissue(number: int) -> dict:
+        """A fresh private link for participant ``number``; the old one stops working."""
+        token = store.rotate_token(number)
+        if token is None:
+            raise HTTPException(status_code=404, detail=f"no participant {number}")
+        return {"participant": number, "token": token}
+
+    return router
