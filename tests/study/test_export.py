@@ -56,7 +56,7 @@ def test_what_participants_typed_is_neutralised_and_numbers_are_not(tmp_path):
     assert float(demos[0]["laptop"]) == -0.31  # numeric columns with negative values: unchanged, still numbers
     assert read(tmp_path / "out" / "tlx.csv")[0]["raw_tlx"] == "5"
     raw = (tmp_path / "out" / "participants.csv").read_text()
-    assert "\n1,Unguided+Rollout+Explanation,30,\"'=HYPERLINK(\"\"http://x\"\",\"\"y\"\")\",2,Rollout,'+1\n" in raw
+    assert "\n1,Unguided+Rollout+Explanation,30,\"'=HYPERLINK(\"\"http://x\"\",\"\"y\"\")\",2,Rollout,'+1," in raw
     store.close()
 
 

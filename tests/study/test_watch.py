@@ -53,11 +53,10 @@ def lab(tmp_path, arm):
     store = Store(tmp_path / "study.sqlite")
     study = Study(parse_protocol(tomllib.loads(REAL)), store, arm)
     for _ in range(2):
-        number, _ = store.add_participant(order_for=study.protocol.order_for)
-        order = tuple(next(p["conditions"] for p in store.participants() if p["participant"] == number))
-        view = study.view(number, order)
+        number, _ = store.add_participant()  # the order comes at consent
+        view = study.view(number, ())
         while view["kind"] != "demonstration":
-            view = study.submit(number, order, view["key"], ANSWERS.get(view["kind"], {}))
+            view = study.submit(number, tuple(view["order"]), view["key"], ANSWERS.get(view["kind"], {}))
     folder = tmp_path / "bags"
     inboxes = [folder / f"participant-{n}" for n in (1, 2)]
     for inbox in inboxes:
@@ -266,7 +265,7 @@ def test_a_broken_bag_is_still_rejected_with_the_readers_reason(lab, tmp_path):
 def test_the_watcher_never_reads_the_folder_of_one_who_is_not_at_a_demonstration_yet(lab, tmp_path):
     """A good bag waits until its participant reaches a demonstration, and a bad one behind it is rejected."""
     watcher, store, (one, two) = lab
-    number, _ = store.add_participant(order_for=watcher.study.protocol.order_for)
+    number, _ = store.add_participant()
     three = one.parent / f"participant-{number}"
     three.mkdir()
     bag_folder(three / "take1")
