@@ -191,3 +191,26 @@ def test_participants_see_no_developer_controls():
     assert style.index("</style>") < style.index("</head>") if "</head>" in style else True
     for selector in ('[data-testid="floating-panel"]', ".mantine-Notifications-root"):
         assert selector in style.split("</style>")[0]
+
+
+def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
+    import httpx
+
+    url, view = live
+    participant, path = open_arm(url)
+
+    async def run():
+        async with websockets.connect(ws_url(url, path), subprotocols=[SUBPROTOCOL]) as old_tab:
+            await old_tab.send(camera())
+            assert await asyncio.to_thread(wait_for, lambda: view.session(participant).clients, 5)
+            reply = await asyncio.to_thread(httpx.post, f"{url}/api/admin/participants/{participant}/link",
+                                            headers=ADMIN)
+            assert reply.status_code == 200
+            await old_tab.send(camera(0.2))  # the relay checks the key at every frame
+            with pytest.raises(websockets.exceptions.ConnectionClosed):
+                for _ in range(200):
+                    await asyncio.wait_for(old_tab.recv(), 5)
+        assert await asyncio.to_thread(wait_for, lambda: not view.session(participant).clients, 5)
+
+    asyncio.run(run())
+    assert httpx.get(f"{url}/{path}/").status_code == 404  # the old view's page is gone too

@@ -76,8 +76,10 @@ class StudyData:
             protocol = parse_protocol(tomllib.loads(study.read_text()), f"study file {str(study)!r}")
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise AsqError(f"cannot read {study}: {exc}") from None
-        data = cls(folder, protocol, _read(folder / "participants.csv"), _read(folder / "demonstrations.csv"),
-                   _read(folder / "tlx.csv"), _read(folder / "emphasis.csv"))
+        # who took part: those who consented (an export from before recruitment has no consent column)
+        people = [p for p in _read(folder / "participants.csv") if p.get("consent") in (None, "agreed")]
+        data = cls(folder, protocol, people, _read(folder / "demonstrations.csv"), _read(folder / "tlx.csv"),
+                   _read(folder / "emphasis.csv"))
         if not data.demonstrations:
             raise AsqError(f"{folder}/demonstrations.csv has no demonstrations to analyse")
         return data

@@ -106,6 +106,20 @@ class ArmView:
                     found = who
         return found
 
+    def holds(self, key: str) -> bool:
+        """Is ``key`` (already checked by :meth:`participant_for`) still valid? False once revoked."""
+        with self._lock:
+            return key in self._keys
+
+    def revoke(self, participant: int) -> None:
+        """The participant's link was re-issued: their view's key stops working and every tab on it is closed
+        by the relay at its next frame; the next :meth:`key_for` is a fresh one."""
+        with self._lock:
+            for key in [k for k, who in self._keys.items() if who == participant]:
+                del self._keys[key]
+            for secret in [s for s, who in self._admitted.items() if who == participant]:
+                del self._admitted[secret]
+
     def session(self, participant: int) -> ArmSession:
         with self._lock:
             if participant not in self._sessions:

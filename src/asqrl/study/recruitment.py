@@ -61,11 +61,12 @@ def _parameter(request: Request, name: str, required: bool) -> str:
     return values[0]
 
 
-def recruitment_routes(study, admin: Callable, page: Callable) -> APIRouter:
+def recruitment_routes(study, admin: Callable, page: Callable, view=None) -> APIRouter:
     """The join page and API, and the experimenter's recruitment endpoints, for ``create_app`` to include.
 
     ``study`` is the app's :class:`asqrl.study.session.Study`, ``admin`` its admin-token dependency and ``page``
-    its function serving one of the fixed pages.
+    its function serving one of the fixed pages; ``view`` the app's 3D view, if any (a re-issued link revokes
+    the participant's view key too).
     """
     store, protocol = study.store, study.protocol
     router = APIRouter()
@@ -141,6 +142,8 @@ def recruitment_routes(study, admin: Callable, page: Callable) -> APIRouter:
         token = store.rotate_token(number)
         if token is None:
             raise HTTPException(status_code=404, detail=f"no participant {number}")
+        if view is not None:
+            view.revoke(number)  # and the 3D view's key: whoever held the old link loses the arm too
         return {"participant": number, "token": token}
 
     return router

@@ -64,8 +64,9 @@ def _drop(kind: str | None) -> None:
         log.warning("3D view relay: dropped a client message of type %s (not on the allow-list)", name[:80])
 
 
-async def relay(socket, view, participant: int) -> None:
-    """Relay one browser tab (a Starlette ``WebSocket``, not yet accepted) to ``view``'s viser server."""
+async def relay(socket, view, participant: int, key: str) -> None:
+    """Relay one browser tab (a Starlette ``WebSocket``, not yet accepted, that came with the participant's view
+    ``key``) to ``view``'s viser server, until either side closes or the key is revoked."""
     import websockets
     from starlette.websockets import WebSocketDisconnect
 
@@ -76,6 +77,8 @@ async def relay(socket, view, participant: int) -> None:
 
     async def to_browser() -> None:
         async for message in upstream:
+            if not view.holds(key):  # the participant's link was re-issued: this tab is no longer theirs
+                return
             if isinstance(message, bytes):
                 await socket.send_bytes(message)
             else:
@@ -84,7 +87,7 @@ async def relay(socket, view, participant: int) -> None:
     async def to_viser() -> None:
         while True:
             message = await socket.receive()
-            if message["type"] == "websocket.disconnect":
+            if message["type"] == "websocket.disconnect" or not view.holds(key):
                 return
             frame = message.get("bytes")
             kind = message_type(frame)

@@ -338,7 +338,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         if who is None:
             await socket.close(code=1008)
             return
-        await relay(socket, view, who)
+        await relay(socket, view, who, key)
 
     @app.post("/api/admin/participants", dependencies=[Depends(admin)])
     def add_participant() -> dict:
@@ -445,5 +445,5 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                 "rollout_tasks": [t.name for t in protocol.tasks] if any(c.rollout for c in protocol.conditions)
                 else [], "bag_folder": str(bag_folder) if bag_folder else None}
 
-    app.include_router(recruitment_routes(study, admin, page))
+    app.include_router(recruitment_routes(study, admin, page, view))
     return app
