@@ -384,13 +384,24 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def cmd_study_serve(args: argparse.Namespace) -> int:
+    import ipaddress
     import secrets
 
     from .envs.base import get_environment
     from .study.protocol import load_protocol
-    from .study.server import create_app
+    from .study.server import create_app, proxy_prefix, serve, trusted_proxies
     from .study.store import Store
 
+    root_path = proxy_prefix(args.root_path) if args.root_path is not None else ""
+    forwarded = trusted_proxies(args.forwarded_allow_ips) if args.forwarded_allow_ips is not None else ""
+    try:
+        loopback = args.host == "localhost" or ipaddress.ip_address(args.host).is_loopback
+    except ValueError:  # a host name: not this machine only
+        loopback = False
+    if not loopback and args.root_path is None and args.forwarded_allow_ips is None:
+        print(f"asq: warning: serving on {args.host} without a proxy's settings (--root-path, --forwarded-allow-ips): "
+              f"the traffic, participants' tokens included, is unencrypted; put an HTTPS proxy in front "
+              f"(docs/deploy/)", file=sys.stderr, flush=True)
     protocol = load_protocol(args.study)
     env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     if env.arm is None:
@@ -400,7 +411,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         token = secrets.token_urlsafe(24)
         print(f"admin token (give it to the experimenter's page): {token}", flush=True)
     try:
-        import uvicorn
+        import uvicorn  # noqa: F401
     except ImportError:
         raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
     view, bag_folder = None, None
@@ -413,12 +424,19 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     store = Store(args.db)
     app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env, view, bag_folder)
     url = f"http://{args.host}:{args.port}"
-    print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}/admin", flush=True)
+    if root_path:
+        print(f"serving {protocol.title!r} on {url} for a proxy that forwards {root_path}/ here, the prefix "
+              f"stripped (database {args.db}); the experimenter's page: {root_path}/admin on the proxy", flush=True)
+    else:
+        print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}/admin",
+              flush=True)
+    if forwarded:
+        print(f"X-Forwarded-Proto, -For and -Prefix are trusted from {forwarded} only", flush=True)
     if bag_folder is not None:
         print(f"a real arm's bags dropped into {bag_folder}/participant-N/ are participant N's demonstrations",
               flush=True)
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
+        serve(app, args.host, args.port, root_path, forwarded)
     finally:
         if view is not None:
             view.close()
@@ -989,6 +1007,13 @@ def build_parser() -> argparse.ArgumentParser:
                                              "random one, printed)")
     serve.add_argument("--pairs", type=_int_at_least(1),
                        help="start-goal pairs of the environment's pool, for the Rollout condition (default: 5000)")
+    serve.add_argument("--root-path", metavar="PREFIX",
+                       help="behind a reverse proxy at a path prefix, e.g. /asq for https://lab.example.org/asq/ "
+                            "(the proxy strips it before forwarding; docs/deploy/nginx.conf)")
+    serve.add_argument("--forwarded-allow-ips", metavar="IPS",
+                       help="the reverse proxy's addresses (comma-separated; networks as 10.0.0.0/8), whose "
+                            "X-Forwarded-Proto, -For and -Prefix headers are trusted (default: nobody's; a proxy on "
+                            "this machine: 127.0.0.1)")
     serve.set_defaults(func=cmd_study_serve)
     export = study_sub.add_parser("export", help="the study's data as tidy CSVs",
                                   description="Write participants.csv, demonstrations.csv (and trajectories/), "

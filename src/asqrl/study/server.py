@@ -21,6 +21,13 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
   lab's controller; ``GET /api/admin/export``: ``asq study export``'s files as a zip;
 * ``GET /api/admin/study``: the study file the server runs.
 
+Behind a reverse proxy at a path prefix (``https://lab.example.org/asq/``, the proxy
+stripping ``/asq`` before forwarding): the pages use relative URLs only, and the URLs
+the server hands out (the 3D view's) start with the ASGI ``root_path``, which
+uvicorn's ``root_path`` (``serve --root-path /asq``) sets, or a trusted proxy's
+``X-Forwarded-Prefix`` (:class:`BehindProxy`: forwarded headers count only from the
+addresses in ``--forwarded-allow-ips``).
+
 Authentication is one dependency per role; tokens are compared in constant time and
 never logged. A bad body is a 4xx naming the problem and changes nothing; bodies
 over :data:`MAX_BODY` bytes (uploads: :data:`MAX_UPLOAD`) are refused before they
@@ -32,6 +39,8 @@ from __future__ import annotations
 
 import asyncio
 import io
+import ipaddress
+import re
 import secrets
 import tempfile
 import zipfile
@@ -92,16 +101,89 @@ def _unzip_bag(data: bytes, folder: Path) -> Path:
     return bag
 
 
+_SEGMENT = re.compile(r"[A-Za-z0-9_~-][A-Za-z0-9._~-]*")
+
+
+def proxy_prefix(value: str) -> str:
+    """The path prefix a proxy serves the study under, as ``root_path`` takes it: ``/asq`` (``/asq/`` is the same;
+    ``""`` or ``/`` is none). Segments are letters, digits and ``._~-``, never only dots; else an AsqError."""
+    segments = value.strip().removesuffix("/").split("/")
+    if segments == [""]:
+        return ""
+    if segments[0] != "" or not all(_SEGMENT.fullmatch(part) for part in segments[1:]):
+        raise AsqError(f"a path prefix is like /asq or /lab/asq (letters, digits, '._~-'), not {value!r}")
+    return "/".join(segments)
+
+
+def trusted_proxies(value: str) -> str:
+    """``--forwarded-allow-ips`` checked: comma-separated IP addresses or networks (``127.0.0.1``,
+    ``10.0.0.0/8``), never a name or ``*``; returned normalised for uvicorn."""
+    out = []
+    for item in (part.strip() for part in value.split(",")):
+        try:
+            out.append(str(ipaddress.ip_network(item, strict=False) if "/" in item else ipaddress.ip_address(item)))
+        except ValueError:
+            raise AsqError(f"--forwarded-allow-ips takes IP addresses or networks (e.g. 127.0.0.1), "
+                           f"comma-separated, not {item!r}") from None
+    return ",".join(out)
+
+
+class BehindProxy:
+    """ASGI middleware: a reverse proxy's ``X-Forwarded-Proto``, ``X-Forwarded-For`` (uvicorn's
+    ``ProxyHeadersMiddleware``) and ``X-Forwarded-Prefix`` (the ``root_path``) applied to requests whose direct peer
+    is in ``trusted`` (see :func:`trusted_proxies`); from anyone else they are ignored, so nobody can change the
+    URLs the server hands out by sending the headers themselves."""
+
+    def __init__(self, app, trusted: str) -> None:
+        from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
+
+        self.app = app
+        self.forwarded = ProxyHeadersMiddleware(app, trusted_hosts=trusted)
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        peer = (scope.get("client") or (None,))[0]
+        if peer not in self.forwarded.trusted_hosts:
+            return await self.app(scope, receive, send)
+        values = [v for k, v in scope["headers"] if k == b"x-forwarded-prefix"]
+        if values:
+            try:
+                prefix = proxy_prefix(values[-1].decode("latin-1"))
+            except AsqError as exc:  # the proxy's configuration is wrong: say so, serve nothing under a wrong URL
+                if scope["type"] == "websocket":
+                    return await send({"type": "websocket.close", "code": 1008})
+                return await JSONResponse({"detail": f"X-Forwarded-Prefix: {exc}"}, status_code=400)(scope, receive,
+                                                                                                        send)
+            old = scope.get("root_path", "")
+            path, raw = scope["path"], scope.get("raw_path") or scope["path"].encode()
+            if old and path.startswith(old):  # uvicorn's root_path is in the path (ASGI): the proxy's replaces it
+                path, raw = path[len(old):], raw[len(old.encode()):]
+            scope = {**scope, "root_path": prefix, "path": prefix + path, "raw_path": prefix.encode() + raw}
+        await self.forwarded(scope, receive, send)
+
+
+def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str = "") -> tuple[object, dict]:
+    """The app and uvicorn's options for :func:`running` and :func:`serve`: forwarded headers are trusted from
+    ``forwarded_allow_ips`` only (by default from nobody, not even 127.0.0.1), the access log is off."""
+    if forwarded_allow_ips:
+        app = BehindProxy(app, trusted_proxies(forwarded_allow_ips))
+    return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
+                 "access_log": False}
+
+
 @contextmanager
-def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0) -> Iterator[str]:
+def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0, root_path: str = "",
+            forwarded_allow_ips: str = "") -> Iterator[str]:
     """Serve ``app`` with uvicorn in a background thread while the block runs (tests, benchmarks, notebooks);
-    yields its URL. ``port`` 0 takes a free one."""
+    yields its URL. ``port`` 0 takes a free one; ``root_path`` and ``forwarded_allow_ips`` as for :func:`serve`."""
     import threading
     import time
 
     import uvicorn
 
-    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False))
+    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips)
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, **options))
     thread = threading.Thread(target=server.run, name="asq-study-server", daemon=True)
     thread.start()
     deadline = time.monotonic() + 30
@@ -115,6 +197,16 @@ def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0) -> Iterator[st
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+
+
+def serve(app: FastAPI, host: str, port: int, root_path: str = "", forwarded_allow_ips: str = "") -> None:
+    """Serve ``app`` with uvicorn until interrupted (``asq study serve``). ``root_path``: the prefix a reverse proxy
+    serves the study under, stripped by the proxy before forwarding (``/asq``); ``forwarded_allow_ips``: the proxy's
+    addresses, whose ``X-Forwarded-*`` headers count."""
+    import uvicorn
+
+    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips)
+    uvicorn.run(app, host=host, port=port, **options)
 
 
 def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "",
@@ -218,10 +310,10 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         return view
 
     @app.post("/api/arm")
-    def open_arm(who=Depends(participant)) -> dict:
-        """The participant's 3D view: where to load it, and the take's state."""
+    def open_arm(request: Request, who=Depends(participant)) -> dict:
+        """The participant's 3D view: where to load it (under the proxy's prefix, if any), and the take's state."""
         v = arm_view()
-        return {"view": f"/arm/{v.key_for(who[0])}/", **v.state(who[0])}
+        return {"view": f"{request.scope.get('root_path', '')}/arm/{v.key_for(who[0])}/", **v.state(who[0])}
 
     @app.post("/api/arm/record")
     def record(body: Record, who=Depends(participant)) -> dict:

@@ -7,7 +7,8 @@ const headers = () => ({ "X-Admin-Token": token });
 const errorNode = document.getElementById("error");
 let study = null;
 
-function linkFor(p) { return `${location.origin}/#token=${p.token}`; }
+// The participant's page is this page's folder: `/` here, or `/asq/` behind a proxy at that prefix
+function linkFor(p) { return `${new URL(".", location.href).href}#token=${p.token}`; }
 
 function describe(p) {
   if (p.done) return el("span", { class: "done" }, "finished");
@@ -24,7 +25,7 @@ function uploadCell(p) {
     const kind = file.name.split(".").pop().toLowerCase();
     errorNode.textContent = "";
     try {
-      const reply = await fetch(`/api/admin/participants/${p.participant}/recording?kind=${encodeURIComponent(kind)}`,
+      const reply = await fetch(`api/admin/participants/${p.participant}/recording?kind=${encodeURIComponent(kind)}`,
                                 { method: "POST", headers: { ...headers(), "Content-Type": "application/octet-stream" },
                                   body: file });
       if (!reply.ok) throw new Error((await reply.json()).detail);
@@ -36,7 +37,7 @@ function uploadCell(p) {
 
 async function refresh() {
   try {
-    const people = await call("GET", "/api/admin/participants", headers());
+    const people = await call("GET", "api/admin/participants", headers());
     const rows = people.map(p => el("tr", { "data-participant": p.participant },
       el("td", {}, String(p.participant)),
       el("td", {}, p.conditions.join(" → ")),
@@ -53,7 +54,7 @@ async function refresh() {
 
 async function start() {
   try {
-    study = await call("GET", "/api/admin/study", headers());
+    study = await call("GET", "api/admin/study", headers());
   } catch (e) {
     document.getElementById("login").hidden = false;
     document.getElementById("panel").hidden = true;
@@ -65,7 +66,7 @@ async function start() {
   const rollouts = document.getElementById("rollouts");
   rollouts.replaceChildren(...(study.rollout_tasks.length ? [el("span", { class: "status" }, "Rollout for the robot: ")] : []),
     ...study.rollout_tasks.map(task => el("button", { "data-task": task, onclick: () =>
-      download(`/api/admin/rollout/${encodeURIComponent(task)}?format=csv`, headers(), `rollout-${task}.csv`)
+      download(`api/admin/rollout/${encodeURIComponent(task)}?format=csv`, headers(), `rollout-${task}.csv`)
         .catch(e => { errorNode.textContent = e.message; }) }, task)));
   refresh();
   setInterval(refresh, 2000);
@@ -73,14 +74,14 @@ async function start() {
 
 document.getElementById("add").addEventListener("click", async () => {
   try {
-    const p = await call("POST", "/api/admin/participants", headers());
+    const p = await call("POST", "api/admin/participants", headers());
     document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (${p.order.join(" → ")}): `,
       el("code", { class: "link", id: "new-participant-link" }, linkFor(p)));
     refresh();
   } catch (e) { errorNode.textContent = e.message; }
 });
 document.getElementById("export").addEventListener("click", () =>
-  download("/api/admin/export", headers(), "study-export.zip").catch(e => { errorNode.textContent = e.message; }));
+  download("api/admin/export", headers(), "study-export.zip").catch(e => { errorNode.textContent = e.message; }));
 document.getElementById("token-go").addEventListener("click", () => {
   token = document.getElementById("token-input").value.trim();
   sessionStorage.setItem("asq-admin", token);

@@ -34,7 +34,7 @@ function errorLine() { return el("div", { class: "error", role: "alert" }); }
 async function submit(answer, errorNode, button) {
   if (button) button.disabled = true;
   try {
-    render(await call("POST", "/api/session", headers, { step: current.key, answer }));
+    render(await call("POST", "api/session", headers, { step: current.key, answer }));
   } catch (e) {
     if (e.status === 409) { await load(); return; }  // another tab moved on: show where the session is now
     errorNode.textContent = e.message;
@@ -44,7 +44,7 @@ async function submit(answer, errorNode, button) {
 
 async function showArm(on) {
   if (!on) { viewBox.hidden = true; return null; }
-  const arm = await call("POST", "/api/arm", headers);
+  const arm = await call("POST", "api/arm", headers);
   if (viewFrame.dataset.src !== arm.view) {
     viewFrame.dataset.src = arm.view;
     viewFrame.src = arm.view;
@@ -104,9 +104,9 @@ const screens = {
       const show = el("button", { id: "play", onclick: async () => {
         show.disabled = true;
         try {
-          await call("POST", "/api/arm/play", headers);
+          await call("POST", "api/arm/play", headers);
           const wait = setInterval(async () => {
-            const state = await call("POST", "/api/arm", headers);
+            const state = await call("POST", "api/arm", headers);
             if (!state.playing) {
               clearInterval(wait);
               said.textContent = s.text;
@@ -164,7 +164,7 @@ const screens = {
     };
     record.addEventListener("click", async () => {
       try {
-        const state = await call("POST", "/api/arm/record", headers, { action: record.classList.contains("on") ? "stop" : "start" });
+        const state = await call("POST", "api/arm/record", headers, { action: record.classList.contains("on") ? "stop" : "start" });
         show(state);
         clearInterval(ticker);
         if (state.recording) {
@@ -174,12 +174,12 @@ const screens = {
       } catch (e) { err.textContent = e.message; }
     });
     redo.addEventListener("click", async () => {
-      try { show(await call("POST", "/api/arm/record", headers, { action: "redo" })); } catch (e) { err.textContent = e.message; }
+      try { show(await call("POST", "api/arm/record", headers, { action: "redo" })); } catch (e) { err.textContent = e.message; }
     });
     go.addEventListener("click", async () => {
       go.disabled = true;
       try {
-        const take = await call("GET", "/api/arm/take", headers);
+        const take = await call("GET", "api/arm/take", headers);
         await submit(take, err, go);
       } catch (e) { err.textContent = e.message; go.disabled = false; }
     });
@@ -256,7 +256,7 @@ async function load() {
     return;
   }
   try {
-    const s = await call("GET", "/api/session", headers);
+    const s = await call("GET", "api/session", headers);
     if (!current || s.key !== current.key || s.kind === "done") render(s);
   } catch (e) {
     screen.replaceChildren(card(el("h2", {}, "This link does not work"), el("p", {}, e.message)));

@@ -1,4 +1,5 @@
 // What both pages share: the token from the link's fragment (it never leaves the browser in a URL), JSON calls.
+// Every URL is relative to the page (`api/…`, `static/…`), so the pages work at `/` and behind a proxy at `/asq/`.
 "use strict";
 
 function tokenFromLink(storageKey) {
