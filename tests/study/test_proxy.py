@@ -335,6 +335,7 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
             context = browser.new_context(viewport={"width": 1200, "height": 1000}, ignore_https_errors=True)
+            context.set_default_timeout(120_000)  # software WebGL on a busy machine: the 3D view can take a while
             context.on("request", lambda r: seen.append(r.url))
             admin = context.new_page()
             admin.goto(f"{https}/asq/admin#token=admin-secret")
@@ -362,15 +363,18 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
                 page.wait_for_function("!document.querySelector('#next').disabled", timeout=60_000)
             page.click("#next")
             page.click("[data-target=E]")
+            session = view.session(participant["participant"])
+            deadline = time.time() + 120  # the target's screen loads the 3D view: its websocket comes through nginx
+            while not session.clients and time.time() < deadline:
+                time.sleep(0.2)
+            assert session.clients, "the 3D view's websocket did not connect through the proxy"
             page.click("#next")
             page.wait_for_selector("#record")
             page.click("#record")
             page.wait_for_function("document.querySelector('#record').classList.contains('on')")
             goal = env.arm.scene.endpoints.targets["E"]
-            session = view.session(participant["participant"])
             before = view._tool(session.q)
-            drag_cup(page, view, participant["participant"], goal)  # waits for the view's client: through nginx
-            assert session.clients, "the 3D view's websocket did not connect through the proxy"
+            drag_cup(page, view, participant["participant"], goal)
             assert ((view._tool(session.q) - before)[:2] ** 2).sum() ** 0.5 > 0.1
             page.click("#record")  # stop
             page.wait_for_function("!document.querySelector('#submit').disabled")
