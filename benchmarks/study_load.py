@@ -43,7 +43,7 @@ CLIENT = """
 import json, sys
 from asqrl.study.simulate import simulate
 url, n, concurrency, pairs, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
-result = simulate(url, "bench", n, 0, pairs, patience=600, concurrent=concurrency, arm=True)
+result = simulate(url, "bench", n, 0, pairs, patience=600, concurrent=concurrency, arm=sys.argv[6] == "arm")
 json.dump(result, open(out, "w"))
 """
 
@@ -64,15 +64,16 @@ def quantiles(seconds) -> str:
     return f"p50 {np.median(ms):7.1f} ms   p99 {np.percentile(ms, 99):7.1f} ms   max {ms.max():7.1f} ms   (n = {len(ms)})"
 
 
-def run_clients(url: str, participants: int, pairs: int, cache: Path, folder: Path) -> dict:
+def run_clients(url: str, participants: int, pairs: int, cache: Path, folder: Path, arm: bool) -> dict:
     out = folder / f"clients-{participants}.json"
     env = {**os.environ, "ASQ_CACHE_DIR": str(cache)}
-    subprocess.run([sys.executable, "-c", CLIENT, url, str(participants), str(participants), str(pairs), str(out)],
-                   env=env, check=True)
+    subprocess.run([sys.executable, "-c", CLIENT, url, str(participants), str(participants), str(pairs), str(out),
+                    "arm" if arm else "-"], env=env, check=True)
     return json.loads(out.read_text())
 
 
-def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: Path, cold: bool) -> None:
+def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: Path, cold: bool,
+          arm: bool = True) -> None:
     import httpx
 
     from asqrl.envs import get_environment
@@ -90,6 +91,15 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
     view = ArmView(env.arm)
     store = Store(work / "study.sqlite")
     app = create_app(protocol, store, env.arm, "bench", default_protocol(), env, view)
+    inside: list[float] = []  # each request's time inside the server (from its arrival to its response)
+
+    @app.middleware("http")
+    async def timed(request, call_next):
+        t0 = time.perf_counter()
+        response = await call_next(request)
+        inside.append(time.perf_counter() - t0)
+        return response
+
     while_preparing: list[float] = []
     mixups: list[str] = []
     most_scenes = 0
@@ -125,7 +135,7 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
         probes = [threading.Thread(target=prepare_probe), threading.Thread(target=scene_probe)]
         for probe in probes:
             probe.start()
-        result = run_clients(url, participants, pairs, client_cache, folder)
+        result = run_clients(url, participants, pairs, client_cache, folder, arm)
         ready_after = time.perf_counter() - started
         stop.set()
         for probe in probes:
@@ -134,14 +144,21 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
     store.close()
     latencies = result["latencies"]
     scenes = np.asarray(result["scene_s"])
-    print(f"\n== {name}: {participants} simulated participants at once, each with the 3D view open"
-          f"{' (cold cache)' if cold else ''} ==")
+    print(f"\n== {name}: {participants} simulated participants at once"
+          f"{', each with the 3D view open' if arm else ', no 3D view'}{' (cold cache)' if cold else ''} ==")
     print(f"  whole study: {result['seconds']:.1f} s; {len(latencies)} requests")
     print(f"  every request        {quantiles(latencies)}")
+    print(f"  inside the server    {quantiles(inside)}")
+    by: dict[str, list[float]] = {}
+    for endpoint, seconds in zip(result["endpoints"], latencies):
+        by.setdefault(endpoint, []).append(seconds)
+    for endpoint, seconds in sorted(by.items(), key=lambda kv: -np.percentile(kv[1], 99)):
+        print(f"    {endpoint:<52} {quantiles(seconds)}")
     if while_preparing:
         print(f"  while preparing      {quantiles(while_preparing)} (experimenter's list and /api/ready)")
-    print(f"  first 3D view frame  {quantiles(scenes[np.isfinite(scenes)])}; "
-          f"{int((~np.isfinite(scenes)).sum())} views got none")
+    if arm:
+        print(f"  first 3D view frame  {quantiles(scenes[np.isfinite(scenes)])}; "
+              f"{int((~np.isfinite(scenes)).sum())} views got none")
     print(f"  3D views open at once: at most {most_scenes}; mix-ups: {len(mixups)}"
           + (f" (first: {mixups[0]})" if mixups else ""))
     print(f"  server process: peak memory {peak_mib():.0f} MiB, now {rss_mib():.0f} MiB; "
@@ -153,6 +170,8 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=5000, help="start-goal pairs of the FR3 pool (default: 5000)")
     parser.add_argument("--participants", type=int, default=50, help="phase 2's participants (default: 50)")
     parser.add_argument("--quick", action="store_true", help="500 pairs and 20 participants in phase 2")
+    parser.add_argument("--phases", default="1,2", help="which phases to run (default: 1,2; 0 is phase 2 without the "
+                                                        "3D view)")
     args = parser.parse_args()
     if args.quick:
         args.pairs, args.participants = 500, 20
@@ -164,8 +183,13 @@ def main() -> None:
                         "get_environment('franka', pairs=int(sys.argv[1])).make_pool()", str(args.pairs)],
                        env={**os.environ, "ASQ_CACHE_DIR": str(client_cache)}, check=True)
         os.environ["ASQ_CACHE_DIR"] = str(server_cache)  # empty: the server starts cold
-        phase(folder, "phase 1", 12, args.pairs, client_cache, cold=True)
-        phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=False)
+        phases = args.phases.split(",")
+        if "1" in phases:
+            phase(folder, "phase 1", 12, args.pairs, client_cache, cold=True)
+        if "0" in phases:
+            phase(folder, "phase 0", args.participants, args.pairs, client_cache, cold="1" not in phases, arm=False)
+        if "2" in phases:
+            phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=phases == ["2"])
     print("\nGoal: p99 under 250 ms for every request in both phases.")
 
 

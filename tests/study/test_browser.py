@@ -171,6 +171,11 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             drag_cup(page, view, participant, goal)
             moved = np.linalg.norm(view._tool(view.session(participant).q)[:2] - before[:2])
             assert moved > 0.1, f"the dragged cup moved only {moved:.3f} m"
+            frame = page.frame_locator("#view")
+            assert frame.locator("canvas").first.is_visible()
+            for developer in ('[data-testid="floating-panel"]', "text=Dev Settings", "text=Scene tree",
+                              "text=Reset View"):  # viser's own panel: not for participants
+                assert frame.locator(developer).count() == 0 or not frame.locator(developer).first.is_visible()
             if position == 1:
                 shot(page, "4-demonstration")
                 page.click("#record")  # stop, then redo: the first take is thrown away

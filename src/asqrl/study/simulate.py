@@ -26,6 +26,7 @@ Up to ``concurrent`` participants (12 unless told) take part at once, each in th
 
 from __future__ import annotations
 
+import re
 import time
 import tomllib
 from dataclasses import dataclass
@@ -69,6 +70,7 @@ class _Client:
                                    limits=httpx.Limits(max_connections=None, max_keepalive_connections=64))
         self.patience = patience
         self.latencies: list[float] = []
+        self.endpoints: list[str] = []  # each request's method and path (numbers as N), beside its latency
 
     def call(self, method: str, path: str, headers: dict, json: dict | None = None):
         deadline = time.monotonic() + self.patience
@@ -77,6 +79,7 @@ class _Client:
                 start = time.perf_counter()
                 reply = self.client.request(method, path, headers=headers, json=json)
                 self.latencies.append(time.perf_counter() - start)
+                self.endpoints.append(f"{method} {re.sub(r'/[0-9]+', '/N', path)} {reply.status_code}")
             except (self.httpx.TransportError, self.httpx.TimeoutException):
                 if time.monotonic() > deadline:
                     raise AsqError(f"the study server at {self.client.base_url} does not answer") from None
@@ -142,7 +145,7 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
             done.result()  # a participant's error stops the run with its message
     finished = len(todo)
     return {"participants": participants, "took_part_now": finished, "seconds": time.perf_counter() - started,
-            "latencies": http.latencies, "scene_s": scenes}
+            "latencies": http.latencies, "endpoints": http.endpoints, "scene_s": scenes}
 
 
 class _ArmTab:

@@ -10,7 +10,8 @@ const errorNode = document.getElementById("error");
 let study = null;
 let recruitment = null;
 
-function linkFor(p) { return `${location.origin}/#token=${p.token}`; }
+// The participant's page is this page's folder: `/` here, or `/asq/` behind a proxy at that prefix
+function linkFor(p) { return `${new URL(".", location.href).href}#token=${p.token}`; }
 
 function describe(p, dropout) {
   if (p.done) return el("span", { class: "done" }, "finished");
@@ -31,7 +32,7 @@ function uploadCell(p) {
     const kind = file.name.split(".").pop().toLowerCase();
     errorNode.textContent = "";
     try {
-      const reply = await fetch(`/api/admin/participants/${p.participant}/recording?kind=${encodeURIComponent(kind)}`,
+      const reply = await fetch(`api/admin/participants/${p.participant}/recording?kind=${encodeURIComponent(kind)}`,
                                 { method: "POST", headers: { ...headers(), "Content-Type": "application/octet-stream" },
                                   body: file });
       if (!reply.ok) throw new Error((await reply.json()).detail);
@@ -50,7 +51,7 @@ function reissueButton(p) {
   return el("button", { class: "reissue", onclick: async () => {
     if (!confirm(`A new private link for participant ${p.participant}? Their current link stops working.`)) return;
     try {
-      const fresh = await call("POST", `/api/admin/participants/${p.participant}/link`, headers());
+      const fresh = await call("POST", `api/admin/participants/${p.participant}/link`, headers());
       document.getElementById("new-link").replaceChildren(`Participant ${p.participant}'s new link: `,
         el("code", { class: "link", id: "reissued-link" }, linkFor(fresh)));
       refresh();
@@ -72,8 +73,8 @@ function showRecruitment(r) {
 
 async function refresh() {
   try {
-    const people = await call("GET", "/api/admin/participants", headers());
-    showRecruitment(await call("GET", "/api/admin/recruitment", headers()));
+    const people = await call("GET", "api/admin/participants", headers());
+    showRecruitment(await call("GET", "api/admin/recruitment", headers()));
     const dropouts = Object.fromEntries(recruitment.dropouts.map(d => [d.participant, d]));
     const rows = people.map(p => el("tr", { "data-participant": p.participant },
       el("td", {}, String(p.participant)),
@@ -96,7 +97,7 @@ async function refresh() {
 
 async function start() {
   try {
-    study = await call("GET", "/api/admin/study", headers());
+    study = await call("GET", "api/admin/study", headers());
   } catch (e) {
     document.getElementById("login").hidden = false;
     document.getElementById("panel").hidden = true;
@@ -108,7 +109,7 @@ async function start() {
   const rollouts = document.getElementById("rollouts");
   rollouts.replaceChildren(...(study.rollout_tasks.length ? [el("span", { class: "status" }, "Rollout for the robot: ")] : []),
     ...study.rollout_tasks.map(task => el("button", { "data-task": task, onclick: () =>
-      download(`/api/admin/rollout/${encodeURIComponent(task)}?format=csv`, headers(), `rollout-${task}.csv`)
+      download(`api/admin/rollout/${encodeURIComponent(task)}?format=csv`, headers(), `rollout-${task}.csv`)
         .catch(e => { errorNode.textContent = e.message; }) }, task)));
   refresh();
   setInterval(refresh, 2000);
@@ -116,7 +117,7 @@ async function start() {
 
 document.getElementById("add").addEventListener("click", async () => {
   try {
-    const p = await call("POST", "/api/admin/participants", headers());
+    const p = await call("POST", "api/admin/participants", headers());
     document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (order at consent): `,
       el("code", { class: "link", id: "new-participant-link" }, linkFor(p)));
     refresh();
@@ -124,12 +125,12 @@ document.getElementById("add").addEventListener("click", async () => {
 });
 document.getElementById("joining").addEventListener("click", async () => {
   try {
-    const state = await call("POST", "/api/admin/recruitment", headers(), { open: !recruitment.open });
+    const state = await call("POST", "api/admin/recruitment", headers(), { open: !recruitment.open });
     showRecruitment({ ...recruitment, ...state });
   } catch (e) { errorNode.textContent = e.message; }
 });
 document.getElementById("export").addEventListener("click", () =>
-  download("/api/admin/export", headers(), "study-export.zip").catch(e => { errorNode.textContent = e.message; }));
+  download("api/admin/export", headers(), "study-export.zip").catch(e => { errorNode.textContent = e.message; }));
 document.getElementById("token-go").addEventListener("click", () => {
   token = document.getElementById("token-input").value.trim();
   sessionStorage.setItem("asq-admin", token);

@@ -22,13 +22,13 @@ function say(title, text) {
 }
 
 async function post(token) {
-  return call("POST", `/api/join${location.search}`, token ? { "X-Token": token } : {});
+  return call("POST", `api/join${location.search}`, token ? { "X-Token": token } : {});
 }
 
 async function join() {
   let info;
   try {
-    info = await call("GET", "/api/join", {});
+    info = await call("GET", "api/join", {});
   } catch (e) { say("This link does not work", e.message); return; }
   document.getElementById("title").textContent = info.title;
   document.title = info.title;
@@ -52,7 +52,7 @@ async function join() {
     }
   }
   keep(joined.external_id, joined.token);
-  location.replace(`/#token=${encodeURIComponent(joined.token)}`);
+  location.replace(`./#token=${encodeURIComponent(joined.token)}`);  // the participant page, beside /join
 }
 
 join();
