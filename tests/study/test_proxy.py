@@ -69,6 +69,7 @@ def study_server(folder, env, view, **options):
     store = Store(Path(folder) / "study.sqlite")
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env, view)
+    app.state.study.prepare()
     try:
         with running(app, **options) as url:
             yield url
@@ -186,12 +187,13 @@ def serve_until_started(tmp_path, monkeypatch, capsys, *flags):
 def test_serving_beyond_this_machine_without_a_proxy_warns_in_one_line(tmp_path, monkeypatch, capsys):
     code, err, served = serve_until_started(tmp_path, monkeypatch, capsys, "--host", "0.0.0.0")
     assert code == 0 and served == [("0.0.0.0", 8000, "", "")]
-    assert err.count("\n") == 1 and err.startswith("asq: warning: ") and "unencrypted" in err
+    said = [line for line in err.splitlines() if line.strip() and "rollouts" not in line]  # no progress bar
+    assert len(said) == 1 and said[0].startswith("asq: warning: ") and "unencrypted" in said[0]
     for flags in (["--host", "0.0.0.0", "--forwarded-allow-ips", "10.0.0.5"], ["--host", "0.0.0.0", "--root-path",
                                                                                  "/asq"], ["--host", "127.0.0.1"],
                   ["--host", "::1"], []):
         code, err, served = serve_until_started(tmp_path, monkeypatch, capsys, *flags)
-        assert code == 0 and err == "", flags
+        assert code == 0 and "asq: warning" not in err, flags
     assert served == [("127.0.0.1", 8000, "", "")]
 
 

@@ -126,7 +126,7 @@ def test_init_writes_a_recruitment_section_that_parses(tmp_path, capsys):
 def test_joining_creates_one_participant_and_the_kept_token_resumes_it(site):
     client, store, _ = site
     page = client.get("/join?PROLIFIC_PID=abc")
-    assert page.status_code == 200 and "/static/join.js" in page.text
+    assert page.status_code == 200 and "static/join.js" in page.text
     assert client.get("/static/join.js").status_code == 200
     assert client.get("/api/join").json() == {"title": "Teaching a robot to carry a mug of coffee",
                                               "platform": "Prolific", "id_parameter": "PROLIFIC_PID", "open": True}

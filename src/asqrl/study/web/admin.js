@@ -63,7 +63,8 @@ function showRecruitment(r) {
   recruitment = r;
   document.getElementById("recruitment").hidden = !r.configured;
   if (!r.configured) return;
-  document.getElementById("entry-link").textContent = `${location.origin}${r.link}`;
+  // the entry link, beside this page: /join here, /asq/join behind a proxy at /asq
+  document.getElementById("entry-link").textContent = `${new URL(".", location.href).href}${r.link.replace(/^\//, "")}`;
   document.getElementById("joining-state").textContent = r.open ? "Joining is open." : "Joining is closed.";
   document.getElementById("joining").textContent = r.open ? "Close joining" : "Open joining";
   document.getElementById("placeholders").textContent = r.placeholders.length
