@@ -1,27 +1,30 @@
 """The study server under load: API latency for 12 participants on a cold cache, and 50 at once with the 3D view.
 
-Two phases, each a fresh study database on the real server (uvicorn on 127.0.0.1,
-in this process, so its memory and its 3D view can be read):
+Each phase is a fresh study database on the real server (uvicorn on 127.0.0.1, in
+this process, so its memory and its 3D view can be read), and every simulated
+participant opens their arm as a browser tab would (the relayed websocket, a
+camera message) and holds it open while taking part:
 
 1. **12 at once, cold cache.** The server starts with an empty cache, so it must
    build the FR3 pool and learn every task's Rollout trajectory (in the background,
-   before any participant's screen is served); the 12 simulated participants start
-   at once anyway. Every request is timed, the "being prepared" replies (503)
-   included, and so are the experimenter's and the readiness requests made while the
-   server prepares (nothing slow runs in a request, or under the store's lock).
-2. **50 at once, with the 3D view.** Each simulated participant opens their arm as
-   a browser tab would (the relayed websocket, a camera message) and holds it open
-   while taking part. Meanwhile the server's 3D view is sampled every 0.1 s: a viser
-   client in two participants' scenes, or a participant with a scene they did not
-   open, counts as a mix-up.
+   before any participant's screen is served); the 12 start at once anyway. Every
+   request is timed, the "being prepared" replies (503) included, and so are the
+   experimenter's and the readiness requests made while the server prepares.
+2. **50 at once.** The same, on a warm server.
+3. **50 at once, no pauses.** Phases 1 and 2 pace the simulated participants as
+   people (`--think` seconds a screen on average, a demonstration sent once it has
+   lasted its 4 s); here they answer as fast as the server does, which measures how
+   much the server takes (its throughput), not how people load it.
 
-The simulated participants run in a child process (their own warm cache, so the
-server's cold start is the server's alone). Printed: p50 and p99 of every request
-of each phase, the time to each 3D view's first frame, the server's peak memory
-(this process's high-water mark), and the mix-ups.
+Meanwhile the server's 3D view is sampled every 0.1 s: a viser client in two
+participants' scenes, or a participant with more scenes than tabs, is a mix-up. The
+simulated participants run in a child process (their own warm cache, so the server's
+cold start is the server's alone). Printed per phase: p50 and p99 of every request
+(and per endpoint), the same inside the server, the time to each 3D view's first
+frame, the server's peak memory (this process's high-water mark) and the mix-ups.
 
-Run: `.venv/bin/python benchmarks/study_load.py [--pairs 5000] [--participants 50]`; `--quick` is a smaller
-pool (500 pairs) and 20 participants in phase 2.
+Run: `.venv/bin/python benchmarks/study_load.py [--pairs 5000] [--participants 50] [--think 1]`; `--quick` is a
+smaller pool (500 pairs) and 20 participants.
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ CLIENT = """
 import json, sys
 from asqrl.study.simulate import simulate
 url, n, concurrency, pairs, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
-result = simulate(url, "bench", n, 0, pairs, patience=600, concurrent=concurrency, arm=sys.argv[6] == "arm")
+result = simulate(url, "bench", n, 0, pairs, patience=600, concurrent=concurrency, arm=sys.argv[6] == "arm",
+                  think=float(sys.argv[7]))
 json.dump(result, open(out, "w"))
 """
 
@@ -64,16 +68,16 @@ def quantiles(seconds) -> str:
     return f"p50 {np.median(ms):7.1f} ms   p99 {np.percentile(ms, 99):7.1f} ms   max {ms.max():7.1f} ms   (n = {len(ms)})"
 
 
-def run_clients(url: str, participants: int, pairs: int, cache: Path, folder: Path, arm: bool) -> dict:
+def run_clients(url: str, participants: int, pairs: int, cache: Path, folder: Path, arm: bool, think: float) -> dict:
     out = folder / f"clients-{participants}.json"
     env = {**os.environ, "ASQ_CACHE_DIR": str(cache)}
     subprocess.run([sys.executable, "-c", CLIENT, url, str(participants), str(participants), str(pairs), str(out),
-                    "arm" if arm else "-"], env=env, check=True)
+                    "arm" if arm else "-", str(think)], env=env, check=True)
     return json.loads(out.read_text())
 
 
 def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: Path, cold: bool,
-          arm: bool = True) -> None:
+          arm: bool = True, think: float = 0.0) -> None:
     import httpx
 
     from asqrl.envs import get_environment
@@ -135,7 +139,7 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
         probes = [threading.Thread(target=prepare_probe), threading.Thread(target=scene_probe)]
         for probe in probes:
             probe.start()
-        result = run_clients(url, participants, pairs, client_cache, folder, arm)
+        result = run_clients(url, participants, pairs, client_cache, folder, arm, think)
         ready_after = time.perf_counter() - started
         stop.set()
         for probe in probes:
@@ -145,8 +149,10 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
     latencies = result["latencies"]
     scenes = np.asarray(result["scene_s"])
     print(f"\n== {name}: {participants} simulated participants at once"
-          f"{', each with the 3D view open' if arm else ', no 3D view'}{' (cold cache)' if cold else ''} ==")
-    print(f"  whole study: {result['seconds']:.1f} s; {len(latencies)} requests")
+          f"{', each with the 3D view open' if arm else ', no 3D view'}{' (cold cache)' if cold else ''}"
+          f"{f', paced as people ({think:g} s a screen)' if think else ', as fast as the server answers'} ==")
+    print(f"  whole study: {result['seconds']:.1f} s; {len(latencies)} requests, "
+          f"{len(latencies) / result['seconds']:.0f} a second")
     print(f"  every request        {quantiles(latencies)}")
     print(f"  inside the server    {quantiles(inside)}")
     by: dict[str, list[float]] = {}
@@ -159,6 +165,7 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
     if arm:
         print(f"  first 3D view frame  {quantiles(scenes[np.isfinite(scenes)])}; "
               f"{int((~np.isfinite(scenes)).sum())} views got none")
+        print(f"  3D scene built       {quantiles(view.scene_seconds)} (from the tab's camera message; one at a time)")
     print(f"  3D views open at once: at most {most_scenes}; mix-ups: {len(mixups)}"
           + (f" (first: {mixups[0]})" if mixups else ""))
     print(f"  server process: peak memory {peak_mib():.0f} MiB, now {rss_mib():.0f} MiB; "
@@ -170,8 +177,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=5000, help="start-goal pairs of the FR3 pool (default: 5000)")
     parser.add_argument("--participants", type=int, default=50, help="phase 2's participants (default: 50)")
     parser.add_argument("--quick", action="store_true", help="500 pairs and 20 participants in phase 2")
-    parser.add_argument("--phases", default="1,2", help="which phases to run (default: 1,2; 0 is phase 2 without the "
-                                                        "3D view)")
+    parser.add_argument("--phases", default="1,2,3", help="which phases to run (default: 1,2,3)")
+    parser.add_argument("--think", type=float, default=1.0,
+                        help="phases 1 and 2: seconds a simulated person spends on a screen on average (default: 1)")
     args = parser.parse_args()
     if args.quick:
         args.pairs, args.participants = 500, 20
@@ -184,12 +192,13 @@ def main() -> None:
                        env={**os.environ, "ASQ_CACHE_DIR": str(client_cache)}, check=True)
         os.environ["ASQ_CACHE_DIR"] = str(server_cache)  # empty: the server starts cold
         phases = args.phases.split(",")
-        if "1" in phases:
-            phase(folder, "phase 1", 12, args.pairs, client_cache, cold=True)
-        if "0" in phases:
-            phase(folder, "phase 0", args.participants, args.pairs, client_cache, cold="1" not in phases, arm=False)
+        if "1" in phases:  # the issue's first case: 12 at once, the server starting cold
+            phase(folder, "phase 1", 12, args.pairs, client_cache, cold=True, think=args.think)
         if "2" in phases:
-            phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=phases == ["2"])
+            phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=phases == ["2"],
+                  think=args.think)
+        if "3" in phases:  # no pauses at all: how much the server takes (its throughput), not how people load it
+            phase(folder, "phase 3", args.participants, args.pairs, client_cache, cold=phases == ["3"], think=0.0)
     print("\nGoal: p99 under 250 ms for every request in both phases.")
 
 

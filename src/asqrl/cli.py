@@ -3,7 +3,7 @@
 Commands: ``demo`` (one teaching episode with a simulated human), ``detect`` (your
 own demonstrations), ``demos import``, ``learn`` and ``rollout`` (recorded joint
 trajectories in, a learned reward, a timed trajectory out), ``study`` (the user
-study's protocol, server and pages, simulated participants, export, analysis and
+study's protocol, server and pages, simulated participants, export, backup, analysis and
 power), ``stats`` (mixed
 models as lme4/lmerTest/emmeans report them), ``relevance`` (which features matter,
 from a language model or labels), ``experiment`` (the single-feature experiment on
@@ -468,7 +468,7 @@ def cmd_study_simulate(args: argparse.Namespace) -> int:
     from .study.simulate import simulate
 
     result = simulate(args.url, args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN", ""), args.participants,
-                      args.seed, args.pairs, concurrent=args.concurrency, arm=args.arm)
+                      args.seed, args.pairs, concurrent=args.concurrency, arm=args.arm, think=args.think)
     lat = np.array(result["latencies"]) * 1e3
     print(f"{result['participants']} participants ({result['took_part_now']} took part now) in "
           f"{result['seconds']:.1f} s; {len(lat)} requests, median {np.median(lat):.1f} ms, "
@@ -1006,7 +1006,8 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.set_defaults(func=cmd_rollout)
 
     study = sub.add_parser("study",
-                           help="the user study: protocol, server, simulated participants, export, analysis, power",
+                           help="the user study: protocol, server, simulated participants, export, backup, "
+                                "analysis, power",
                            description="The paper's within-subjects user study as software.")
     study_sub = study.add_subparsers(dest="action", required=True, metavar="ACTION")
     init = study_sub.add_parser("init", help="write the paper's protocol as a study file",
@@ -1063,6 +1064,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
     sim.add_argument("--concurrency", type=_int_at_least(1), default=12,
                      help="how many take part at once, each in a thread (default: 12)")
+    sim.add_argument("--think", type=float, default=0.0,
+                     help="seconds each spends on a screen on average, as a person would, and a demonstration lasts "
+                          "its own length (default: 0, as fast as the server answers)")
     sim.add_argument("--arm", action="store_true",
                      help="each also opens the 3D view, as a browser tab would, while taking part")
     sim.set_defaults(func=cmd_study_simulate)

@@ -81,9 +81,10 @@ def test_the_export_reads_participants_and_answers_in_one_transaction(tmp_path):
                               "'{\"age\": 40, \"gender\": \"m\", \"robot_experience\": 1}', 0)")
                 other.execute("COMMIT")
 
-    store.db.set_trace_callback(between)
+    reader = store._reader()  # reads go through this thread's read-only connection
+    reader.set_trace_callback(between)
     counts = export(store, tmp_path / "out")
-    store.db.set_trace_callback(None)
+    reader.set_trace_callback(None)
     assert len(reads) == 2 and counts["participants"] == 1
     assert [p["participant"] for p in read(tmp_path / "out" / "participants.csv")] == ["1"]
     assert [p["participant"] for p in store.participants()] == [1, 2]  # the write went in, after the export's read

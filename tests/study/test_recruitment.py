@@ -349,7 +349,7 @@ def test_a_version_1_database_with_data_migrates_to_version_2(tmp_path, arm):
     db.commit()
     db.close()
     store = Store(path)
-    assert SCHEMA_VERSION == 2 and store.db.execute("PRAGMA user_version").fetchone()[0] == 2
+    assert store.db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION >= 2
     people = store.participants()
     assert [(p["token"], tuple(p["conditions"]), p["consent"], p["external_id"]) for p in people] == [
         ("token1", protocol.order_for(0), "agreed", None), ("token2", protocol.order_for(1), None, None)]

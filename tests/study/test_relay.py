@@ -5,6 +5,7 @@ import asyncio
 import threading
 import time
 
+import numpy as np
 import pytest
 
 pytest.importorskip("fastapi")
@@ -214,3 +215,57 @@ def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
 
     asyncio.run(run())
     assert httpx.get(f"{url}/{path}/").status_code == 404  # the old view's page is gone too
+
+
+@pytest.mark.slow
+def test_simulated_participants_hold_their_3d_views_open_and_each_gets_their_own(tmp_path):
+    """`simulate --arm` at once: every simulated participant's tab gets its scene, and no scene is shared."""
+    from asqrl.envs import get_environment
+    from asqrl.study.arm_view import ArmView
+    from asqrl.study.protocol import default_protocol, parse_protocol
+    from asqrl.study.server import create_app, running
+    from asqrl.study.simulate import simulate
+    from asqrl.study.store import Store
+
+    import tomllib
+
+    text = default_protocol().replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    protocol = parse_protocol(tomllib.loads(text))
+    env = get_environment("franka", pairs=60)
+    view = ArmView(env.arm)
+    store = Store(tmp_path / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "admin-secret", text, env, view)
+    mixups, seen = [], {}
+    stop = threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            owners = {}
+            for participant, session in list(view._sessions.items()):
+                with session.lock:
+                    clients = list(session.clients)
+                seen.setdefault(participant, set()).update(clients)
+                for client in clients:
+                    if client in owners:
+                        mixups.append((client, owners[client], participant))
+                    owners[client] = participant
+                if len(clients) > 1:
+                    mixups.append((participant, clients))
+            time.sleep(0.05)
+
+    with running(app) as url:
+        sampler = threading.Thread(target=sample)
+        sampler.start()
+        result = simulate(url, "admin-secret", 6, 0, 60, concurrent=6, arm=True)
+        stop.set()
+        sampler.join()
+    view.close()
+    assert result["took_part_now"] == 6 and len(result["scene_s"]) == 6
+    assert all(np.isfinite(result["scene_s"])), result["scene_s"]  # every tab got its scene
+    assert not mixups, mixups[:3]
+    assert sorted(seen) == list(range(1, 7)) and all(seen.values())  # each participant's own tab was seen
+    assert len(set().union(*seen.values())) == sum(len(v) for v in seen.values())  # no client in two scenes
+    rows = store.rows()
+    assert sum(r["kind"] == "demonstration" for r in rows) == 6 * 3 * 3
+    assert {r["answer"]["source"] for r in rows if r["kind"] == "demonstration"} == {"simulated"}
+    store.close()

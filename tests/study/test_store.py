@@ -107,13 +107,14 @@ def test_a_snapshot_is_one_transaction_whatever_another_connection_commits(tmp_p
                 other.execute(ANSWER, (7, "consent", "consent", 0, "", "", 0, "{}", 0))
                 other.execute("COMMIT")
 
-    store.db.set_trace_callback(between)  # (sqlite3 swallows a callback's exception: the last assert checks)
+    reader = store._reader()  # the snapshot reads through this thread's read connection
+    reader.set_trace_callback(between)  # (sqlite3 swallows a callback's exception: the last assert checks)
     people, answers = store.snapshot()
-    store.db.set_trace_callback(None)
+    reader.set_trace_callback(None)
     assert len(reads) == 2
     assert [p["participant"] for p in people] == [first] and [a["participant"] for a in answers] == [first]
     assert {a["participant"] for a in answers} <= {p["participant"] for p in people}
-    assert people[0]["answered"] == 1 and not store.db.in_transaction
+    assert people[0]["answered"] == 1 and not reader.in_transaction
     assert {p["participant"] for p in store.participants()} == {first, 7}  # the write itself went in
     other.close()
     store.close()

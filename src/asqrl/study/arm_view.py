@@ -83,6 +83,8 @@ class ArmView:
         self._sessions: dict[int, ArmSession] = {}
         self._lock = threading.RLock()
         self._admitted: dict[str, int] = {}  # relay secret -> participant, each used by one connection
+        self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
+        self.scene_seconds: list[float] = []  # how long each tab waited for its scene (benchmarks read it)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -164,7 +166,10 @@ class ArmView:
         participant = self._participant_of(client)
         if participant is None:  # not through the relay, or a secret already used: nothing to show
             return
-        self._build(participant, client)
+        asked = time.monotonic()
+        with self._building:  # one scene at a time: many tabs opening at once must not starve the API's threads
+            self._build(participant, client)
+        self.scene_seconds.append(time.monotonic() - asked)  # from the tab's first camera message to its scene
 
     def _on_disconnect(self, client) -> None:
         with self._lock:

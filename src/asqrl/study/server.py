@@ -166,6 +166,29 @@ def trusted_proxies(value: str) -> str:
     return ",".join(out)
 
 
+class LimitBody:
+    """ASGI middleware: a request body over its limit (by ``Content-Length``) is a 413 before it is read, and a
+    body without a declared length is a 411 (pure ASGI: no per-request task or stream, unlike ``@app.middleware``)."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        path = scope.get("path", "")
+        limit = MAX_UPLOAD if path.endswith("/recording") else MAX_BODY if path.endswith("/demonstration") \
+            else MAX_ANSWER_BODY
+        declared = next((v.decode("latin-1") for k, v in scope.get("headers", ()) if k == b"content-length"), None)
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            return await JSONResponse({"detail": f"the request body is over {limit} bytes"},
+                                      status_code=413)(scope, receive, send)
+        if declared is None and scope.get("method") in ("POST", "PUT", "PATCH"):
+            return await JSONResponse({"detail": "a request body needs a Content-Length"},
+                                      status_code=411)(scope, receive, send)
+        return await self.app(scope, receive, send)
+
+
 class BehindProxy:
     """ASGI middleware: a reverse proxy's ``X-Forwarded-Proto``, ``X-Forwarded-For`` (uvicorn's
     ``ProxyHeadersMiddleware``) and ``X-Forwarded-Prefix`` (the ``root_path``) applied to requests whose direct peer
@@ -294,17 +317,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app = FastAPI(title="asqrl study", version="1", docs_url=None, redoc_url=None, lifespan=lifespan)
     app.state.study = study
 
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next):
-        declared = request.headers.get("content-length")
-        path = request.url.path
-        limit = MAX_UPLOAD if path.endswith("/recording") else MAX_BODY if path.endswith("/demonstration") \
-            else MAX_ANSWER_BODY
-        if declared is not None and (not declared.isdigit() or int(declared) > limit):
-            return JSONResponse({"detail": f"the request body is over {limit} bytes"}, status_code=413)
-        if declared is None and request.method in ("POST", "PUT", "PATCH"):
-            return JSONResponse({"detail": "a request body needs a Content-Length"}, status_code=411)
-        return await call_next(request)
+    app.add_middleware(LimitBody)
 
     @app.exception_handler(AsqError)
     async def bad_answer(request: Request, exc: AsqError):
@@ -326,7 +339,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                                 "try again in a minute")
         return found
 
-    def admin(x_admin_token: str = Header(default="", max_length=200)) -> None:
+    async def admin(x_admin_token: str = Header(default="", max_length=200)) -> None:
         if not secrets.compare_digest(x_admin_token.encode(), admin_token.encode()):
             raise HTTPException(status_code=401, detail="unknown or missing admin token (X-Admin-Token)")
 
@@ -457,10 +470,10 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                 else None}
 
     def known(number: int) -> tuple[str, ...]:
-        for p in store.participants():
-            if p["participant"] == number:
-                return tuple(p["conditions"])
-        raise HTTPException(status_code=404, detail=f"no participant {number}")
+        person = store.person(number)
+        if person is None:
+            raise HTTPException(status_code=404, detail=f"no participant {number}")
+        return tuple(person["conditions"])
 
     @app.post("/api/admin/participants/{number}/recording", dependencies=[Depends(admin)])
     async def upload_recording(number: int, request: Request,

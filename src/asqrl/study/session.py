@@ -47,6 +47,7 @@ class Study:
         self._rollouts: dict[str, dict] = {}
         self._rollout_lock = threading.Lock()  # the rollouts are learned once, outside the store's lock
         self._locks: dict[int, threading.Lock] = {}
+        self._sessions: dict[tuple[str, ...], list[Step]] = {}
         self._locks_lock = threading.Lock()
 
     @property
@@ -108,7 +109,10 @@ class Study:
     def _steps(self, order: tuple[str, ...]) -> list[Step]:
         """The session's steps; before consent (no order yet) those of any order: the first, consent, is the
         same for all, and so is their number."""
-        return session_steps(self.protocol, order or self.protocol.condition_names)
+        order = tuple(order or self.protocol.condition_names)
+        if order not in self._sessions:  # a few orders (6 for three conditions), each built once
+            self._sessions[order] = session_steps(self.protocol, order)
+        return self._sessions[order]
 
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
@@ -177,15 +181,14 @@ class Study:
         t, q = answer.get("t"), answer.get("q")
         if not isinstance(t, list) or not isinstance(q, list) or len(t) != len(q) or len(t) > MAX_SAMPLES:
             raise AsqError(f"demonstration: t and q must be lists of the same length (at most {MAX_SAMPLES} samples)")
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in t) or not all(
-                isinstance(row, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row)
-                for row in q):
-            raise AsqError("demonstration: t and q must hold numbers (t a list of seconds, q a list of joint "
-                           "position lists)")
-        try:
-            t_arr, q_arr = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+        try:  # as numpy reads them: numbers give an int or float array; a text, a bool or a ragged row do not
+            t_arr, q_arr = np.asarray(t), np.asarray(q)
         except ValueError:
             raise AsqError("demonstration: every q sample must hold one position per joint") from None
+        if t_arr.dtype.kind not in "if" or q_arr.dtype.kind not in "if":
+            raise AsqError("demonstration: t and q must hold numbers (t a list of seconds, q a list of joint "
+                           "position lists)")
+        t_arr, q_arr = t_arr.astype(float), q_arr.astype(float)
         chain = self.arm.chain
         if q_arr.ndim != 2 or q_arr.shape[1] != chain.dof:
             raise AsqError(f"demonstration: q must be samples × {chain.dof} joint positions")

@@ -21,7 +21,8 @@ Running it again against the same server resumes: participants are only added up
 to the number asked for, and each goes on from their current step (the server
 keeps the place), so nobody is duplicated and nobody finishes twice. A request that
 fails because the server is down is retried until it is back (up to ``patience`` s).
-Up to ``concurrent`` participants (12 unless told) take part at once, each in their own thread.
+Up to ``concurrent`` participants (12 unless told) take part at once, each in their own thread, as fast
+as the server answers, or paced as people (``think``).
 """
 
 from __future__ import annotations
@@ -96,12 +97,16 @@ class _Client:
 
 
 def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs: int | None = None,
-             patience: float = 120.0, concurrent: int = 12, arm: bool = False) -> dict:
+             patience: float = 120.0, concurrent: int = 12, arm: bool = False, think: float = 0.0) -> dict:
     """Take ``participants`` simulated people through the study at ``url``, up to ``concurrent`` at once;
     returns counts and every request's latency. Their demonstrations go in as raw samples with the admin
     token (the only way the server takes raw samples), recorded with source ``simulated``. With ``arm``
     each also opens their 3D view as a browser tab would (its websocket through the relay, a camera
-    message) and holds it open while taking part; ``scene_s`` is each one's time to the first scene frame."""
+    message) and holds it open while taking part; ``scene_s`` is each one's time to the first scene frame.
+    ``think`` > 0 paces them as people: a random pause on each screen (``think`` s on average) and a
+    demonstration sent only after it has lasted its ``seconds``; 0 answers as fast as the server does."""
+    if think < 0:
+        raise AsqError("--think must be at least 0 seconds")
     if concurrent < 1:
         raise AsqError("--concurrency must be at least 1")
     from ..envs.base import get_environment
@@ -135,7 +140,7 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
         token = {"X-Token": person["token"]}
         tab = _ArmTab(http, token) if arm and protocol.arm == "simulated" else None
         try:
-            _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng)
+            _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think)
         finally:
             if tab is not None:
                 scenes.append(tab.close())
@@ -223,7 +228,7 @@ def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train
     return int(rng.choice(rows, p=p))
 
 
-def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng) -> None:
+def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think: float = 0.0) -> None:
     attended: dict[tuple[int, str], tuple[str, ...]] = {}
     chosen: dict[tuple[int, str], str] = {}
     given: list[int] = []
@@ -253,6 +258,8 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
             answer = {"preference": str(rng.choice(protocol.condition_names)), "reason": "simulated participant"}
         else:
             raise AsqError(f"the simulated participant does not know the step kind {kind!r}")
+        if think > 0:  # as a person would: a moment on each screen (uniform up to twice `think`), a demonstration
+            time.sleep(model.seconds if kind == "demonstration" else think * 2 * rng.random())  # as long as it lasts
         if kind == "demonstration":
             reply = http.call("POST", f"/api/admin/participants/{view['participant']}/demonstration", admin,
                               {"step": view["key"], **answer})

@@ -74,6 +74,9 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             SELECT a.created FROM answers a WHERE a.participant = participants.number AND a.kind = 'consent')
            WHERE EXISTS (SELECT 1 FROM answers a WHERE a.participant = participants.number AND a.kind = 'consent')""",
     ),
+    3: (  # the experimenter's list (answers and the last one's time per participant) without reading the answers
+        "CREATE INDEX IF NOT EXISTS answers_by_participant ON answers (participant, created)",
+    ),
 }
 SCHEMA_VERSION = max(MIGRATIONS)
 NO_ORDER = "[]"  # a participant's conditions until they consent
@@ -90,12 +93,15 @@ class JoinRefused(Exception):
 
 
 class Store:
-    """The study database; open it once per process. Every call holds one lock, so the web server's
-    worker threads use the connection one at a time."""
+    """The study database; open it once per process. Writes go through one connection under :attr:`lock`, one
+    thread at a time; reads use a read-only connection per thread (WAL: they wait for nobody)."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
-        self.lock = threading.RLock()
+        self.lock = threading.RLock()  # the writing connection, one thread at a time
+        self._local = threading.local()
+        self._readers: list[sqlite3.Connection] = []
+        self._readers_lock = threading.Lock()
         try:
             self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
         except sqlite3.Error as exc:
@@ -148,9 +154,20 @@ class Store:
                     self.db.execute("ROLLBACK")
                 raise
 
+    def _reader(self) -> sqlite3.Connection:
+        """This thread's own read-only connection: in WAL mode readers neither wait for the writer nor for each
+        other, so a read never queues behind another thread's read or write (each sees the last commit)."""
+        db = getattr(self._local, "db", None)
+        if db is None:
+            db = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=False)
+            db.execute("PRAGMA query_only=ON")  # (not mode=ro: a read-only connection keeps the -wal file on close)
+            self._local.db = db
+            with self._readers_lock:
+                self._readers.append(db)
+        return db
+
     def _read(self, sql: str, params: tuple = ()) -> list[tuple]:
-        with self.lock:
-            return self.db.execute(sql, params).fetchall()
+        return self._reader().execute(sql, params).fetchall()
 
     def add_participant(self, conditions: tuple[str, ...] | None = None) -> tuple[int, str]:
         """A new participant with a fresh private token; their condition order is assigned when they consent
@@ -253,8 +270,7 @@ class Store:
     def participants(self) -> list[dict]:
         """Everyone, in order: number, token, conditions ([] before consent), answers recorded, the time of the
         last one (None for none), external IDs (None for a participant added by the experimenter), consent."""
-        with self.lock:
-            return _participants(self.db)
+        return _participants(self._reader())
 
     def answered_steps(self, participant: int) -> set[str]:
         """The keys of the steps one participant has answered (without reading the answers)."""
@@ -278,22 +294,21 @@ class Store:
 
     def rows(self) -> list[dict]:
         """Every answer of every participant, in participant and answering order."""
-        with self.lock:
-            return _answers(self.db)
+        return _answers(self._reader())
 
     def snapshot(self) -> tuple[list[dict], list[dict]]:
         """:meth:`participants` and :meth:`rows` read in one transaction, so they agree with each other
         whatever another connection (the server, another process) commits meanwhile: every answer's
         participant is among the participants, and each participant's ``answered`` counts their rows."""
-        with self.lock:
-            self.db.execute("BEGIN")  # deferred: a read transaction, one snapshot of the WAL for both reads
-            try:
-                people, answers = _participants(self.db), _answers(self.db)
-                self.db.execute("COMMIT")
-            except BaseException:
-                if self.db.in_transaction:
-                    self.db.execute("ROLLBACK")
-                raise
+        db = self._reader()  # no lock: the writer goes on meanwhile
+        db.execute("BEGIN")  # deferred: a read transaction, one snapshot of the WAL for both reads
+        try:
+            people, answers = _participants(db), _answers(db)
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
         return people, answers
 
     def set_meta(self, key: str, value: str) -> None:
@@ -309,6 +324,10 @@ class Store:
         return self._read("PRAGMA integrity_check")[0][0]
 
     def close(self) -> None:
+        with self._readers_lock:
+            for db in self._readers:
+                db.close()
+            self._readers.clear()
         self.db.close()
 
 
