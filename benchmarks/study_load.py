@@ -192,14 +192,17 @@ def main() -> None:
                        env={**os.environ, "ASQ_CACHE_DIR": str(client_cache)}, check=True)
         os.environ["ASQ_CACHE_DIR"] = str(server_cache)  # empty: the server starts cold
         phases = args.phases.split(",")
+
+        def cold() -> bool:  # nothing cached yet: this phase's server builds the pool and learns the rollouts
+            return not server_cache.exists() or not any(server_cache.iterdir())
+
         if "1" in phases:  # the first case: 12 at once, the server starting cold
-            phase(folder, "phase 1", 12, args.pairs, client_cache, cold=True, think=args.think)
+            phase(folder, "phase 1", 12, args.pairs, client_cache, cold=cold(), think=args.think)
         if "2" in phases:
-            phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=phases == ["2"],
-                  think=args.think)
+            phase(folder, "phase 2", args.participants, args.pairs, client_cache, cold=cold(), think=args.think)
         if "3" in phases:  # no pauses at all: how much the server takes (its throughput), not how people load it
-            phase(folder, "phase 3", args.participants, args.pairs, client_cache, cold=phases == ["3"], think=0.0)
-    print("\nGoal: p99 under 250 ms for every request in both phases.")
+            phase(folder, "phase 3", args.participants, args.pairs, client_cache, cold=cold(), think=0.0)
+    print("\nGoal: p99 under 250 ms for every request, 12 on a cold cache and 50 at once.")
 
 
 if __name__ == "__main__":

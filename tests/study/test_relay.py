@@ -269,3 +269,25 @@ def test_simulated_participants_hold_their_3d_views_open_and_each_gets_their_own
     assert sum(r["kind"] == "demonstration" for r in rows) == 6 * 3 * 3
     assert {r["answer"]["source"] for r in rows if r["kind"] == "demonstration"} == {"simulated"}
     store.close()
+
+
+def test_the_shared_arm_model_poses_each_configuration_as_its_own_urdf_would(live):
+    """Every tab's arm comes from one loaded URDF (its meshes exported once); poses asked for from many threads
+    at once are each the pose of their own configuration (a URDF of its own, one pose at a time, is the
+    reference)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from asqrl.study.arm_view import ArmModel
+
+    url, view = live
+    reference = ArmModel(view.scene.urdf)
+    chain = view.chain
+    rng = np.random.default_rng(0)
+    qs = chain.lower + rng.random((40, chain.dof)) * (chain.upper - chain.lower)
+    expected = [reference.poses(q) for q in qs]
+    with ThreadPoolExecutor(8) as pool:
+        got = list(pool.map(view.model.poses, qs))
+    for want, have in zip(expected, got):
+        assert np.allclose(np.array([w for w, _ in have]), np.array([w for w, _ in want]), atol=1e-9)
+        assert np.allclose(np.array([p for _, p in have]), np.array([p for _, p in want]), atol=1e-9)
+    assert len(view.model.meshes) > 0 and all(glb[:4] == b"glTF" for _, glb in view.model.meshes)

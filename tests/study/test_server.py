@@ -335,3 +335,17 @@ def test_nothing_slow_runs_in_a_request_or_under_the_stores_lock(tmp_path, monke
         assert http.get("/api/session", headers=token).json()["kind"] == "consent"
     assert len(held) == 3 and not any(held)  # once per task, never under the store's lock
     store.close()
+
+
+def test_the_page_names_tasks_by_number_never_by_their_feature(app):
+    client, store, _ = app
+    _, h = new_participant(client)
+    view = client.get("/api/session", headers=h).json()
+    while view["kind"] != "request":
+        body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
+        view = answer(client, h, view["key"], body.get(view["kind"], {})).json()
+    assert view["task"] == "familiarisation" and view["task_label"] == "Practice"
+    study = client.app.state.study
+    assert [study.task_label(t) for t in ("familiarisation", "human", "laptop")] == ["Practice", "Task 1", "Task 2"]
+    app_js = client.get("/static/app.js").text
+    assert "task_label" in app_js and "${s.task}" not in app_js  # the header shows the label, not the name

@@ -49,13 +49,73 @@ def _rotation(wxyz: np.ndarray) -> np.ndarray:
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
+class ArmModel:
+    """The arm's URDF, loaded once, with its meshes exported once (binary glTF): every tab's scene reuses them.
+
+    Loading the URDF and exporting its meshes is most of the cost of a scene (about 0.4 s of Python a
+    tab with viser's ``ViserUrdf``); done once here, a tab's arm is a few frames and the same GLB bytes.
+    The frame tree is viser's own for URDFs (``viser.extras``), so the arm looks as ``ViserUrdf`` draws it.
+    """
+
+    def __init__(self, urdf_path: str | Path, root: str = "/arm") -> None:
+        import functools
+
+        import yourdfpy
+        from viser.extras._urdf import _viser_name_from_frame  # viser's naming of a URDF's frames (pinned 1.1.1)
+
+        path = Path(urdf_path)
+        self.urdf = yourdfpy.URDF.load(path, build_scene_graph=True, load_meshes=True,
+                                       build_collision_scene_graph=False, load_collision_meshes=False,
+                                       filename_handler=functools.partial(yourdfpy.filename_handler_magic,
+                                                                          dir=path.parent))
+        scene = self.urdf.scene
+        self.root = f"{root}/visual"
+        self.joints = list(self.urdf.joint_map.values())
+        self.frames = [_viser_name_from_frame(scene, j.child, self.root) for j in self.joints]
+        self.meshes: list[tuple[str, bytes]] = []
+        for link, mesh in scene.geometry.items():
+            placed = mesh.copy()  # the geometry's fixed offset from its link, applied once
+            placed.apply_transform(self.urdf.get_transform(link, scene.graph.transforms.parents[link]))
+            buffer = io.BytesIO()
+            placed.export(buffer, file_type="glb")
+            self.meshes.append((_viser_name_from_frame(scene, link, self.root), buffer.getvalue()))
+        self._lock = threading.Lock()  # yourdfpy keeps one configuration: one pose at a time
+
+    def poses(self, q: np.ndarray) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """Each joint frame's (wxyz, position) relative to its parent at configuration ``q``."""
+        from viser import transforms
+
+        with self._lock:
+            self.urdf.update_cfg(np.asarray(q, dtype=float))
+            out = []
+            for joint in self.joints:
+                t = self.urdf.get_transform(joint.child, joint.parent)
+                out.append((tuple(transforms.SO3.from_matrix(t[:3, :3]).wxyz), tuple(t[:3, 3])))
+        return out
+
+    def add_to(self, scene, q: np.ndarray) -> list:
+        """The arm in one tab's scene at ``q``; returns its joint frames (for :meth:`pose`)."""
+        scene.add_frame(self.root, show_axes=False)
+        frames = [scene.add_frame(name, show_axes=False, wxyz=wxyz, position=position)
+                  for name, (wxyz, position) in zip(self.frames, self.poses(q))]
+        for name, glb in self.meshes:
+            scene.add_glb(name, glb)
+        return frames
+
+    @staticmethod
+    def pose(frames: list, poses: list) -> None:
+        """Move one tab's joint frames to ``poses`` (from :meth:`poses`)."""
+        for frame, (wxyz, position) in zip(frames, poses):
+            frame.wxyz, frame.position = wxyz, position
+
+
 @dataclass
 class ArmSession:
     """One participant's arm: where it is, what is being recorded, which browser tabs show it."""
 
     participant: int
     q: np.ndarray
-    clients: dict = field(default_factory=dict)  # viser client id -> (client, urdf, gizmo)
+    clients: dict = field(default_factory=dict)  # viser client id -> (client, the arm's joint frames, gizmo)
     recording: bool = False
     t0: float = 0.0
     t: list = field(default_factory=list)
@@ -71,11 +131,12 @@ class ArmView:
     def __init__(self, arm) -> None:
         try:
             import viser
-            from viser.extras import ViserUrdf  # noqa: F401 (needs yourdfpy)
+            import yourdfpy  # noqa: F401
         except ImportError:
             raise AsqError("the arm in the browser needs viser and yourdfpy: pip install 'asqrl[study]'") from None
         self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
         self.start_q = self._start_configuration()
+        self.model = ArmModel(self.scene.urdf)  # loaded once, shared by every tab
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
             self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.port = self.server.get_port()
@@ -179,8 +240,6 @@ class ArmView:
 
     def _build(self, participant: int, client) -> None:
         """The scene of one browser tab: the table, the objects, the targets, the arm and the cup's gizmo."""
-        from viser.extras import ViserUrdf
-
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
                                    show_share_button=False)
@@ -201,15 +260,14 @@ class ArmView:
             scene.add_icosphere(f"/targets/{name}", radius=0.015, color=(40, 120, 220), position=tuple(xyz))
             scene.add_label(f"/targets/{name}/label", name, position=(0.0, 0.0, 0.04))
         scene.add_icosphere("/start", radius=0.012, color=(60, 170, 80), position=tuple(self._start_position()))
-        urdf = ViserUrdf(client, Path(sc.urdf), root_node_name="/arm")
         with session.lock:
             q = session.q.copy()
-        urdf.update_cfg(q)
+        frames = self.model.add_to(scene, q)
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, position=tuple(self._tool(q)),
                                              wxyz=tuple(self._gizmo_wxyz(q)), disable_sliders=True)
         gizmo.on_update(lambda event, s=session: self._dragged(s, event.target))
         with session.lock:
-            session.clients[client.client_id] = (client, urdf, gizmo)
+            session.clients[client.client_id] = (client, frames, gizmo)
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
@@ -264,8 +322,9 @@ class ArmView:
         return np.array([np.cos(angle / 2), *(np.sin(angle / 2) * axis / s)])
 
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
-        for _, urdf, gizmo in list(session.clients.values()):
-            urdf.update_cfg(q)
+        poses = self.model.poses(q) if session.clients else []
+        for _, frames, gizmo in list(session.clients.values()):
+            ArmModel.pose(frames, poses)
             if move_gizmo:
                 gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
 

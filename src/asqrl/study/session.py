@@ -114,6 +114,17 @@ class Study:
             self._sessions[order] = session_steps(self.protocol, order)
         return self._sessions[order]
 
+    def task_label(self, task_name: str) -> str:
+        """What the page calls a task: "Practice", or "Task 1", "Task 2"… in the study file's order, never its
+        name (a task is named for its underspecified feature, which Unguided and Rollout must not give away)."""
+        if not task_name:
+            return ""
+        tasks = self.protocol.tasks
+        task = next(t for t in tasks if t.name == task_name)
+        if task.practice:
+            return "Practice"
+        return f"Task {[t.name for t in tasks if not t.practice].index(task_name) + 1}"
+
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
         steps = self._steps(order)
@@ -139,6 +150,7 @@ class Study:
             out.update(kind="done", text="Thank you: you have finished the study.")
             return {**out, "ending": recruitment.ending(True)} if recruitment else out
         out.update(kind=step.kind, key=step.key, position=step.position, condition=step.condition, task=step.task,
+                   task_label=self.task_label(step.task),
                    demo=step.demo)
         p = self.protocol
         if step.kind == "consent":

@@ -14,7 +14,7 @@ function setProgress(s) {
   document.getElementById("bar").style.width = `${Math.round(100 * s.step / s.steps)}%`;
   const parts = [];
   if (s.position) parts.push(`Part ${s.position} of ${s.order.length}`);
-  if (s.task) parts.push(s.task === "familiarisation" ? "practice task" : `task: ${s.task}`);
+  if (s.task_label) parts.push(s.task_label);  // "Task 1", never the task's name (its underspecified feature)
   document.getElementById("where").textContent = parts.join(" · ");
 }
 
@@ -104,7 +104,7 @@ const screens = {
     const err = errorLine();
     const said = el("div", { class: "bubble", id: "robot-says" });
     const go = el("button", { class: "primary", id: "next", onclick: () => submit({}, err, go) }, "Continue");
-    const body = card(el("h2", {}, s.task === "familiarisation" ? "Practice task" : "The robot asks"),
+    const body = card(el("h2", {}, s.task_label === "Practice" ? "Practice task" : "The robot asks"),
       el("div", { class: "robot" }, robotFace(), said),
       el("div", { class: "actions" }, go), err);
     if (s.rollout) {
