@@ -436,11 +436,19 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     if bag_folder is not None:
         print(f"a real arm's bags dropped into {bag_folder}/participant-N/ are participant N's demonstrations",
               flush=True)
+    import signal
+
+    def stopped(signum, frame):  # uvicorn shuts down gracefully, then raises the signal again: end through `finally`
+        raise SystemExit(0)
+
+    previous = signal.signal(signal.SIGTERM, stopped)
     try:
         serve(app, args.host, args.port, root_path, forwarded)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if view is not None:
             view.close()
+        store.close()  # the last connection to close folds the WAL back into the database file
     return 0
 
 
@@ -450,7 +458,11 @@ def cmd_study_export(args: argparse.Namespace) -> int:
 
     if not Path(args.db).is_file():
         raise AsqError(f"study database {args.db!r} does not exist")
-    counts = export(Store(args.db), args.out)
+    store = Store(args.db)
+    try:
+        counts = export(store, args.out)
+    finally:
+        store.close()
     print(f"Wrote {', '.join(f'{k}.csv ({v} rows)' for k, v in counts.items())} to {args.out}")
     return 0
 

@@ -349,3 +349,35 @@ def test_the_page_names_tasks_by_number_never_by_their_feature(app):
     assert [study.task_label(t) for t in ("familiarisation", "human", "laptop")] == ["Practice", "Task 1", "Task 2"]
     app_js = client.get("/static/app.js").text
     assert "task_label" in app_js and "${s.task}" not in app_js  # the header shows the label, not the name
+
+
+@pytest.mark.slow
+def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
+    """SIGTERM (Ctrl-C) ends `serve` cleanly: the WAL is folded back, so study.sqlite alone holds every record."""
+    import httpx
+
+    from asqrl.cli import main
+
+    assert main(["study", "init", "--out", str(tmp_path / "study.toml")]) == 0
+    port = free_port()
+    server = serve(tmp_path, port)
+    try:
+        wait_up(port, server)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}") as http:
+            token = http.post("/api/admin/participants", headers=ADMIN).json()["token"]
+            assert http.post("/api/session", headers={"X-Token": token},
+                             json={"step": "consent", "answer": {"agree": True}}).status_code == 200
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=30) == 0
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
+    wal = tmp_path / "study.sqlite-wal"
+    assert not wal.exists() or wal.stat().st_size == 0
+    import shutil
+    import sqlite3
+
+    shutil.copy(tmp_path / "study.sqlite", tmp_path / "copy.sqlite")  # the file alone, as a naive copy takes it
+    copy = sqlite3.connect(tmp_path / "copy.sqlite")
+    assert copy.execute("SELECT COUNT(*) FROM answers").fetchone()[0] == 1
+    copy.close()
