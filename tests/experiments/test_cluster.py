@@ -23,12 +23,20 @@ def asq(*args, env=None, **kwargs):
 
 
 @pytest.fixture
-def cluster(tmp_path):
+def cluster(tmp_path, monkeypatch):
     """A Ray head with 2 CPUs on 127.0.0.1, in its own temporary folder. Its workers get a cache folder that
-    cannot be created, so a task that reached for the driver's cache (or any cache) would fail."""
+    cannot be created, so a task that reached for the driver's cache (or any cache) would fail. Ray (2.61 and
+    later) authenticates by token unless told otherwise: the cluster and its drivers share one, as a lab's
+    would (``RAY_AUTH_TOKEN_PATH``)."""
+    import secrets
+
     temp = Path(tempfile.mkdtemp(prefix="asqray", dir="/tmp"))  # Ray's socket paths must stay short
     blocker = temp / "not-a-folder"
     blocker.write_text("")
+    token = temp / "auth_token"
+    token.write_text(secrets.token_hex(32))  # Ray's own tokens: 256 random bits, in hex
+    token.chmod(0o600)
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))  # for the head below and every driver the test starts
     env = {**os.environ, "ASQ_CACHE_DIR": str(blocker / "cache"), "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
     ray_cli = [sys.executable, "-c", "from ray.scripts.scripts import main; main()"]
