@@ -188,10 +188,11 @@ def test_tabs_connecting_at_once_each_get_their_own_scene_and_a_silent_one_delay
 
 def test_participants_see_no_developer_controls():
     page = client_page().decode("utf-8", "replace")
-    style = page[page.index('<style id="asq-participant-view">'):]
-    assert style.index("</style>") < style.index("</head>") if "</head>" in style else True
+    start = page.index('<style id="asq-participant-view">')
+    end = page.index("</style>", start)
+    assert start < end < page.index("</head>")  # in the head, before viser's own code runs
     for selector in ('[data-testid="floating-panel"]', ".mantine-Notifications-root"):
-        assert selector in style.split("</style>")[0]
+        assert selector in page[start:end]
 
 
 def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
