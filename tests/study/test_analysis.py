@@ -123,10 +123,19 @@ def test_python_and_r_agree_on_the_studys_models(export):
     levels = data.protocol.condition_names
     table = _mean_over_tasks(rows, "rule")
     py, r = _lmm(table, "rule", levels, "python"), _lmm(table, "rule", levels, "r")
-    for key in ("F", "num_df", "den_df", "p"):
+    for key in ("F", "num_df", "den_df"):
         assert py["anova"][key] == pytest.approx(r["anova"][key], rel=1e-6)
+    # A small p moves many times faster than F and the degrees of freedom it comes from
+    # (R's Satterthwaite derivative is numerical, and BLAS differs between machines), so p
+    # is compared on the log scale, where the same 1e-6 means the same agreement.
+    assert np.log(py["anova"]["p"]) == pytest.approx(np.log(r["anova"]["p"]), rel=1e-6)
     for a, b in zip(py["contrasts"], r["contrasts"]):
-        assert a["contrast"] == b["contrast"] and a["p"] == pytest.approx(b["p"], rel=1e-6, abs=1e-12)
+        assert a["contrast"] == b["contrast"]
+        for key in ("estimate", "se", "df", "t"):
+            assert a[key] == pytest.approx(b[key], rel=1e-6)
+        # Tukey's p comes from the studentized range's tail, which R's ptukey and scipy each
+        # integrate numerically to an absolute accuracy; far out in the tail only that is shared.
+        assert a["p"] == pytest.approx(b["p"], rel=1e-6, abs=1e-9)
 
 
 def test_bad_folders_are_one_line_errors(tmp_path, capsys, export):
