@@ -3,6 +3,7 @@ rollout files for the lab's controller, the zipped export, the 3D view's takes, 
 
 import io
 import json
+import time
 import zipfile
 
 import numpy as np
@@ -236,10 +237,25 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     assert client.get("/api/arm/take", headers=h).status_code == 404
     assert np.allclose(view.session(number).q, view.start_q)
     client.post("/api/arm/record", headers=h, json={"action": "start"})
-    view.move(number, goal)
+    view.move(number, goal)  # one jump, stopped at once: too short to be a demonstration
     client.post("/api/arm/record", headers=h, json={"action": "stop"})
-    take = client.get("/api/arm/take", headers=h).json()
     screen = answer_until_demonstration(client, h, "D")
+    state = client.post("/api/arm", headers=h).json()
+    assert not state["take"]["check"]["ok"] and "lasted only" in state["take"]["check"]["problem"]
+    short = client.get("/api/arm/take", headers=h).json()
+    reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": short["id"]}})
+    assert reply.status_code == 422 and "lasted only" in reply.json()["detail"]
+    assert store.answer(number, screen["key"]) is None  # refused: nothing stored, the take still held
+    reply = client.post("/api/arm/record", headers=h, json={"action": "start"})
+    assert reply.status_code == 422 and "throw" in reply.json()["detail"]  # a held take is not lost by accident
+    client.post("/api/arm/record", headers=h, json={"action": "start", "discard": True})
+    assert np.allclose(view.session(number).q, view.start_q)  # a take starts at the start
+    for s in np.linspace(0, 1, 6)[1:]:
+        time.sleep(0.25)
+        view.move(number, start + s * (goal - start))
+    state = client.post("/api/arm/record", headers=h, json={"action": "stop"}).json()
+    assert state["take"]["check"]["ok"] and state["take"]["check"]["distance_m"] < 0.01, state
+    take = client.get("/api/arm/take", headers=h).json()
     for forged, status, message in [  # the page names the take; it never sends samples or their source
         ({"t": take["t"], "q": take["q"]}, 422, "submit {\"take\": ID}"),
         ({"take": take["id"], "source": "bag"}, 422, "submit {\"take\": ID}"),

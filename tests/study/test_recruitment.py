@@ -8,7 +8,6 @@ import sqlite3
 import threading
 import time
 
-import numpy as np
 import pytest
 
 pytest.importorskip("fastapi")
@@ -16,6 +15,7 @@ httpx = pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
+from study_helpers import reaching  # noqa: E402
 from asqrl.errors import AsqError  # noqa: E402
 from asqrl.study.protocol import default_protocol, load_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import create_app, running  # noqa: E402
@@ -77,9 +77,9 @@ def session(client, token):
 
 def finish(client, token, until="done"):
     """Answer every screen (a demonstration as raw samples, with the admin token) up to the ``until`` screen; that view."""
-    q = np.tile([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8], (50, 1)) + np.linspace(0, 0.3, 50)[:, None]
+    t, q = reaching(get_environment("franka", pairs=60), "C")
     bodies = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
-              "target": {"target": "C"}, "demonstration": {"t": np.linspace(0, 2.5, 50).tolist(), "q": q.tolist()},
+              "target": {"target": "C"}, "demonstration": {"t": t, "q": q},
               "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in ("mental", "physical", "temporal",
                                                                             "performance", "effort", "frustration")},
               "preference": {"preference": "Explanation", "reason": ""}}

@@ -21,6 +21,7 @@ from asqrl.envs import get_environment  # noqa: E402
 from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import MAX_BODY, create_app  # noqa: E402
 from asqrl.study.store import Store  # noqa: E402
+from study_helpers import reaching  # noqa: E402
 
 import tomllib  # noqa: E402
 
@@ -126,6 +127,7 @@ def test_a_retried_answer_is_recorded_once_and_a_changed_one_refused(app):
 
 def test_a_demonstration_is_checked_and_featurised(app):
     client, store, arm = app
+    env = get_environment("franka", pairs=60)
     _, h = new_participant(client)
     view = client.get("/api/session", headers=h).json()
     while view["kind"] != "demonstration":
@@ -155,7 +157,18 @@ def test_a_demonstration_is_checked_and_featurised(app):
                                 (t.tolist(), q.tolist(), {"source": "bag"})]:  # the server sets the source
         reply = demonstrate(t_bad, q_bad, **extra)
         assert reply.status_code == 422, reply.json()
-    assert demonstrate(t.tolist(), q.tolist()).status_code == 200
+    # the study's checks (simulated participants' takes pass the same ones as a browser's)
+    good_t, good_q = reaching(env, "C")
+    still = np.repeat(np.array(good_q[:1]), len(good_t), axis=0)
+    for t_try, q_try, message in [(good_t, still.tolist(), "The cup did not move"),
+                                  (np.linspace(0, 0.5, len(good_t)).tolist(), good_q, "lasted only 0.5 s"),
+                                  (*reaching(env, "F"), "The cup ended at target F, not C")]:
+        reply = demonstrate(t_try, q_try)
+        assert reply.status_code == 422 and message in reply.json()["detail"], reply.json()
+    assert store.rows()[-1]["kind"] == "target"  # nothing refused was stored
+    refused = [e for e in store.events() if e["event"] == "refused"]
+    assert len(refused) == 3 and "target F" in refused[-1]["detail"] and refused[-1]["task"] == view["task"]
+    assert demonstrate(good_t, good_q).status_code == 200
     stored = store.rows()[-1]["answer"]
     assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "simulated"
     assert set(stored["features"]) == {"laptop", "table", "human", "coffee"} and len(stored["waypoints"]) == 21

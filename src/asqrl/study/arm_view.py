@@ -122,6 +122,7 @@ class ArmSession:
     samples: list = field(default_factory=list)
     take: dict | None = None
     playing: bool = False
+    tab: str | None = None  # the browser tab that drives this arm (the page's own id for itself); None: any
     lock: threading.RLock = field(default_factory=threading.RLock)
 
 
@@ -143,7 +144,10 @@ class ArmView:
         self._keys: dict[str, int] = {}
         self._sessions: dict[int, ArmSession] = {}
         self._lock = threading.RLock()
-        self._admitted: dict[str, int] = {}  # relay secret -> participant, each used by one connection
+        self._admitted: dict[str, tuple[int, str]] = {}  # relay secret -> (participant, view key), used once
+        self._client_keys: dict[int, str] = {}  # viser client id -> the view key its tab came with
+        #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
+        self.on_event = None
         self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
         self.scene_seconds: list[float] = []  # how long each tab waited for its scene (benchmarks read it)
         self.server.on_client_connect(self._on_connect)
@@ -189,13 +193,36 @@ class ArmView:
                 self._sessions[participant] = ArmSession(participant, self.start_q.copy())
             return self._sessions[participant]
 
-    def admit(self, participant: int) -> str:
+    def admit(self, participant: int, key: str = "") -> str:
         """A fresh secret the relay presents on its connection to viser, so that viser's next client with it is
-        ``participant``'s (see :mod:`asqrl.study.relay`)."""
+        ``participant``'s, on view ``key`` (see :mod:`asqrl.study.relay`)."""
         secret = secrets.token_urlsafe(32)
         with self._lock:
-            self._admitted[secret] = participant
+            self._admitted[secret] = (participant, key)
         return secret
+
+    def claim(self, participant: int, tab: str | None) -> str:
+        """Browser tab ``tab`` drives the participant's arm from now on; returns the view key for it.
+
+        A different tab than the driving one takes over: the other's view key is revoked (the relay closes
+        that tab's 3D view at its next frame) and a take being recorded there ends, kept but not submitted
+        (``interrupted``). The same tab again (a reload keeps its id) keeps its key. ``None``: no tab named
+        (scripts), nothing changes hands."""
+        session = self.session(participant)
+        with session.lock:
+            if tab is not None and session.tab not in (None, tab):
+                self.revoke(participant)
+                if session.recording:
+                    self._stop(session, interrupted="the study was opened in another tab")
+            if tab is not None:
+                session.tab = tab
+        return self.key_for(participant)
+
+    def drives(self, participant: int, tab: str | None) -> bool:
+        """May tab ``tab`` (None: unnamed) record on the participant's arm? Only the driving one may."""
+        session = self.session(participant)
+        with session.lock:
+            return tab is None or session.tab in (None, tab)
 
     def forget(self, secret: str) -> None:
         """The relay's connection has ended: its secret admits nobody any more."""
@@ -219,7 +246,9 @@ class ArmView:
         with self._lock:
             for issued in list(self._admitted):
                 if secrets.compare_digest(issued.encode(), secret.encode()):
-                    return self._admitted.pop(issued)
+                    participant, key = self._admitted.pop(issued)
+                    self._client_keys[client.client_id] = key
+                    return participant
         return None
 
     # -- viser callbacks -----------------------------------------------------------------------
@@ -233,10 +262,16 @@ class ArmView:
         self.scene_seconds.append(time.monotonic() - asked)  # from the tab's first camera message to its scene
 
     def _on_disconnect(self, client) -> None:
+        """A tab went away (closed, reloaded, back/forward, its network lost): if it was the driving tab's view
+        and a take was being recorded, the take ends there, kept but not submitted (``interrupted``)."""
         with self._lock:
-            for session in self._sessions.values():
-                with session.lock:
-                    session.clients.pop(client.client_id, None)
+            key = self._client_keys.pop(client.client_id, None)
+            current = key is not None and key in self._keys
+            sessions = list(self._sessions.values())
+        for session in sessions:
+            with session.lock:
+                if session.clients.pop(client.client_id, None) is not None and current and session.recording:
+                    self._stop(session, interrupted="the page was closed or reloaded")
 
     def _build(self, participant: int, client) -> None:
         """The scene of one browser tab: the table, the objects, the targets, the arm and the cup's gizmo."""
@@ -351,13 +386,23 @@ class ArmView:
     def _dragged(self, session: ArmSession, gizmo) -> None:
         self.move(session.participant, np.asarray(gizmo.position), np.asarray(gizmo.wxyz))
 
-    def record(self, participant: int, action: str) -> dict:
-        """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take."""
+    def record(self, participant: int, action: str, discard: bool = False) -> dict:
+        """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take.
+
+        A take always starts with the cup at the start (the arm is put back there). Starting while a take is
+        held throws that take away, so it needs ``discard`` (the page asks the participant first).
+        """
         session = self.session(participant)
         with session.lock:
             if action == "start":
                 if session.playing:
                     raise AsqError("wait until the robot has finished showing its trajectory")
+                if session.recording:
+                    raise AsqError("a take is being recorded already: press Stop first")
+                if session.take is not None and not discard:
+                    raise AsqError("a recorded take is held: submit it, or confirm that it is to be thrown away")
+                session.q = self.start_q.copy()
+                self._show(session, session.q, move_gizmo=True)
                 session.recording, session.t0, session.take = True, time.monotonic(), None
                 session.t, session.samples = [0.0], [session.q.tolist()]
             elif action == "stop":
@@ -372,12 +417,16 @@ class ArmView:
                 raise AsqError("action must be start, stop or redo")
             return self.state(participant)
 
-    def _stop(self, session: ArmSession) -> None:
+    def _stop(self, session: ArmSession, interrupted: str | None = None) -> None:
+        """End the take being recorded; ``interrupted`` says why, when the participant did not press Stop."""
         session.t.append(time.monotonic() - session.t0)
         session.samples.append(session.q.tolist())
         session.recording = False
-        session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples}
+        session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples,
+                        "interrupted": interrupted}
         session.t, session.samples = [], []
+        if interrupted and self.on_event is not None:
+            self.on_event(session.participant, "take interrupted", interrupted)
 
     def state(self, participant: int) -> dict:
         """What the page shows of the take: recording or not, and the take's length."""
@@ -386,7 +435,8 @@ class ArmView:
             take = session.take
             return {"recording": session.recording, "playing": session.playing, "views": len(session.clients),
                     "take": None if take is None else {"id": take["id"], "samples": len(take["t"]),
-                                                       "duration_s": take["t"][-1] - take["t"][0]}}
+                                                       "duration_s": take["t"][-1] - take["t"][0],
+                                                       "interrupted": take.get("interrupted")}}
 
     def take(self, participant: int) -> dict | None:
         """The recorded take (its id, t and q), if any."""

@@ -11,6 +11,14 @@
 * ``tlx.csv``: participant, condition, position, the six subscales, raw_tlx (their mean);
 * ``emphasis.csv``: participant, condition, position, task, emphasised (features
   joined by ``+``), category (underspecified | other | both | none);
+* ``events.csv``: participant, condition, task, demo (the screen's, 0 off a
+  demonstration), time (UTC, ISO 8601 to the millisecond), event, detail: each screen
+  shown (``screen``, its step key: the time on a screen is the gap to the next
+  event of that participant), ``record``, ``stop`` (the take's length and whether it
+  passes the checks, or why not), ``redo``, ``refused`` (a take submitted that does not
+  pass, with the reason), ``submitted``, ``take interrupted`` (the page was closed or
+  reloaded while recording, or another tab took over), ``target changed``, ``grab`` and
+  ``release`` of the cup, ``camera reset``;
 * ``study.toml``: the study file the data were collected under (``asq study analyze``
   reads the tasks, the environment and the initial demonstrations from it).
 
@@ -33,6 +41,7 @@ from __future__ import annotations
 import csv
 import os
 import tomllib
+from datetime import datetime, timezone
 from pathlib import Path
 
 from ..errors import AsqError
@@ -113,6 +122,14 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",
                                         "duration_s", "source", *features, "trajectory"], demos)
     _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)
+    events = [{**e, "time": _iso(e["time"]), "detail": neutralised(e["detail"])} for e in store.events()]
+    _write(out / "events.csv", ["participant", "condition", "task", "demo", "time", "event", "detail"], events)
     atomic_write(out / "study.toml", lambda handle: handle.write(text))
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)
-    return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis)}
+    return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis),
+            "events": len(events)}
+
+
+def _iso(seconds: float) -> str:
+    """A time as UTC ISO 8601 to the millisecond: ``2026-12-15T09:41:02.123Z``."""
+    return datetime.fromtimestamp(seconds, timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")

@@ -31,6 +31,8 @@ from pathlib import Path
 from urllib.parse import quote, urlsplit
 
 from ..errors import AsqError
+from .takes import DEFAULTS as TAKE_DEFAULTS
+from .takes import TakeRules
 
 TLX_SCALES = ("mental", "physical", "temporal", "performance", "effort", "frustration")
 #: NASA-TLX subscales with their standard anchors (Hart & Staveland 1988), rated 0–100 in steps of 5
@@ -111,6 +113,11 @@ underspecified = "laptop"
 arm = "simulated"
 folder = "bags"
 topic = "/joint_states"
+# a take on the 3D arm becomes a demonstration only if the cup moved at least min_path metres, for at least
+# min_seconds, and ended within target_tolerance metres of the chosen target (a real arm's bags are not checked)
+min_path = 0.10
+min_seconds = 1.0
+target_tolerance = 0.04
 
 [current_reward]
 # each task's "current reward" (what Rollout shows) is learned from these initial demonstrations of a simulated
@@ -260,6 +267,7 @@ class Protocol:
     bag_folder: str = "bags"  # real arm: bags dropped into <folder>/participant-N/, relative to the study file
     bag_topic: str = "/joint_states"
     recruitment: Recruitment | None = None  # online joining ([recruitment]); None: participants are added by hand
+    takes: TakeRules = TakeRules()  # what a take must do to become a demonstration ([demonstrations])
     source: str = field(default="", compare=False)
 
     @property
@@ -350,12 +358,18 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
     if not isinstance(demos, dict) or demos.get("arm", "simulated") not in ARMS:
         raise AsqError(f"{label}: demonstrations.arm must be one of {', '.join(ARMS)}")
     where = f"{label}: demonstrations"
+    rules = {}
+    for name, default in TAKE_DEFAULTS.items():
+        value = demos.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 100:
+            raise AsqError(f"{where}: {name} must be a positive number (metres or seconds), got {value!r}")
+        rules[name] = float(value)
     recruitment = parse_recruitment(data["recruitment"], label) if "recruitment" in data else None
     return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
                     n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
                     _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
                     demos.get("arm", "simulated"), _text(demos, "folder", where, "bags"),
-                    _text(demos, "topic", where, "/joint_states"), recruitment, label)
+                    _text(demos, "topic", where, "/joint_states"), recruitment, TakeRules(**rules), label)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:

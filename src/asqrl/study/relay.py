@@ -71,7 +71,7 @@ async def relay(socket, view, participant: int, key: str) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
-    secret = view.admit(participant)
+    secret = view.admit(participant, key)
     upstream = None
     tasks: list[asyncio.Task] = []
 

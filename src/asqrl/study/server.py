@@ -64,7 +64,7 @@ from pathlib import Path
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
 
 from ..errors import AsqError
 from .protocol import Protocol
@@ -100,7 +100,24 @@ class Trajectory(BaseModel):
 
 
 class Record(BaseModel):
+    model_config = ConfigDict(extra="forbid")
     action: str = Field(pattern="^(start|stop|redo)$", description="start, stop or redo the take")
+    discard: StrictBool = Field(False, description="start: throw away the take held (the page asked first)")
+
+
+class TargetChoice(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    target: str = Field(max_length=40, description="another of the study's targets, for this task's demonstrations")
+
+
+#: what the page itself reports for the events log (everything else the server sees for itself)
+PAGE_EVENTS = ("camera reset", "take refused on the page", "left the page")
+
+
+class PageEvent(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    event: str = Field(description=f"one of: {', '.join(PAGE_EVENTS)}")
+    detail: str = Field("", max_length=300)
 
 
 def _unzip_bag(data: bytes, folder: Path) -> Path:
@@ -280,6 +297,8 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     bags dropped into ``bag_folder/participant-N/`` become participant N's demonstrations.
     """
     study = Study(protocol, store, arm, env)
+    if view is not None:
+        view.on_event = study.log  # what the 3D view sees (grabs, takes interrupted) goes into the events log
     if protocol_text:
         store.set_meta("protocol", protocol_text)
     watcher = None
@@ -365,13 +384,21 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
             raise HTTPException(status_code=404, detail="no such file")
         return page(name)
 
+    shown: dict[int, str] = {}  # each participant's screen last shown, so that a screen is logged once
+
     @app.get("/api/session")
     def get_session(who=Depends(participant)) -> dict:
         number, order = who
-        return study.view(number, order)
+        out = study.view(number, order)
+        screen = out.get("key") or out["kind"]
+        if shown.get(number) != screen:  # the time spent on each screen is the gap to the next one
+            shown[number] = screen
+            study.log(number, "screen", screen)
+        return out
 
     @app.post("/api/session")
-    def post_session(submission: Submission, who=Depends(participant)) -> dict:
+    def post_session(submission: Submission, who=Depends(participant),
+                     x_tab: str = Header(default="", max_length=64)) -> dict:
         number, order = who
         current, _, _ = study.current(number, order)
         if current is None or current.key != submission.step or current.kind != "demonstration":
@@ -383,6 +410,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         if set(answer) != {"take"} or not isinstance(answer["take"], str):
             raise HTTPException(status_code=422, detail="demonstration: submit {\"take\": ID}, the id of the take "
                                                         "recorded on the 3D arm")
+        driving(number, x_tab)
         take = arm_view().take(number)
         if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
             if study.store.answer(number, current.key) is not None:  # already recorded: a retry
@@ -400,15 +428,61 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
                                                         "(demonstrations.arm is not 'simulated')")
         return view
 
+    def arm_state(number: int, order: tuple[str, ...]) -> dict:
+        """The take's state, with its checks against the study file's rules when one is held."""
+        state = arm_view().state(number)
+        step, _, _ = study.current(number, order)
+        held = view.take(number)
+        if state["take"] is not None and held is not None and step is not None and step.kind == "demonstration":
+            state["take"]["check"] = study.check(number, step, held["t"], held["q"]).as_dict()
+        return state
+
+    def driving(number: int, tab: str) -> None:
+        if not arm_view().drives(number, tab or None):
+            raise Conflict("this study is open in another tab or window, which drives the arm now: go on there, "
+                           "or use this one instead")
+
     @app.post("/api/arm")
-    def open_arm(request: Request, who=Depends(participant)) -> dict:
-        """The participant's 3D view: where to load it (under the proxy's prefix, if any), and the take's state."""
-        v = arm_view()
-        return {"view": f"{request.scope.get('root_path', '')}/arm/{v.key_for(who[0])}/", **v.state(who[0])}
+    def open_arm(request: Request, who=Depends(participant),
+                 x_tab: str = Header(default="", max_length=64)) -> dict:
+        """The participant's 3D view for this browser tab (``X-Tab``, the page's id for itself), which drives the
+        arm from now on: where to load it (under the proxy's prefix, if any), and the take's state."""
+        number, order = who
+        key = arm_view().claim(number, x_tab or None)
+        return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(number, order)}
 
     @app.post("/api/arm/record")
-    def record(body: Record, who=Depends(participant)) -> dict:
-        return arm_view().record(who[0], body.action)
+    def record(body: Record, who=Depends(participant), x_tab: str = Header(default="", max_length=64)) -> dict:
+        """Start (from the start pose), stop or redo the take; a stopped take comes back with its checks."""
+        number, order = who
+        driving(number, x_tab)
+        arm_view().record(number, body.action, discard=body.discard)
+        state = arm_state(number, order)
+        detail = ""
+        if body.action == "stop" and state["take"] is not None:
+            check = state["take"].get("check") or {}
+            detail = f"{state['take']['duration_s']:.1f} s" + (
+                f", refused: {check['problem']}" if check.get("problem") else ", passes the checks" if check else "")
+        study.log(number, {"start": "record", "stop": "stop", "redo": "redo"}[body.action], detail)
+        return state
+
+    @app.post("/api/arm/target")
+    def change_target(body: TargetChoice, who=Depends(participant),
+                      x_tab: str = Header(default="", max_length=64)) -> dict:
+        """Choose another target for this task's demonstrations (the take held is thrown away); the new screen."""
+        number, order = who
+        driving(number, x_tab)
+        out = study.change_target(number, order, body.target)
+        arm_view().record(number, "redo")
+        return out
+
+    @app.post("/api/event")
+    def page_event(body: PageEvent, who=Depends(participant)) -> dict:
+        """An event only the page sees, for the events log."""
+        if body.event not in PAGE_EVENTS:
+            raise HTTPException(status_code=422, detail=f"event must be one of: {', '.join(PAGE_EVENTS)}")
+        study.log(who[0], body.event, body.detail)
+        return {"logged": body.event}
 
     @app.get("/api/arm/take")
     def take(who=Depends(participant)) -> dict:

@@ -26,6 +26,7 @@ from ..errors import AsqError
 from ..recordings import Recording, read_recording, resample
 from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, session_steps
 from .store import Store
+from .takes import TakeCheck, check_take
 
 MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
 #: how a demonstration arrived, set by the server from the path it came by (never by the client): ``sim`` a take on
@@ -161,18 +162,21 @@ class Study:
         elif step.kind == "request":
             condition = p.condition(step.condition)
             task = next(t for t in p.tasks if t.name == step.task)
-            words = self.descriptions.get(task.underspecified, task.underspecified)
-            out.update(text=condition.request(words), rollout=condition.rollout,
+            out.update(text=self._request_text(step), rollout=condition.rollout,
                        before_rollout=condition.before_rollout)
             if condition.rollout:
                 out["trajectory"] = self.rollout(task.name)
         elif step.kind == "target":
             out["targets"] = list(p.targets)
         elif step.kind == "demonstration":  # the target chosen for this task, so that a resumed client knows it
-            chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
-            out["target"] = (chosen or {}).get("target", "")
+            out["target"] = self.chosen_target(participant, step)
+            out["targets"] = list(p.targets)
             out["arm"] = p.arm
             out["demonstrations"] = p.demonstrations_per_task
+            out["practice"] = next(t for t in p.tasks if t.name == step.task).practice
+            out["tolerance_m"] = p.takes.target_tolerance
+            # the robot's words stay beside the arm while the participant demonstrates
+            out["said"] = self._request_text(step)
         elif step.kind == "emphasis":
             out["features"] = [{"name": f, "description": self.descriptions[f]} for f in self.features]
         elif step.kind == "tlx":
@@ -181,6 +185,46 @@ class Study:
         elif step.kind == "preference":
             out["conditions"] = list(p.condition_names)
         return out
+
+    def _request_text(self, step: Step) -> str:
+        """What the robot says for this condition and task (Explanation names the task's feature; the others
+        do not)."""
+        task = next(t for t in self.protocol.tasks if t.name == step.task)
+        words = self.descriptions.get(task.underspecified, task.underspecified)
+        return self.protocol.condition(step.condition).request(words)
+
+    def chosen_target(self, participant: int, step: Step) -> str:
+        """The target the participant chose for this step's task ("" before choosing)."""
+        chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
+        return (chosen or {}).get("target", "")
+
+    def check(self, participant: int, step: Step, t, q) -> TakeCheck:
+        """A take (t seconds, q joint positions) against the study file's rules, for this step's target."""
+        cup_up = self.arm.tool_frames(np.asarray(q, dtype=float))
+        up = cup_up[3][..., :, "xyz".index(self.arm.scene.upright)]
+        targets = {name: np.asarray(xyz) for name, xyz in self.arm.scene.endpoints.targets.items()}
+        return check_take(np.asarray(t, dtype=float), cup_up[2], up, self.chosen_target(participant, step), targets,
+                          self.protocol.takes)
+
+    def log(self, participant: int, event: str, detail: str = "") -> None:
+        """Keep an event on the participant's current screen (see :meth:`asqrl.study.store.Store.log`)."""
+        person = self.store.person(participant)
+        if person is None:
+            return
+        step, _, _ = self.current(participant, tuple(person["conditions"]))
+        self.store.log(participant, step, event, detail)
+
+    def change_target(self, participant: int, order: tuple[str, ...], target: str) -> dict:
+        """At a demonstration, choose another target for the rest of this task's demonstrations (one that
+        could not be reached); returns the new view."""
+        with self._lock(participant):
+            step, _, _ = self.current(participant, order)
+            if step is None or step.kind != "demonstration":
+                raise Conflict("the target can be changed only while demonstrating")
+            if target not in self.protocol.targets:
+                raise AsqError(f"target: {str(target)[:20]!r} is not one of {', '.join(self.protocol.targets)}")
+            self.store.change_target(participant, Step("target", step.position, step.condition, step.task), target)
+        return self.view(participant, order)
 
     def _demonstration(self, participant: int, step: Step, answer: dict, source: str | None) -> dict:
         """A demonstration's stored record: the samples checked against the arm, resampled and featurised."""
@@ -212,10 +256,14 @@ class Study:
             raise AsqError(f"demonstration: sample {int(np.argmax(outside))} is outside the joint limits")
         from ..envs.arm.pool import N_WAYPOINTS
 
+        if source != "bag":  # a take on the 3D arm or a simulated one; a real arm's bag keeps its import checks
+            checked = self.check(participant, step, t_arr, q_arr)
+            if not checked.ok:
+                self.store.log(participant, step, "refused", checked.problem)
+                raise AsqError(checked.problem)
         path = resample(recording, N_WAYPOINTS)
         features, _ = self.arm.trajectory_features(path[None])
-        chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
-        target = (chosen or {}).get("target", "")
+        target = self.chosen_target(participant, step)
         out = {"t": t_arr.tolist(), "q": q_arr.tolist(), "source": source, "target": target,
                "waypoints": path.tolist(), "duration_s": float(t_arr[-1] - t_arr[0]),
                "features": dict(zip(self.arm.names, features[0].tolist()))}
@@ -300,4 +348,7 @@ class Study:
             else dict(answer)
         if not self.store.record(participant, step, stored):
             raise Conflict(f"step {key!r} is already answered")
+        if step.kind == "demonstration":
+            self.store.log(participant, step, "submitted", f"{stored['source']}, {stored['duration_s']:.1f} s, "
+                                                           f"target {stored['target']}")
         return order

@@ -10,7 +10,11 @@ Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
   (``external_id``, unique, and ``study_id``, ``session_id``; NULL for one added by
   the experimenter), and their consent (``agreed`` | ``declined`` | NULL, and when);
 * ``answers``: one row per answered step (participant, step key, its kind,
-  condition, position, task and demonstration number, the answer as JSON, when).
+  condition, position, task and demonstration number, the answer as JSON, when);
+* ``events`` (version 4): what happened on the way (participant, when, the
+  condition, task and demonstration of the screen it happened on, the event, a
+  detail): takes recorded, stopped, refused and submitted, grabs of the cup, camera
+  resets, screens shown, a target changed.
 
 A step is answered at most once (the primary key), so a retried submission can
 never duplicate a record; a submission and everything derived from it go in in
@@ -76,6 +80,18 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     ),
     3: (  # the experimenter's list (answers and the last one's time per participant) without reading the answers
         "CREATE INDEX IF NOT EXISTS answers_by_participant ON answers (participant, created)",
+    ),
+    4: (  # what happened on the way to an answer: record, stop, refused takes, grabs, screens (events.csv)
+        """CREATE TABLE IF NOT EXISTS events (
+            id INTEGER PRIMARY KEY AUTOINCREMENT,
+            participant INTEGER NOT NULL REFERENCES participants(number),
+            created REAL NOT NULL,
+            condition TEXT NOT NULL,
+            task TEXT NOT NULL,
+            demo INTEGER NOT NULL,
+            event TEXT NOT NULL,
+            detail TEXT NOT NULL
+        )""",
     ),
 }
 SCHEMA_VERSION = max(MIGRATIONS)
@@ -291,6 +307,37 @@ class Store:
         except sqlite3.IntegrityError:
             return False
         return True
+
+    def log(self, participant: int, step: Step | None, event: str, detail: str = "") -> None:
+        """Keep one event of the participant's, on the screen of ``step`` (None: no step, e.g. finished)."""
+        with self.transaction() as db:
+            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail) "
+                       "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                       (participant, time.time(), step.condition if step else "", step.task if step else "",
+                        step.demo if step else 0, event[:80], detail[:500]))
+
+    def events(self) -> list[dict]:
+        """Every event, in the order they were kept."""
+        rows = self._read("SELECT participant, created, condition, task, demo, event, detail FROM events ORDER BY id")
+        return [dict(zip(("participant", "time", "condition", "task", "demo", "event", "detail"), r)) for r in rows]
+
+    def change_target(self, participant: int, step: Step, target: str) -> dict | None:
+        """Replace the participant's answer to a ``target`` step (a participant who could not reach the first
+        choice); the old choice stays in the events. Returns the old answer, None if the step is unanswered."""
+        if step.kind != "target":
+            raise AsqError("only a target choice can be changed")
+        with self.transaction() as db:
+            row = db.execute("SELECT answer FROM answers WHERE participant = ? AND step = ?",
+                             (participant, step.key)).fetchone()
+            if row is None:
+                return None
+            db.execute("UPDATE answers SET answer = ? WHERE participant = ? AND step = ?",
+                       (json.dumps({"target": target}), participant, step.key))
+            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail) "
+                       "VALUES (?, ?, ?, ?, ?, ?, ?)", (participant, time.time(), step.condition, step.task, 0,
+                                                        "target changed", f"{json.loads(row[0]).get('target')} -> "
+                                                                          f"{target}"))
+        return json.loads(row[0])
 
     def rows(self) -> list[dict]:
         """Every answer of every participant, in participant and answering order."""

@@ -3,7 +3,11 @@
 "use strict";
 
 const token = tokenFromLink("asq-participant");
-const headers = { "X-Token": token };
+// this tab's id for itself (kept across a reload, not shared with another tab): the server lets one tab drive the arm
+const tab = sessionStorage.getItem("asq-tab") ||
+  Array.from(crypto.getRandomValues(new Uint8Array(12)), b => b.toString(16).padStart(2, "0")).join("");
+sessionStorage.setItem("asq-tab", tab);
+const headers = { "X-Token": token, "X-Tab": tab };
 const screen = document.getElementById("screen");
 const viewBox = document.getElementById("view-box");
 const viewFrame = document.getElementById("view");
@@ -36,6 +40,7 @@ async function submit(answer, errorNode, button) {
   try {
     render(await call("POST", "api/session", headers, { step: current.key, answer }));
   } catch (e) {
+    if (e.status === 409 && /another tab/.test(e.message)) { otherTab(errorNode); return; }
     if (e.status === 409) { await load(); return; }  // another tab moved on: show where the session is now
     errorNode.textContent = e.message;
     if (button) button.disabled = false;
@@ -43,14 +48,28 @@ async function submit(answer, errorNode, button) {
 }
 
 async function showArm(on) {
+  document.body.classList.toggle("with-arm", on);
   if (!on) { viewBox.hidden = true; return null; }
-  const arm = await call("POST", "api/arm", headers);
+  const arm = await call("POST", "api/arm", headers);  // this tab drives the arm from now on
   if (viewFrame.dataset.src !== arm.view) {
     viewFrame.dataset.src = arm.view;
     viewFrame.src = arm.view;
   }
   viewBox.hidden = false;
   return arm;
+}
+
+document.getElementById("reset-view").addEventListener("click", async () => {
+  try { await call("POST", "api/arm/view", headers); } catch (e) { /* the view comes back with the next screen */ }
+});
+
+// another tab took the arm over: this one says so, and can take it back
+function otherTab(errorNode) {
+  const here = el("button", { id: "use-here", onclick: async () => {
+    try { await showArm(true); render(await call("GET", "api/session", headers)); } catch (e) { errorNode.textContent = e.message; }
+  } }, "Use this tab instead");
+  errorNode.replaceChildren("This study is open in another tab or window, which moves the arm now. Go on there, or ",
+                            here);
 }
 
 const screens = {
@@ -144,56 +163,98 @@ const screens = {
       go.disabled = false;
     } }, t));
     return card(el("h2", {}, "Choose a target"),
-      el("p", {}, "Where will you move the mug to? The targets are marked along the far edge of the table."),
+      el("p", {}, "Where will you move the mug to? The targets are the blue marks with their letters in the view."),
       el("div", { class: "targets" }, buttons), el("div", { class: "actions" }, go), err);
   },
   demonstration(s) {
     const err = errorLine();
-    const status = el("span", { class: "status", id: "take-status" });
+    const status = el("div", { class: "status", id: "take-status", "aria-live": "polite" });
+    const heading = el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations}`);
+    const goal = el("p", { class: "goal" }, "Move the mug to target ", el("strong", {}, s.target), ".");
+    const said = s.said ? el("div", { class: "robot" }, robotFace(), el("div", { class: "bubble", id: "robot-says" }, s.said))
+                        : null;
     if (s.arm === "real") {
       poller = setInterval(load, 2000);
-      return card(el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations} (target ${s.target})`),
-        el("p", {}, `Please show the robot now: move the mug to target ${s.target}, guiding the arm by hand. ` +
-                    "Your experimenter records it; this page moves on by itself."),
+      return card(heading, said, el("p", {}, `Please show the robot now: move the mug to target ${s.target}, guiding ` +
+                                       "the arm by hand. Your experimenter records it; this page moves on by itself."),
         el("div", { class: "actions" }, status), err);
     }
     const record = el("button", { class: "record", id: "record" }, "● Record");
     const redo = el("button", { id: "redo", disabled: true }, "Redo");
     const go = el("button", { class: "primary", id: "submit", disabled: true }, "Submit this demonstration");
-    let started = 0;
+    const feedback = el("div", { class: "feedback", id: "take-check" });
+    const confirm = el("div", { class: "confirm", id: "confirm", hidden: true });
     let ticker = null;
-    let takeId = null;
-    const show = (state) => {
-      takeId = state.take ? state.take.id : null;
-      record.classList.toggle("on", state.recording);
-      record.textContent = state.recording ? "■ Stop" : "● Record";
-      redo.disabled = state.recording || !state.take;
-      go.disabled = state.recording || !state.take;
-      if (state.recording) status.textContent = "Recording: move the cup to the target, then press Stop.";
-      else if (state.take) status.textContent = `Recorded ${state.take.duration_s.toFixed(1)} s. Submit it, or redo it.`;
-      else status.textContent = "Press Record, move the cup to the target, then press Stop.";
-    };
-    record.addEventListener("click", async () => {
-      try {
-        const state = await call("POST", "api/arm/record", headers, { action: record.classList.contains("on") ? "stop" : "start" });
-        show(state);
-        clearInterval(ticker);
-        if (state.recording) {
-          started = Date.now();
-          ticker = setInterval(() => { status.textContent = `Recording… ${((Date.now() - started) / 1000).toFixed(1)} s`; }, 200);
+    let state = null;
+    const show = (st) => {
+      state = st;
+      const take = st.take;
+      const check = take && take.check;
+      record.classList.toggle("on", st.recording);
+      record.textContent = st.recording ? "■ Stop" : "● Record";
+      redo.disabled = st.recording || !take;
+      go.disabled = st.recording || !take || (check && !check.ok);
+      confirm.hidden = true;
+      feedback.className = "feedback";
+      feedback.textContent = "";
+      clearInterval(ticker);
+      if (st.recording) {
+        const started = Date.now();
+        status.textContent = "Recording… move the cup to the target, then press Stop.";
+        ticker = setInterval(() => {
+          status.textContent = `Recording… ${((Date.now() - started) / 1000).toFixed(1)} s. Press Stop at the target.`;
+        }, 200);
+      } else if (take) {
+        status.textContent = take.interrupted
+          ? `Your recording stopped because ${take.interrupted} (${take.duration_s.toFixed(1)} s kept, not submitted).`
+          : `Recorded ${take.duration_s.toFixed(1)} s.`;
+        if (check && check.ok) {
+          feedback.classList.add("ok");
+          const tilt = s.practice ? ` The cup tilted at most ${Math.round(check.tilt_deg)}°.` : "";
+          feedback.textContent = `The cup reached target ${s.target}.${tilt} Submit it, or redo it.`;
+        } else if (check) {
+          feedback.classList.add("bad");
+          feedback.textContent = check.problem;
         }
-      } catch (e) { err.textContent = e.message; }
+      } else {
+        status.textContent = "Press Record, drag the cup to the target, then press Stop.";
+      }
+    };
+    const act = async (body) => {
+      err.textContent = "";
+      try { show(await call("POST", "api/arm/record", headers, body)); }
+      catch (e) { if (e.status === 409 && /another tab/.test(e.message)) otherTab(err); else err.textContent = e.message; }
+    };
+    record.addEventListener("click", () => {
+      if (state && state.recording) { act({ action: "stop" }); return; }
+      if (state && state.take) {  // a new take throws this one away: asked first
+        confirm.replaceChildren(
+          el("span", {}, `Record again? This throws away the take you recorded (${state.take.duration_s.toFixed(1)} s).`),
+          el("button", { id: "confirm-record", onclick: () => act({ action: "start", discard: true }) }, "Yes, record again"),
+          el("button", { id: "keep", onclick: () => { confirm.hidden = true; } }, "Keep it"));
+        confirm.hidden = false;
+        return;
+      }
+      act({ action: "start" });
     });
-    redo.addEventListener("click", async () => {
-      try { show(await call("POST", "api/arm/record", headers, { action: "redo" })); } catch (e) { err.textContent = e.message; }
-    });
+    redo.addEventListener("click", () => act({ action: "redo" }));
     go.addEventListener("click", async () => {
       go.disabled = true;
-      await submit({ take: takeId }, err, go);  // the server records the take it holds, by its id
+      await submit({ take: state.take.id }, err, go);  // the server records the take it holds, by its id
+      if (/another tab/.test(err.textContent)) otherTab(err);
+    });
+    const others = el("select", { id: "other-target", "aria-label": "another target" },
+      el("option", { value: "" }, "Choose another target…"),
+      (s.targets || []).filter(t => t !== s.target).map(t => el("option", { value: t }, `Target ${t}`)));
+    others.addEventListener("change", async () => {
+      if (!others.value) return;
+      try { render(await call("POST", "api/arm/target", headers, { target: others.value })); }
+      catch (e) { err.textContent = e.message; }
     });
     showArm(true).then(show).catch(e => { err.textContent = e.message; });
-    return card(el("h2", {}, `Demonstration ${s.demo} of ${s.demonstrations}: move the mug to target ${s.target}`),
-      el("div", { class: "actions" }, record, redo, go, status), err);
+    return card(heading, said, goal,
+      el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err,
+      el("div", { class: "change-target" }, others));
   },
   emphasis(s) {
     const err = errorLine();
@@ -214,19 +275,24 @@ const screens = {
       const value = el("span", { class: "value" }, "–");
       const input = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, class: "unset",
                                   name: scale.name, "aria-label": scale.title });
-      input.addEventListener("input", () => {
+      const touched = () => {  // any position counts once touched, the middle (50) included
         input.classList.remove("unset");
         value.textContent = input.value;
         err.textContent = "";
-      });
+      };
+      for (const kind of ["input", "change", "pointerdown", "keydown"]) input.addEventListener(kind, touched);
       sliders[scale.name] = input;
       return el("div", { class: "tlx" }, el("div", {}, el("strong", {}, scale.title), " ", value),
         el("div", { class: "q" }, scale.question), input,
         el("div", { class: "anchors" }, el("span", {}, scale.low), el("span", {}, scale.high)));
     });
     const go = el("button", { class: "primary", id: "next", onclick: () => {
-      const unset = Object.values(sliders).filter(i => i.classList.contains("unset"));
-      if (unset.length) { err.textContent = "Please rate every scale (move each slider)."; return; }
+      const unset = s.scales.filter(scale => sliders[scale.name].classList.contains("unset"));
+      if (unset.length) {
+        err.textContent = `Please rate every scale: ${unset.map(scale => scale.title).join(", ")} ` +
+          `${unset.length === 1 ? "is" : "are"} not rated yet.`;
+        return;
+      }
       submit(Object.fromEntries(Object.entries(sliders).map(([k, i]) => [k, Number(i.value)])), err, go);
     } }, "Continue");
     return card(el("h2", {}, `How was part ${s.position} (${s.condition})?`), rows, el("div", { class: "actions" }, go), err);
