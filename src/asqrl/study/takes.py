@@ -78,13 +78,19 @@ def check_take(t: np.ndarray, cup: np.ndarray, up: np.ndarray, target: str, targ
     ended_at = nearest_target(end, targets, rules.target_tolerance)
     problem = None
     if path < rules.min_path:
-        problem = (f"The cup did not move (its path was {100 * path:.0f} cm). Press Record, drag the cup to target "
+        problem = (f"The cup did not move (its path was {_cm(path)}). Press Record, drag the cup to target "
                    f"{target}, then press Stop.")
     elif duration < rules.min_seconds:
         problem = (f"That take lasted only {duration:.1f} s. Take at least {rules.min_seconds:g} s to move the cup to "
                    f"target {target}.")
-    elif distance is not None and distance > rules.target_tolerance:
-        where = f"at target {ended_at}, not {target}" if ended_at else f"{100 * distance:.0f} cm from target {target}"
-        problem = (f"The cup ended {where}; it must end within {100 * rules.target_tolerance:.0f} cm of target "
+    elif distance is not None and distance > rules.target_tolerance + 1e-9:
+        where = f"at target {ended_at}, not {target}" if ended_at else f"{_cm(distance)} from target {target}"
+        problem = (f"The cup ended {where}; it must end within {_cm(rules.target_tolerance)} of target "
                    f"{target}. Record it again, or choose another target.")
     return TakeCheck(path, duration, distance, tilt, ended_at, problem)
+
+
+def _cm(metres: float) -> str:
+    """A distance as people read it: ``4.4 cm``, ``12 cm``."""
+    cm = round(100 * metres, 1)
+    return f"{cm:.0f} cm" if cm >= 10 or cm.is_integer() else f"{cm:.1f} cm"

@@ -1,0 +1,215 @@
+"""A take becomes a demonstration only if it passes the study's checks; one tab drives the arm; a take whose
+page goes away is kept, not submitted; what happens is in the events log."""
+
+import asyncio
+import csv
+import time
+
+import numpy as np
+import pytest
+
+from asqrl.errors import AsqError
+from asqrl.study.takes import TakeRules, check_take, nearest_target
+
+TARGETS = {"A": np.array([0.6, -0.3, 0.1]), "B": np.array([0.6, 0.0, 0.1])}
+RULES = TakeRules(min_path=0.1, min_seconds=1.0, target_tolerance=0.04)
+UPRIGHT = np.tile([0.0, 0.0, 1.0], (11, 1))
+
+
+def line(a, b, n=11):
+    return a + np.linspace(0, 1, n)[:, None] * (np.asarray(b) - a)
+
+
+def test_each_check_refuses_with_its_reason_and_a_good_take_passes():
+    start = np.array([0.3, -0.4, 0.1])
+    t = np.linspace(0, 2, 11)
+    good = check_take(t, line(start, TARGETS["A"] + [0.02, 0, 0]), UPRIGHT, "A", TARGETS, RULES)
+    assert good.ok and good.ended_at == "A" and good.distance_m == pytest.approx(0.02)
+    assert good.path_m == pytest.approx(np.linalg.norm(TARGETS["A"] + [0.02, 0, 0] - start))
+    still = check_take(t, np.tile(start, (11, 1)), UPRIGHT, "A", TARGETS, RULES)
+    assert not still.ok and still.problem.startswith("The cup did not move")
+    short = check_take(np.linspace(0, 0.5, 11), line(start, TARGETS["A"]), UPRIGHT, "A", TARGETS, RULES)
+    assert "lasted only 0.5 s" in short.problem
+    wrong = check_take(t, line(start, TARGETS["B"]), UPRIGHT, "A", TARGETS, RULES)
+    assert "ended at target B, not A" in wrong.problem and wrong.ended_at == "B"
+    near = check_take(t, line(start, TARGETS["A"] + [0.1, 0, 0]), UPRIGHT, "A", TARGETS, RULES)
+    assert "10 cm from target A" in near.problem and near.ended_at is None
+    # the rules' edges: exactly the tolerance passes, just over it does not
+    edge = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.04]), UPRIGHT, "A", TARGETS, RULES)
+    over = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.0401]), UPRIGHT, "A", TARGETS, RULES)
+    assert edge.ok and not over.ok
+
+
+def test_tilt_is_the_largest_angle_of_the_cups_up_axis_from_vertical():
+    up = UPRIGHT.copy()
+    up[5] = [np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))]
+    start = np.array([0.3, -0.4, 0.1])
+    checked = check_take(np.linspace(0, 2, 11), line(start, TARGETS["A"]), up, "A", TARGETS, RULES)
+    assert checked.tilt_deg == pytest.approx(30.0)
+    assert nearest_target(TARGETS["B"] + 0.01, TARGETS, 0.04) == "B"
+    assert nearest_target(TARGETS["B"] + 0.1, TARGETS, 0.04) is None
+
+
+def test_the_study_file_sets_the_rules_and_bad_ones_are_one_line_errors():
+    import tomllib
+
+    from asqrl.study.protocol import default_protocol, parse_protocol
+
+    text = default_protocol()
+    assert parse_protocol(tomllib.loads(text)).takes == TakeRules(0.10, 1.0, 0.04)
+    changed = text.replace("target_tolerance = 0.04", "target_tolerance = 0.06")
+    assert parse_protocol(tomllib.loads(changed)).takes.target_tolerance == 0.06
+    for bad in ("target_tolerance = -1", 'target_tolerance = "4 cm"', "target_tolerance = true"):
+        with pytest.raises(AsqError, match="demonstrations: target_tolerance must be a positive number"):
+            parse_protocol(tomllib.loads(text.replace("target_tolerance = 0.04", bad)))
+
+
+# -- on the server, with the browser's 3D arm --------------------------------------------------------------
+ADMIN = {"X-Admin-Token": "admin-secret"}
+
+
+@pytest.fixture
+def served(tmp_path):
+    pytest.importorskip("fastapi")
+    pytest.importorskip("viser")
+    import tomllib
+
+    from asqrl.envs import get_environment
+    from asqrl.study.arm_view import ArmView
+    from asqrl.study.protocol import default_protocol, parse_protocol
+    from asqrl.study.server import create_app, running
+    from asqrl.study.store import Store
+
+    protocol = parse_protocol(tomllib.loads(default_protocol()))
+    env = get_environment("franka", pairs=60)
+    view = ArmView(env.arm)
+    store = Store(tmp_path / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env, view)
+    app.state.study.prepare()
+    with running(app) as url:
+        yield url, view, store, env
+    view.close()
+    store.close()
+
+
+def to_demonstration(http, url, h, target):
+    view = http.get(f"{url}/api/session", headers=h).json()
+    bodies = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4},
+              "target": {"target": target}}
+    while view["kind"] != "demonstration":
+        view = http.post(f"{url}/api/session", headers=h,
+                         json={"step": view["key"], "answer": bodies.get(view["kind"], {})}).json()
+    return view
+
+
+def drag(view, number, goal, seconds=1.2):
+    start = view._tool(view.session(number).q)
+    for s in np.linspace(0, 1, 7)[1:]:
+        time.sleep(seconds / 6)
+        view.move(number, start + s * (np.asarray(goal) - start))
+
+
+def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(served):
+    import httpx
+    import websockets
+
+    url, view, store, env = served
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    number, token = info["participant"], info["token"]
+    first, second = {"X-Token": token, "X-Tab": "first"}, {"X-Token": token, "X-Tab": "second"}
+    screen = to_demonstration(httpx, url, first, "C")
+    assert screen["said"] and screen["practice"] and screen["tolerance_m"] == 0.04
+    path = httpx.post(f"{url}/api/arm", headers=first).json()["view"]
+
+    async def tab_records_then_closes():
+        async with websockets.connect(url.replace("http://", "ws://") + path.rstrip("/"),
+                                      subprotocols=[f"viser-v{__import__('viser').__version__}"]) as ws:
+            await ws.send(camera())  # what a tab sends first: its camera; viser then builds its scene
+            assert await asyncio.to_thread(lambda: wait(lambda: view.session(number).clients, 10))
+            httpx.post(f"{url}/api/arm/record", headers=first, json={"action": "start"})
+            await asyncio.to_thread(drag, view, number, env.arm.scene.endpoints.targets["C"], 0.6)
+        # the tab is gone (closed, reloaded, back): the take ends there
+        assert await asyncio.to_thread(lambda: wait(lambda: not view.session(number).recording, 10))
+
+    asyncio.run(tab_records_then_closes())
+    state = httpx.post(f"{url}/api/arm", headers=first).json()
+    assert not state["recording"] and state["take"]["interrupted"] == "the page was closed or reloaded"
+    assert store.answer(number, screen["key"]) is None  # kept, not submitted
+    # a second tab takes the arm over; the first one may no longer record or submit
+    httpx.post(f"{url}/api/arm/record", headers=first, json={"action": "start", "discard": True})
+    taken = httpx.post(f"{url}/api/arm", headers=second).json()
+    assert taken["take"]["interrupted"] == "the study was opened in another tab" and taken["view"] != path
+    for body in ({"action": "start", "discard": True}, {"action": "redo"}):
+        reply = httpx.post(f"{url}/api/arm/record", headers=first, json=body)
+        assert reply.status_code == 409 and "open in another tab" in reply.json()["detail"]
+    reply = httpx.post(f"{url}/api/session", headers=first,
+                       json={"step": screen["key"], "answer": {"take": taken["take"]["id"]}})
+    assert reply.status_code == 409 and "open in another tab" in reply.json()["detail"]
+    # the driving tab records a good take, after choosing another target
+    moved = httpx.post(f"{url}/api/arm/target", headers=second, json={"target": "E"}).json()
+    assert moved["target"] == "E" and httpx.post(f"{url}/api/arm", headers=second).json()["take"] is None
+    assert httpx.post(f"{url}/api/arm/target", headers=second, json={"target": "Z"}).status_code == 422
+    httpx.post(f"{url}/api/arm/record", headers=second, json={"action": "start"})
+    drag(view, number, env.arm.scene.endpoints.targets["E"])
+    state = httpx.post(f"{url}/api/arm/record", headers=second, json={"action": "stop"}).json()
+    assert state["take"]["check"]["ok"], state
+    reply = httpx.post(f"{url}/api/session", headers=second,
+                       json={"step": screen["key"], "answer": {"take": state["take"]["id"]}})
+    assert reply.status_code == 200 and store.answer(number, screen["key"])["target"] == "E"
+
+
+def camera() -> bytes:
+    import msgspec
+    from viser import _messages
+
+    message = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=0.9,
+                                            near=0.01, far=100.0, image_height=600, image_width=800,
+                                            look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+    return msgspec.msgpack.encode(message.as_serializable_dict())
+
+
+def wait(condition, seconds):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return bool(condition())
+
+
+def test_the_events_log_has_what_happened_and_the_export_writes_it(served, tmp_path):
+    import httpx
+
+    from asqrl.study.export import export
+
+    url, view, store, env = served
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    number, h = info["participant"], {"X-Token": info["token"], "X-Tab": "t"}
+    screen = to_demonstration(httpx, url, h, "B")
+    httpx.post(f"{url}/api/arm", headers=h)
+    httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "start"})
+    state = httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "stop"}).json()
+    assert not state["take"]["check"]["ok"]
+    reply = httpx.post(f"{url}/api/session", headers=h, json={"step": screen["key"],
+                                                               "answer": {"take": state["take"]["id"]}})
+    assert reply.status_code == 422 and "did not move" in reply.json()["detail"]
+    httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "start", "discard": True})
+    drag(view, number, env.arm.scene.endpoints.targets["B"])
+    state = httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "stop"}).json()
+    httpx.post(f"{url}/api/session", headers=h, json={"step": screen["key"], "answer": {"take": state["take"]["id"]}})
+    assert httpx.post(f"{url}/api/event", headers=h, json={"event": "camera reset"}).status_code == 200
+    assert httpx.post(f"{url}/api/event", headers=h, json={"event": "anything"}).status_code == 422
+    assert httpx.post(f"{url}/api/event", json={"event": "camera reset"}).status_code == 401
+    httpx.get(f"{url}/api/session", headers=h)
+    counts = export(store, tmp_path / "out")
+    rows = list(csv.DictReader(open(tmp_path / "out" / "events.csv", encoding="utf-8")))
+    assert counts["events"] == len(rows)
+    events = [r["event"] for r in rows]
+    for expected in ("screen", "record", "stop", "refused", "submitted", "camera reset"):
+        assert expected in events, events
+    assert events.index("refused") < events.index("submitted")
+    stop = next(r for r in rows if r["event"] == "stop")
+    assert "refused: The cup did not move" in stop["detail"] and stop["task"] == screen["task"]
+    assert stop["demo"] == "1" and stop["condition"] == screen["condition"]
+    assert rows[0]["time"].endswith("Z") and "T" in rows[0]["time"]
+    assert {r["participant"] for r in rows} == {str(number)}
