@@ -13,6 +13,7 @@ const viewBox = document.getElementById("view-box");
 const viewFrame = document.getElementById("view");
 let current = null;
 let poller = null;
+let practiceNote = null;  // after a practice demonstration: how it went, shown on the next screen
 
 function setProgress(s) {
   document.getElementById("bar").style.width = `${Math.round(100 * s.step / s.steps)}%`;
@@ -240,6 +241,11 @@ const screens = {
     redo.addEventListener("click", () => act({ action: "redo" }));
     go.addEventListener("click", async () => {
       go.disabled = true;
+      const check = state.take.check;
+      if (s.practice && check) {
+        practiceNote = `Practice demonstration ${s.demo}: the cup reached target ${s.target} and tilted at most ` +
+          `${Math.round(check.tilt_deg)}°.`;
+      }
       await submit({ take: state.take.id }, err, go);  // the server records the take it holds, by its id
       if (/another tab/.test(err.textContent)) otherTab(err);
     });
@@ -334,12 +340,15 @@ function ending(e, what) {
 
 function render(s) {
   clearInterval(poller);
+  const note = current && current.kind === "demonstration" && current.key !== s.key ? practiceNote : null;
+  practiceNote = null;
   current = s;
   setProgress(s);
   const armScreens = ["target", "demonstration"].includes(s.kind) || (s.kind === "request" && s.rollout);
   if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
   else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
   screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
+  if (note) screen.prepend(el("div", { class: "card practice-note", id: "practice-note" }, note));
   document.body.dataset.step = s.key || s.kind;
 }
 
