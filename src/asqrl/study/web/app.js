@@ -301,7 +301,8 @@ const screens = {
       }
       submit(Object.fromEntries(Object.entries(sliders).map(([k, i]) => [k, Number(i.value)])), err, go);
     } }, "Continue");
-    return card(el("h2", {}, `How was part ${s.position} (${s.condition})?`), rows, el("div", { class: "actions" }, go), err);
+    return card(el("h2", {}, `How was part ${s.position} (${s.condition})?`), el("div", { class: "tlx-grid" }, rows),
+                el("div", { class: "actions" }, go), err);
   },
   preference(s) {
     const err = errorLine();
