@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import re
 import secrets
 import threading
 import time
@@ -31,11 +32,18 @@ import numpy as np
 from ..errors import AsqError
 
 UP = np.array([0.0, 0.0, 1.0])
-#: where the page's camera looks from and at (metres, robot base frame): behind and above the robot
-CAMERA_POSITION = (-0.45, -0.75, 0.8)
-CAMERA_LOOK_AT = (0.4, 0.0, 0.0)
-CAMERA_FOV = 0.9  # vertical field of view, radians
-GIZMO_SCALE = 0.18
+CAMERA_FOV = 0.6  # vertical field of view, radians: narrow, so that the wide view is not distorted at its sides
+#: the default camera (:meth:`ArmView.default_camera`): across the table from the robot, beyond the targets, turned
+#: this far towards the side away from the person and looking down this steeply, so that the targets read
+#: A to H from left to right and the cup, in front of the arm, shows every handle of its gizmo
+CAMERA_SWING = np.radians(10.0)
+CAMERA_ELEVATION = np.radians(47.0)
+CAMERA_MARGIN = 0.08  # of the view's half-width and half-height, left free around the scene
+CAMERA_ASPECT = 1050 / 460  # the study page's 3D view at 1280 pixels wide, until a tab reports its own
+GIZMO_SCALE = 0.26
+#: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`)
+TARGET_TOLERANCE = 0.03
+BLUE, GREEN = (40, 110, 220), (30, 170, 70)
 IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
 IK_ROUNDS = 6
 IK_TOLERANCE = 1e-3  # metres
@@ -123,6 +131,8 @@ class ArmSession:
     take: dict | None = None
     playing: bool = False
     lock: threading.RLock = field(default_factory=threading.RLock)
+    marks: dict = field(default_factory=dict)  # viser client id -> its target markers {name: (sphere, disc, label)}
+    at: str | None = None  # the target the tabs show the cup at
 
 
 class ArmView:
@@ -237,40 +247,223 @@ class ArmView:
             for session in self._sessions.values():
                 with session.lock:
                     session.clients.pop(client.client_id, None)
+                    session.marks.pop(client.client_id, None)
 
     def _build(self, participant: int, client) -> None:
-        """The scene of one browser tab: the table, the objects, the targets, the arm and the cup's gizmo."""
+        """The scene of one browser tab: the table, the labelled objects, the targets and the start on the table,
+        the arm and the cup's gizmo, seen from :meth:`default_camera`.
+
+        The gizmo has its arrows (one axis each), its plane squares (the one between the red and green arrows
+        moves the cup over the table, height kept) and its rings (tilt); it is drawn over the arm
+        (``depth_test=False``), so the gripper, which sits right above the cup, hides none of it, and at the end
+        of every drag it goes back onto the cup, wherever the arm could take the cup.
+        """
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
                                    show_share_button=False)
-        client.camera.position = CAMERA_POSITION
-        client.camera.look_at = CAMERA_LOOK_AT
-        client.camera.up_direction = (0.0, 0.0, 1.0)
-        client.camera.fov = CAMERA_FOV
+        self._aim(client)
         scene, sc = client.scene, self.scene
         scene.add_box("/table", color=(200, 180, 150), dimensions=(*sc.table_size, sc.table_thickness),
                       position=(*sc.table_center, -sc.table_thickness / 2))
         for name, obj in sc.objects.items():
-            size = np.asarray(obj.size, dtype=float)
-            centre = np.asarray(obj.position, dtype=float) + np.array([0.0, 0.0, size[2] / 2])
-            scene.add_box(f"/objects/{name}", color=tuple(int(255 * c) for c in obj.color), dimensions=tuple(size),
-                          position=tuple(centre))
-            scene.add_label(f"/objects/{name}/label", name, position=(0.0, 0.0, size[2] / 2 + 0.05))
+            self._add_object(scene, name, obj)
+        marks = {}
         for name, xyz in sc.endpoints.targets.items():
-            scene.add_icosphere(f"/targets/{name}", radius=0.015, color=(40, 120, 220), position=tuple(xyz))
-            scene.add_label(f"/targets/{name}/label", name, position=(0.0, 0.0, 0.04))
-        scene.add_icosphere("/start", radius=0.012, color=(60, 170, 80), position=tuple(self._start_position()))
+            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
+        self._add_marker(scene, "/start", self._start_position(), "start", GREEN)
         with session.lock:
             q = session.q.copy()
         frames = self.model.add_to(scene, q)
-        gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, position=tuple(self._tool(q)),
-                                             wxyz=tuple(self._gizmo_wxyz(q)), disable_sliders=True)
-        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target))
+        gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
+                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)))
+        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase == "end"))
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
+            session.marks[client.client_id] = marks
+            self._mark(marks, None, self.at_target(participant))
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
+                session.marks.pop(client.client_id, None)
+
+    def _label(self, name: str) -> str:
+        """What the robot calls an object: the end of the first feature's description that names it, from its
+        last "the" ("distance to the person": "the person"), else the object's name."""
+        for feature in self.scene.features:
+            if feature.get("object") == name:
+                found = re.search(r"\bthe\s+(?!.*\bthe\s).+$", str(feature.get("description", "")))
+                if found:
+                    return found.group(0).strip()
+        return name
+
+    def _add_object(self, scene, name: str, obj) -> None:
+        """One object of the scene, labelled with the robot's words for it; a person is a body and a head."""
+        size = np.asarray(obj.size, dtype=float)
+        base = np.asarray(obj.position, dtype=float)
+        color = tuple(int(255 * c) for c in obj.color)
+        if obj.shape == "person":  # legs, a shirt with arms, a head: someone standing, shoulders along the wider side
+            h, wide = size[2], int(size[1] > size[0])
+            across = np.eye(3)[wide]
+            legs, torso, head = 0.47 * h, 0.32 * h, 0.065 * h
+            shirt = (70, 120, 180)
+            scene.add_box(f"/objects/{name}/legs", color=(60, 65, 80), dimensions=tuple(size * [0.55, 0.55, 0.0]
+                                                                                        + [0.0, 0.0, legs]),
+                          position=tuple(base + [0.0, 0.0, legs / 2]))
+            scene.add_box(f"/objects/{name}/torso", color=shirt, dimensions=tuple(size * [0.7, 0.7, 0.0]
+                                                                                  + [0.0, 0.0, torso]),
+                          position=tuple(base + [0.0, 0.0, legs + torso / 2]))
+            arm = np.array([0.07, 0.07, 0.85 * torso])
+            for sign in (-1, 1):
+                scene.add_box(f"/objects/{name}/arm{sign + 1}", color=shirt, dimensions=tuple(arm),
+                              position=tuple(base + sign * (0.35 * size[wide] + 0.045) * across
+                                             + [0.0, 0.0, legs + torso - arm[2] / 2]))
+            top = legs + torso
+            scene.add_icosphere(f"/objects/{name}/head", radius=head, color=color,
+                                position=tuple(base + [0.0, 0.0, top + 1.1 * head]))
+            label, anchor = base + [0.0, 0.0, top + 2.3 * head], "bottom-center"
+        else:
+            scene.add_box(f"/objects/{name}", color=color, dimensions=tuple(size),
+                          position=tuple(base + [0.0, 0.0, size[2] / 2]))
+            label, anchor = base + [0.0, 0.0, size[2] + 0.005], "center-center"  # on it: clear of the targets' letters
+        scene.add_label(f"/objects/{name}-label", self._label(name), position=tuple(label), font_screen_scale=1.3,
+                        anchor=anchor)
+
+    def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color) -> tuple:
+        """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
+        the table under it (seen from any view, never hidden under the arm), a stem between them, a label on the
+        table next to the disc (the start's left of it in the default view, the targets' in front: above, they
+        would cover the cup's gizmo or the objects' labels)."""
+        floor = np.array([xyz[0], xyz[1], 0.002])
+        sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
+        disc = scene.add_cylinder(f"{path}-disc", radius=TARGET_TOLERANCE, height=0.004, color=color, opacity=0.55,
+                                  position=tuple(floor))
+        scene.add_cylinder(f"{path}-stem", radius=0.002, height=max(xyz[2], 1e-3), color=color,
+                           position=tuple((floor + xyz) / 2))
+        back, right, _ = self._view_axes()
+        if text == "start":
+            where, anchor = floor - (TARGET_TOLERANCE + 0.01) * right, "center-right"
+        else:  # in front of its disc: clear of the sphere, the stem and the labels of objects behind
+            toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
+            where, anchor = floor + (TARGET_TOLERANCE + 0.005) * toward, "top-center"
+        label = scene.add_label(f"{path}-label", text, position=tuple(where), font_screen_scale=1.3, anchor=anchor)
+        return sphere, disc, label
+
+    @staticmethod
+    def _mark(marks: dict, was: str | None, now: str | None) -> None:
+        """Show the cup at target ``now`` (green, larger, "At C") on one tab's markers, ``was`` as before."""
+        if was in marks:
+            sphere, disc, label = marks[was]
+            sphere.color, sphere.scale, disc.color, label.text = BLUE, 1.0, BLUE, was
+        if now in marks:
+            sphere, disc, label = marks[now]
+            sphere.color, sphere.scale, disc.color, label.text = GREEN, 1.6, GREEN, f"At {now}"
+
+    # -- the camera -----------------------------------------------------------------------------
+    def default_camera(self, aspect: float = CAMERA_ASPECT) -> tuple[np.ndarray, np.ndarray]:
+        """The study's camera (position, look-at) for a view of width/height ``aspect``: the whole table, every
+        target with its label, the start, the objects above the table and the arm in its start pose in view.
+
+        Computed from the scene, not fixed: it looks back along the robot's way to the targets (robot base to the
+        targets' centre), turned :data:`CAMERA_SWING` towards the side away from the person (or the objects) and
+        :data:`CAMERA_ELEVATION` down, and backs off just far enough that every point fits with
+        :data:`CAMERA_MARGIN` to spare, centred.
+        """
+        back, right, up = self._view_axes()
+        points = self._framed()
+        ty = np.tan(CAMERA_FOV / 2) * (1 - CAMERA_MARGIN)
+        tx = ty * float(np.clip(aspect, 0.5, 4.0))
+        centre = (points.min(axis=0) + points.max(axis=0)) / 2
+        for _ in range(6):  # back off to fit, then centre the picture; a few rounds settle both
+            r = points - centre
+            near, x, y = r @ back, r @ right, r @ up
+            distance = float(np.max(np.maximum(near + np.abs(x) / tx, near + np.abs(y) / ty)))
+            depth = distance - near
+            u, v = x / depth, y / depth
+            centre = centre + distance * (right * (u.max() + u.min()) / 2 + up * (v.max() + v.min()) / 2)
+        return centre + distance * back, centre
+
+    def _view_axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The default camera's axes (see :meth:`default_camera`): from the look-at point towards the camera, the
+        screen's right and its up, in the world frame."""
+        sc = self.scene
+        ahead = self._targets().mean(axis=0)[:2]
+        ahead = ahead / np.linalg.norm(ahead) if np.linalg.norm(ahead) > 1e-6 else np.array([1.0, 0.0])
+        side = np.array([-ahead[1], ahead[0]])
+        people = [o.position[:2] for o in sc.objects.values() if o.shape == "person"]
+        crowd = np.mean(people or [o.position[:2] for o in sc.objects.values()] or [sc.table_center - side], axis=0)
+        if np.dot(crowd - sc.table_center, side) > 0:
+            side = -side
+        flat = np.cos(CAMERA_SWING) * ahead + np.sin(CAMERA_SWING) * side
+        back = np.array([*(np.cos(CAMERA_ELEVATION) * flat), np.sin(CAMERA_ELEVATION)])
+        right = np.cross(-back, UP)
+        right /= np.linalg.norm(right)
+        return back, right, np.cross(right, -back)
+
+    def _targets(self) -> np.ndarray:
+        ends = self.scene.endpoints
+        return np.array(list(ends.targets.values()) or [self._start_position()], dtype=float)
+
+    def _framed(self) -> np.ndarray:
+        """(n, 3) points the default camera shows: table corners, the targets and the start with room for their
+        labels, the objects' boxes above the table top, the arm's links at the start."""
+        sc = self.scene
+        half = sc.table_size / 2
+        corners = [[sc.table_center[0] + i * half[0], sc.table_center[1] + j * half[1], 0.0]
+                   for i in (-1, 1) for j in (-1, 1)]
+        marks = np.vstack([self._targets(), self._start_position()[None]])
+        back, right, _ = self._view_axes()
+        toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
+        labels = np.vstack([marks * [1.0, 1.0, 0.0] + 0.1 * toward, marks * [1.0, 1.0, 0.0] - 0.12 * right])
+        boxes = []
+        for obj in sc.objects.values():
+            low, size = np.asarray(obj.position, dtype=float), np.asarray(obj.size, dtype=float)
+            for i in (-0.5, 0.5):
+                for j in (-0.5, 0.5):
+                    for k in (0.0, 1.0):
+                        boxes.append([low[0] + i * size[0], low[1] + j * size[1], max(low[2] + k * size[2], 0.0)])
+        links = self.arm.tool_frames(self.start_q)[0][:, None, :] + np.array([[-1, -1, 0], [1, 1, 0], [-1, 1, 0],
+                                                                               [1, -1, 0]]) * 0.08  # their girth
+        return np.vstack([corners, marks, marks + [0.0, 0.0, 0.03], labels, boxes, links.reshape(-1, 3)])
+
+    def _aim(self, client) -> None:
+        """Point one tab's camera at the default view for its own width and height, and bound its zoom."""
+        try:
+            width, height = client.camera.image_width, client.camera.image_height
+        except AssertionError:  # no camera message from the tab yet
+            width = height = 0
+        position, look_at = self.default_camera(width / height if width and height else CAMERA_ASPECT)
+        distance = float(np.linalg.norm(position - look_at))
+        camera = client.camera
+        camera.fov = CAMERA_FOV
+        camera.up_direction = (0.0, 0.0, 1.0)
+        camera.max_orbit_distance = 2.5 * distance  # never so far out that the scene is a speck
+        camera.min_orbit_distance = 0.15
+        camera.position = tuple(position)
+        camera.look_at = tuple(look_at)
+
+    def reset_camera(self, participant: int) -> None:
+        """Put every tab of the participant back to the study's default camera (the page's "Reset view")."""
+        session = self.session(participant)
+        with session.lock:
+            clients = [client for client, _, _ in session.clients.values()]
+        for client in clients:
+            self._aim(client)
+
+    def at_target(self, participant: int) -> str | None:
+        """The target the participant's cup is at: the nearest within :data:`TARGET_TOLERANCE` of the tool's
+        position (straight-line distance, height included), or None."""
+        session = self.session(participant)
+        with session.lock:
+            return self._at(session.q)
+
+    def _at(self, q: np.ndarray) -> str | None:
+        targets = self.scene.endpoints.targets
+        if not targets:
+            return None
+        names = list(targets)
+        gap = np.linalg.norm(np.array([targets[n] for n in names], dtype=float) - self._tool(q), axis=1)
+        nearest = int(np.argmin(gap))
+        return names[nearest] if gap[nearest] <= TARGET_TOLERANCE else None
 
     # -- moving, recording, playing ------------------------------------------------------------
     def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -327,6 +520,11 @@ class ArmView:
             ArmModel.pose(frames, poses)
             if move_gizmo:
                 gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+        at = self._at(q)
+        if at != session.at:  # the cup arrived at a target, or left one
+            for marks in list(session.marks.values()):
+                self._mark(marks, session.at, at)
+            session.at = at
 
     def move(self, participant: int, position, wxyz=None) -> np.ndarray:
         """Move the participant's cup towards ``position`` (and the tilt ``wxyz``); returns the arm's q."""
@@ -348,8 +546,12 @@ class ArmView:
             self._show(session, q)
             return q
 
-    def _dragged(self, session: ArmSession, gizmo) -> None:
+    def _dragged(self, session: ArmSession, gizmo, released: bool = False) -> None:
         self.move(session.participant, np.asarray(gizmo.position), np.asarray(gizmo.wxyz))
+        if released:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
+            with session.lock:
+                q = session.q
+                gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
 
     def record(self, participant: int, action: str) -> dict:
         """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take."""

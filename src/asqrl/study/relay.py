@@ -126,13 +126,49 @@ PARTICIPANT_STYLE = """<style id="asq-participant-view">
 </style>"""
 
 
+#: added to viser's client page before viser's own code runs: the camera orbits damped, gently, and never under
+#: the table. viser 1.1.1's camera is yomotsu's camera-controls (behind drei's ``<CameraControls>``, in its
+#: bundled client), which can bound the polar angle and the orbit centre, but viser's API sets only the orbit
+#: distance, and the instance lives inside React, out of the page's reach. Its constructor assigns
+#: ``this.maxPolarAngle``, though, so a setter on ``Object.prototype`` meets the instance as it is made and pins
+#: the study's settings on it as accessors that ignore later writes (viser's own ``smoothTime`` and
+#: ``draggingSmoothTime`` props among them): the camera stays within 80 degrees of straight down, and its orbit
+#: centre (a box in three.js's frame, viser's z-up world turned y-up) stays above the table top, so no drag, pan
+#: or zoom takes the camera below the table. A client-side bound, unlike one the server imposes by moving the
+#: camera back after each reported update, never lets the camera dip under and jump back. A test drags the
+#: view and fails if this stops working.
+PARTICIPANT_SCRIPT = """<script id="asq-camera">
+(() => {
+  "use strict";
+  const pinned = { maxPolarAngle: 80 * Math.PI / 180, smoothTime: 0.25, draggingSmoothTime: 0.12,
+                   azimuthRotateSpeed: 0.6, polarRotateSpeed: 0.6 };
+  const boundary = { min: { x: -5, y: 0, z: -5 }, max: { x: 5, y: 2, z: 5 } };
+  Object.defineProperty(Object.prototype, "maxPolarAngle", {
+    configurable: true,
+    get() { return undefined; },
+    set(value) {
+      const controls = this;
+      for (const [key, pin] of Object.entries(pinned)) {
+        Object.defineProperty(controls, key, { get: () => pin, set: () => {}, configurable: true, enumerable: true });
+      }
+      setTimeout(() => { if (controls.setBoundary) controls.setBoundary(boundary); }, 0);
+      window.asqCameraControls = controls;
+    },
+  });
+})();
+</script>"""
+
+
 @functools.cache
 def client_page() -> bytes:
-    """viser's web client (its wheel's single-file build) with :data:`PARTICIPANT_STYLE` in its head."""
+    """viser's web client (its wheel's single-file build) with :data:`PARTICIPANT_SCRIPT` first in its head and
+    :data:`PARTICIPANT_STYLE` last."""
     from viser import __file__ as viser_init
 
     html = (Path(viser_init).parent / "client" / "build" / "index.html").read_bytes()
-    head = html.find(b"</head>")
-    if head < 0:
-        raise AsqError("viser's client page has no </head>: this viser is not the pinned version")
-    return html[:head] + PARTICIPANT_STYLE.encode() + html[head:]
+    start, head = html.find(b"<head>"), html.find(b"</head>")
+    if start < 0 or head < 0:
+        raise AsqError("viser's client page has no <head> and </head>: this viser is not the pinned version")
+    start += len(b"<head>")
+    return (html[:start] + PARTICIPANT_SCRIPT.encode() + html[start:head] + PARTICIPANT_STYLE.encode()
+            + html[head:])

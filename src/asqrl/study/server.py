@@ -429,6 +429,13 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         v.play(number, trajectory["t"], trajectory["q"])
         return v.state(number)
 
+    @app.post("/api/arm/view")
+    def reset_view(who=Depends(participant)) -> dict:
+        """Every tab of the participant's 3D view back to the study's default camera (the page's Reset view)."""
+        v = arm_view()
+        v.reset_camera(who[0])
+        return v.state(who[0])
+
     @app.get("/arm/{key}/", include_in_schema=False)
     def arm_client(key: str) -> Response:
         arm_view()
