@@ -11,7 +11,6 @@ import csv
 import io
 import os
 import shutil
-import time
 import zipfile
 from pathlib import Path
 
@@ -21,6 +20,8 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("viser")
 playwright = pytest.importorskip("playwright.sync_api")
+
+from browser_helpers import drag_to  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the main screens there (docs/screenshots)
@@ -61,49 +62,9 @@ def live(tmp_path):
     store.close()
 
 
-def rotation(wxyz):
-    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def on_screen(camera, box, xyz):
-    """Where the browser draws world point ``xyz``: viser's camera is OpenCV-style (+z forward, +y down)."""
-    p = rotation(camera.wxyz).T @ (np.asarray(xyz, dtype=float) - camera.position)
-    assert p[2] > 0, "the point is behind the camera"
-    f = camera.image_height / 2 / np.tan(camera.fov / 2)
-    u = camera.image_width / 2 + f * p[0] / p[2]
-    v = camera.image_height / 2 + f * p[1] / p[2]
-    return box["x"] + u * box["width"] / camera.image_width, box["y"] + v * box["height"] / camera.image_height
-
-
-def drag_cup(page, view, participant, goal, steps=25):
-    """Grab the gizmo's arrows with the mouse and pull the cup towards ``goal`` (x along its red arrow,
-    then y along its green one), as a participant would."""
-    from asqrl.study.arm_view import GIZMO_SCALE
-
-    session = view.session(participant)
-    deadline = time.time() + 30
-    while not session.clients and time.time() < deadline:
-        time.sleep(0.1)
-    client = next(iter(session.clients.values()))[0]
-    box = page.locator("#view").bounding_box()
-    for axis in (0, 1):
-        start = view._tool(session.q)
-        grip = start.copy()
-        grip[axis] += 0.75 * GIZMO_SCALE  # on the arrow's shaft
-        end = grip.copy()
-        end[axis] += goal[axis] - start[axis]
-        u0, v0 = on_screen(client.camera, box, grip)
-        u1, v1 = on_screen(client.camera, box, end)
-        page.mouse.move(u0, v0)
-        page.mouse.down()
-        for i in range(1, steps + 1):
-            page.mouse.move(u0 + (u1 - u0) * i / steps, v0 + (v1 - v0) * i / steps)
-            page.wait_for_timeout(40)
-        page.mouse.up()
-        page.wait_for_timeout(300)
+def drag_cup(page, view, participant, goal):
+    """Pull the cup to ``goal`` with the mouse, as a participant would (:func:`browser_helpers.drag_to`)."""
+    drag_to(page, view, participant, goal)
 
 
 def shot(page, name):

@@ -1,7 +1,9 @@
-"""The 3D view as a first-timer meets it, in a real browser (Debian's Chromium driven by Playwright, 1280×800):
-from the default camera the cup goes to a target with one drag of its gizmo's plane square and the scene says
-so; the camera cannot be dragged under the table, and Reset view brings the default camera back."""
+"""The 3D view as a first-timer meets it: a default camera that frames whatever the scene file holds, the robot's
+words on the objects, the cup at a target within the tolerance; and in a real browser (Debian's Chromium driven by
+Playwright, 1280×800), the cup taken to a target from the default camera with one drag of its gizmo's plane square,
+the scene saying so, a camera that cannot be dragged under the table, and Reset view bringing the default back."""
 
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -12,38 +14,103 @@ import pytest
 
 pytest.importorskip("fastapi")
 pytest.importorskip("viser")
-pytest.importorskip("playwright.sync_api")
 
 from browser_helpers import camera_reaches, drag, drag_to, settled, tab  # noqa: E402
 
-from asqrl.study.arm_view import TARGET_TOLERANCE  # noqa: E402
+from asqrl.study.arm_view import CAMERA_FOV, TARGET_TOLERANCE  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the default view there
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")]
+browser = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")
 ADMIN = {"X-Admin-Token": "admin-secret"}
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory):
+def arm_view():
+    from asqrl.envs import get_environment
+    from asqrl.study.arm_view import ArmView
+
+    view = ArmView(get_environment("franka", pairs=60).arm)
+    yield view
+    view.close()
+
+
+def in_view(view, aspect):
+    """Where the default camera for ``aspect`` draws the points it must show, as fractions of the half-width and
+    half-height from the centre (inside the picture: within ±1), and the camera's position."""
+    position, look_at = view.default_camera(aspect)
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    r = view._framed() - position
+    depth = r @ forward
+    assert np.all(depth > 0)
+    t = np.tan(CAMERA_FOV / 2)
+    return np.stack([r @ right / depth / (t * aspect), r @ up / depth / t], axis=1), position
+
+
+@pytest.mark.parametrize("aspect", [1.3, 1050 / 460, 3.0])
+def test_the_default_camera_frames_the_table_targets_objects_and_arm_whatever_the_scene(arm_view, aspect):
+    from asqrl.envs.arm.scene import Endpoints
+
+    scene = arm_view.scene
+    try:
+        where, position = in_view(arm_view, aspect)
+        assert np.all(np.abs(where) < 1) and np.isclose(np.abs(where).max(), 1, atol=0.1)  # all in, none wasted
+        assert position[1] < scene.objects["human"].position[1]  # from the side away from the person
+        moved = {**scene.objects, "human": dataclasses.replace(scene.objects["human"],
+                                                               position=np.array([0.3, -0.7, -0.75]))}
+        targets = {"P": np.array([0.55, 0.45, 0.15]), "Q": np.array([0.2, 0.5, 0.1])}
+        arm_view.scene = dataclasses.replace(scene, objects=moved, endpoints=Endpoints(
+            start=scene.endpoints.start, targets=targets, jitter=0.0))
+        where, position = in_view(arm_view, aspect)
+        assert np.all(np.abs(where) < 1)
+        assert position[1] > -0.7  # the person moved to the other side: so did the camera
+    finally:
+        arm_view.scene = scene
+
+
+def test_objects_are_labelled_in_the_robots_words(arm_view):
+    assert arm_view._label("human") == "the person"  # "distance to the person"
+    assert arm_view._label("laptop") == "the laptop"
+    assert arm_view._label("no such object") == "no such object"
+
+
+def test_the_cup_is_at_a_target_within_the_tolerance_only(arm_view):
+    targets = arm_view.scene.endpoints.targets
+    participant = 999
+    try:
+        for name in ("C", "F"):
+            arm_view.move(participant, targets[name])
+            assert np.linalg.norm(arm_view._tool(arm_view.session(participant).q) - targets[name]) < 0.01
+            assert arm_view.at_target(participant) == name
+        arm_view.move(participant, targets["F"] + [0.0, 0.0, 1.6 * TARGET_TOLERANCE])
+        assert arm_view.at_target(participant) is None
+    finally:
+        arm_view.session(participant).q = arm_view.start_q.copy()
+    assert arm_view.at_target(participant) is None  # back at the start
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory, arm_view):
     """The study server in this process and one participant's 3D view in a page laid out as the study's
     (its stylesheet, its view box): the page, the view, the participant (number, token), the view's box on the
     page and the server's URL."""
     import tomllib
 
     import httpx
-    from playwright.sync_api import sync_playwright
+
+    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
 
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
 
     folder = tmp_path_factory.mktemp("view")
     env = get_environment("franka", pairs=60)
-    view = ArmView(env.arm)
+    view = arm_view
     store = Store(folder / "study.sqlite")
     app = create_app(parse_protocol(tomllib.loads(default_protocol())), store, env.arm, "admin-secret",
                      default_protocol(), env, view)
@@ -62,7 +129,6 @@ def live(tmp_path_factory):
                               box=page.locator("#view").bounding_box(), url=url)
         assert not errors, errors
         browser.close()
-    view.close()
     store.close()
 
 
@@ -70,6 +136,8 @@ def default_pose(view, client):
     return view.default_camera(client.camera.image_width / client.camera.image_height)
 
 
+@pytest.mark.slow
+@browser
 def test_a_first_timer_takes_the_cup_to_a_target_with_one_drag_and_the_scene_says_so(live):
     page, view, participant = live.page, live.view, live.participant
     client, _ = tab(view, participant)
@@ -94,13 +162,17 @@ def test_a_first_timer_takes_the_cup_to_a_target_with_one_drag_and_the_scene_say
     tool = view._tool(view.session(participant).q)
     assert gap == pytest.approx(np.linalg.norm(tool - goal)) and gap < TARGET_TOLERANCE
     assert view.at_target(participant) == name
-    sphere, disc, label = next(iter(view.session(participant).marks.values()))[name]
+    marks, start = next(iter(view.session(participant).marks.values()))
+    sphere, disc, label = marks[name]
     assert label.text == f"At {name}" and sphere.scale == 1.6
+    assert start.visible  # the start's label, hidden under the gizmo at first, shows where the cup came from
     if SHOTS:
         page.wait_for_timeout(10_000)
         page.screenshot(path=str(Path(SHOTS) / f"view-at-{name}.png"))
 
 
+@pytest.mark.slow
+@browser
 def test_the_camera_stays_above_the_table_and_reset_view_brings_the_default_back(live):
     import httpx
 

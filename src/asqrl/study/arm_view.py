@@ -36,7 +36,7 @@ CAMERA_FOV = 0.6  # vertical field of view, radians: narrow, so that the wide vi
 #: the default camera (:meth:`ArmView.default_camera`): across the table from the robot, beyond the targets, turned
 #: this far towards the side away from the person and looking down this steeply, so that the targets read
 #: A to H from left to right and the cup, in front of the arm, shows every handle of its gizmo
-CAMERA_SWING = np.radians(10.0)
+CAMERA_SWING = np.radians(15.0)
 CAMERA_ELEVATION = np.radians(47.0)
 CAMERA_MARGIN = 0.08  # of the view's half-width and half-height, left free around the scene
 CAMERA_ASPECT = 1050 / 460  # the study page's 3D view at 1280 pixels wide, until a tab reports its own
@@ -131,8 +131,8 @@ class ArmSession:
     take: dict | None = None
     playing: bool = False
     lock: threading.RLock = field(default_factory=threading.RLock)
-    marks: dict = field(default_factory=dict)  # viser client id -> its target markers {name: (sphere, disc, label)}
-    at: str | None = None  # the target the tabs show the cup at
+    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label)}, start's label)
+    shown: tuple = (None, False)  # what the tabs' markers show: the target the cup is at, the start's label
 
 
 class ArmView:
@@ -254,7 +254,8 @@ class ArmView:
         the arm and the cup's gizmo, seen from :meth:`default_camera`.
 
         The gizmo has its arrows (one axis each), its plane squares (the one between the red and green arrows
-        moves the cup over the table, height kept) and its rings (tilt); it is drawn over the arm
+        moves the cup over the table, height kept) and its rings (tilt), turned to face the default camera
+        (:meth:`_gizmo_wxyz`); it is drawn over the arm
         (``depth_test=False``), so the gripper, which sits right above the cup, hides none of it, and at the end
         of every drag it goes back onto the cup, wherever the arm could take the cup.
         """
@@ -270,7 +271,7 @@ class ArmView:
         marks = {}
         for name, xyz in sc.endpoints.targets.items():
             marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
-        self._add_marker(scene, "/start", self._start_position(), "start", GREEN)
+        start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN)[2]
         with session.lock:
             q = session.q.copy()
         frames = self.model.add_to(scene, q)
@@ -279,8 +280,8 @@ class ArmView:
         gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase == "end"))
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
-            session.marks[client.client_id] = marks
-            self._mark(marks, None, self.at_target(participant))
+            session.marks[client.client_id] = (marks, start)
+            self._mark((marks, start), (None, True), self._shows(session.q))
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
@@ -330,33 +331,38 @@ class ArmView:
 
     def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color) -> tuple:
         """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
-        the table under it (seen from any view, never hidden under the arm), a stem between them, a label on the
-        table next to the disc (the start's left of it in the default view, the targets' in front: above, they
-        would cover the cup's gizmo or the objects' labels)."""
+        the table under it (seen from any view, never hidden under the arm), a stem between them, and a label on
+        the table in front of the disc (above the sphere, it would cover the objects' labels)."""
         floor = np.array([xyz[0], xyz[1], 0.002])
         sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
         disc = scene.add_cylinder(f"{path}-disc", radius=TARGET_TOLERANCE, height=0.004, color=color, opacity=0.55,
                                   position=tuple(floor))
         scene.add_cylinder(f"{path}-stem", radius=0.002, height=max(xyz[2], 1e-3), color=color,
                            position=tuple((floor + xyz) / 2))
-        back, right, _ = self._view_axes()
-        if text == "start":
-            where, anchor = floor - (TARGET_TOLERANCE + 0.01) * right, "center-right"
-        else:  # in front of its disc: clear of the sphere, the stem and the labels of objects behind
-            toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
-            where, anchor = floor + (TARGET_TOLERANCE + 0.005) * toward, "top-center"
-        label = scene.add_label(f"{path}-label", text, position=tuple(where), font_screen_scale=1.3, anchor=anchor)
+        back = self._view_axes()[0]
+        toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
+        label = scene.add_label(f"{path}-label", text, position=tuple(floor + (TARGET_TOLERANCE + 0.005) * toward),
+                                font_screen_scale=1.3, anchor="top-center")
         return sphere, disc, label
 
+    def _shows(self, q: np.ndarray) -> tuple[str | None, bool]:
+        """What the markers show with the arm at ``q``: the target the cup is at, and the start's label, shown
+        only once the cup's gizmo has left it (until then the gizmo marks the start, and the label would hide it)."""
+        return self._at(q), bool(np.linalg.norm((self._tool(q) - self._start_position())[:2]) > GIZMO_SCALE)
+
     @staticmethod
-    def _mark(marks: dict, was: str | None, now: str | None) -> None:
-        """Show the cup at target ``now`` (green, larger, "At C") on one tab's markers, ``was`` as before."""
-        if was in marks:
-            sphere, disc, label = marks[was]
-            sphere.color, sphere.scale, disc.color, label.text = BLUE, 1.0, BLUE, was
-        if now in marks:
-            sphere, disc, label = marks[now]
-            sphere.color, sphere.scale, disc.color, label.text = GREEN, 1.6, GREEN, f"At {now}"
+    def _mark(tab: tuple, was: tuple, now: tuple) -> None:
+        """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows`): the target the cup is
+        at is green, larger and labelled "At C"."""
+        marks, start = tab
+        if was[0] in marks and was[0] != now[0]:
+            sphere, disc, label = marks[was[0]]
+            sphere.color, sphere.scale, disc.color, label.text = BLUE, 1.0, BLUE, was[0]
+        if now[0] in marks and was[0] != now[0]:
+            sphere, disc, label = marks[now[0]]
+            sphere.color, sphere.scale, disc.color, label.text = GREEN, 1.6, GREEN, f"At {now[0]}"
+        if was[1] != now[1]:
+            start.visible = now[1]
 
     # -- the camera -----------------------------------------------------------------------------
     def default_camera(self, aspect: float = CAMERA_ASPECT) -> tuple[np.ndarray, np.ndarray]:
@@ -411,9 +417,8 @@ class ArmView:
         corners = [[sc.table_center[0] + i * half[0], sc.table_center[1] + j * half[1], 0.0]
                    for i in (-1, 1) for j in (-1, 1)]
         marks = np.vstack([self._targets(), self._start_position()[None]])
-        back, right, _ = self._view_axes()
-        toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
-        labels = np.vstack([marks * [1.0, 1.0, 0.0] + 0.1 * toward, marks * [1.0, 1.0, 0.0] - 0.12 * right])
+        back = self._view_axes()[0]
+        labels = marks * [1.0, 1.0, 0.0] + 0.1 * back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
         boxes = []
         for obj in sc.objects.values():
             low, size = np.asarray(obj.position, dtype=float), np.asarray(obj.size, dtype=float)
@@ -505,14 +510,20 @@ class ArmView:
         return self.arm.tool_frames(q)[2]
 
     def _gizmo_wxyz(self, q: np.ndarray) -> np.ndarray:
-        """The gizmo's orientation: world-aligned arrows, its z axis along the cup's up axis."""
+        """The gizmo's orientation: its z axis along the cup's up axis, its red and green arrows level and 45
+        degrees either side of the default camera's line of sight, so that from the default view both of its
+        upright planes, with their squares and tilt rings, are seen half open rather than edge on."""
+        back = self._view_axes()[0]
+        yaw = np.arctan2(back[1], back[0]) - np.pi / 4
+        w1, v1 = np.cos(yaw / 2), np.array([0.0, 0.0, np.sin(yaw / 2)])
         up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
         axis = np.cross(UP, up)
         s, c = np.linalg.norm(axis), float(np.dot(UP, up))
         if s < 1e-9:
-            return np.array([1.0, 0.0, 0.0, 0.0])
+            return np.array([w1, *v1])
         angle = np.arctan2(s, c)
-        return np.array([np.cos(angle / 2), *(np.sin(angle / 2) * axis / s)])
+        w0, v0 = np.cos(angle / 2), np.sin(angle / 2) * axis / s  # the tilt, after the yaw
+        return np.array([w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))])
 
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
         poses = self.model.poses(q) if session.clients else []
@@ -520,11 +531,11 @@ class ArmView:
             ArmModel.pose(frames, poses)
             if move_gizmo:
                 gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
-        at = self._at(q)
-        if at != session.at:  # the cup arrived at a target, or left one
-            for marks in list(session.marks.values()):
-                self._mark(marks, session.at, at)
-            session.at = at
+        shows = self._shows(q)
+        if shows != session.shown:  # the cup arrived at a target or left one, or left the start or came back
+            for tab in list(session.marks.values()):
+                self._mark(tab, session.shown, shows)
+            session.shown = shows
 
     def move(self, participant: int, position, wxyz=None) -> np.ndarray:
         """Move the participant's cup towards ``position`` (and the tilt ``wxyz``); returns the arm's q."""
