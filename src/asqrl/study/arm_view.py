@@ -268,12 +268,13 @@ class ArmView:
                       position=(*sc.table_center, -sc.table_thickness / 2))
         for name, obj in sc.objects.items():
             self._add_object(scene, name, obj)
+        with session.lock:
+            q = session.q.copy()
+        shown = (None, self._shows(q)[1])
         marks = {}
         for name, xyz in sc.endpoints.targets.items():
             marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
-        start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN)[2]
-        with session.lock:
-            q = session.q.copy()
+        start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN, shown[1])[2]
         frames = self.model.add_to(scene, q)
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
                                              position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)))
@@ -281,7 +282,7 @@ class ArmView:
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
             session.marks[client.client_id] = (marks, start)
-            self._mark((marks, start), (None, True), self._shows(session.q))
+            self._mark((marks, start), shown, self._shows(session.q))
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
@@ -329,7 +330,7 @@ class ArmView:
         scene.add_label(f"/objects/{name}-label", self._label(name), position=tuple(label), font_screen_scale=1.3,
                         anchor=anchor)
 
-    def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color) -> tuple:
+    def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color, labelled: bool = True) -> tuple:
         """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
         the table under it (seen from any view, never hidden under the arm), a stem between them, and a label on
         the table in front of the disc (above the sphere, it would cover the objects' labels)."""
@@ -342,7 +343,7 @@ class ArmView:
         back = self._view_axes()[0]
         toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
         label = scene.add_label(f"{path}-label", text, position=tuple(floor + (TARGET_TOLERANCE + 0.005) * toward),
-                                font_screen_scale=1.3, anchor="top-center")
+                                font_screen_scale=1.3, anchor="top-center", visible=labelled)
         return sphere, disc, label
 
     def _shows(self, q: np.ndarray) -> tuple[str | None, bool]:
