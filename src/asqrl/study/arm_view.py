@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AsqError
+from .takes import TakeRules
 
 UP = np.array([0.0, 0.0, 1.0])
 CAMERA_FOV = 0.6  # vertical field of view, radians: narrow, so that the wide view is not distorted at its sides
@@ -41,8 +42,9 @@ CAMERA_ELEVATION = np.radians(47.0)
 CAMERA_MARGIN = 0.08  # of the view's half-width and half-height, left free around the scene
 CAMERA_ASPECT = 1050 / 460  # the study page's 3D view at 1280 pixels wide, until a tab reports its own
 GIZMO_SCALE = 0.26
-#: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`)
-TARGET_TOLERANCE = 0.03
+#: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`),
+#: unless the study file says otherwise (``[demonstrations] target_tolerance``, which the server hands the view)
+TARGET_TOLERANCE = TakeRules().target_tolerance
 BLUE, GREEN = (40, 110, 220), (30, 170, 70)
 IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
 IK_ROUNDS = 6
@@ -139,13 +141,14 @@ class ArmSession:
 class ArmView:
     """A viser server with one arm scene per participant; see the module's docstring."""
 
-    def __init__(self, arm) -> None:
+    def __init__(self, arm, tolerance: float = TARGET_TOLERANCE) -> None:
         try:
             import viser
             import yourdfpy  # noqa: F401
         except ImportError:
             raise AsqError("the arm in the browser needs viser and yourdfpy: pip install 'asqrl[study]'") from None
         self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
+        self.tolerance = tolerance  # metres: how near a target the cup shows "At C" (the study's target tolerance)
         self.start_q = self._start_configuration()
         self.model = ArmModel(self.scene.urdf)  # loaded once, shared by every tab
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
@@ -313,7 +316,7 @@ class ArmView:
         frames = self.model.add_to(scene, q)
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
                                              position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)))
-        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase == "end"))
+        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase))
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
             session.marks[client.client_id] = (marks, start)
@@ -371,13 +374,13 @@ class ArmView:
         the table in front of the disc (above the sphere, it would cover the objects' labels)."""
         floor = np.array([xyz[0], xyz[1], 0.002])
         sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
-        disc = scene.add_cylinder(f"{path}-disc", radius=TARGET_TOLERANCE, height=0.004, color=color, opacity=0.55,
+        disc = scene.add_cylinder(f"{path}-disc", radius=self.tolerance, height=0.004, color=color, opacity=0.55,
                                   position=tuple(floor))
         scene.add_cylinder(f"{path}-stem", radius=0.002, height=max(xyz[2], 1e-3), color=color,
                            position=tuple((floor + xyz) / 2))
         back = self._view_axes()[0]
         toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
-        label = scene.add_label(f"{path}-label", text, position=tuple(floor + (TARGET_TOLERANCE + 0.005) * toward),
+        label = scene.add_label(f"{path}-label", text, position=tuple(floor + (self.tolerance + 0.005) * toward),
                                 font_screen_scale=1.3, anchor="top-center", visible=labelled)
         return sphere, disc, label
 
@@ -491,7 +494,7 @@ class ArmView:
             self._aim(client)
 
     def at_target(self, participant: int) -> str | None:
-        """The target the participant's cup is at: the nearest within :data:`TARGET_TOLERANCE` of the tool's
+        """The target the participant's cup is at: the nearest within :attr:`tolerance` of the tool's
         position (straight-line distance, height included), or None."""
         session = self.session(participant)
         with session.lock:
@@ -504,7 +507,7 @@ class ArmView:
         names = list(targets)
         gap = np.linalg.norm(np.array([targets[n] for n in names], dtype=float) - self._tool(q), axis=1)
         nearest = int(np.argmin(gap))
-        return names[nearest] if gap[nearest] <= TARGET_TOLERANCE else None
+        return names[nearest] if gap[nearest] <= self.tolerance else None
 
     # -- moving, recording, playing ------------------------------------------------------------
     def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -593,12 +596,18 @@ class ArmView:
             self._show(session, q)
             return q
 
-    def _dragged(self, session: ArmSession, gizmo, released: bool = False) -> None:
+    def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
+        """A drag of the cup's gizmo (``phase``: viser's start, update or end); grabs and releases are events."""
+        if phase == "start" and self.on_event is not None:
+            self.on_event(session.participant, "grab", "recording" if session.recording else "")
         self.move(session.participant, np.asarray(gizmo.position), np.asarray(gizmo.wxyz))
-        if released:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
+        if phase == "end":  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
                 gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+                at = self._at(q)
+            if self.on_event is not None:
+                self.on_event(session.participant, "release", f"at {at}" if at else "")
 
     def record(self, participant: int, action: str, discard: bool = False) -> dict:
         """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take.

@@ -299,6 +299,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     study = Study(protocol, store, arm, env)
     if view is not None:
         view.on_event = study.log  # what the 3D view sees (grabs, takes interrupted) goes into the events log
+        view.tolerance = protocol.takes.target_tolerance  # "At C" where the checks say the cup is at C
     if protocol_text:
         store.set_meta("protocol", protocol_text)
     watcher = None
@@ -508,6 +509,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         """Every tab of the participant's 3D view back to the study's default camera (the page's Reset view)."""
         v = arm_view()
         v.reset_camera(who[0])
+        study.log(who[0], "camera reset")
         return v.state(who[0])
 
     @app.get("/arm/{key}/", include_in_schema=False)
