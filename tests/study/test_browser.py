@@ -11,6 +11,7 @@ import csv
 import io
 import os
 import shutil
+import time
 import zipfile
 from pathlib import Path
 
@@ -21,7 +22,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("viser")
 playwright = pytest.importorskip("playwright.sync_api")
 
-from browser_helpers import drag_to  # noqa: E402
+from browser_helpers import drag_to, tab  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the main screens there (docs/screenshots)
@@ -73,14 +74,50 @@ def shot(page, name):
         page.screenshot(path=str(Path(SHOTS) / f"{name}.png"))
 
 
+VIEWPORT = {"width": 1280, "height": 800}
+MAIN_BUTTON = "#next, #record"  # each screen's button to go on (the demonstration's first is Record)
+
+
+def in_view(page, selector=MAIN_BUTTON):
+    """Is the screen's main button inside the window, with nothing scrolled?"""
+    box = page.locator(selector).first.bounding_box()
+    return box is not None and page.evaluate("window.scrollY") == 0 and box["y"] + box["height"] <= VIEWPORT["height"]
+
+
+def header_text(page):
+    return page.title() + "\n" + page.inner_text("header")
+
+
+def take_state(page):
+    """The page's status and check lines, once the take's state is shown."""
+    return page.inner_text("#take-status"), page.inner_text("#take-check")
+
+
+def record_and_drag(page, view, participant, goal, box, timings=None):
+    """Record, drag the cup to ``goal`` with the mouse, Stop: one take, as a participant gives it."""
+    begun = time.monotonic()
+    page.click("#record")
+    page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+    gap = drag_to(page, view, participant, goal, box=box)
+    page.click("#record")  # Stop
+    page.wait_for_function("document.querySelector('#record').textContent.includes('Record')")
+    page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+    if timings is not None:
+        timings.append(time.monotonic() - begun)
+    return gap
+
+
 def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
     url, view, store, env = live
     from playwright.sync_api import sync_playwright
 
+    words = {f.name for f in env.arm.features} | {f.description for f in env.arm.features}
+    timings = []
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
-        context = browser.new_context(viewport={"width": 1200, "height": 1000}, accept_downloads=True)
+        context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+        context.set_default_timeout(120_000)  # software WebGL on a busy machine: the 3D view can take a while
         admin = context.new_page()
         admin.goto(f"{url}/admin#token=admin-secret")
         admin.click("#add")
@@ -91,6 +128,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(link)
         shot(page, "1-consent")
+        assert in_view(page)
         page.click("#next")  # without the box ticked: refused on the page
         assert "tick the box" in page.inner_text(".error")
         page.check("#agree")
@@ -98,12 +136,14 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         page.fill("#age", "34")
         page.fill("#gender", "woman")
         page.check("input[name=experience][value='5']")
+        assert in_view(page)
         page.click("#next")
         order = store.participants()[0]["conditions"]
+        participant = store.participants()[0]["participant"]
         targets = {"Unguided": "C", "Rollout": "E", "Explanation": "G"}
         for position, condition in enumerate(order, start=1):
             page.wait_for_selector("text=I am ready")
-            assert condition in page.inner_text("h2")
+            assert condition in page.inner_text("h2") and in_view(page)
             if position == 1:
                 shot(page, "2-introduction")
             page.click("#next")
@@ -113,55 +153,98 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 assert said.inner_text() == "This is how I think I should do it"
                 page.click("#play")
                 page.wait_for_function("!document.querySelector('#next').disabled", timeout=60_000)
-                assert said.inner_text() == "Show me how best to move to the edge of the table."
+                asked = "Show me how best to move to the edge of the table."
             elif condition == "Explanation":
-                assert said.inner_text() == ("I am uncertain how to handle distance to the laptop. Show me how best to "
-                                             "move to the edge of the table, focusing on distance to the laptop.")
+                asked = ("I am uncertain how to handle distance to the laptop. Show me how best to move to the edge of "
+                         "the table, focusing on distance to the laptop.")
                 shot(page, "3-explanation")
             else:
-                assert said.inner_text() == "Show me how to move the mug to the edge of the table."
+                asked = "Show me how to move the mug to the edge of the table."
+            assert said.inner_text() == asked and in_view(page)
+            assert not any(w in header_text(page) for w in words), header_text(page)  # "Task 1", never its name
             page.click("#next")
             page.click(f"[data-target={targets[condition]}]")
+            assert in_view(page)
             page.click("#next")
             page.wait_for_selector("#record")
-            participant = store.participants()[0]["participant"]
-            page.click("#record")
-            page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+            # the robot's words stay beside the arm while demonstrating; the header names no feature
+            assert page.inner_text("#robot-says") == asked and in_view(page)
+            assert not any(w in header_text(page) for w in words), header_text(page)
             goal = env.arm.scene.endpoints.targets[targets[condition]]
-            before = view._tool(view.session(participant).q)
-            drag_cup(page, view, participant, goal)
-            moved = np.linalg.norm(view._tool(view.session(participant).q)[:2] - before[:2])
-            assert moved > 0.1, f"the dragged cup moved only {moved:.3f} m"
+            box = page.locator("#view").bounding_box()
+            tab(view, participant)  # the scene is built
             frame = page.frame_locator("#view")
             assert frame.locator("canvas").first.is_visible()
             for developer in ('[data-testid="floating-panel"]', "text=Dev Settings", "text=Scene tree",
                               "text=Reset View"):  # viser's own panel: not for participants
                 assert frame.locator(developer).count() == 0 or not frame.locator(developer).first.is_visible()
             if position == 1:
-                shot(page, "4-demonstration")
-                page.click("#record")  # stop, then redo: the first take is thrown away
+                # a take in which the cup never moves: refused, with its reason, and Submit stays off
+                page.click("#record")
+                page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+                page.click("#record")
+                page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+                assert "The cup did not move" in take_state(page)[1]
+                assert page.locator("#submit").is_disabled()
+                # a new take asks first; one that moves in a blink is too short (the cup moved as a drag moves it)
+                page.click("#record")
+                page.click("#confirm-record")
+                page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+                start = view._tool(view.session(participant).q)
+                for s in np.linspace(0, 1, 6)[1:]:
+                    view.move(participant, start + s * (np.asarray(goal) - start))
+                page.click("#record")
+                page.wait_for_function("document.querySelector('#take-check').textContent.includes('lasted only')")
+                assert page.locator("#submit").is_disabled()
+                # one that ends at the wrong target, with the mouse
+                other = "A" if targets[condition] != "A" else "B"
+                page.click("#record")
+                page.click("#confirm-record")
+                record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box)
+                assert f"The cup ended at target {other}, not {targets[condition]}" in take_state(page)[1]
+                assert page.locator("#submit").is_disabled()
+                reply = page.evaluate("""async () => {  // the server refuses it too, if the page were to submit it
+                    const headers = {'X-Token': sessionStorage.getItem('asq-participant'),
+                                     'X-Tab': sessionStorage.getItem('asq-tab'), 'Content-Type': 'application/json'};
+                    const take = await (await fetch('api/arm/take', {headers})).json();
+                    const reply = await fetch('api/session', {method: 'POST', headers, body: JSON.stringify(
+                        {step: document.body.dataset.step, answer: {take: take.id}})});
+                    return [reply.status, (await reply.json()).detail];
+                }""")
+                assert reply[0] == 422 and f"at target {other}, not" in reply[1], reply
                 page.click("#redo")
                 page.wait_for_function("document.querySelector('#submit').disabled")
                 assert np.allclose(view.session(participant).q, view.start_q)
-                page.click("#record")
-                drag_cup(page, view, participant, goal)
-            page.click("#record")  # stop
-            page.wait_for_function("!document.querySelector('#submit').disabled")
+            gap = record_and_drag(page, view, participant, goal, box, timings)
+            assert gap < view.tolerance, f"the cup ended {gap:.3f} m from target {targets[condition]}"
+            assert page.inner_text("#take-check").startswith(f"The cup reached target {targets[condition]}")
+            if position == 1:
+                shot(page, "4-demonstration")
             page.click("#submit")
             page.wait_for_selector("input[name=emphasised]")
+            assert in_view(page)
             page.check("input[name=emphasised][value=laptop]")
             page.click("#next")
             page.wait_for_selector(".tlx input[type=range]")
-            page.click("#next")  # no scale rated yet: refused on the page
-            assert "rate every scale" in page.inner_text(".error")
-            for i, scale in enumerate(page.locator(".tlx input[type=range]").all()):
+            assert in_view(page)
+            page.click("#next")  # no scale rated yet: refused on the page, naming them
+            assert "Mental demand" in page.inner_text(".error") and "not rated yet" in page.inner_text(".error")
+            sliders = page.locator(".tlx input[type=range]").all()
+            for i, scale in enumerate(sliders[1:], start=1):
                 scale.fill(str(5 * (4 + i + position)))
+            page.click("#next")
+            error = page.inner_text(".error")
+            assert "Mental demand" in error and "Physical" not in error  # the one still untouched
+            # a click exactly on the middle (50, where the slider starts) counts once touched
+            bounds = sliders[0].bounding_box()
+            page.mouse.click(bounds["x"] + bounds["width"] / 2, bounds["y"] + bounds["height"] / 2)
             if position == 1:
                 shot(page, "5-tlx")
             page.click("#next")
         page.wait_for_selector("input[name=preference]")
         page.check("input[name=preference][value=Explanation]")
         page.fill("#reason", "It told me what it did not understand.")
+        assert in_view(page)
         shot(page, "6-preference")
         page.click("#next")
         page.wait_for_selector("text=Thank you")
@@ -172,6 +255,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         archive = zipfile.ZipFile(download.value.path())
         assert not errors, errors
         browser.close()
+    print(f"one scripted demonstration (Record, mouse drags, Stop): {', '.join(f'{t:.1f}' for t in timings)} s")
 
     def table(name):
         return list(csv.DictReader(io.TextIOWrapper(archive.open(name), encoding="utf-8")))
@@ -193,6 +277,9 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         assert np.linalg.norm(tool[-1, :2] - goal[:2]) < np.linalg.norm(tool[0, :2] - goal[:2]) - 0.1
     tlx = table("tlx.csv")
     assert len(tlx) == 3 and [int(t["position"]) for t in tlx] == [1, 2, 3]
+    assert all(t["mental"] == "50" for t in tlx)  # the click on the middle counted
+    events = [e["event"] for e in table("events.csv")]
+    assert events.count("submitted") == 3 and {"record", "stop", "grab", "release", "screen"} <= set(events)
     emphasis = table("emphasis.csv")
     assert [e["category"] for e in emphasis] == ["underspecified"] * 3
     if SHOTS:
