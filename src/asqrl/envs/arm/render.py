@@ -62,13 +62,21 @@ def build_scene(p, cid: int, scene) -> None:
         rgba = (*o.color, 1)
         x, y, z = o.position
         w, d, h = o.size
-        if o.shape == "person":
+        if o.shape == "person":  # facing the table: the shoulders run across the line to its centre
             trousers, shirt = (0.2, 0.25, 0.4, 1), (0.3, 0.55, 0.35, 1)
+            faces_x = abs(cx - x) >= abs(cy - y)
+
+            def at(across: float) -> tuple[float, float]:
+                return (x, y + across) if faces_x else (x + across, y)
+
+            def half(depth: float, width: float) -> tuple[float, float]:
+                return (depth, width) if faces_x else (width, depth)
+
             for side in (-1, 1):
-                _box(p, cid, (x, y + side * d / 4, z + 0.25 * h), (w / 4, d / 5, 0.25 * h), trousers)
-            _box(p, cid, (x, y, z + 0.66 * h), (w / 3, d / 2, 0.16 * h), shirt)
+                _box(p, cid, (*at(side * d / 4), z + 0.25 * h), (*half(w / 4, d / 5), 0.25 * h), trousers)
+            _box(p, cid, (x, y, z + 0.66 * h), (*half(w / 3, d / 2), 0.16 * h), shirt)
             for side in (-1, 1):
-                _box(p, cid, (x, y + side * (d / 2 + 0.04), z + 0.64 * h), (0.04, 0.04, 0.15 * h), shirt)
+                _box(p, cid, (*at(side * (d / 2 + 0.04)), z + 0.64 * h), (0.04, 0.04, 0.15 * h), shirt)
             _sphere(p, cid, (x, y, z + 0.9 * h), 0.1, rgba)
         elif o.shape == "laptop":
             _box(p, cid, (x, y, z + h / 2), (w / 2, d / 2, h / 2), rgba)

@@ -8,7 +8,7 @@ World frame = robot base frame: z up, the table top at z = 0. The file names
 * ``table``: ``center`` (x, y), ``size`` (x, y), ``thickness``, ``height_above_floor``;
 * ``objects``: name → ``position`` (x, y, z of the base centre), ``size`` (x, y, z),
   optional ``color`` (r, g, b in [0, 1]) and ``shape`` (box, sphere, cylinder,
-  person, laptop) for pictures;
+  person (drawn facing the table), laptop) for pictures;
 * ``features``: the reward features, in column order, each with a ``name``, a
   ``description`` (the words of the robot's question), a ``kind`` and its settings
   (see :mod:`asqrl.envs.arm.features`), and optionally ``weight`` (θ*, default 1:

@@ -2,11 +2,12 @@
 
 The arm is ``assets/fr3.urdf`` (Franka's published kinematics and FR3 joint
 limits, :mod:`tools/make_fr3_urdf.py`), the scene ``assets/scene.json`` (the table,
-a laptop, a person beside the table, the mug's start and the targets A–H along
-the far edge) with the four task features of JacoRobot (``laptop``, ``table``,
-``human``, ``coffee``); the pool is 5000 start→target pairs (the eight targets in
-turn, start and target moved by up to 3 cm) × 10 smoothly perturbed joint-space
-paths of 21 waypoints, split 60/20/20 like Jaco's.
+a laptop, a person standing a step back from the table's side beside the mug's
+start, and the targets A–H along the far edge) with the four task features of
+JacoRobot (``laptop``, ``table``, ``human``, ``coffee``); the pool is 5000
+start→target pairs (the eight targets in turn, start and target moved by up to
+3 cm) × 10 smoothly perturbed joint-space paths of 21 waypoints, split 60/20/20
+like Jaco's.
 """
 
 from __future__ import annotations
