@@ -36,6 +36,10 @@ def study_file(folder: Path) -> Path:
     text = default_protocol().replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
     text = text.replace('[[tasks]]\nname = "familiarisation"\nunderspecified = "coffee"\npractice = true\n\n', "")
     text = text.replace('[[tasks]]\nname = "human"\nunderspecified = "human"\n\n', "")
+    # a take must last 3 s here (1 s by default), so that the test's too-short take, stopped as fast as the page
+    # answers, is too short even on a busy machine; every take dragged with the mouse lasts longer
+    text = text.replace("min_seconds = 1.0", "min_seconds = 3.0")
+    assert "min_seconds = 3.0" in text
     path = folder / "study.toml"
     path.write_text(text)
     return path
@@ -191,10 +195,10 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 page.click("#confirm-record")
                 page.wait_for_function("document.querySelector('#record').classList.contains('on')")
                 start = view._tool(view.session(participant).q)
-                for s in np.linspace(0, 1, 6)[1:]:
-                    view.move(participant, start + s * (np.asarray(goal) - start))
-                page.click("#record")
-                page.wait_for_function("document.querySelector('#take-check').textContent.includes('lasted only')")
+                view.move(participant, start + [0.0, 0.15, 0.0])  # 15 cm at once, stopped at once: the Stop is
+                page.evaluate("document.querySelector('#record').click()")  # the page's, without waiting for a frame
+                page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+                assert "lasted only" in take_state(page)[1], take_state(page)
                 assert page.locator("#submit").is_disabled()
                 # one that ends at the wrong target, with the mouse
                 other = "A" if targets[condition] != "A" else "B"

@@ -1,0 +1,74 @@
+"""Every screen of the study at the two small screens labs and participants have (1280×800, 1366×768): its main
+button is in the window with nothing scrolled. The answers go through the API (the arm is not needed here: the
+browser test drags it); the page is reloaded at each step, as a participant resuming would see it."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fastapi")
+playwright = pytest.importorskip("playwright.sync_api")
+from study_helpers import reaching  # noqa: E402
+
+CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")]
+SIZES = ((1280, 800), (1366, 768))
+MAIN = {"demonstration": "#record"}  # the screen's button to go on; #next elsewhere
+
+
+def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path):
+    import httpx
+    from playwright.sync_api import sync_playwright
+
+    from asqrl.envs import get_environment
+    from asqrl.study.protocol import TLX_SCALES, default_protocol, load_protocol
+    from asqrl.study.server import create_app, running
+    from asqrl.study.store import Store
+
+    text = default_protocol().replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    text = text.replace('[[tasks]]\nname = "human"\nunderspecified = "human"\n\n', "")
+    (tmp_path / "study.toml").write_text(text)
+    protocol = load_protocol(tmp_path / "study.toml")
+    env = get_environment("franka", pairs=60)
+    store = Store(tmp_path / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "admin-secret", text, env)
+    app.state.study.prepare()
+    answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
+               "target": {"target": "C"}, "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in TLX_SCALES},
+               "preference": {"preference": "Explanation", "reason": ""}}
+    seen = []
+    with running(app) as url, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        for width, height in SIZES:
+            page = browser.new_context(viewport={"width": width, "height": height}).new_page()
+            number, token = store.add_participant()
+            h = {"X-Token": token}
+            page.goto(f"{url}/#token={token}")
+            while True:
+                view = httpx.get(f"{url}/api/session", headers=h).json()
+                if view["kind"] == "done":
+                    break
+                page.wait_for_function(f"document.body.dataset.step === {view['key']!r}")
+                button = page.locator(MAIN.get(view["kind"], "#next")).first
+                button.wait_for()
+                box = button.bounding_box()
+                assert page.evaluate("window.scrollY") == 0
+                assert box["y"] + box["height"] <= height, (width, height, view["key"], box)
+                seen.append((width, view["kind"]))
+                if view["kind"] == "demonstration":
+                    t, q = reaching(env, view["target"])
+                    reply = httpx.post(f"{url}/api/admin/participants/{number}/demonstration",
+                                       headers={"X-Admin-Token": "admin-secret"},
+                                       json={"step": view["key"], "t": t, "q": q})
+                else:
+                    reply = httpx.post(f"{url}/api/session", headers=h,
+                                       json={"step": view["key"], "answer": answers.get(view["kind"], {})})
+                assert reply.status_code == 200, reply.json()
+                page.reload()
+        browser.close()
+    store.close()
+    kinds = {"consent", "demographics", "introduction", "request", "target", "demonstration", "emphasis", "tlx",
+             "preference"}
+    assert {k for w, k in seen if w == 1280} == kinds == {k for w, k in seen if w == 1366}
