@@ -97,10 +97,13 @@ def take_state(page):
     return page.inner_text("#take-status"), page.inner_text("#take-check")
 
 
-def record_and_drag(page, view, participant, goal, box, timings=None):
-    """Record, drag the cup to ``goal`` with the mouse, Stop: one take, as a participant gives it."""
+def record_and_drag(page, view, participant, goal, box, timings=None, replace=False):
+    """Record (``replace``: confirm throwing the held take away), drag the cup to ``goal`` with the mouse, Stop:
+    one take, as a participant gives it."""
     begun = time.monotonic()
     page.click("#record")
+    if replace:
+        page.click("#confirm-record")
     page.wait_for_function("document.querySelector('#record').classList.contains('on')")
     gap = drag_to(page, view, participant, goal, box=box)
     page.click("#record")  # Stop
@@ -202,9 +205,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 assert page.locator("#submit").is_disabled()
                 # one that ends at the wrong target, with the mouse
                 other = "A" if targets[condition] != "A" else "B"
-                page.click("#record")
-                page.click("#confirm-record")
-                record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box)
+                record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box, replace=True)
                 assert f"The cup ended at target {other}, not {targets[condition]}" in take_state(page)[1]
                 assert page.locator("#submit").is_disabled()
                 reply = page.evaluate("""async () => {  // the server refuses it too, if the page were to submit it
