@@ -1,5 +1,7 @@
 """What several study tests need: a demonstration that passes the study's checks (it ends at its target)."""
 
+import contextlib
+
 import numpy as np
 
 
@@ -13,3 +15,41 @@ def reaching(env, target: str, seconds: float = 2.5, rate: float = 20.0) -> tupl
     t = np.arange(0, int(seconds * rate) + 1) / rate
     samples = np.column_stack([np.interp(t, coarse, q[:, j]) for j in range(q.shape[1])])
     return t.tolist(), samples.tolist()
+
+
+@contextlib.contextmanager
+def live_study(folder, protocol_text: str | None = None, with_arm: bool = True):
+    """A study server in this process on a free port (uvicorn in a thread) with the franka arm in the browser:
+    yields (url, view, store, env); the rollouts are learned before it answers."""
+    import tomllib
+
+    from asqrl.envs import get_environment
+    from asqrl.study.arm_view import ArmView
+    from asqrl.study.protocol import default_protocol, parse_protocol
+    from asqrl.study.server import create_app, running
+    from asqrl.study.store import Store
+
+    text = protocol_text or default_protocol()
+    env = get_environment("franka", pairs=60)
+    view = ArmView(env.arm) if with_arm else None
+    store = Store(folder / "study.sqlite")
+    app = create_app(parse_protocol(tomllib.loads(text)), store, env.arm, "admin-secret", text, env, view)
+    app.state.study.prepare()
+    try:
+        with running(app) as url:
+            yield url, view, store, env
+    finally:
+        if view is not None:
+            view.close()
+        store.close()
+
+
+def camera_message(x: float = 0.0) -> bytes:
+    """What a browser tab sends first through the relay: its camera (viser then builds the tab's scene)."""
+    import msgspec
+    from viser import _messages
+
+    message = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(x, -1.0, 1.0), fov=0.9,
+                                            near=0.01, far=100.0, image_height=600, image_width=800,
+                                            look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+    return msgspec.msgpack.encode(message.as_serializable_dict())

@@ -8,6 +8,8 @@ import time
 import numpy as np
 import pytest
 
+from study_helpers import camera_message, live_study
+
 from asqrl.errors import AsqError
 from asqrl.study.takes import TakeRules, check_take, nearest_target
 
@@ -72,24 +74,8 @@ ADMIN = {"X-Admin-Token": "admin-secret"}
 def served(tmp_path):
     pytest.importorskip("fastapi")
     pytest.importorskip("viser")
-    import tomllib
-
-    from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
-    from asqrl.study.protocol import default_protocol, parse_protocol
-    from asqrl.study.server import create_app, running
-    from asqrl.study.store import Store
-
-    protocol = parse_protocol(tomllib.loads(default_protocol()))
-    env = get_environment("franka", pairs=60)
-    view = ArmView(env.arm)
-    store = Store(tmp_path / "study.sqlite")
-    app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env, view)
-    app.state.study.prepare()
-    with running(app) as url:
-        yield url, view, store, env
-    view.close()
-    store.close()
+    with live_study(tmp_path) as live:
+        yield live
 
 
 def to_demonstration(http, url, h, target):
@@ -124,7 +110,7 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     async def tab_records_then_closes():
         async with websockets.connect(url.replace("http://", "ws://") + path.rstrip("/"),
                                       subprotocols=[f"viser-v{__import__('viser').__version__}"]) as ws:
-            await ws.send(camera())  # what a tab sends first: its camera; viser then builds its scene
+            await ws.send(camera_message())  # what a tab sends first: its camera; viser then builds its scene
             assert await asyncio.to_thread(lambda: wait(lambda: view.session(number).clients, 10))
             httpx.post(f"{url}/api/arm/record", headers=first, json={"action": "start"})
             await asyncio.to_thread(drag, view, number, env.arm.scene.endpoints.targets["C"], 0.6)
@@ -156,16 +142,6 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     reply = httpx.post(f"{url}/api/session", headers=second,
                        json={"step": screen["key"], "answer": {"take": state["take"]["id"]}})
     assert reply.status_code == 200 and store.answer(number, screen["key"])["target"] == "E"
-
-
-def camera() -> bytes:
-    import msgspec
-    from viser import _messages
-
-    message = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=0.9,
-                                            near=0.01, far=100.0, image_height=600, image_width=800,
-                                            look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
-    return msgspec.msgpack.encode(message.as_serializable_dict())
 
 
 def wait(condition, seconds):
