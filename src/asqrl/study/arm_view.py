@@ -50,6 +50,7 @@ IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
 IK_ROUNDS = 6
 IK_TOLERANCE = 1e-3  # metres
 MAX_TAKE_S = 120.0
+MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
 
 
 def _rotation(wxyz: np.ndarray) -> np.ndarray:
@@ -584,7 +585,7 @@ class ArmView:
                 return session.q
             axis = "xyz".index(self.scene.upright)
             up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
-            q = self._ik(session.q, np.asarray(position, dtype=float), up)
+            q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
             session.q = q
             if session.recording:
                 now = time.monotonic() - session.t0
@@ -595,6 +596,13 @@ class ArmView:
                     session.samples.append(q.tolist())
             self._show(session, q)
             return q
+
+    def _on_table(self, position: np.ndarray) -> np.ndarray:
+        """Where the cup is asked to go, kept over the table and at most :data:`MAX_LIFT` above it: a handle dragged
+        at a grazing angle can ask for a point metres away, and the arm would swing off after it."""
+        sc = self.scene
+        low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
+        return np.array([*np.clip(position[:2], low, high), np.clip(position[2], 0.0, MAX_LIFT)])
 
     def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
         """A drag of the cup's gizmo (``phase``: viser's start, update or end); grabs and releases are events."""

@@ -185,7 +185,7 @@ def trusted_proxies(value: str) -> str:
 
 class LimitBody:
     """ASGI middleware: a request body over its limit (by ``Content-Length``) is a 413 before it is read, and a
-    body without a declared length is a 411 (pure ASGI: no per-request task or stream, unlike ``@app.middleware``)."""
+    body without a declared length (chunked) is a 411 (pure ASGI: no per-request task or stream, unlike ``@app.middleware``)."""
 
     def __init__(self, app) -> None:
         self.app = app
@@ -200,7 +200,8 @@ class LimitBody:
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await JSONResponse({"detail": f"the request body is over {limit} bytes"},
                                       status_code=413)(scope, receive, send)
-        if declared is None and scope.get("method") in ("POST", "PUT", "PATCH"):
+        chunked = any(k == b"transfer-encoding" for k, _ in scope.get("headers", ()))
+        if declared is None and chunked:  # a body of unknown length; no header at all is no body (curl -X POST)
             return await JSONResponse({"detail": "a request body needs a Content-Length"},
                                       status_code=411)(scope, receive, send)
         return await self.app(scope, receive, send)

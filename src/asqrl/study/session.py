@@ -32,6 +32,7 @@ MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
 #: how a demonstration arrived, set by the server from the path it came by (never by the client): ``sim`` a take on
 #: the browser's 3D arm, ``bag`` a real arm's recording, ``simulated`` a simulated participant's (admin token)
 SOURCES = ("sim", "bag", "simulated")
+MIN_ROLLOUT_S = 6.0  # the robot's rollout lasts at least this long when shown (within half its velocity limits)
 
 
 class Conflict(Exception):
@@ -104,6 +105,8 @@ class Study:
         best = int(np.argmax(pool.phi_all @ theta))
         q = pool.info["q"][best]
         t = time_scale(q, self.arm.chain.velocity)
+        if t[-1] < MIN_ROLLOUT_S:  # slower than the arm can go, so that a participant sees what it does
+            t = t * (MIN_ROLLOUT_S / t[-1])
         return {"target": str(pool.info["target"][best]), "t": t.tolist(), "q": q.tolist(),
                 "joint_names": list(self.arm.chain.joint_names), "theta": dict(zip(pool.names, theta.tolist()))}
 

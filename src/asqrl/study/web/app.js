@@ -218,7 +218,7 @@ const screens = {
           feedback.textContent = check.problem;
         }
       } else {
-        status.textContent = "Press Record, drag the cup to the target, then press Stop.";
+        status.textContent = "Press Record first, then drag the cup to the target, then press Stop.";
       }
     };
     const act = async (body) => {
@@ -258,8 +258,9 @@ const screens = {
       catch (e) { err.textContent = e.message; }
     });
     showArm(true).then(show).catch(e => { err.textContent = e.message; });
-    return card(heading, said, goal,
-      el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err,
+    // the buttons stay where they are whatever the robot says (a longer sentence must not move Record)
+    return card(heading, goal,
+      el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err, said,
       el("div", { class: "change-target" }, others));
   },
   emphasis(s) {
