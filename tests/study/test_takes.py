@@ -40,6 +40,7 @@ def test_each_check_refuses_with_its_reason_and_a_good_take_passes():
     edge = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.04]), UPRIGHT, "A", TARGETS, RULES)
     over = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.0401]), UPRIGHT, "A", TARGETS, RULES)
     assert edge.ok and not over.ok
+    assert "4 cm from target A (4 cm too high)" in over.problem  # a miss that is mostly height says which way
 
 
 def test_tilt_is_the_largest_angle_of_the_cups_up_axis_from_vertical():

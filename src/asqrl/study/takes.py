@@ -85,6 +85,9 @@ def check_take(t: np.ndarray, cup: np.ndarray, up: np.ndarray, target: str, targ
                    f"target {target}.")
     elif distance is not None and distance > rules.target_tolerance + 1e-9:
         where = f"at target {ended_at}, not {target}" if ended_at else f"{_cm(distance)} from target {target}"
+        rise = float(end[2] - np.asarray(targets[target], dtype=float)[2])
+        if not ended_at and abs(rise) > 0.6 * distance:  # mostly a matter of height: say which way
+            where += f" ({_cm(abs(rise))} too {'high' if rise > 0 else 'low'})"
         problem = (f"The cup ended {where}; it must end within {_cm(rules.target_tolerance)} of target "
                    f"{target}. Record it again, or choose another target.")
     return TakeCheck(path, duration, distance, tilt, ended_at, problem)
