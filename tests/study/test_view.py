@@ -58,15 +58,18 @@ def test_the_default_camera_frames_the_table_targets_objects_and_arm_whatever_th
     try:
         where, position = in_view(arm_view, aspect)
         assert np.all(np.abs(where) < 1) and np.isclose(np.abs(where).max(), 1, atol=0.1)  # all in, none wasted
-        assert position[1] < scene.objects["human"].position[1]  # from the side away from the person
-        moved = {**scene.objects, "human": dataclasses.replace(scene.objects["human"],
-                                                               position=np.array([0.3, -0.7, -0.75]))}
-        targets = {"P": np.array([0.55, 0.45, 0.15]), "Q": np.array([0.2, 0.5, 0.1])}
+        centre, person = scene.table_center[1], scene.objects["human"].position
+        side = np.sign(person[1] - centre)
+        assert np.sign(position[1] - centre) == -side  # from the side of the table away from the person
+        # the person to the other side, the targets to the side they left (y flipped to suit the scene file's side)
+        other = np.array([0.3, -0.7 * side, -0.75])
+        moved = {**scene.objects, "human": dataclasses.replace(scene.objects["human"], position=other)}
+        targets = {"P": np.array([0.55, 0.45 * side, 0.15]), "Q": np.array([0.2, 0.5 * side, 0.1])}
         arm_view.scene = dataclasses.replace(scene, objects=moved, endpoints=Endpoints(
             start=scene.endpoints.start, targets=targets, jitter=0.0))
         where, position = in_view(arm_view, aspect)
         assert np.all(np.abs(where) < 1)
-        assert position[1] > -0.7  # the person moved to the other side: so did the camera
+        assert side * position[1] > -0.7  # the person moved to the other side: the camera is not behind them
     finally:
         arm_view.scene = scene
 
