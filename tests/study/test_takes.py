@@ -174,9 +174,8 @@ def test_the_events_log_has_what_happened_and_the_export_writes_it(served, tmp_p
     drag(view, number, env.arm.scene.endpoints.targets["B"])
     state = httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "stop"}).json()
     httpx.post(f"{url}/api/session", headers=h, json={"step": screen["key"], "answer": {"take": state["take"]["id"]}})
-    assert httpx.post(f"{url}/api/event", headers=h, json={"event": "camera reset"}).status_code == 200
-    assert httpx.post(f"{url}/api/event", headers=h, json={"event": "anything"}).status_code == 422
-    assert httpx.post(f"{url}/api/event", json={"event": "camera reset"}).status_code == 401
+    assert httpx.post(f"{url}/api/arm/view", headers=h).status_code == 200  # Reset view
+    assert httpx.post(f"{url}/api/arm/view").status_code == 401
     httpx.get(f"{url}/api/session", headers=h)
     counts = export(store, tmp_path / "out")
     rows = list(csv.DictReader(open(tmp_path / "out" / "events.csv", encoding="utf-8")))

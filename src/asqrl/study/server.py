@@ -110,16 +110,6 @@ class TargetChoice(BaseModel):
     target: str = Field(max_length=40, description="another of the study's targets, for this task's demonstrations")
 
 
-#: what the page itself reports for the events log (everything else the server sees for itself)
-PAGE_EVENTS = ("camera reset", "take refused on the page", "left the page")
-
-
-class PageEvent(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    event: str = Field(description=f"one of: {', '.join(PAGE_EVENTS)}")
-    detail: str = Field("", max_length=300)
-
-
 def _unzip_bag(data: bytes, folder: Path) -> Path:
     """A zipped bag folder, unpacked under ``folder``; member names are never trusted as paths. A damaged
     member (a bad CRC, a broken or truncated compressed stream) or one that cannot be unpacked (encrypted,
@@ -477,14 +467,6 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
         out = study.change_target(number, order, body.target)
         arm_view().record(number, "redo")
         return out
-
-    @app.post("/api/event")
-    def page_event(body: PageEvent, who=Depends(participant)) -> dict:
-        """An event only the page sees, for the events log."""
-        if body.event not in PAGE_EVENTS:
-            raise HTTPException(status_code=422, detail=f"event must be one of: {', '.join(PAGE_EVENTS)}")
-        study.log(who[0], body.event, body.detail)
-        return {"logged": body.event}
 
     @app.get("/api/arm/take")
     def take(who=Depends(participant)) -> dict:
