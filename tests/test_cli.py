@@ -39,8 +39,8 @@ def test_detect_json(capsys, user_data):
     assert code == 0, err
     result = json.loads(out)
     assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored",
-                           "detector"}
-    assert result["floored"] == [] and result["detector"] == "independent"
+                           "detector", "beta"}
+    assert result["floored"] == [] and result["detector"] == "independent" and result["beta"] == 50.0
     assert result["underspecified"] == ["obstacle"]
     assert len(result["posterior"]) == 4 and result["posterior"][0]["features"] == ["obstacle"]
     probs = [h["probability"] for h in result["posterior"]]
@@ -173,7 +173,7 @@ def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["demo", "--initial", "1"], "argument --initial: must be at least 2, got 1 (see 'asq demo --help')"),
     (["demo", "--extra", "x"], "argument --extra: must be an integer, got 'x' (see 'asq demo --help')"),
-    (["demo", "--pairs", "50"], "--pairs applies to an arm's pool (jaco, franka), not to 'grid'"),
+    (["demo", "--pairs", "50"], "--pairs applies to an arm's pool (jaco, franka, a scene file), not to 'grid'"),
     (["experiment", "--seeds", "0"], "argument --seeds: must be at least 1, got 0 (see 'asq experiment --help')"),
     (["experiment", "--env", "grid", "--features", "8"], "--features applies to the jaco environment only"),
     (["experiment", "jaco", "--env", "grid"], "two environments given: jaco and --env grid"),

@@ -31,6 +31,8 @@ import numpy as np
 from .errors import AsqError
 
 EXIT_BAD_INPUT = 2
+GOAL_TOLERANCE = 0.05  # m: how near `rollout --goal` a pool trajectory must end
+DEFAULT_BETA = 50.0  # detect --pool: the reference demonstrators' β (the paper's Grid); --env uses its own β_ref
 
 
 def _posterior_json(detection) -> list[dict]:
@@ -78,13 +80,27 @@ def _detection_json(detection) -> dict:
     }
 
 
+ARM_ENVIRONMENTS = ("jaco", "jaco8", "jaco-plain", "franka")
+
+
+def _is_arm(env: str) -> bool:
+    """Does ``--env`` name an arm (a shipped one, or a scene file)?"""
+    from .envs.base import is_scene_file
+
+    return env in ARM_ENVIRONMENTS or is_scene_file(env)
+
+
 def _env_options(args: argparse.Namespace) -> dict:
-    """Environment options from the command line (``--pairs`` is the Jaco pool's)."""
+    """Environment options from the command line (``--pairs`` is an arm pool's)."""
     if args.pairs is None:
         return {}
-    if args.env not in ("jaco", "jaco8", "franka"):
-        raise AsqError(f"--pairs applies to an arm's pool (jaco, franka), not to {args.env!r}")
+    if not _is_arm(args.env):
+        raise AsqError(f"--pairs applies to an arm's pool (jaco, franka, a scene file), not to {args.env!r}")
     return {"pairs": args.pairs}
+
+
+def _warn(text: str) -> None:
+    print(f"asq: warning: {text}", file=sys.stderr)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -92,7 +108,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     progress = not args.json and sys.stderr.isatty()
     options = _env_options(args)
-    if args.env in ("jaco", "jaco8", "jaco-plain", "franka"):
+    if _is_arm(args.env):
         options["progress"] = progress
     demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress, args.detector)
     env, pool, levels, report = demo.env, demo.pool, demo.levels, demo.report
@@ -159,8 +175,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
         raise AsqError("give --pool or --env, not both: --env uses the environment's own pool")
     if args.pairs and not args.env:
         raise AsqError("--pairs sets the size of an environment's pool; it applies with --env only")
+    env = None
     if args.env:
-        pool, demo_names, demo_raw = _environment_demonstrations(args.env, args.demos, args.pairs)
+        env, pool, demo_names, demo_raw, recorded = _environment_demonstrations(args.env, args.demos, args.pairs)
         pool_names, pool_raw = list(pool.names), pool.raw
     elif not args.pool:
         raise AsqError("give --pool POOL.csv (your candidate trajectories) or --env ENV (a built-in environment's pool)")
@@ -175,8 +192,16 @@ def cmd_detect(args: argparse.Namespace) -> int:
     demo_raw = demo_raw[:, [demo_names.index(n) for n in pool_names]]
     if len(demo_raw) < 2:
         raise AsqError(f"need at least 2 demonstrations to compute a variance, got {len(demo_raw)}")
-    if not args.env:
+    beta = args.beta if args.beta is not None else (env.beta_ref if env is not None else DEFAULT_BETA)
+    if env is None:
+        from .coverage import coverage_warning, outside_range
+
         pool = TrajectoryPool(pool_raw, [Feature(n) for n in pool_names], split_seed=args.seed)
+        outside = coverage_warning(outside_range(pool.raw[pool.indices("train")], demo_raw, pool.names))
+    else:
+        from .envs.arm.demos import pool_coverage
+
+        outside = pool_coverage(env.arm, pool, recorded)
     demos = pool.normalize(demo_raw)
     n = len(demos)
     prior, analysed, relevance = None, pool, None
@@ -187,24 +212,29 @@ def cmd_detect(args: argparse.Namespace) -> int:
         relevance = _ask_llm(task, args) if args.relevance == "llm" else static_relevance(task)
         kept, prior = relevance_prior(relevance, pool_names, args.prior_strength)
         analysed = pool.select(kept)
-    references = cached_references(analysed, args.beta, n, seed=args.seed, use_cache=not args.no_cache,
+    references = cached_references(analysed, beta, n, seed=args.seed, use_cache=not args.no_cache,
                                    progress=not args.json and sys.stderr.isatty())
     joint = None
     if args.detector == "joint":
         from .joint import cached_joint_references
 
-        joint = cached_joint_references(analysed, args.beta, n, seed=args.seed, use_cache=not args.no_cache,
+        joint = cached_joint_references(analysed, beta, n, seed=args.seed, use_cache=not args.no_cache,
                                         progress=not args.json and sys.stderr.isatty())
         if not joint.all_hypotheses:
             print(f"asq: note: {len(references.names)} features: the joint detector scores the {len(joint.masks)} "
                   f"sampled hypotheses of the references, not all 2^{len(references.names)}", file=sys.stderr)
     detection = detect(demos, references, prior, names=pool.names, joint=joint)
-    text = explanation(make_query(detection.underspecified, pool.features, args.task))
+    task = args.task or (env.task if env is not None else "do the task")
+    text = explanation(make_query(detection.underspecified, pool.features, task))
     _warn_floored(detection)
+    if outside:
+        _warn(outside)
     if args.json:
         print(json.dumps({
             "underspecified": list(detection.underspecified),
             **_detection_json(detection),
+            "beta": beta,
+            **({"env": env.spec or env.name, "scene_key": env.arm.scene_key()} if env is not None else {}),
             "explanation": text,
             **({"relevance": relevance.to_dict()} if relevance else {}),
         }, indent=2))
@@ -212,8 +242,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
     if relevance:
         dropped = [n for n in pool.names if n not in references.names]
         print(f"Relevance ({relevance.source}): left out of detection: {', '.join(dropped) or 'nothing'}")
+    whose = ", the environment's" if env is not None and args.beta is None else ""
     print(f"{n} demonstrations over {pool.k} features, references from {len(pool.indices('train'))} "
-          f"training trajectories of the pool (beta_ref {args.beta:g}).\n")
+          f"training trajectories of the pool (beta_ref {beta:g}{whose}).\n")
     _print_variances(detection)
     print()
     _print_posterior(detection)
@@ -222,37 +253,56 @@ def cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _environment_demonstrations(env_name: str, path: str, pairs: int | None = None):
-    """An arm environment's pool, and the feature names and sums of a ``demos.npz`` made for it."""
-    from .envs.arm.demos import load_demonstrations
+def _arm_environment(env_name: str, pairs: int | None = None, what: str = "recorded demonstrations"):
+    """The arm environment of ``--env`` (a name or a scene file); a one-line error for one without an arm."""
     from .envs.base import get_environment
 
     env = get_environment(env_name, **({"pairs": pairs} if pairs else {}))
     if env.arm is None:
-        raise AsqError(f"{env_name!r} is not an arm environment; recorded demonstrations need one (jaco, franka)")
+        raise AsqError(f"{env_name!r} is not an arm environment; {what} need one (jaco, franka, or a scene file "
+                       "path/to/scene.json)")
+    return env
+
+
+def _made_elsewhere(path: str, what: str, made_with: str, key: str, env) -> str:
+    """The refusal of a file made in another scene: the scene it was made in, and the option that uses it."""
+    here = f"{env.name}'s scene ({env.option}, scene key {env.arm.scene_key()[:12]})"
+    redo = {"imported": "import the recordings", "learned": "learn it"}[what]
+    if made_with:
+        return (f"{path} was {what} in the scene of --env {made_with} (scene key {key[:12]}), not in {here}; "
+                f"use it with --env {made_with}, or {redo} again with {env.option}")
+    return (f"{path} was {what} in another scene or robot (scene key {key[:12] or 'unknown'}) than {here}; "
+            f"use it with the --env it was made with, or redo it with {env.option}")
+
+
+def _environment_demonstrations(env_name: str, path: str, pairs: int | None = None):
+    """An arm environment, its pool, and the feature names, sums and whole record of a ``demos.npz`` made for it."""
+    from .envs.arm.demos import load_demonstrations
+
+    env = _arm_environment(env_name, pairs)
     demos = load_demonstrations(path)
     if demos.scene_key != env.arm.scene_key():
-        raise AsqError(f"{path} was imported for another scene or robot than {env_name}'s; import the recordings "
-                       f"again with --env {env_name}")
+        raise AsqError(_made_elsewhere(path, "imported", demos.made_with, demos.scene_key, env))
     missing = [n for n in env.names if n not in demos.feature_names]
     if missing:
         raise AsqError(f"{path} was imported for another scene: it lacks the features {', '.join(missing)}")
     columns = [demos.feature_names.index(n) for n in env.names]
-    return env.make_pool(), list(env.names), demos.features[:, columns]
+    return env, env.make_pool(), list(env.names), demos.features[:, columns], demos
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
-    from .envs.arm.demos import import_demonstrations, load_joint_map, save_demonstrations
-    from .envs.base import get_environment
+    from .envs.arm.demos import import_demonstrations, load_joint_map, pool_coverage, save_demonstrations
 
-    env = get_environment(args.env)
-    if env.arm is None:
-        raise AsqError(f"{args.env!r} is not an arm environment; recordings need one (jaco, franka)")
+    env = _arm_environment(args.env, args.pairs, "recordings")
     joint_map = load_joint_map(args.joint_map) if args.joint_map else None
     if args.split_gap is not None and not args.split_gap > 0:
         raise AsqError(f"--split-gap must be a positive number of seconds, got {args.split_gap}")
-    demos = import_demonstrations(env.arm, args.paths, args.topic, joint_map, args.split_gap)
+    demos = import_demonstrations(env.arm, args.paths, args.topic, joint_map, args.split_gap, args.limit_tolerance,
+                                  env.spec or env.name, _warn)
     path = save_demonstrations(demos, args.out)
+    outside = pool_coverage(env.arm, env.make_pool(), demos)
+    if outside:
+        _warn(outside)
     if args.json:
         print(json.dumps({"path": str(path), "demonstrations": len(demos), "source": list(demos.source),
                           "features": dict(zip(demos.feature_names, demos.features.T.tolist()))}, indent=2))
@@ -294,21 +344,18 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from .irl import WeightedMaxEntIRL
     from .weighting import demonstration_rationalities
 
-    pool, names, initial = _environment_demonstrations(args.env, args.demos, args.pairs)
+    env, pool, names, initial, _ = _environment_demonstrations(args.env, args.demos, args.pairs)
     targeted = np.zeros((0, len(names)))
     if args.targeted:
-        targeted = _environment_demonstrations(args.env, args.targeted, args.pairs)[2]
+        targeted = _environment_demonstrations(args.env, args.targeted, args.pairs)[3]
     elif args.asked:
         raise AsqError("--asked names what the targeted demonstrations focus on; give them with --targeted FILE")
     asked = tuple(a.strip() for a in args.asked.split(",") if a.strip()) if args.asked else ()
-    from .envs.base import get_environment
-
-    env = get_environment(args.env, **_env_options(args))
     levels = _levels(args, env, pool, max(2, len(initial)))
     betas = demonstration_rationalities(tuple(names), len(initial), len(targeted), asked, levels, args.weights)
     demos = pool.normalize(np.concatenate([initial, targeted]))
     theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(demos, betas, pool.phi("train")).theta_
-    record = {"env": env.name, "scene_key": env.arm.scene_key(), "pool": pool.fingerprint(),
+    record = {"env": env.name, "made_with": env.spec or env.name, "scene_key": env.arm.scene_key(), "pool": pool.fingerprint(),
               "features": list(names), "theta": theta.tolist(), "weights": args.weights,
               "beta_high": levels.high, "beta_low": levels.low, "asked": list(asked),
               "initial_demonstrations": len(initial), "targeted_demonstrations": len(targeted),
@@ -321,28 +368,57 @@ def cmd_learn(args: argparse.Namespace) -> int:
     return 0
 
 
+def _goal(text: str) -> np.ndarray:
+    try:
+        goal = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        goal = np.zeros(0)
+    if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+        raise argparse.ArgumentTypeError(f"must be three numbers x,y,z in metres in the robot's base frame, got {text!r}")
+    return goal
+
+
+_goal.__name__ = "point"
+
+
+def _rollout_rows(args: argparse.Namespace, env, pool) -> tuple[np.ndarray, str]:
+    """The pool trajectories a rollout chooses from: those to ``--target``, or those ending near ``--goal``."""
+    if (args.target is None) == (args.goal is None):
+        raise AsqError("give --target NAME (a scene with named targets) or --goal x,y,z (any scene), not both")
+    if args.target is not None:
+        named = list(env.arm.scene.endpoints.targets)
+        if not named:
+            raise AsqError(f"{env.name}'s goals are sampled, not named: give --goal x,y,z instead of --target")
+        if args.target not in named:
+            raise AsqError(f"unknown target {args.target!r}; {env.name}'s targets: {', '.join(named)}")
+        return np.flatnonzero(np.asarray(pool.info["target"]) == args.target), f"to target {args.target}"
+    if not args.goal_tolerance > 0:
+        raise AsqError(f"--goal-tolerance must be a positive number of metres, got {args.goal_tolerance}")
+    ends = env.arm.ends(pool.info["q"])[:, 1]
+    gap = np.linalg.norm(ends - args.goal, axis=1)
+    rows = np.flatnonzero(gap <= args.goal_tolerance)
+    if not len(rows):
+        near = int(np.argmin(gap))
+        raise AsqError(f"no pool trajectory ends within --goal-tolerance {args.goal_tolerance:g} m of "
+                       f"({', '.join(f'{v:g}' for v in args.goal)}); the nearest ends {gap[near]:.3f} m away, at "
+                       f"({', '.join(f'{v:.3f}' for v in ends[near])})")
+    where = ", ".join(f"{v:g}" for v in args.goal)
+    return rows, f"ending within {args.goal_tolerance:g} m of ({where})"
+
+
 def cmd_rollout(args: argparse.Namespace) -> int:
-    from .envs.base import get_environment
     from .files import read_mapping
-    from .rollout import best_trajectory, time_scale, write_trajectory
+    from .rollout import FORMATS, best_trajectory, time_scale, write_trajectory
 
-    env = get_environment(args.env, **_env_options(args))
-    if env.arm is None:
-        raise AsqError(f"{args.env!r} is not an arm environment")
-    from .rollout import FORMATS
-
+    env = _arm_environment(args.env, args.pairs, "rollouts")
     if Path(args.out).suffix not in FORMATS:
         raise AsqError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
-    named = list(env.arm.scene.endpoints.targets)
-    if not named:
-        raise AsqError(f"{env.name}'s trajectories have no named targets (its goals are sampled)")
-    if args.target not in named:
-        raise AsqError(f"unknown target {args.target!r}; {env.name}'s targets: {', '.join(named)}")
     record = read_mapping(args.theta, f"theta file {args.theta!r}")
     if not isinstance(record, dict) or record.get("features") != list(env.names) or "theta" not in record:
         raise AsqError(f"{args.theta} is not a theta file for {env.name} (features {', '.join(env.names)})")
     if record.get("scene_key", env.arm.scene_key()) != env.arm.scene_key():
-        raise AsqError(f"{args.theta} was learned in another scene or robot than {env.name}'s")
+        raise AsqError(_made_elsewhere(args.theta, "learned", str(record.get("made_with", "")),
+                                       str(record["scene_key"]), env))
     try:
         theta = np.asarray(record["theta"], dtype=float)
     except (TypeError, ValueError):
@@ -350,8 +426,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if theta.shape != (len(env.names),) or not np.all(np.isfinite(theta)):
         raise AsqError(f"{args.theta}: theta must be {len(env.names)} finite numbers")
     pool = env.make_pool()
-    targets = np.asarray(pool.info["target"])
-    rows = np.flatnonzero(targets == args.target)
+    rows, where = _rollout_rows(args, env, pool)
     phi = pool.phi_all[rows]
     scale = record.get("normalisation")
     if isinstance(scale, dict):  # rank in the units the reward was learned in, whatever this pool's range
@@ -366,20 +441,22 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     q = pool.info["q"][row]
     chain = env.arm.chain
     if args.start:
+        from .envs.arm.demos import check_limits
         from .recordings import read_recording
 
-        start = read_recording(args.start, chain.joint_names).q[-1]
-        if not chain.within_limits(start, tolerance=1e-6):
-            raise AsqError(f"the start pose from {args.start} is outside the joint limits")
+        recording, _ = check_limits(env.arm, read_recording(args.start, chain.joint_names))
+        start = recording.q[-1]
         delta = np.where(chain.continuous, np.mod(q[0] - start + np.pi, 2 * np.pi) - np.pi, q[0] - start)
         lead = start + np.linspace(0.0, 1.0, 11)[:-1, None] * delta  # continuous joints the short way
         turns = np.where(chain.continuous, start + delta - q[0], 0.0)  # whole turns, so the path joins up
         q = np.concatenate([lead, q + turns])
     t = time_scale(q, chain.velocity, args.speed)
     path = write_trajectory(args.out, t, q, chain.joint_names)
-    print(f"Wrote {path}: pool trajectory {row} to target {args.target}, the best of {len(rows)} under the learned "
-          f"reward{', after a straight move from the given start' if args.start else ''}; {len(q)} waypoints over "
-          f"{t[-1]:.2f} s, every joint at most {args.speed:g} of its velocity limit")
+    end = env.arm.ends(q[None])[0, 1]
+    print(f"Wrote {path}: pool trajectory {row} {where}, the best of {len(rows)} under the learned reward"
+          f"{', after a straight move from the given start' if args.start else ''}; it ends at "
+          f"({', '.join(f'{v:.3f}' for v in end)}); {len(q)} waypoints over {t[-1]:.2f} s, every joint at most "
+          f"{args.speed:g} of its velocity limit")
     return 0
 
 
@@ -648,7 +725,7 @@ def cmd_stats_lmm(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from .experiments.experiment import run_experiment
 
-    out = args.out or f"runs/{args.env}"
+    out = args.out or f"runs/{Path(args.env).stem}"  # a scene file's runs go under its name
     jobs, address = _run_resources(args)
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=jobs,
                             executor=args.executor, detector=args.detector, ray_address=address)
@@ -664,8 +741,9 @@ def _pool_summary(data) -> str:
             f"{int((data.split == 'test').sum())} test)")
 
 
-def _arm(args: argparse.Namespace):
-    """The arm of ``--env`` (in ``--scene`` when given); a one-line error for an environment without one."""
+def _arm(args: argparse.Namespace, named: bool = False):
+    """The arm of ``--env`` (in ``--scene`` when given), with the environment's name if ``named``; a one-line
+    error for an environment without one."""
     from .envs.arm import Arm, load_scene
     from .envs.base import get_environment
 
@@ -673,13 +751,14 @@ def _arm(args: argparse.Namespace):
     if env.arm is None:
         raise AsqError(f"`asq {args.command}` needs an arm environment (jaco, jaco8, jaco-plain, franka); "
                        f"{args.env!r} has none" + (": use `asq demo --plot`" if args.command == "render" else ""))
-    return Arm.from_scene(load_scene(args.scene)) if getattr(args, "scene", None) else env.arm
+    arm = Arm.from_scene(load_scene(args.scene)) if getattr(args, "scene", None) else env.arm
+    return (env.name, arm) if named else arm
 
 
 def cmd_pool(args: argparse.Namespace) -> int:
-    from .envs.arm import generate_pool, load_pool, pool_stats, save_pool
+    from .envs.arm import load_pool, pool_stats, save_pool
 
-    arm = _arm(args)
+    name, arm = _arm(args, named=True)
     if args.stats:
         data = load_pool(args.stats, arm.chain.dof)
         stats = pool_stats(data)
@@ -702,7 +781,9 @@ def cmd_pool(args: argparse.Namespace) -> int:
     import time
 
     start = time.perf_counter()
-    data = generate_pool(arm, args.pairs, args.per_pair, args.seed, progress=not args.quiet, label=args.env)
+    data = arm.cached_pool(name, args.pairs or arm.scene.pairs, args.per_pair, args.seed,
+                           progress=not args.quiet)
+    # the cache is what the other commands use (asq demos import/detect/learn/rollout --pairs N): built once
     path = save_pool(data, args.out)
     seconds = time.perf_counter() - start
     size = path.stat().st_size / 1e6
@@ -913,11 +994,19 @@ def _normalise(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
 class _Parser(argparse.ArgumentParser):
     """Usage errors in one line, naming the (sub)command whose ``--help`` shows its usage."""
 
+    def parse_args(self, args=None, namespace=None):  # unknown arguments: the subcommand's usage error, not ours
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            getattr(parsed, "subparser", self).error(f"unrecognized arguments: {' '.join(extras)}")
+        return parsed
+
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"asq: error: {message} (see '{self.prog} --help')\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .envs.arm.demos import LIMIT_TOLERANCE
+
     parser = _Parser(
         prog="asq",
         description="ASQ: find the reward features your demonstrations left underspecified, "
@@ -927,14 +1016,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="one whole teaching episode with a simulated human",
                           description="Run one ASQ teaching episode on a built-in environment with a simulated human.")
-    demo.add_argument("--env", default="grid", help="environment: grid, jaco, jaco8, jaco-plain or franka (default: grid)")
+    demo.add_argument("--env", default="grid", help="environment: grid, jaco, jaco8, jaco-plain, franka or a scene "
+                                                    "file (default: grid)")
     demo.add_argument("--neglect", nargs="+", metavar="FEATURE",
                       help="features the simulated person neglects (default: one at random)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     demo.add_argument("--initial", type=_int_at_least(2), default=10, help="initial demonstrations (default: 10)")
     demo.add_argument("--extra", type=_int_at_least(0), default=5, help="targeted demonstrations (default: 5)")
     demo.add_argument("--pairs", type=_int_at_least(1),
-                      help="Jaco only: start-goal pairs of the pool (default: 5000)")
+                      help="an arm's start-goal pairs of the pool (default: 5000)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
     _add_detector_argument(demo)
@@ -947,13 +1037,15 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--pool", help="CSV of candidate trajectories (builds the references)")
     detect.add_argument("--demos", required=True,
                         help="CSV of the initial demonstrations, or with --env a demos.npz from `asq demos import`")
-    detect.add_argument("--env", help="an arm environment whose pool builds the references (instead of --pool)")
+    detect.add_argument("--env", help="an arm environment (jaco, franka, or a scene file path/to/scene.json) whose "
+                                      "pool builds the references (instead of --pool)")
     detect.add_argument("--pairs", type=_int_at_least(1), help="with --env: start-goal pairs of its pool (default: 5000)")
-    detect.add_argument("--beta", type=_positive_float, default=50.0,
-                        help="rationality of the reference demonstrators (default: 50)")
+    detect.add_argument("--beta", type=_positive_float, default=None,
+                        help="rationality of the reference demonstrators (default: with --env, the environment's "
+                             f"beta_ref, 80 for the arms; with --pool, {DEFAULT_BETA:g})")
     detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
-    detect.add_argument("--task", default="do the task", metavar="TEXT",
-                        help='task phrase for the question (default: "do the task")')
+    detect.add_argument("--task", metavar="TEXT",
+                        help='task phrase for the question (default: the environment\'s, else "do the task")')
     detect.add_argument("--relevance", metavar="static|llm",
                         help="filter features by relevance: the task file's labels (static) or the language "
                              "model (llm); needs --task-file")
@@ -976,7 +1068,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "columns, an NPZ with t and q), resample each demonstration to the pool's waypoints uniformly "
                     "in time, compute the environment's features, and write demos.npz. Nothing is written when any "
                     "input is refused.")
-    importer.add_argument("--env", required=True, help="arm environment: jaco or franka")
+    importer.add_argument("--env", required=True, help="arm environment: jaco, franka, or a scene file (path/to/scene.json or .toml)")
     importer.add_argument("paths", nargs="+", metavar="PATH", help="recordings, one demonstration each unless "
                                                                    "--split-gap cuts them")
     importer.add_argument("--out", required=True, help="the demos.npz to write")
@@ -984,6 +1076,12 @@ def build_parser() -> argparse.ArgumentParser:
     importer.add_argument("--joint-map", metavar="FILE", help="TOML/JSON: robot joint name -> recorded name")
     importer.add_argument("--split-gap", type=float, metavar="SECONDS",
                           help="cut recordings where the arm rests (or no sample arrives) this long")
+    importer.add_argument("--limit-tolerance", type=float, default=LIMIT_TOLERANCE, metavar="RAD",
+                          help="readings beyond a URDF joint limit by at most this are clipped to it, with a "
+                               f"warning; further, the recording is refused (default: {LIMIT_TOLERANCE:g} rad)")
+    importer.add_argument("--pairs", type=_int_at_least(1),
+                          help="start-goal pairs of the environment's pool, against which the recordings' coverage "
+                               "is checked (default: 5000)")
     importer.add_argument("--json", action="store_true", help="print one JSON document")
     importer.set_defaults(func=cmd_demos)
 
@@ -991,7 +1089,7 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Weighted MaxEnt IRL on an environment's pool from demos.npz; with "
                                        "--targeted, ASQ's weighting (beta_low on the asked features in the initial "
                                        "demonstrations, beta_high on them in the targeted ones).")
-    learn.add_argument("--env", required=True, help="arm environment: jaco or franka")
+    learn.add_argument("--env", required=True, help="arm environment: jaco, franka, or a scene file (path/to/scene.json or .toml)")
     learn.add_argument("--demos", required=True, help="demos.npz of the initial demonstrations")
     learn.add_argument("--targeted", metavar="FILE", help="demos.npz of targeted demonstrations")
     learn.add_argument("--asked", metavar="F1,F2", help="the features the targeted demonstrations were asked about")
@@ -1003,12 +1101,17 @@ def build_parser() -> argparse.ArgumentParser:
     learn.set_defaults(func=cmd_learn)
 
     rollout = sub.add_parser("rollout", help="the trajectory a learned reward ranks best, timed for a controller",
-                             description="Pick the pool trajectory to --target that the learned reward ranks best, "
+                             description="Pick the pool trajectory to --target (or ending near --goal) that the "
+                                         "learned reward ranks best, "
                                          "time it so that no joint exceeds --speed of its velocity limit, and "
                                          "write it as CSV, JSON (trajectory_msgs/JointTrajectory) or an MCAP bag.")
-    rollout.add_argument("--env", required=True, help="arm environment with named targets: franka")
+    rollout.add_argument("--env", required=True, help="arm environment: jaco, franka, or a scene file (path/to/scene.json or .toml)")
     rollout.add_argument("--theta", required=True, help="theta.json from `asq learn`")
-    rollout.add_argument("--target", required=True, help="target name, e.g. C")
+    rollout.add_argument("--target", help="a named target of the scene, e.g. C (franka)")
+    rollout.add_argument("--goal", type=_goal, metavar="X,Y,Z",
+                         help="or a point in the base frame (m): the trajectory must end near it (sampled goals)")
+    rollout.add_argument("--goal-tolerance", type=float, default=GOAL_TOLERANCE, metavar="M",
+                         help=f"how near --goal a trajectory must end (default: {GOAL_TOLERANCE:g} m)")
     rollout.add_argument("--start", metavar="FILE", help="a recording whose last sample is the arm's current pose "
                                                          "(the rollout first moves from it in a straight line)")
     rollout.add_argument("--speed", type=float, default=0.5,
@@ -1141,13 +1244,15 @@ def build_parser() -> argparse.ArgumentParser:
     pool = sub.add_parser("pool", help="build or describe an arm's trajectory pool",
                           description="Build an arm environment's pool (pool.npz: joint positions, features, split, "
                                       "pair, target) or print its feature statistics.")
-    _add_env_argument(pool, "jaco", "arm environment: jaco or franka")
+    _add_env_argument(pool, "jaco", "arm environment: jaco, franka, or a scene file (path/to/scene.json or .toml)")
     pool.add_argument("--out", help="folder to write pool.npz into")
-    pool.add_argument("--pairs", type=_int_at_least(1), default=5000, help="start-goal pairs (default: 5000)")
+    pool.add_argument("--pairs", type=_int_at_least(1),
+                      help="start-goal pairs (default: the scene's pool.pairs, 5000 unless it says otherwise)")
     pool.add_argument("--per-pair", type=_int_at_least(1), default=10,
                       help="perturbed trajectories per pair (default: 10)")
     pool.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    pool.add_argument("--scene", help="scene file (JSON or TOML; default: the shipped scene)")
+    pool.add_argument("--scene", help="the environment's robot in this scene file instead of its own (or give the "
+                                      "scene file as --env)")
     pool.add_argument("--stats", metavar="DIR", help="describe the pool in DIR instead of building one")
     pool.add_argument("--quiet", action="store_true", help="no progress bar")
     pool.add_argument("--json", action="store_true", help="print one JSON document")
@@ -1156,7 +1261,7 @@ def build_parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="pictures of an arm's scene and trajectories",
                             description="Draw the scene with the arm along one trajectory (PyBullet, headless) "
                                         "and/or a top-down plot of tool paths.")
-    _add_env_argument(render, "jaco", "arm environment: jaco or franka")
+    _add_env_argument(render, "jaco", "arm environment: jaco, franka, or a scene file (path/to/scene.json or .toml)")
     render.add_argument("--pool", required=True, help="folder with pool.npz")
     render.add_argument("--index", type=int, default=0, help="trajectory to draw (default: 0)")
     render.add_argument("--out", help="PNG of the 3-D scene")
@@ -1182,8 +1287,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment = sub.add_parser("experiment", help="the paper's simulated experiment on an environment",
                                 description="Each feature underspecified in turn, 10 initial and 0-5 extra "
                                             "demonstrations, the five methods; writes results.csv, figure.png, summary.md.")
-    _add_env_argument(experiment, "grid", "environment: grid, jaco, jaco8 (8 features, filtered by relevance) or "
-                                          "franka")
+    _add_env_argument(experiment, "grid", "environment: grid, jaco, jaco8 (8 features, filtered by relevance), "
+                                          "franka or a scene file")
     experiment.add_argument("--seeds", type=_int_at_least(1), default=5, help="number of seeds (default: 5)")
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
     _add_features_argument(experiment)

@@ -92,8 +92,7 @@ def test_the_readme_example_runs_from_bags_to_a_rollout(franka, tmp_path, monkey
     outputs = {}
     for line in commands:
         argv = shlex.split(line)[1:]
-        if argv[0] != "demos":
-            argv += ["--pairs", PAIRS]
+        argv += ["--pairs", PAIRS]
         code = main(argv)
         out, err = capsys.readouterr()
         assert code == 0, f"{line}: {err}"
@@ -169,11 +168,15 @@ def test_files_made_for_another_scene_or_malformed_are_refused(franka, tmp_path,
     jaco_pool = jaco.make_pool()
     t, q = timed(jaco_pool.info["q"][0])
     np.savez(tmp_path / "jaco_rec.npz", t=t, q=q)
-    assert main(["demos", "import", "--env", "jaco", str(tmp_path / "jaco_rec.npz"), str(tmp_path / "jaco_rec.npz"),
-                 "--out", str(tmp_path / "jaco_demos.npz")]) == 0
+    assert main(["demos", "import", "--env", "jaco", "--pairs", "60", str(tmp_path / "jaco_rec.npz"),
+                 str(tmp_path / "jaco_rec.npz"), "--out", str(tmp_path / "jaco_demos.npz")]) == 0
     capsys.readouterr()
     code = main(["detect", "--env", "franka", "--pairs", PAIRS, "--demos", str(tmp_path / "jaco_demos.npz")])
-    assert code == 2 and "was imported for another scene or robot than franka's" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    # it names the scene the file was made in and the option that uses it, not the one that leads back here
+    assert "was imported in the scene of --env jaco (scene key" in err and "not in franka's scene" in err
+    assert "use it with --env jaco, or import the recordings again with --env franka" in err
     code = main(["detect", "--env", "franka", "--pool", "x.csv", "--demos", str(tmp_path / "jaco_demos.npz")])
     assert code == 2 and "not both" in capsys.readouterr().err
     (tmp_path / "theta.json").write_text(json.dumps({"features": list(env.names), "theta": "1, 1, 1, 1"}))
@@ -185,7 +188,7 @@ def test_files_made_for_another_scene_or_malformed_are_refused(franka, tmp_path,
                                                      "scene_key": "another"}))
     code = main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
                  "--target", "A", "--out", str(tmp_path / "r.csv")])
-    assert code == 2 and "learned in another scene" in capsys.readouterr().err
+    assert code == 2 and "was learned in another scene or robot (scene key anothe" in capsys.readouterr().err
 
 
 def test_a_rollout_ranks_in_the_units_the_reward_was_learned_in(franka, tmp_path, capsys):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,6 +36,10 @@ class Environment:
         demonstrations only (for learners too slow for the full grid there).
     arm: for a robot arm, its :class:`asqrl.envs.arm.Arm` (chain, scene,
         features): what pool files, pictures and recorded demonstrations need.
+    relevance: the task for :mod:`asqrl.relevance` when it is not a file
+        (a scene file's ``instruction`` and labels).
+    spec: what ``--env`` takes to get this environment back (its name, or
+        the path of its scene file).
     """
 
     name: str
@@ -49,6 +54,8 @@ class Environment:
     task_file: str | None = None
     quick_demo_tuning: bool = False
     arm: object | None = field(default=None, repr=False)
+    relevance: RelevanceTask | None = field(default=None, repr=False)
+    spec: str = ""
 
     def conditions(self, size: int = 1) -> list[tuple[str, ...]]:
         """Every set of ``size`` task-relevant features (θ* ≠ 0), each underspecified in turn."""
@@ -56,14 +63,19 @@ class Environment:
         return [tuple(c) for c in itertools.combinations(relevant, size)]
 
     @property
+    def option(self) -> str:
+        """``--env`` and its value, as a message tells the user to write it."""
+        return f"--env {self.spec or self.name}"
+
+    @property
     def names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.features)
 
     def relevance_task(self) -> RelevanceTask:
         """The environment's task file, restricted to the features of this setting."""
-        if self.task_file is None:
+        if self.task_file is None and self.relevance is None:
             raise AsqError(f"environment {self.name!r} has no task description; give --task-file FILE")
-        task = load_task(self.task_file)
+        task = load_task(self.task_file) if self.task_file is not None else self.relevance
         missing = [n for n in self.names if n not in task.names]
         if missing:
             raise AsqError(f"{task.source} does not describe {', '.join(missing)}")
@@ -81,12 +93,29 @@ def register(name: str, factory: Callable[..., Environment]) -> None:
     _REGISTRY[name] = factory
 
 
+SCENE_SUFFIXES = (".json", ".toml")
+
+
+def is_scene_file(name: str) -> bool:
+    """True when ``--env`` names a scene file (by its suffix) rather than a shipped environment."""
+    return Path(name).suffix.lower() in SCENE_SUFFIXES
+
+
 def get_environment(name: str, **options) -> Environment:
-    """Look an environment up by name; ``options`` go to its factory (e.g. ``features=8``)."""
+    """An environment by name, or from a scene file (``path/to/scene.json`` or ``.toml``, :mod:`asqrl.envs.arm`);
+    ``options`` go to its factory (e.g. ``features=8``, ``pairs=1000``)."""
     from . import franka, grid, jaco  # noqa: F401  (they register themselves)
 
+    if is_scene_file(name):
+        from .arm import scene_environment
+
+        try:
+            return scene_environment(name, **options)
+        except TypeError as exc:
+            raise AsqError(f"a scene file's environment does not take these options: {exc}") from None
     if name not in _REGISTRY:
-        raise AsqError(f"unknown environment {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+        hint = "" if Path(name).suffix else " or a scene file (path/to/scene.json or .toml)"
+        raise AsqError(f"unknown environment {name!r}; available: {', '.join(sorted(_REGISTRY))}{hint}")
     try:
         return _REGISTRY[name](**options)
     except TypeError as exc:

@@ -304,7 +304,7 @@ class ArmView:
         self._aim(client)
         scene, sc = client.scene, self.scene
         scene.add_box("/table", color=(200, 180, 150), dimensions=(*sc.table_size, sc.table_thickness),
-                      position=(*sc.table_center, -sc.table_thickness / 2))
+                      position=(*sc.table_center, sc.table_top - sc.table_thickness / 2))
         for name, obj in sc.objects.items():
             self._add_object(scene, name, obj)
         with session.lock:
@@ -454,7 +454,7 @@ class ArmView:
         labels, the objects' boxes above the table top, the arm's links at the start."""
         sc = self.scene
         half = sc.table_size / 2
-        corners = [[sc.table_center[0] + i * half[0], sc.table_center[1] + j * half[1], 0.0]
+        corners = [[sc.table_center[0] + i * half[0], sc.table_center[1] + j * half[1], sc.table_top]
                    for i in (-1, 1) for j in (-1, 1)]
         marks = np.vstack([self._targets(), self._start_position()[None]])
         back = self._view_axes()[0]
@@ -465,7 +465,7 @@ class ArmView:
             for i in (-0.5, 0.5):
                 for j in (-0.5, 0.5):
                     for k in (0.0, 1.0):
-                        boxes.append([low[0] + i * size[0], low[1] + j * size[1], max(low[2] + k * size[2], 0.0)])
+                        boxes.append([low[0] + i * size[0], low[1] + j * size[1], max(low[2] + k * size[2], sc.table_top)])
         links = self.arm.tool_frames(self.start_q)[0][:, None, :] + np.array([[-1, -1, 0], [1, 1, 0], [-1, 1, 0],
                                                                                [1, -1, 0]]) * 0.08  # their girth
         return np.vstack([corners, marks, marks + [0.0, 0.0, 0.03], labels, boxes, links.reshape(-1, 3)])
@@ -602,7 +602,8 @@ class ArmView:
         at a grazing angle can ask for a point metres away, and the arm would swing off after it."""
         sc = self.scene
         low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
-        return np.array([*np.clip(position[:2], low, high), np.clip(position[2], 0.0, MAX_LIFT)])
+        return np.array([*np.clip(position[:2], low, high),
+                         np.clip(position[2], sc.table_top, sc.table_top + MAX_LIFT)])
 
     def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
         """A drag of the cup's gizmo (``phase``: viser's start, update or end); grabs and releases are events."""

@@ -22,6 +22,8 @@ link, and names the codes and addresses they are sent back to at the end.
 
 from __future__ import annotations
 
+import dataclasses
+
 import itertools
 import os
 import re
@@ -379,9 +381,20 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
     if not path.is_file():
         raise AsqError(f"{label} does not exist")
     try:
-        return parse_protocol(tomllib.loads(path.read_text()), label)
+        protocol = parse_protocol(tomllib.loads(path.read_text()), label)
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise AsqError(f"cannot read {label}: {exc}") from None
+    return _beside(protocol, path.parent)
+
+
+def _beside(protocol: Protocol, folder: Path) -> Protocol:
+    """A scene file named as the environment is found relative to the study file (absolute paths stay)."""
+    from ..envs.base import is_scene_file
+
+    scene = Path(protocol.environment)
+    if is_scene_file(protocol.environment) and not scene.is_absolute() and (folder / scene).is_file():
+        return dataclasses.replace(protocol, environment=str(folder / scene))
+    return protocol
 
 
 @dataclass(frozen=True)

@@ -284,7 +284,7 @@ class Study:
             raise Conflict(f"participant {participant} is not at a demonstration "
                            f"({step.key if step else 'the study is finished'})")
         recording = read_recording(path, self.arm.chain.joint_names, self.protocol.bag_topic, joint_map)
-        check_limits(self.arm, recording)
+        recording, _ = check_limits(self.arm, recording)  # a few mrad past a limit is clipped, as on import
         t = (recording.t - recording.t[0]).tolist()
         return self.submit(participant, order, step.key, {"t": t, "q": recording.q.tolist()}, source="bag")
 

@@ -28,7 +28,7 @@ from .scene import ArmScene, load_scene, parse_scene
 
 GENERATOR_VERSION = 1  # bump when pool generation changes, so cached pools are rebuilt
 
-__all__ = ["Arm", "ArmPoolData", "ArmScene", "arm_environment", "generate_pool", "load_pool", "load_scene",
+__all__ = ["Arm", "ArmPoolData", "ArmScene", "arm_environment", "scene_environment", "generate_pool", "load_pool", "load_scene",
            "parse_scene", "pool_scene", "pool_stats", "save_pool"]
 
 
@@ -72,6 +72,10 @@ class Arm:
         """All link frames of (..., dof) ``q`` and the tool's position (..., 3) and rotation (..., 3, 3)."""
         pos, rot = self.chain.forward_kinematics(q)
         return pos, rot, pos[..., -1, :], rot[..., -1, :, :]
+
+    def ends(self, q: np.ndarray) -> np.ndarray:
+        """(N, 2, 3): the tool's position at the first and the last waypoint of (N, T, dof) joint paths."""
+        return self.tool_frames(np.asarray(q)[:, [0, -1]])[2]
 
     def trajectory_features(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Trajectory feature sums (N, k) of (N, T, dof) joint paths, and the tool's path (N, T, 3)."""
@@ -137,6 +141,8 @@ def arm_environment(
     n_iter: int = 1000,
     lr: float = 0.001,
     task_file: str | None = None,
+    relevance=None,
+    spec: str = "",
 ) -> Environment:
     """An :class:`Environment` for an arm scene: its first ``features`` declared features, its pool, its pictures.
 
@@ -173,4 +179,72 @@ def arm_environment(
         task_file=task_file,
         quick_demo_tuning=True,
         arm=arm,
+        relevance=relevance,
+        spec=spec,
     )
+
+
+TASK_FILE = "task.toml"  # a task file beside a scene file is its task's (instruction, descriptions, labels)
+
+
+def _learning(scene: ArmScene) -> dict:
+    """The scene's ``learning`` section: β_ref and the IRL's Adam settings (JacoRobot's by default)."""
+    label = scene.source or "scene"
+    spec = scene.raw.get("learning", {})
+    if not isinstance(spec, dict):
+        raise AsqError(f"{label}: learning must be a mapping with beta_ref, iterations and lr")
+    unknown = sorted(set(spec) - {"beta_ref", "iterations", "lr"})
+    if unknown:
+        raise AsqError(f"{label}: learning has unknown keys {', '.join(unknown)} (beta_ref, iterations, lr)")
+    from .scene import number
+
+    iterations = spec.get("iterations", 1000)
+    if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1:
+        raise AsqError(f"{label}: learning.iterations must be a whole number >= 1, got {iterations!r}")
+    return {"beta_ref": number(spec.get("beta_ref", 80.0), f"{label}: learning.beta_ref"), "n_iter": iterations,
+            "lr": number(spec.get("lr", 0.001), f"{label}: learning.lr")}
+
+
+def _scene_task(scene: ArmScene, folder: Path):
+    """The task phrase, and the relevance task: a task file (``task_file``, else ``task.toml`` beside the scene),
+    else the scene's ``instruction`` and its features' ``label``s, else none."""
+    from ...relevance.task import parse_task
+
+    label = scene.source or "scene"
+    raw = scene.raw
+    phrase = raw.get("task", "do the task")
+    if not isinstance(phrase, str) or not phrase.strip():
+        raise AsqError(f"{label}: task must be the phrase after 'Show me how best to', e.g. 'carry the cup'")
+    named = raw.get("task_file")
+    if named is not None:
+        if not isinstance(named, str) or not (folder / named).is_file():
+            raise AsqError(f"{label}: task_file {named!r} does not exist (a path relative to the scene file)")
+        return phrase.strip(), str(folder / named), None
+    if (folder / TASK_FILE).is_file() and "instruction" not in raw:
+        return phrase.strip(), str(folder / TASK_FILE), None
+    if "instruction" not in raw:
+        return phrase.strip(), None, None
+    features = {}
+    for spec, feature in zip(raw.get("features", []), scene.features):
+        entry = {"description": feature["description"] or feature["name"]}
+        if isinstance(spec, dict) and "label" in spec:
+            entry["label"] = spec["label"]
+        features[feature["name"]] = entry
+    return phrase.strip(), None, parse_task({"instruction": raw["instruction"], "features": features}, label)
+
+
+def scene_environment(path: str | os.PathLike[str], pairs: int | None = None, progress: bool = False,
+                      features: int | None = None) -> Environment:
+    """The environment of a scene file: its arm, its declared features, its pool, its task and learning settings.
+
+    The name is the scene's ``name`` (default: the file's name without its suffix);
+    ``--env path/to/scene.toml`` gives it back (:attr:`Environment.spec`).
+    """
+    scene = load_scene(path)
+    phrase, task_file, relevance = _scene_task(scene, Path(path).parent)
+    name = scene.raw.get("name", Path(path).stem)
+    if not isinstance(name, str) or not name.strip():
+        raise AsqError(f"{scene.source}: name must be a non-empty string")
+    return arm_environment(name.strip(), scene, phrase, features=features, pairs=pairs or scene.pairs,
+                           progress=progress,
+                           task_file=task_file, relevance=relevance, spec=str(path), **_learning(scene))

@@ -12,7 +12,7 @@ features. ``demos.npz`` keeps ``q`` (demonstrations × waypoints × joints),
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +23,9 @@ from ...files import atomic_path, read_mapping
 from ...recordings import DEFAULT_TOPIC, Recording, read_recording, resample, split_at_pauses
 from .pool import N_WAYPOINTS
 
-LIMIT_TOLERANCE = 1e-6  # rad or m: encoders report a hair beyond a limit the arm sits on
+LIMIT_TOLERANCE = 0.01  # rad (m for a prismatic joint): how far a reading may pass a URDF limit and be clipped
+# Encoders and controllers let an arm that sits on a limit report a few mrad beyond it (the recordings of issue 20:
+# at most 6 mrad); 10 mrad (0.57°) takes that and refuses anything more, which is a wrong URDF or a wrong joint map.
 
 
 @dataclass
@@ -37,6 +39,7 @@ class Demonstrations:
     raw_q: np.ndarray
     raw_start: np.ndarray
     scene_key: str = ""  # the scene and robot they were featurised in (Arm.scene_key)
+    made_with: str = ""  # the --env they were imported with (a name or a scene file's path)
 
     def __len__(self) -> int:
         return len(self.q)
@@ -50,15 +53,46 @@ def load_joint_map(path: str | os.PathLike[str]) -> dict[str, str]:
     return dict(data)
 
 
-def check_limits(arm, recording: Recording) -> None:
-    """Refuse a recording whose joints leave their limits, naming the joint and the time."""
+@dataclass(frozen=True)
+class Clipped:
+    """The largest overshoot of a joint limit that was clipped: which joint, by how much, when, in which file."""
+
+    joint: str
+    excess: float
+    seconds: float
+    source: str
+    recordings: int = 1  # how many recordings were clipped in all
+
+
+def check_limits(arm, recording: Recording, tolerance: float = LIMIT_TOLERANCE) -> tuple[Recording, Clipped | None]:
+    """Clip readings beyond a joint limit by at most ``tolerance``; refuse a recording that goes further,
+    naming the joint and the time. Returns the (clipped) recording and its largest clipped excess, if any."""
     chain = arm.chain
-    outside = (recording.q < chain.lower - LIMIT_TOLERANCE) | (recording.q > chain.upper + LIMIT_TOLERANCE)
+    if not tolerance >= 0:
+        raise AsqError(f"--limit-tolerance must be a number of radians >= 0, got {tolerance}")
+    q = recording.q
+    excess = np.maximum(chain.lower - q, q - chain.upper)  # > 0 beyond a limit; -inf/nan-free for infinite limits
+    outside = excess > tolerance
     if np.any(outside):
         row, col = (int(v) for v in np.argwhere(outside)[0])
-        raise AsqError(f"{recording.source}: joint {chain.joint_names[col]} is at {recording.q[row, col]:.4f} at "
+        raise AsqError(f"{recording.source}: joint {chain.joint_names[col]} is at {q[row, col]:.4f} at "
                        f"{recording.t[row] - recording.t[0]:.3f} s, outside its limits "
-                       f"[{chain.lower[col]:.4f}, {chain.upper[col]:.4f}]")
+                       f"[{chain.lower[col]:.4f}, {chain.upper[col]:.4f}] by {excess[row, col]:.4f}, more than "
+                       f"--limit-tolerance {tolerance:g}")
+    if not np.any(excess > 0):
+        return recording, None
+    row, col = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    clipped = Recording(recording.t, np.clip(q, chain.lower, chain.upper), recording.joint_names, recording.source)
+    return clipped, Clipped(chain.joint_names[col], float(excess[row, col]),
+                            float(recording.t[row] - recording.t[0]), recording.source)
+
+
+def clipped_warning(clipped: Sequence[Clipped], tolerance: float) -> str:
+    """One line for all the recordings whose readings were clipped to the limits: the largest excess."""
+    worst = max(clipped, key=lambda c: c.excess)
+    return (f"clipped {len(clipped)} recording(s) to the URDF's joint limits (readings beyond them by at most "
+            f"--limit-tolerance {tolerance:g} rad); the largest excess: joint {worst.joint} by {worst.excess:.4f} rad "
+            f"at {worst.seconds:.3f} s in {worst.source}")
 
 
 def import_demonstrations(
@@ -67,22 +101,33 @@ def import_demonstrations(
     topic: str = DEFAULT_TOPIC,
     joint_map: Mapping[str, str] | None = None,
     split_gap: float | None = None,
+    limit_tolerance: float = LIMIT_TOLERANCE,
+    made_with: str = "",
+    warn: Callable[[str], None] | None = None,
 ) -> Demonstrations:
-    """Read, check, cut, resample and featurise recordings; any refusal raises before anything is returned."""
+    """Read, check, cut, resample and featurise recordings; any refusal raises before anything is returned.
+
+    Readings past a joint limit by at most ``limit_tolerance`` are clipped to it, and
+    ``warn`` hears of it once, with the largest excess (:func:`clipped_warning`).
+    """
     if not paths:
         raise AsqError("give at least one recording")
     names = arm.chain.joint_names
     pieces: list[Recording] = []
+    clipped: list[Clipped] = []
     for path in paths:
-        recording = read_recording(path, names, topic, joint_map)
-        check_limits(arm, recording)
+        recording, excess = check_limits(arm, read_recording(path, names, topic, joint_map), limit_tolerance)
+        if excess is not None:
+            clipped.append(excess)
         pieces.extend(split_at_pauses(recording, split_gap) if split_gap else [recording])
+    if clipped and warn is not None:
+        warn(clipped_warning(clipped, limit_tolerance))
     q = np.stack([resample(p, N_WAYPOINTS) for p in pieces])
     features, _ = arm.trajectory_features(q)
     starts = np.cumsum([0] + [len(p.t) for p in pieces])[:-1]
     return Demonstrations(q, features, arm.names, names, tuple(p.source for p in pieces),
                           np.concatenate([p.t for p in pieces]), np.concatenate([p.q for p in pieces]), starts,
-                          arm.scene_key())
+                          arm.scene_key(), made_with)
 
 
 def save_demonstrations(demos: Demonstrations, path: str | os.PathLike[str]) -> Path:
@@ -94,7 +139,7 @@ def save_demonstrations(demos: Demonstrations, path: str | os.PathLike[str]) -> 
         np.savez_compressed(handle, q=demos.q, features=demos.features, feature_names=np.array(demos.feature_names),
                             joint_names=np.array(demos.joint_names), source=np.array(demos.source),
                             raw_t=demos.raw_t, raw_q=demos.raw_q, raw_start=demos.raw_start,
-                            scene_key=np.array(demos.scene_key))
+                            scene_key=np.array(demos.scene_key), made_with=np.array(demos.made_with))
     return path
 
 
@@ -111,10 +156,22 @@ def load_demonstrations(path: str | os.PathLike[str]) -> Demonstrations:
             demos = Demonstrations(f["q"], f["features"], tuple(str(n) for n in f["feature_names"]),
                                    tuple(str(n) for n in f["joint_names"]), tuple(str(s) for s in f["source"]),
                                    f["raw_t"], f["raw_q"], f["raw_start"],
-                                   str(f["scene_key"]) if "scene_key" in f.files else "")
+                                   str(f["scene_key"]) if "scene_key" in f.files else "",
+                                   str(f["made_with"]) if "made_with" in f.files else "")
     except (OSError, ValueError, KeyError, EOFError) as exc:
         raise AsqError(f"cannot read {where} (a demos.npz from `asq demos import`?): {exc}") from None
     if demos.q.ndim != 3 or demos.features.shape != (len(demos.q), len(demos.feature_names)) \
             or not np.all(np.isfinite(demos.features)):
         raise AsqError(f"{where} have inconsistent or non-finite arrays")
     return demos
+
+
+def pool_coverage(arm, pool, demos: Demonstrations) -> str | None:
+    """One line when the demonstrations lie outside what ``pool`` (a :class:`asqrl.pool.TrajectoryPool` of
+    ``arm``'s scene) covers: features beyond its training range, endpoints far from its trajectories' (:mod:`asqrl.coverage`)."""
+    from ...coverage import coverage_warning, far_endpoints, outside_range
+
+    columns = [demos.feature_names.index(n) for n in pool.names]
+    problems = outside_range(pool.raw[pool.indices("train")], demos.features[:, columns], pool.names)
+    problems += far_endpoints(arm.ends(pool.info["q"]), arm.ends(demos.q), [Path(s).name for s in demos.source])
+    return coverage_warning(problems)

@@ -125,7 +125,8 @@ def waypoint_features(frames: dict[str, tuple[np.ndarray, np.ndarray]], specs: S
                 gap = np.linalg.norm(pos - obj, axis=-1)
             cols.append(np.minimum(gap, s["cap"]))
         elif s["kind"] == "height":
-            cols.append(-pos[..., 2] if s["prefer"] == "low" else pos[..., 2])
+            above = pos[..., 2] - scene.table_top
+            cols.append(-above if s["prefer"] == "low" else above)
         else:
             cols.append(rot[..., :, AXIS_INDEX[s["axis"]]] @ s["world"])
     return np.stack(cols, axis=-1)

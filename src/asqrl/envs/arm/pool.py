@@ -4,14 +4,15 @@ For every pair, the tool's start and goal positions come from the scene's
 endpoints (random in a box above the table, or the mug's start and one of the
 named targets, each moved by up to ``jitter``) and are turned into joint
 configurations by the chain's damped least squares IK with the tool's upright
-axis pointing up, kept when within 1 cm. The shortest path is the straight line
+axis pointing up (or, with a tolerance, along a direction drawn uniformly in the
+cone of that half-angle about up; or free), kept when within 1 cm. The shortest path is the straight line
 in joint space (continuous joints take the short way round), 21 waypoints. Each
 of the pair's trajectories adds smooth bumps to the interior waypoints, in the
 minimum-jerk style of this line of work: with A the (n+2)×n second-difference
 matrix of the n = 19 interior waypoints and R = AᵀA, a bump centred at waypoint j
 is H_j = R⁻¹e_j (scaled to peak 1), added as α·H_j·uᵀ for a random amplitude α and
 a random unit joint direction u. Bumps vanish at both ends, so start and goal stay
-fixed. A trajectory whose tool dips below the table top or leaves the table's
+fixed. A trajectory whose tool dips below the table top (``table.top``) or leaves the table's
 footprint, or that leaves a joint's range, is rejected and replaced.
 
 Only what cannot be recomputed is stored (``pool.npz``): ``q`` (N, 21, dof) joint
@@ -73,11 +74,30 @@ def deformation_basis(n_interior: int = N_WAYPOINTS - 2) -> np.ndarray:
     return h / h.max(axis=0, keepdims=True)
 
 
+def upright_directions(tolerance_deg: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) unit directions uniform on the cap within ``tolerance_deg`` of world up (up itself for 0)."""
+    cos_t = 1.0 - rng.random(n) * (1.0 - np.cos(np.radians(tolerance_deg)))  # uniform in area on the cap
+    phi = rng.uniform(0.0, 2 * np.pi, n)
+    sin_t = np.sqrt(np.clip(1.0 - cos_t**2, 0.0, None))
+    return np.column_stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t])
+
+
 def reach(chain: Chain, scene: ArmScene, positions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """IK for (M, 3) tool positions from random starts, tool upright; returns q and which succeeded."""
-    q, err = chain.inverse_kinematics(positions, chain.random_configurations(len(positions), rng), link=scene.tool,
-                                      axis=AXES.index(scene.upright), direction=UP, iterations=IK_ITERATIONS)
-    return q, (err < IK_TOLERANCE) & chain.within_limits(q)
+    """IK for (M, 3) tool positions from random starts, the tool's upright axis as the scene asks (exactly up,
+    within a cone about up, or free); returns q and which succeeded."""
+    q0 = chain.random_configurations(len(positions), rng)
+    axis = AXES.index(scene.upright)
+    if scene.upright_tolerance >= 180:
+        q, err = chain.inverse_kinematics(positions, q0, link=scene.tool, iterations=IK_ITERATIONS)
+        return q, (err < IK_TOLERANCE) & chain.within_limits(q)
+    direction = UP if scene.upright_tolerance == 0 else upright_directions(scene.upright_tolerance, len(positions), rng)
+    q, err = chain.inverse_kinematics(positions, q0, link=scene.tool, axis=axis, direction=direction,
+                                      iterations=IK_ITERATIONS)
+    ok = (err < IK_TOLERANCE) & chain.within_limits(q)
+    if scene.upright_tolerance > 0:  # the axis is a soft goal of the IK: hold it to the cone
+        up = chain.forward_kinematics(q)[1][:, chain.link_index(scene.tool), :, axis]
+        ok &= up[:, 2] >= np.cos(np.radians(scene.upright_tolerance)) - 1e-3
+    return q, ok
 
 
 def sample_endpoints(chain: Chain, scene: ArmScene, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -193,7 +213,7 @@ def generate_pool(
             candidates = perturb(straight_paths(chain, q_start, q_goal), drawn, rng, basis, scene.amplitude)
             flat = candidates.reshape(-1, N_WAYPOINTS, chain.dof)
             feats, tool = arm.trajectory_features(flat)
-            valid = (tool[..., 2].min(axis=1) >= 0.0) & scene.over_table(tool[..., :2]) \
+            valid = (tool[..., 2].min(axis=1) >= scene.table_top) & scene.over_table(tool[..., :2]) \
                 & chain.within_limits(flat).all(axis=1)
             valid = valid.reshape(m, drawn)
             # the first per_pair valid candidates of each pair, for pairs that have enough

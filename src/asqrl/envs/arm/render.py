@@ -51,13 +51,17 @@ def build_scene(p, cid: int, scene) -> None:
     cx, cy = scene.table_center
     sx, sy = scene.table_size
     t = scene.table_thickness
-    floor = -scene.table_height_above_floor
+    top = scene.table_top
+    floor = top - scene.table_height_above_floor
     _box(p, cid, (cx, cy, floor - 0.01), (3, 3, 0.01), (0.82, 0.8, 0.76, 1))
-    _box(p, cid, (cx, cy, -t / 2), (sx / 2, sy / 2, t / 2), (0.62, 0.45, 0.3, 1))
+    _box(p, cid, (cx, cy, top - t / 2), (sx / 2, sy / 2, t / 2), (0.62, 0.45, 0.3, 1))
     for dx in (-1, 1):
         for dy in (-1, 1):
-            leg = (cx + dx * (sx / 2 - 0.05), cy + dy * (sy / 2 - 0.05), (floor - t) / 2)
-            _box(p, cid, leg, (0.025, 0.025, (-floor - t) / 2), (0.45, 0.32, 0.2, 1))
+            leg = (cx + dx * (sx / 2 - 0.05), cy + dy * (sy / 2 - 0.05), (floor + top - t) / 2)
+            _box(p, cid, leg, (0.025, 0.025, (top - t - floor) / 2), (0.45, 0.32, 0.2, 1))
+    if abs(top) > 1e-3:  # the base stands on a plinth (or in a recess): draw the plinth
+        low, high = min(top, 0.0), max(top, 0.0)
+        _box(p, cid, (0.0, 0.0, (low + high) / 2), (0.09, 0.09, (high - low) / 2), (0.35, 0.35, 0.38, 1))
     for name, o in scene.objects.items():
         rgba = (*o.color, 1)
         x, y, z = o.position

@@ -1,11 +1,13 @@
 """A tabletop arm scene, read from a file a user can copy and edit (JSON or TOML).
 
-World frame = robot base frame: z up, the table top at z = 0. The file names
+World frame = robot base frame: z up. The file names
 
 * ``robot``: ``urdf`` (a path, relative to the scene file, or ``package:NAME``
   for a URDF shipped in ``asqrl/envs/NAME/assets``) and ``tool`` (the link that
   carries the cup, whose frame the features read);
-* ``table``: ``center`` (x, y), ``size`` (x, y), ``thickness``, ``height_above_floor``;
+* ``table``: ``center`` (x, y), ``size`` (x, y), ``top`` (the height of the table top in
+  the base frame, default 0: a base mounted on a 10 cm plinth has ``top = -0.1``),
+  ``thickness``, ``height_above_floor``;
 * ``objects``: name → ``position`` (x, y, z of the base centre), ``size`` (x, y, z),
   optional ``color`` (r, g, b in [0, 1]) and ``shape`` (box, sphere, cylinder,
   person (drawn facing the table), laptop) for pictures;
@@ -18,9 +20,20 @@ World frame = robot base frame: z up, the table top at z = 0. The file names
   above the table top) or ``{"start": [x, y, z], "targets": {"A": [x, y, z], ...},
   "jitter": r}`` (one start, named targets; each pair's start and target moved by up
   to ``r`` metres);
-* ``upright``: the tool axis (``x``, ``y`` or ``z``) that must point up at the endpoints;
-* ``pool`` (optional): ``candidates`` (perturbed candidates drawn per kept
-  trajectory, default 2) and ``amplitude`` (rad, the largest bump, default 1.2);
+* ``upright``: the tool axis (``x``, ``y`` or ``z``) that points up at the endpoints, either
+  exactly (``"z"``), within a cone (``{axis = "z", tolerance = 25}``, degrees: each
+  endpoint's axis is drawn uniformly in the cone, so that a pool covers how people really
+  hold the cup), or not at all (``"any"``: the position alone is reached);
+* ``name``, ``task`` (optional): the scene's name and the phrase after "Show me how best
+  to ..." in the robot's question (default: the file's name, "do the task");
+* ``instruction`` (optional): the task in a sentence, for relevance (:mod:`asqrl.relevance`);
+  each feature may then carry a ``label`` (1 relevant, 0 not). A ``task.toml`` beside the
+  scene file, or the file named by ``task_file``, takes its place;
+* ``learning`` (optional): ``beta_ref`` (the reference demonstrators' β, default 80),
+  ``iterations`` and ``lr`` of the IRL's Adam (default 1000 at 0.001), JacoRobot's settings;
+* ``pool`` (optional): ``pairs`` (start–goal pairs, default 5000; ``--pairs`` overrides it),
+  ``candidates`` (perturbed candidates drawn per kept trajectory, default 2) and
+  ``amplitude`` (rad, the largest bump, default 1.2);
 * ``safety_radius`` (optional): the default cap of distance features.
 
 Every problem names the field it is in.
@@ -74,9 +87,12 @@ class ArmScene:
     features: tuple[dict, ...]
     endpoints: Endpoints
     upright: str = "z"
+    upright_tolerance: float = 0.0  # degrees the upright axis may lean at the endpoints (180: any orientation)
+    table_top: float = 0.0  # z of the table top in the base frame
     safety_radius: float = 0.5
     candidates: int = 2  # perturbed candidates drawn per kept trajectory (rejects are replaced from them)
     amplitude: float = 1.2  # rad, the largest bump of a perturbation
+    pairs: int = 5000  # start-goal pairs of the scene's pool unless a command says otherwise
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -112,7 +128,11 @@ def vector(value, where: str, positive: bool = False, length: int = 3) -> np.nda
 
 
 def number(value, where: str, positive: bool = True) -> float:
-    return float(vector([value], where, positive, 1)[0])
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise AsqError(f"{where} must be a number, got {value!r}")
+    if positive and value <= 0:
+        raise AsqError(f"{where} must be positive, got {value!r}")
+    return float(value)
 
 
 def load_scene(path: str | os.PathLike[str]) -> ArmScene:
@@ -186,9 +206,7 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
         parsed[str(name)] = SceneObject(vector(spec.get("position"), f"{label}: {name}.position"),
                                         vector(spec.get("size"), f"{label}: {name}.size", positive=True), color, shape)
     radius = number(data.get("safety_radius", 0.5), f"{label}: safety_radius")
-    upright = data.get("upright", "z")
-    if upright not in AXES:
-        raise AsqError(f"{label}: upright must be one of x, y, z, got {upright!r}")
+    upright, tolerance = _upright(data.get("upright", "z"), label)
     features = parse_features(data.get("features"), parsed, radius, label)
     pool = data.get("pool", {})
     if not isinstance(pool, dict):
@@ -197,12 +215,31 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
     if not isinstance(candidates, int) or isinstance(candidates, bool) or not 1 <= candidates <= 50:
         raise AsqError(f"{label}: pool.candidates must be a whole number from 1 to 50, got {candidates!r}")
     amplitude = number(pool.get("amplitude", 1.2), f"{label}: pool.amplitude")
+    pairs = pool.get("pairs", 5000)
+    if not isinstance(pairs, int) or isinstance(pairs, bool) or pairs < 1:
+        raise AsqError(f"{label}: pool.pairs must be a whole number >= 1, got {pairs!r}")
     return ArmScene(
         urdf, tool,
         vector(table.get("center"), f"{label}: table.center", length=2),
         vector(table.get("size"), f"{label}: table.size", positive=True, length=2),
         number(table.get("thickness", 0.04), f"{label}: table.thickness"),
         number(table.get("height_above_floor", 0.75), f"{label}: table.height_above_floor"),
-        parsed, features, _endpoints(data.get("endpoints"), label), upright, radius, candidates, amplitude, source,
-        data,
+        parsed, features, _endpoints(data.get("endpoints"), label), upright, tolerance,
+        number(table.get("top", 0.0), f"{label}: table.top", positive=False), radius, candidates, amplitude, pairs,
+        source, data,
     )
+
+
+def _upright(spec: object, label: str) -> tuple[str, float]:
+    """The upright axis and how far (degrees) it may lean: ``"z"``, ``{axis, tolerance}`` or ``"any"``."""
+    if spec == "any":
+        return "z", 180.0
+    if isinstance(spec, dict):
+        axis, tolerance = spec.get("axis", "z"), spec.get("tolerance", 0.0)
+        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0 <= tolerance <= 180:
+            raise AsqError(f"{label}: upright.tolerance must be degrees from 0 to 180, got {tolerance!r}")
+    else:
+        axis, tolerance = spec, 0.0
+    if axis not in AXES:
+        raise AsqError(f"{label}: upright must be one of x, y, z, any or {{axis, tolerance}}, got {spec!r}")
+    return str(axis), float(tolerance)
