@@ -194,8 +194,11 @@ def test_detect_warns_about_a_variance_no_reference_explains(capsys, user_data, 
     code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(path), "--json")
     assert code == 0
     assert json.loads(out)["floored"] == ["obstacle"]
-    assert err.startswith("asq: warning: the variance of obstacle lies outside both reference distributions")
-    assert err.count("\n") == 1
+    floored, outside = err.splitlines()
+    assert floored.startswith("asq: warning: the variance of obstacle lies outside both reference distributions")
+    # and the values themselves lie far outside the pool's range, which the second warning says
+    assert outside.startswith("asq: warning: the demonstrations lie outside what the pool covers")
+    assert "obstacle: 5 of 10 below the pool's range" in outside and "obstacle: 5 of 10 above" in outside
 
 
 def test_jaco_pool_stats_and_render(capsys, tmp_path):

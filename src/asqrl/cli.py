@@ -802,7 +802,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     data = load_pool(args.pool, arm.chain.dof)
     if not 0 <= args.index < len(data.q):
         raise AsqError(f"--index must be between 0 and {len(data.q) - 1}, got {args.index}")
-    if not args.scene:
+    if not args.scene and data.meta.get("scene") != arm.scene.raw:  # drawn in the scene the pool was built in
         arm = Arm.from_scene(pool_scene(data))
     if args.out:
         render_trajectory(arm, data.q[args.index], args.out)

@@ -101,15 +101,18 @@ def test_every_command_takes_a_scene_file_as_its_environment(tmp_path, capsys, m
     code, out, err = run(capsys, "render", "--env", scene, "--pool", "pool", "--top-down", "paths.png")
     assert code == 0 and Path("paths.png").stat().st_size > 0, err
     pool = env.make_pool()
-    human = np.argsort(-(pool.phi_all[:, 1:] @ np.ones(3)))  # low, far from the person, upright: laptop ignored
-    files = recordings(tmp_path / "rec", env, human[:8:2])
+    careful = np.argsort(-(pool.phi_all[:, 1:] @ np.ones(3)))[:100]  # low, far from the person, upright ...
+    by_laptop = careful[np.argsort(pool.phi_all[careful, 0])]
+    human = np.concatenate([by_laptop[:2], by_laptop[-2:]])  # ... and anywhere near the laptop or far from it
+    files = recordings(tmp_path / "rec", env, human)
     code, out, err = run(capsys, "demos", "import", "--env", scene, *files, "--out", "demos.npz")
     assert code == 0 and err == "", err
-    assert np.allclose(np.load("demos.npz")["features"], pool.raw[human[:8:2]], atol=1e-6)
+    assert np.allclose(np.load("demos.npz")["features"], pool.raw[human], atol=1e-6)
     code, out, err = run(capsys, "detect", "--env", scene, "--demos", "demos.npz", "--json")
     assert code == 0, err
     result = json.loads(out)
     assert result["beta"] == 80.0 and result["env"] == str(scene)  # the environment's β_ref, recorded
+    assert result["underspecified"] == ["laptop"]
     assert "Show me how best to carry the cup across the table" in result["explanation"]  # the scene's phrase
     code, out, _ = run(capsys, "detect", "--env", scene, "--demos", "demos.npz", "--json", "--beta", "50")
     assert code == 0 and json.loads(out)["beta"] == 50.0

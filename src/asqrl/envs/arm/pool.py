@@ -232,7 +232,8 @@ def generate_pool(
             bar.update(take)
     split = np.array(SPLITS)[random_split(len(q_out), seed)]
     pair = np.repeat(np.arange(pairs, dtype=np.int32), per_pair)
-    meta = {"scene": scene.raw, "scene_source": scene.source, "urdf": scene.urdf.name, "seed": seed, "pairs": pairs,
+    source = str(Path(scene.source).resolve()) if scene.source else ""  # its URDF is found from anywhere
+    meta = {"scene": scene.raw, "scene_source": source, "urdf": scene.urdf.name, "seed": seed, "pairs": pairs,
             "per_pair": per_pair}
     return ArmPoolData(q_out, f_out, tuple(f.name for f in arm.features), split, pair, t_out.astype(str), meta)
 
