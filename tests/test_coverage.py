@@ -22,7 +22,7 @@ def test_endpoints_far_from_every_pool_start_or_end():
     pool[:, 1] = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
     demos = np.array([[[0.01, 0, 0], [1, 0, 0.2]], [[0, 0, 0], [0, 1, 0]]])
     assert far_endpoints(pool, demos, ["a.csv", "b.csv"]) == [
-        "1 of 2 recorded ends lie farther than 0.05 m from every pool trajectory's end, up to 0.20 m (a.csv)"]
+        "1 of 2 recorded ends lie farther than 0.05 m from every pool trajectory's end, up to 0.200 m (a.csv)"]
     assert far_endpoints(pool, demos, ["a.csv", "b.csv"], distance=0.5) == []
 
 

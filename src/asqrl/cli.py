@@ -83,6 +83,12 @@ def _detection_json(detection) -> dict:
 ARM_ENVIRONMENTS = ("jaco", "jaco8", "jaco-plain", "franka")
 
 
+def _is_scene_file(env: str) -> bool:
+    from .envs.base import is_scene_file
+
+    return is_scene_file(env)
+
+
 def _is_arm(env: str) -> bool:
     """Does ``--env`` name an arm (a shipped one, or a scene file)?"""
     from .envs.base import is_scene_file
@@ -208,7 +214,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     if args.relevance:
         from .relevance import load_task, relevance_prior, static_relevance
 
-        task = load_task(args.task_file)
+        task = load_task(args.task_file) if args.task_file else env.relevance_task()  # the scene's, or its task file
         relevance = _ask_llm(task, args) if args.relevance == "llm" else static_relevance(task)
         kept, prior = relevance_prior(relevance, pool_names, args.prior_strength)
         analysed = pool.select(kept)
@@ -268,6 +274,10 @@ def _made_elsewhere(path: str, what: str, made_with: str, key: str, env) -> str:
     """The refusal of a file made in another scene: the scene it was made in, and the option that uses it."""
     here = f"{env.name}'s scene ({env.option}, scene key {env.arm.scene_key()[:12]})"
     redo = {"imported": "import the recordings", "learned": "learn it"}[what]
+    if made_with and made_with == env.spec:
+        return (f"{path} was {what} with --env {made_with} when its scene was another (scene key {key[:12]}, now "
+                f"{env.arm.scene_key()[:12]}): the robot, the features, the objects they read or the table top "
+                f"have changed since; {redo} again with {env.option}")
     if made_with:
         return (f"{path} was {what} in the scene of --env {made_with} (scene key {key[:12]}), not in {here}; "
                 f"use it with --env {made_with}, or {redo} again with {env.option}")
@@ -414,8 +424,13 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if Path(args.out).suffix not in FORMATS:
         raise AsqError(f"--out must end in {', '.join(FORMATS)}, got {args.out!r}")
     record = read_mapping(args.theta, f"theta file {args.theta!r}")
-    if not isinstance(record, dict) or record.get("features") != list(env.names) or "theta" not in record:
-        raise AsqError(f"{args.theta} is not a theta file for {env.name} (features {', '.join(env.names)})")
+    if not isinstance(record, dict) or "theta" not in record or not isinstance(record.get("features"), list):
+        raise AsqError(f"{args.theta} is not a theta file (from `asq learn`) for {env.name}")
+    if record["features"] != list(env.names):
+        made = f" in the scene of --env {record['made_with']}" if record.get("made_with") else ""
+        use = f"; use it with --env {record['made_with']}" if record.get("made_with") else ""
+        raise AsqError(f"{args.theta} was learned{made} over the features {', '.join(map(str, record['features']))}, "
+                       f"not {env.name}'s ({', '.join(env.names)}){use}")
     if record.get("scene_key", env.arm.scene_key()) != env.arm.scene_key():
         raise AsqError(_made_elsewhere(args.theta, "learned", str(record.get("made_with", "")),
                                        str(record["scene_key"]), env))
@@ -761,6 +776,9 @@ def cmd_pool(args: argparse.Namespace) -> int:
     name, arm = _arm(args, named=True)
     if args.stats:
         data = load_pool(args.stats, arm.chain.dof)
+        if "scene" in data.meta and data.meta["scene"] != arm.scene.raw:
+            _note(f"the pool in {args.stats} was built in another scene than {args.env}'s "
+                  f"({data.meta.get('scene_source') or 'its own'}): these are its statistics")
         stats = pool_stats(data)
         if args.json:
             print(json.dumps(stats, indent=2))
@@ -804,6 +822,9 @@ def cmd_render(args: argparse.Namespace) -> int:
         raise AsqError(f"--index must be between 0 and {len(data.q) - 1}, got {args.index}")
     if not args.scene and data.meta.get("scene") != arm.scene.raw:  # drawn in the scene the pool was built in
         arm = Arm.from_scene(pool_scene(data))
+        if _is_scene_file(args.env):
+            _note(f"the pool in {args.pool} was built in another scene than {args.env} "
+                  f"({data.meta.get('scene_source') or 'its own'}); drawing that one")
     if args.out:
         render_trajectory(arm, data.q[args.index], args.out)
         print(f"Wrote {args.out}: the arm along trajectory {args.index} (start, middle, end) and its path")
@@ -986,8 +1007,8 @@ def _normalise(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
                 parser.error("give the task file once, as --task-file FILE")
             _note(f"--relevance FILE is deprecated; write --relevance static --task-file {args.relevance}")
             args.relevance, args.task_file = "static", args.relevance
-        elif args.task_file is None:
-            parser.error(f"--relevance {args.relevance} needs --task-file FILE (the instruction and the features' "
+        elif args.task_file is None and not args.env:
+            parser.error(f"--relevance {args.relevance} needs --task-file FILE or --env ENV (the instruction and the features' "
                          "descriptions" + (" and labels)" if args.relevance == "static" else ")"))
 
 
@@ -1024,7 +1045,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--initial", type=_int_at_least(2), default=10, help="initial demonstrations (default: 10)")
     demo.add_argument("--extra", type=_int_at_least(0), default=5, help="targeted demonstrations (default: 5)")
     demo.add_argument("--pairs", type=_int_at_least(1),
-                      help="an arm's start-goal pairs of the pool (default: 5000)")
+                      help="an arm's start-goal pairs of the pool (default: the scene's, 5000 unless it says "
+                           "otherwise)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
     _add_detector_argument(demo)
@@ -1037,9 +1059,10 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--pool", help="CSV of candidate trajectories (builds the references)")
     detect.add_argument("--demos", required=True,
                         help="CSV of the initial demonstrations, or with --env a demos.npz from `asq demos import`")
-    detect.add_argument("--env", help="an arm environment (jaco, franka, or a scene file path/to/scene.json) whose "
-                                      "pool builds the references (instead of --pool)")
-    detect.add_argument("--pairs", type=_int_at_least(1), help="with --env: start-goal pairs of its pool (default: 5000)")
+    detect.add_argument("--env", help="an arm environment (jaco, franka, or a scene file path/to/scene.toml or "
+                                      ".json) whose pool builds the references (instead of --pool)")
+    detect.add_argument("--pairs", type=_int_at_least(1), help="with --env: start-goal pairs of its pool (default: the scene's, "
+                                                                   "5000 unless it says otherwise)")
     detect.add_argument("--beta", type=_positive_float, default=None,
                         help="rationality of the reference demonstrators (default: with --env, the environment's "
                              f"beta_ref, 80 for the arms; with --pool, {DEFAULT_BETA:g})")
@@ -1048,7 +1071,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='task phrase for the question (default: the environment\'s, else "do the task")')
     detect.add_argument("--relevance", metavar="static|llm",
                         help="filter features by relevance: the task file's labels (static) or the language "
-                             "model (llm); needs --task-file")
+                             "model (llm); needs --task-file, or --env (its task: a scene file's instruction and "
+                             "labels, or its task file)")
     detect.add_argument("--task-file", metavar="FILE",
                         help="task file (TOML or JSON: instruction, feature descriptions, optional labels)")
     detect.add_argument("--prior-strength", type=float, default=1.0,
@@ -1081,7 +1105,7 @@ def build_parser() -> argparse.ArgumentParser:
                                f"warning; further, the recording is refused (default: {LIMIT_TOLERANCE:g} rad)")
     importer.add_argument("--pairs", type=_int_at_least(1),
                           help="start-goal pairs of the environment's pool, against which the recordings' coverage "
-                               "is checked (default: 5000)")
+                               "is checked (default: the scene's pool.pairs, 5000 unless it says otherwise)")
     importer.add_argument("--json", action="store_true", help="print one JSON document")
     importer.set_defaults(func=cmd_demos)
 
@@ -1096,7 +1120,8 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--weights", choices=("asq", "uniform"), default="asq", help="weighting (default: asq)")
     learn.add_argument("--beta-high", type=_positive_float, help="beta_high (default: the environment's tuning)")
     learn.add_argument("--beta-low", type=float, help="beta_low (default: the environment's tuning)")
-    learn.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: 5000)")
+    learn.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: the scene's pool.pairs, 5000 "
+                                                                   "unless it says otherwise)")
     learn.add_argument("--out", required=True, help="theta.json to write")
     learn.set_defaults(func=cmd_learn)
 
@@ -1116,7 +1141,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                          "(the rollout first moves from it in a straight line)")
     rollout.add_argument("--speed", type=float, default=0.5,
                          help="fraction of each joint's velocity limit (default: 0.5)")
-    rollout.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: 5000)")
+    rollout.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the pool (default: the scene's pool.pairs, 5000 "
+                                                                   "unless it says otherwise)")
     rollout.add_argument("--out", required=True, help="FILE.csv, FILE.json or FILE.mcap")
     rollout.set_defaults(func=cmd_rollout)
 

@@ -54,7 +54,7 @@ def far_endpoints(pool_ends: np.ndarray, demo_ends: np.ndarray, sources: Sequenc
         if far.any():
             worst = int(np.argmax(gap))
             out.append(f"{int(far.sum())} of {len(gap)} recorded {which}s lie farther than {distance:g} m from every "
-                       f"pool trajectory's {which}, up to {gap[worst]:.2f} m ({sources[worst]})")
+                       f"pool trajectory's {which}, up to {gap[worst]:.3f} m ({sources[worst]})")
     return out
 
 

@@ -88,7 +88,8 @@ def joint_index(names: Sequence[str], wanted: Sequence[str], where: str,
     mapped = [joint_map.get(j, j) for j in wanted] if joint_map else [_same_joint(j, names) for j in wanted]
     missing = [m for m in mapped if m not in names]
     if missing:
-        raise AsqError(f"{where}: joints missing: {', '.join(missing)} (recorded: {', '.join(names) or 'none'})")
+        raise AsqError(f"{where}: joints missing: {', '.join(missing)} (recorded: {', '.join(names) or 'none'}); "
+                       "a joint map renames them (asq demos import --joint-map FILE)")
     return [list(names).index(m) for m in mapped]
 
 

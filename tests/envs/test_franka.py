@@ -153,7 +153,8 @@ def test_bad_inputs_name_the_problem_and_write_nothing(franka, tmp_path, capsys)
     (tmp_path / "theta.json").write_text(json.dumps({"features": ["a"], "theta": [1]}))
     code = main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
                  "--target", "A", "--out", str(tmp_path / "r.csv")])
-    assert code == 2 and "is not a theta file for franka" in capsys.readouterr().err
+    assert code == 2 and "was learned over the features a, not franka's (laptop, table, human, coffee)" in \
+        capsys.readouterr().err
     (tmp_path / "theta.json").write_text(json.dumps({"features": list(env.names), "theta": [1, 1, 1, 1]}))
     code = main(["rollout", "--env", "franka", "--pairs", PAIRS, "--theta", str(tmp_path / "theta.json"),
                  "--target", "Z", "--out", str(tmp_path / "r.csv")])

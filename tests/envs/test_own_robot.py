@@ -193,7 +193,7 @@ def test_task_phrase_and_labels_come_from_the_scene_or_a_task_file_beside_it(tmp
 
 def test_a_file_made_in_one_scene_is_refused_in_another_naming_the_scene_it_was_made_in(tmp_path, capsys):
     here = lab_scene(tmp_path / "here")
-    there = lab_scene(tmp_path / "there", table__center=[0.62, 0.0])
+    there = lab_scene(tmp_path / "there", objects__laptop__position=[0.62, 0.3, -0.1])  # the laptop elsewhere
     env = get_environment(str(here))
     files = recordings(tmp_path / "rec", env, [0, 10, 20])
     assert run(capsys, "demos", "import", "--env", here, *files, "--out", tmp_path / "d.npz")[0] == 0
@@ -239,7 +239,7 @@ def test_recordings_outside_what_the_pool_covers_are_flagged_in_one_line(tmp_pat
     assert code == 0
     (line,) = [w for w in err.splitlines() if "outside what the pool covers" in w]
     assert line.startswith("asq: warning: the demonstrations lie outside what the pool covers")
-    assert "4 of 4 recorded starts lie farther than 0.05 m from every pool trajectory's start, up to 0.29 m" in line
+    assert "4 of 4 recorded starts lie farther than 0.05 m from every pool trajectory's start, up to 0.29" in line
     assert "4 of 4 recorded ends lie farther than 0.05 m from every pool trajectory's end" in line
     code, _, err = run(capsys, "detect", "--env", here, "--demos", tmp_path / "d.npz")
     assert code == 0 and sum("outside what the pool covers" in w for w in err.splitlines()) == 1
@@ -266,13 +266,21 @@ def test_a_table_below_the_base_and_endpoints_that_lean(tmp_path):
 
 @pytest.mark.parametrize("key, value, message", [
     ("upright", {"axis": "z", "tolerance": 200}, "upright.tolerance must be degrees from 0 to 180"),
-    ("upright", "w", "upright must be one of x, y, z, any"),
+    ("upright", "w", "upright must be x, y, z or any, or { axis"),
     ("table__top", "low", "table.top must be a number, got 'low'"),
     ("pool__pairs", 0, "pool.pairs must be a whole number >= 1"),
     ("learning", {"beta": 3}, "learning has unknown keys beta"),
     ("task", "", "task must be the phrase"),
+    ("table__tpo", 0.0, "unknown field table.'tpo' (table takes center, size, top, thickness, height_above_floor); "
+                        "did you mean 'top'?"),
+    ("safety_radiu", 0.3, "unknown field 'safety_radiu' (a scene file takes"),
+    ("upright", {"axis": "z", "tolerence": 25}, "unknown field upright.'tolerence'"),
+    ("pool__pair", 300, "unknown field pool.'pair' (pool takes pairs, candidates, amplitude); did you mean 'pairs'?"),
+    ("objects__laptop__postion", [0, 0, 0], "unknown field laptop.'postion'"),
+    ("table__top", 0.0, "the endpoints reach z = -0.05, below the table top (table.top = 0)"),
 ])
 def test_scene_file_errors_name_the_field(tmp_path, capsys, key, value, message):
+    """Every problem in one line that names the field, a misspelt field included (it would silently be a default)."""
     scene = lab_scene(tmp_path / "bad", **{key: value})
     code, _, err = run(capsys, "pool", "--env", scene, "--out", tmp_path / "p")
     assert code == 2 and message in err and err.count("\n") == 1
@@ -306,3 +314,71 @@ def test_the_worked_example_runs_as_documented(tmp_path):
     for doc_line in ("Underspecified: laptop", "beta_ref 80, the environment's"):
         assert doc_line in DOC and doc_line in joined
     assert (tmp_path / "runs/iiwa/rollout.csv").is_file() and (tmp_path / "runs/iiwa/scene.png").is_file()
+
+
+def test_a_misspelt_feature_setting_is_refused(tmp_path, capsys):
+    data = json.loads(lab_scene(tmp_path / "a").read_text())
+    data["features"][2]["capp"] = 0.5
+    (tmp_path / "a" / "scene.json").write_text(json.dumps(data))
+    code, _, err = run(capsys, "pool", "--env", tmp_path / "a" / "scene.json", "--out", tmp_path / "p")
+    assert code == 2 and "unknown field features[2].'capp'" in err and "did you mean 'cap'?" in err
+
+
+def test_what_a_file_belongs_to_is_what_its_features_mean(tmp_path, capsys):
+    """Colours, words and endpoints can change under an imported file; the table top cannot, and the refusal says
+    the scene file changed rather than sending the user back to the same --env."""
+    scene = lab_scene(tmp_path / "lab")
+    env = get_environment(str(scene))
+    files = recordings(tmp_path / "rec", env, [0, 10, 20])
+    assert run(capsys, "demos", "import", "--env", scene, *files, "--out", tmp_path / "d.npz")[0] == 0
+    data = json.loads(scene.read_text())
+    data["objects"]["laptop"]["color"] = [0.9, 0.1, 0.1]
+    data["task"] = "bring the cup"
+    data["endpoints"]["sample"][2] = [0.0, 0.2]
+    scene.write_text(json.dumps(data))
+    code, _, err = run(capsys, "detect", "--env", scene, "--demos", tmp_path / "d.npz", "--json")
+    assert code == 0, err
+    data["table"]["top"] = -0.12
+    scene.write_text(json.dumps(data))
+    code, _, err = run(capsys, "detect", "--env", scene, "--demos", tmp_path / "d.npz")
+    assert code == 2 and err.count("\n") == 1
+    assert f"was imported with --env {scene} when its scene was another" in err and "have changed since" in err
+    assert f"import the recordings again with --env {scene}" in err
+
+
+def test_relevance_from_the_scene_file_filters_detection(tmp_path, capsys):
+    data = json.loads(lab_scene(tmp_path / "lab").read_text())
+    data["features"][2]["label"] = 0  # the person does not matter to this task
+    scene = tmp_path / "lab" / "scene.json"
+    scene.write_text(json.dumps(data))
+    env = get_environment(str(scene))
+    files = recordings(tmp_path / "rec", env, [0, 10, 20, 30])
+    assert run(capsys, "demos", "import", "--env", scene, *files, "--out", tmp_path / "d.npz")[0] == 0
+    code, out, err = run(capsys, "detect", "--env", scene, "--demos", tmp_path / "d.npz", "--relevance", "static",
+                         "--json")
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["relevance"]["labels"]["person"] == 0 and "person" not in result["marginals"]
+    code, _, err = run(capsys, "detect", "--pool", "p.csv", "--demos", "d.csv", "--relevance", "static")
+    assert code == 2 and "needs --task-file FILE or --env ENV" in err
+
+
+def test_a_tool_under_the_table_top_points_at_table_top(tmp_path, capsys):
+    """Recorded over a table 10 cm lower than the scene says: the warning names table.top."""
+    here = lab_scene(tmp_path / "here", table__top=0.0, endpoints__sample=[[0.4, 0.75], [-0.4, 0.4], [0.0, 0.25]])
+    files = recordings(tmp_path / "rec", get_environment(str(lab_scene(tmp_path / "lab"))), range(0, 200, 10))
+    code, _, err = run(capsys, "demos", "import", "--env", here, *files, "--out", tmp_path / "d.npz")
+    assert code == 0
+    (line,) = [w for w in err.splitlines() if "outside what the pool covers" in w]
+    assert re.search(r"in \d+ of 20 the tool passes under the table top \(table.top = 0\), by up to 0\.0\d\d m", line)
+    assert "is the table where the scene file puts it?" in line
+
+
+def test_a_theta_file_over_other_features_names_where_it_was_learned(tmp_path, capsys):
+    scene = lab_scene(tmp_path / "lab")
+    (tmp_path / "theta.json").write_text(json.dumps({"features": ["laptop", "human"], "theta": [1, 1],
+                                                     "made_with": "franka"}))
+    code, _, err = run(capsys, "rollout", "--env", scene, "--theta", tmp_path / "theta.json", "--goal", "0.6,0,0.1",
+                       "--out", tmp_path / "r.csv")
+    assert code == 2 and "was learned in the scene of --env franka over the features laptop, human, not iiwa-lab's" \
+        in err and err.rstrip().endswith("use it with --env franka")

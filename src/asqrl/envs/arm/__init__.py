@@ -98,8 +98,15 @@ class Arm:
                                pos[..., moving, :].reshape(lead + (3 * len(moving),)), objects], axis=-1)
 
     def scene_key(self) -> str:
-        """Content key of the scene and its robot: what recorded demonstrations and learned rewards belong to."""
-        return artefact_key("arm-scene", self.scene.raw, self.scene.urdf.read_bytes())
+        """Content key of what the features of a joint path depend on: the URDF's bytes, the tool link, the declared
+        features, the positions of the objects they read and the table top's height. Recorded demonstrations and
+        learned rewards belong to it; a change to pictures (colours, shapes), words, endpoints or pool settings
+        keeps it."""
+        sc = self.scene
+        read = sorted({f["object"] for f in sc.features if f["kind"] == "distance"})
+        meaning = [{k: v for k, v in f.items() if k not in ("description", "weight")} for f in sc.features]
+        return artefact_key("arm-scene", 2, sc.urdf.read_bytes(), sc.tool, meaning,
+                            {name: sc.objects[name].position for name in read}, sc.table_top)
 
     def pool_key(self, pairs: int, per_pair: int, seed: int) -> str:
         """Content key of a generated pool: the scene, the URDF's bytes, the sizes, the seed."""

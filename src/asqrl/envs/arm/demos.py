@@ -78,7 +78,9 @@ def check_limits(arm, recording: Recording, tolerance: float = LIMIT_TOLERANCE) 
         raise AsqError(f"{recording.source}: joint {chain.joint_names[col]} is at {q[row, col]:.4f} at "
                        f"{recording.t[row] - recording.t[0]:.3f} s, outside its limits "
                        f"[{chain.lower[col]:.4f}, {chain.upper[col]:.4f}] by {excess[row, col]:.4f}, more than "
-                       f"--limit-tolerance {tolerance:g}")
+                       f"--limit-tolerance {tolerance:g}"
+                       + (" (are the readings in degrees? asqrl reads radians)" if np.abs(q).max() > 2 * np.pi + 0.1
+                          and not chain.prismatic.any() else ""))
     if not np.any(excess > 0):
         return recording, None
     row, col = np.unravel_index(int(np.argmax(excess)), excess.shape)
@@ -172,6 +174,23 @@ def pool_coverage(arm, pool, demos: Demonstrations) -> str | None:
     from ...coverage import coverage_warning, far_endpoints, outside_range
 
     columns = [demos.feature_names.index(n) for n in pool.names]
-    problems = outside_range(pool.raw[pool.indices("train")], demos.features[:, columns], pool.names)
-    problems += far_endpoints(arm.ends(pool.info["q"]), arm.ends(demos.q), [Path(s).name for s in demos.source])
+    sources = [Path(s).name for s in demos.source]
+    problems = below_table(arm, demos.q, sources)
+    problems += outside_range(pool.raw[pool.indices("train")], demos.features[:, columns], pool.names)
+    problems += far_endpoints(arm.ends(pool.info["q"]), arm.ends(demos.q), sources)
     return coverage_warning(problems)
+
+
+BELOW_TABLE = 0.01  # m: a tool this far under the table top means the scene's table.top is not the lab's
+
+
+def below_table(arm, q: np.ndarray, sources: Sequence[str]) -> list[str]:
+    """The recordings whose tool passes under the scene's table top (by more than :data:`BELOW_TABLE`)."""
+    top = arm.scene.table_top
+    under = top - arm.tool_frames(q)[2][..., 2].min(axis=1)
+    far = under > BELOW_TABLE
+    if not far.any():
+        return []
+    worst = int(np.argmax(under))
+    return [f"in {int(far.sum())} of {len(q)} the tool passes under the table top (table.top = {top:g}), by up to "
+            f"{under[worst]:.3f} m ({sources[worst]}): is the table where the scene file puts it?"]

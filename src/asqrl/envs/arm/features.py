@@ -36,6 +36,8 @@ from ...errors import AsqError
 from ...features import Feature
 
 KINDS = ("distance", "height", "alignment")
+COMMON = ("name", "description", "kind", "link", "weight", "label")  # label: relevance (asqrl.relevance)
+SETTINGS = {"distance": ("object", "plane", "cap"), "height": ("prefer",), "alignment": ("axis", "world")}
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
 
 
@@ -65,6 +67,9 @@ def parse_features(specs: object, objects: dict, safety_radius: float, label: st
         kind = spec.get("kind")
         if kind not in KINDS:
             raise AsqError(f"{where}: kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        from .scene import known_fields
+
+        known_fields(spec, COMMON + SETTINGS[kind], f"features[{i}].", label)
         f = {"name": name, "kind": kind, "link": spec.get("link")}
         if f["link"] is not None and not isinstance(f["link"], str):
             raise AsqError(f"{where}: link must be a link name")

@@ -135,6 +135,31 @@ def number(value, where: str, positive: bool = True) -> float:
     return float(value)
 
 
+FIELDS = {
+    "": ("about", "name", "task", "instruction", "task_file", "robot", "table", "objects", "features", "endpoints",
+         "upright", "pool", "safety_radius", "learning"),
+    "robot": ("urdf", "tool"),
+    "table": ("center", "size", "top", "thickness", "height_above_floor"),
+    "object": ("position", "size", "color", "shape"),
+    "upright": ("axis", "tolerance"),
+    "pool": ("pairs", "candidates", "amplitude"),
+    "sample": ("sample",),
+    "targets": ("start", "targets", "jitter"),
+}
+
+
+def known_fields(spec: dict, allowed: tuple[str, ...], where: str, label: str) -> None:
+    """Refuse a misspelt or unknown field, naming it, the fields its section takes and the nearest of them."""
+    import difflib
+
+    for key in spec:
+        if key not in allowed:
+            near = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise AsqError(f"{label}: unknown field {where}{key!r} ({where.rstrip('.') or 'a scene file'} takes "
+                           f"{', '.join(allowed)}){hint}")
+
+
 def load_scene(path: str | os.PathLike[str]) -> ArmScene:
     """Read and validate a scene file; errors name the field."""
     path = Path(path)
@@ -155,13 +180,14 @@ def _urdf(spec: object, label: str, folder: Path | None) -> Path:
         if not path.is_absolute() and folder is not None:
             path = folder / path
     if not path.is_file():
-        raise AsqError(f"{label}: robot.urdf {spec!r} does not exist")
+        raise AsqError(f"{label}: robot.urdf {spec!r} does not exist ({str(path)!r})")
     return path
 
 
 def _endpoints(spec: object, label: str) -> Endpoints:
     if not isinstance(spec, dict):
         raise AsqError(f"{label} has no 'endpoints' section (a sampling box, or a start and targets)")
+    known_fields(spec, FIELDS["sample" if "sample" in spec else "targets"], "endpoints.", label)
     if "sample" in spec:
         box = np.asarray(spec["sample"], dtype=float) if isinstance(spec["sample"], list) else None
         if box is None or box.shape != (3, 2) or not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
@@ -189,6 +215,9 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
         if not isinstance(data.get(section), dict):
             raise AsqError(f"{label} has no {section!r} section")
     robot, table, objects = data["robot"], data["table"], data["objects"]
+    known_fields(data, FIELDS[""], "", label)
+    known_fields(robot, FIELDS["robot"], "robot.", label)
+    known_fields(table, FIELDS["table"], "table.", label)
     urdf = _urdf(robot.get("urdf"), label, folder)
     tool = robot.get("tool")
     if not isinstance(tool, str) or not tool:
@@ -197,6 +226,7 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
     for name, spec in objects.items():
         if not isinstance(spec, dict):
             raise AsqError(f"{label}: object {name!r} must be a mapping with position and size")
+        known_fields(spec, FIELDS["object"], f"{name}.", label)
         color = tuple(float(c) for c in vector(spec.get("color", (0.6, 0.6, 0.6)), f"{label}: {name}.color"))
         if not all(0 <= c <= 1 for c in color):
             raise AsqError(f"{label}: {name}.color must be in [0, 1]")
@@ -210,7 +240,8 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
     features = parse_features(data.get("features"), parsed, radius, label)
     pool = data.get("pool", {})
     if not isinstance(pool, dict):
-        raise AsqError(f"{label}: pool must be a mapping with candidates and amplitude")
+        raise AsqError(f"{label}: pool must be a mapping with pairs, candidates and amplitude")
+    known_fields(pool, FIELDS["pool"], "pool.", label)
     candidates = pool.get("candidates", 2)
     if not isinstance(candidates, int) or isinstance(candidates, bool) or not 1 <= candidates <= 50:
         raise AsqError(f"{label}: pool.candidates must be a whole number from 1 to 50, got {candidates!r}")
@@ -218,14 +249,20 @@ def parse_scene(data: object, label: str = "scene", source: str = "", folder: Pa
     pairs = pool.get("pairs", 5000)
     if not isinstance(pairs, int) or isinstance(pairs, bool) or pairs < 1:
         raise AsqError(f"{label}: pool.pairs must be a whole number >= 1, got {pairs!r}")
+    top = number(table.get("top", 0.0), f"{label}: table.top", positive=False)
+    endpoints = _endpoints(data.get("endpoints"), label)
+    lowest = endpoints.box[2, 0] if endpoints.box is not None else \
+        min(p[2] for p in [endpoints.start, *endpoints.targets.values()]) - endpoints.jitter
+    if lowest < top:  # the pool rejects every path that dips below the table top: these endpoints would be lost
+        raise AsqError(f"{label}: the endpoints reach z = {lowest:g}, below the table top (table.top = {top:g}); "
+                       "raise them, or lower table.top to where the table is")
     return ArmScene(
         urdf, tool,
         vector(table.get("center"), f"{label}: table.center", length=2),
         vector(table.get("size"), f"{label}: table.size", positive=True, length=2),
         number(table.get("thickness", 0.04), f"{label}: table.thickness"),
         number(table.get("height_above_floor", 0.75), f"{label}: table.height_above_floor"),
-        parsed, features, _endpoints(data.get("endpoints"), label), upright, tolerance,
-        number(table.get("top", 0.0), f"{label}: table.top", positive=False), radius, candidates, amplitude, pairs,
+        parsed, features, endpoints, upright, tolerance, top, radius, candidates, amplitude, pairs,
         source, data,
     )
 
@@ -235,11 +272,13 @@ def _upright(spec: object, label: str) -> tuple[str, float]:
     if spec == "any":
         return "z", 180.0
     if isinstance(spec, dict):
+        known_fields(spec, FIELDS["upright"], "upright.", label)
         axis, tolerance = spec.get("axis", "z"), spec.get("tolerance", 0.0)
         if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0 <= tolerance <= 180:
             raise AsqError(f"{label}: upright.tolerance must be degrees from 0 to 180, got {tolerance!r}")
     else:
         axis, tolerance = spec, 0.0
     if axis not in AXES:
-        raise AsqError(f"{label}: upright must be one of x, y, z, any or {{axis, tolerance}}, got {spec!r}")
+        raise AsqError(f"{label}: upright must be x, y, z or any, or {{ axis = \"z\", tolerance = DEGREES }}, "
+                       f"got axis {axis!r}")
     return str(axis), float(tolerance)
