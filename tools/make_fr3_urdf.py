@@ -21,6 +21,7 @@ Panda meshes of PyBullet's data package when it is installed.
 from pathlib import Path
 
 import numpy as np
+from urdf_parts import f, origin, segment  # tools/urdf_parts.py
 
 A = (0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088)
 D = (0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0)
@@ -31,27 +32,6 @@ Q_MIN = (-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159)
 Q_MAX = (2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159)
 VELOCITY = (2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26)
 EFFORT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
-
-
-def f(values) -> str:
-    """Numbers as written in the URDF: full precision, with the 1e-17 residues of cos(π/2)·d dropped."""
-    return " ".join(repr(0.0 if abs(float(v)) < 1e-12 else float(v)) for v in values)
-
-
-def origin(a: float, d: float, alpha: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    return (a, -d * np.sin(alpha), d * np.cos(alpha)), (alpha, 0.0, 0.0)
-
-
-def segment(xyz) -> str:
-    """A cylinder from a link's origin to the next joint's origin (in the link's frame)."""
-    v = np.asarray(xyz, float)
-    n = np.linalg.norm(v)
-    if n < 1e-9:
-        return ""
-    d = v / n
-    rpy = (0.0, np.arctan2(np.hypot(d[0], d[1]), d[2]), np.arctan2(d[1], d[0]))
-    return (f'    <visual><origin xyz="{f(v / 2)}" rpy="{f(rpy)}"/><geometry><cylinder radius="0.05" '
-            f'length="{n:.6g}"/></geometry><material name="white"/></visual>')
 
 
 def main() -> None:

@@ -36,6 +36,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from urdf_parts import f, origin, segment  # tools/urdf_parts.py
 
 D = (0.36, 0.0, 0.42, 0.0, 0.40, 0.0, 0.126)  # d_i: base→A2, A2→A4, A4→A6, A6→flange (the a_i are all 0)
 ALPHA = (0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, np.pi / 2)
@@ -46,32 +47,11 @@ EFFORT = (320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0)
 OUTPUT = Path(__file__).parents[1] / "examples/iiwa/iiwa14.urdf"
 
 
-def f(values) -> str:
-    """Numbers as written in the URDF: full precision, with the 1e-17 residues of cos(π/2)·d dropped."""
-    return " ".join(repr(0.0 if abs(float(v)) < 1e-12 else float(v)) for v in values)
-
-
-def origin(d: float, alpha: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    return (0.0, -d * np.sin(alpha), d * np.cos(alpha)), (alpha, 0.0, 0.0)
-
-
-def segment(xyz, radius: float = 0.06, material: str = "white") -> str:
-    """A cylinder from a link's origin to the next joint's origin (in the link's frame)."""
-    v = np.asarray(xyz, float)
-    n = np.linalg.norm(v)
-    if n < 1e-9:
-        return ""
-    d = v / n
-    rpy = (0.0, np.arctan2(np.hypot(d[0], d[1]), d[2]), np.arctan2(d[1], d[0]))
-    return (f'    <visual><origin xyz="{f(v / 2)}" rpy="{f(rpy)}"/><geometry><cylinder radius="{radius}" '
-            f'length="{n:.6g}"/></geometry><material name="{material}"/></visual>')
-
-
 def urdf() -> str:
     inertial = ('    <inertial><origin xyz="0 0 0"/><mass value="1"/>'
                 '<inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>')
     joint = '    <visual><origin xyz="0 0 0"/><geometry><sphere radius="0.07"/></geometry><material name="orange"/></visual>'
-    origins = [origin(d, al) for d, al in zip(D, ALPHA)]
+    origins = [origin(0.0, d, al) for d, al in zip(D, ALPHA)]  # every a_i is 0
     nexts = [o[0] for o in origins]
     out = ['<?xml version="1.0"?>',
            '<!-- KUKA LBR iiwa 14 R820: lengths, axis ranges and speeds as published by KUKA;',
@@ -86,7 +66,7 @@ def urdf() -> str:
         if 0 < i < 7:
             out.append(joint)
         if i < 7:
-            seg = segment(nexts[i])
+            seg = segment(nexts[i], radius=0.06)
             if seg:
                 out.append(seg)
         else:
