@@ -20,6 +20,7 @@ import argparse
 import itertools
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -80,11 +81,128 @@ def summary(name: str, result: dict, pool) -> list[str]:
     return lines
 
 
+MARGINS = ("uniform", "skewed", "heavy-tailed", "bimodal", "few values")
+DEMONSTRATORS = ("Boltzmann", "β/2", "2β", "ε-optimal")
+EPSILON = 0.3  # the ε-optimal demonstrator's noise, in standard deviations of its score over the pool
+
+
+def margin_pool(margin: str, rho: float = 0.0, k: int = 4, n: int = 5000, seed: int = 0) -> TrajectoryPool:
+    """k features with the given margin, the first two dependent through a Gaussian copula with correlation ρ.
+
+    uniform: U(0, 1); skewed: gamma with shape 0.7 (most trajectories near the low end, a long tail); heavy-tailed:
+    Student t with 2 degrees of freedom (a few far-out trajectories, most in the middle); bimodal: Beta(0.3, 0.3)
+    (two clusters at the ends); few values: five distinct levels (as in grid worlds). The pool normalises each
+    to [0, 1] on its training split.
+    """
+    from scipy.stats import beta as beta_dist
+    from scipy.stats import gamma, norm, t
+
+    cov = np.eye(k)
+    cov[0, 1] = cov[1, 0] = rho
+    u = norm.cdf(np.random.default_rng(seed).multivariate_normal(np.zeros(k), cov, size=n))
+    x = {"uniform": lambda: u, "skewed": lambda: gamma.ppf(u, 0.7), "heavy-tailed": lambda: t.ppf(u, 2),
+         "bimodal": lambda: beta_dist.ppf(u, 0.3, 0.3), "few values": lambda: np.floor(u * 5) / 4}[margin]()
+    return TrajectoryPool(x, [Feature(f"f{i + 1}") for i in range(k)])
+
+
+def demonstrations(pool: TrajectoryPool, kind: str, neglected, beta: float, n: int, rng) -> np.ndarray:
+    """``n`` demonstration rows of a person who neglects ``neglected``: Boltzmann at β (or β/2, 2β: a person more
+    or less rational than the references assume), or ε-optimal (the n best under their weights after noise)."""
+    if kind == "ε-optimal":
+        rows = pool.indices("train")
+        score = pool.phi_all[rows] @ (~np.isin(pool.names, neglected)).astype(float)
+        noisy = score + EPSILON * score.std() * rng.standard_normal(len(score))
+        return rows[np.argsort(-noisy)[:n]]
+    factor = {"Boltzmann": 1.0, "β/2": 0.5, "2β": 2.0}[kind]
+    return SimulatedHuman(pool, np.ones(pool.k), neglected=neglected, beta=beta * factor).demonstrate(n, rng=rng)
+
+
+@dataclass(frozen=True)
+class Cell:
+    margin: str = "uniform"
+    rho: float = 0.0
+    n: int = 10
+    demonstrator: str = "Boltzmann"
+
+    def label(self) -> str:
+        return f"{self.margin}, ρ {self.rho:g}, n {self.n}, {self.demonstrator}"
+
+
+def robustness_cells(quick: bool) -> list[Cell]:
+    """Each factor varied from the baseline (uniform, ρ 0, n 10, Boltzmann); the full table also crosses the
+    margins with the demonstrators and with n."""
+    cells = [Cell(margin=m) for m in MARGINS]
+    cells += [Cell(rho=r) for r in (0.3, 0.6, 0.9)]
+    cells += [Cell(n=n) for n in (5, 20)]
+    cells += [Cell(demonstrator=d) for d in DEMONSTRATORS[1:]]
+    cells += [Cell(margin="skewed", demonstrator=d) for d in DEMONSTRATORS[1:]]
+    if not quick:
+        cells += [Cell(margin=m, demonstrator=d) for m in MARGINS[2:] for d in DEMONSTRATORS[1:]]
+        cells += [Cell(margin=m, n=n) for m in MARGINS[1:] for n in (5, 20)]
+        cells += [Cell(margin="skewed", rho=r) for r in (0.3, 0.6, 0.9)]
+    return list(dict.fromkeys(cells))
+
+
+def episode_scores(detection, truth: tuple[str, ...]) -> tuple[bool, float, bool]:
+    """MAP = truth, the posterior's Brier score over the hypotheses, and P(MAP) > 0.95 on a wrong set."""
+    hit = set(detection.underspecified) == set(truth)
+    brier = sum((p - (set(h) == set(truth))) ** 2 for h, p in detection.posterior)
+    if not any(set(h) == set(truth) for h, _ in detection.posterior):
+        brier += 1.0
+    return hit, brier, (not hit) and detection.posterior[0][1] > 0.95
+
+
+def run_cell(cell: Cell, episodes: int, beta: float = 50.0, detectors=("independent", "joint")) -> dict:
+    """Each detector's MAP accuracy, mean Brier score and confident-wrong rate over ``episodes`` episodes,
+    cycling through every neglected set of 1 to k-1 features."""
+    pool = margin_pool(cell.margin, cell.rho)
+    refs = cached_references(pool, beta, cell.n)
+    joint = cached_joint_references(pool, beta, cell.n)
+    conds = [c for r in range(1, pool.k) for c in itertools.combinations(pool.names, r)]
+    scores = {d: [] for d in detectors}
+    for e in range(episodes):
+        truth = conds[e % len(conds)]
+        rows = demonstrations(pool, cell.demonstrator, truth, beta, cell.n, np.random.default_rng([e, 11]))
+        for d in detectors:
+            scores[d].append(episode_scores(detect(pool.phi_all[rows], refs, joint=joint if d == "joint" else None),
+                                            truth))
+    return {d: np.array(v, dtype=float).mean(axis=0) for d, v in scores.items()}
+
+
+def binomial_se(p: float, n: int) -> float:
+    return float(np.sqrt(max(p * (1 - p), 1 / n) / n))  # never 0, so that 0/30 still has a margin
+
+
+def robustness_table(quick: bool, episodes: int) -> tuple[list[str], list[tuple[Cell, dict]]]:
+    rows = ["| pool and demonstrator | paper's: MAP = truth | joint | paper's: Brier | joint | paper's: P(MAP) > 0.95 "
+            "and wrong | joint | joint no worse |", "|---|---|---|---|---|---|---|---|"]
+    results = []
+    for cell in robustness_cells(quick):
+        start = time.perf_counter()
+        r = run_cell(cell, episodes)
+        results.append((cell, r))
+        (ai, bi, ci), (aj, bj, cj) = r["independent"], r["joint"]
+        fine = aj >= ai - 2 * binomial_se(ai, episodes) and cj <= ci + 2 * binomial_se(ci, episodes)
+        rows.append(f"| {cell.label()} | {ai:.2f} | {aj:.2f} | {bi:.3f} | {bj:.3f} | {ci:.2f} | {cj:.2f} | "
+                    f"{'yes' if fine else '**no**'} |")
+        print(f"{cell.label()}: {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    return rows, results
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--skip-arms", action="store_true", help="only Grid and the synthetic pools")
+    parser.add_argument("--robustness", action="store_true",
+                        help="only the table of pools and demonstrators that do not follow the model")
+    parser.add_argument("--quick", action="store_true", help="with --robustness: its documented subset")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="episodes per cell of the robustness table (default: 30 quick, 60 full)")
     args = parser.parse_args()
+    if args.robustness:
+        rows, _ = robustness_table(args.quick, args.episodes or (30 if args.quick else 60))
+        print("\n".join(rows))
+        return
     from asqrl.envs import get_environment
 
     rows = ["| pool | detector | single features: MAP = truth (per feature) | pairs: MAP = truth | "

@@ -39,7 +39,8 @@ def test_detect_json(capsys, user_data):
     assert code == 0, err
     result = json.loads(out)
     assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored",
-                           "detector", "beta"}
+                           "detector", "beta", "sensitivity"}
+    assert result["sensitivity"]["betas"] == [25.0, 50.0, 100.0]
     assert result["floored"] == [] and result["detector"] == "independent" and result["beta"] == 50.0
     assert result["underspecified"] == ["obstacle"]
     assert len(result["posterior"]) == 4 and result["posterior"][0]["features"] == ["obstacle"]
@@ -90,6 +91,33 @@ def test_detect_bad_demonstrations(capsys, user_data, tmp_path, case):
     code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos))
     assert code == 2 and out == ""
     assert err.startswith("asq: error: ") and message in err and err.count("\n") == 1
+
+
+def test_detect_estimates_beta_from_the_demonstrations(capsys, user_data):
+    pool_csv, demos_csv, _, _ = user_data
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--json",
+                         "--beta", "auto")
+    assert code == 0, err
+    result = json.loads(out)
+    estimate = result["beta_estimate"]
+    assert estimate["attended"] == ["goal"] and result["beta"] == estimate["beta"]  # used for the references
+    assert 50 / 2 < estimate["beta"] < 50 * 2 and not estimate["at_bound"]  # the demonstrators' β was 50
+    assert result["sensitivity"]["betas"] == pytest.approx([estimate["beta"] / 2, estimate["beta"],
+                                                            2 * estimate["beta"]])
+    code, out, _ = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--beta", "auto")
+    assert f"(beta_ref {estimate['beta']:.3g}, estimated from the demonstrations: the most likely demonstrator " \
+           "attends to goal)" in out
+    code, _, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--beta", "often")
+    assert code == 2 and "argument --beta: must be a number" in err
+
+
+def test_detect_says_in_one_line_how_the_answer_moves_with_beta(capsys, user_data):
+    pool_csv, demos_csv, _, _ = user_data
+    code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv))
+    assert code == 0, err
+    (line,) = [w for w in out.splitlines() if w.startswith("Sensitivity to beta: ")]
+    assert "the answer is the same from β 25 to 100" in line or "the answer depends on β" in line
+    assert "{obstacle} at β 50" in line
 
 
 def test_detect_pool_too_small(capsys, tmp_path, user_data):

@@ -198,7 +198,6 @@ def cmd_detect(args: argparse.Namespace) -> int:
     demo_raw = demo_raw[:, [demo_names.index(n) for n in pool_names]]
     if len(demo_raw) < 2:
         raise AsqError(f"need at least 2 demonstrations to compute a variance, got {len(demo_raw)}")
-    beta = args.beta if args.beta is not None else (env.beta_ref if env is not None else DEFAULT_BETA)
     if env is None:
         from .coverage import coverage_warning, outside_range
 
@@ -218,18 +217,38 @@ def cmd_detect(args: argparse.Namespace) -> int:
         relevance = _ask_llm(task, args) if args.relevance == "llm" else static_relevance(task)
         kept, prior = relevance_prior(relevance, pool_names, args.prior_strength)
         analysed = pool.select(kept)
-    references = cached_references(analysed, beta, n, seed=args.seed, use_cache=not args.no_cache,
-                                   progress=not args.json and sys.stderr.isatty())
-    joint = None
-    if args.detector == "joint":
-        from .joint import cached_joint_references
+    estimate = None
+    if args.beta == "auto":
+        from .beta import estimate_beta
 
-        joint = cached_joint_references(analysed, beta, n, seed=args.seed, use_cache=not args.no_cache,
-                                        progress=not args.json and sys.stderr.isatty())
-        if not joint.all_hypotheses:
-            print(f"asq: note: {len(references.names)} features: the joint detector scores the {len(joint.masks)} "
-                  f"sampled hypotheses of the references, not all 2^{len(references.names)}", file=sys.stderr)
-    detection = detect(demos, references, prior, names=pool.names, joint=joint)
+        columns = [pool.names.index(name) for name in analysed.names]
+        estimate = estimate_beta(demos[:, columns], analysed.phi("train"), analysed.names)
+        beta = estimate.beta
+        if estimate.at_bound:
+            _warn(f"the demonstrations are about as likely at any beta from {beta:g} up (the search's bound): the "
+                  f"best of the pool for {', '.join(estimate.attended)}; the references use beta {beta:g}")
+    else:
+        beta = args.beta if args.beta is not None else (env.beta_ref if env is not None else DEFAULT_BETA)
+    progress = not args.json and sys.stderr.isatty()
+
+    def detect_at(b: float):
+        references = cached_references(analysed, b, n, seed=args.seed, use_cache=not args.no_cache, progress=progress)
+        joint = None
+        if args.detector == "joint":
+            from .joint import cached_joint_references
+
+            joint = cached_joint_references(analysed, b, n, seed=args.seed, use_cache=not args.no_cache,
+                                            progress=progress)
+        return references, joint, detect(demos, references, prior, names=pool.names, joint=joint)
+
+    references, joint, detection = detect_at(beta)
+    if joint is not None and not joint.all_hypotheses:
+        print(f"asq: note: {len(references.names)} features: the joint detector scores the {len(joint.masks)} "
+              f"sampled hypotheses of the references, not all 2^{len(references.names)}", file=sys.stderr)
+    from .beta import beta_sensitivity
+
+    sensitivity = beta_sensitivity(lambda b: detection.underspecified if b == beta else detect_at(b)[2].underspecified,
+                                   beta, references.names)
     task = args.task or (env.task if env is not None else "do the task")
     text = explanation(make_query(detection.underspecified, pool.features, task))
     _warn_floored(detection)
@@ -240,6 +259,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
             "underspecified": list(detection.underspecified),
             **_detection_json(detection),
             "beta": beta,
+            **({"beta_estimate": {"beta": estimate.beta, "attended": list(estimate.attended),
+                                  "log_likelihood": estimate.log_likelihood, "at_bound": estimate.at_bound}}
+               if estimate else {}),
+            "sensitivity": sensitivity.to_dict(),
             **({"env": env.spec or env.name, "scene_key": env.arm.scene_key()} if env is not None else {}),
             "explanation": text,
             **({"relevance": relevance.to_dict()} if relevance else {}),
@@ -249,12 +272,17 @@ def cmd_detect(args: argparse.Namespace) -> int:
         dropped = [n for n in pool.names if n not in references.names]
         print(f"Relevance ({relevance.source}): left out of detection: {', '.join(dropped) or 'nothing'}")
     whose = ", the environment's" if env is not None and args.beta is None else ""
+    if estimate is not None:
+        bound = ", at the search's bound" if estimate.at_bound else ""
+        whose = (f", estimated from the demonstrations{bound}: the most likely demonstrator attends to "
+                 f"{', '.join(estimate.attended)}")
     print(f"{n} demonstrations over {pool.k} features, references from {len(pool.indices('train'))} "
-          f"training trajectories of the pool (beta_ref {beta:g}{whose}).\n")
+          f"training trajectories of the pool (beta_ref {beta:.3g}{whose}).\n")
     _print_variances(detection)
     print()
     _print_posterior(detection)
     print(f"\nUnderspecified: {', '.join(detection.underspecified) or 'nothing'}")
+    print(f"Sensitivity to beta: {sensitivity.line()}")
     print(f'Robot says: "{text}"')
     return 0
 
@@ -951,6 +979,14 @@ def _positive_float(text: str) -> float:
 _positive_float.__name__ = "number"
 
 
+def _beta(text: str) -> float | str:
+    """``auto`` or a positive number."""
+    return "auto" if text.strip().lower() == "auto" else _positive_float(text)
+
+
+_beta.__name__ = "number or auto"
+
+
 def _add_llm_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("language model (OpenAI-compatible chat completions)")
     group.add_argument("--base-url", help="endpoint, e.g. http://localhost:11434/v1 (default: $OPENAI_BASE_URL "
@@ -1063,8 +1099,9 @@ def build_parser() -> argparse.ArgumentParser:
                                       ".json) whose pool builds the references (instead of --pool)")
     detect.add_argument("--pairs", type=_int_at_least(1), help="with --env: start-goal pairs of its pool (default: the scene's, "
                                                                    "5000 unless it says otherwise)")
-    detect.add_argument("--beta", type=_positive_float, default=None,
-                        help="rationality of the reference demonstrators (default: with --env, the environment's "
+    detect.add_argument("--beta", type=_beta, default=None,
+                        help="rationality of the reference demonstrators, or auto: estimated from the "
+                             "demonstrations by maximum likelihood (default: with --env, the environment's "
                              f"beta_ref, 80 for the arms; with --pool, {DEFAULT_BETA:g})")
     detect.add_argument("--seed", type=int, default=0, help="seed of the split and the references (default: 0)")
     detect.add_argument("--task", metavar="TEXT",
