@@ -12,6 +12,16 @@ one detection with each detector, and the joint one above 10 features (sampled
 hypotheses). Writes ``docs/detection_correlation.png`` (accuracy against ρ).
 
 Run: `.venv/bin/python benchmarks/detection.py [--seeds 10] [--skip-arms]`.
+
+``--robustness`` prints instead the table of pools and demonstrators that do not
+follow the model: feature margins (uniform, skewed, heavy-tailed, bimodal, few
+values), correlation ρ, n = 5, 10, 20 demonstrations, and demonstrators more or
+less rational than the references (β_ref/2, 2·β_ref) or not Boltzmann at all
+(ε-optimal: the best trajectories after noise); for each detector and cell the
+MAP accuracy, the posterior's Brier score and how often P(MAP) > 0.95 on a wrong
+set, 60 episodes a cell (30, and a subset of the cells, with ``--quick``, a few
+minutes on 2 cores); then what ``--beta auto`` estimates for demonstrators of β
+20, 50 and 120 and what it does to accuracy.
 """
 
 from __future__ import annotations
@@ -189,6 +199,43 @@ def robustness_table(quick: bool, episodes: int) -> tuple[list[str], list[tuple[
     return rows, results
 
 
+def beta_auto_table(episodes: int, margins=("uniform", "skewed"), n: int = 10, beta_ref: float = 50.0) -> list[str]:
+    """For demonstrators of β_true 20, 50 and 120: the estimate of ``asq detect --beta auto`` (median and
+    quartiles, how often at the search's bound) and each detector's MAP accuracy with references at β_ref and at
+    the estimate."""
+    from asqrl.beta import estimate_beta
+    from asqrl.joint import JointReferences
+    from asqrl.reference import ReferenceDistributions
+
+    rows = ["| pool | β_true | β estimated: median (quartiles) | at the bound | paper's at β_ref 50 | at the estimate | "
+            "joint at β_ref 50 | at the estimate |", "|---|---|---|---|---|---|---|---|"]
+    for margin in margins:
+        pool = margin_pool(margin)
+        fixed = (cached_references(pool, beta_ref, n), cached_joint_references(pool, beta_ref, n))
+        conds = [c for r in range(1, pool.k) for c in itertools.combinations(pool.names, r)]
+        for beta_true in (20.0, 50.0, 120.0):
+            start = time.perf_counter()
+            found, bound, hits = [], 0, np.zeros(4)
+            for e in range(episodes):
+                truth = conds[e % len(conds)]
+                rows_ = SimulatedHuman(pool, np.ones(pool.k), neglected=truth, beta=beta_true).demonstrate(
+                    n, rng=np.random.default_rng([e, 13]))
+                phi = pool.phi_all[rows_]
+                estimate = estimate_beta(phi, pool.phi("train"), pool.names)
+                found.append(estimate.beta)
+                bound += estimate.at_bound
+                refs = (ReferenceDistributions.build(pool, estimate.beta, n), JointReferences.build(pool, estimate.beta, n))
+                for j, (r, jr) in enumerate((fixed, refs)):
+                    hits[j] += set(detect(phi, r).underspecified) == set(truth)
+                    hits[2 + j] += set(detect(phi, r, joint=jr).underspecified) == set(truth)
+            q1, med, q3 = np.percentile(found, [25, 50, 75])
+            acc = hits / episodes
+            rows.append(f"| {margin} | {beta_true:g} | {med:.0f} ({q1:.0f}–{q3:.0f}) | {bound}/{episodes} | {acc[0]:.2f} | "
+                        f"{acc[1]:.2f} | {acc[2]:.2f} | {acc[3]:.2f} |")
+            print(f"beta auto {margin} {beta_true:g}: {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
@@ -202,6 +249,8 @@ def main() -> None:
     if args.robustness:
         rows, _ = robustness_table(args.quick, args.episodes or (30 if args.quick else 60))
         print("\n".join(rows))
+        print()
+        print("\n".join(beta_auto_table(10 if args.quick else 30, ("uniform",) if args.quick else ("uniform", "skewed"))))
         return
     from asqrl.envs import get_environment
 

@@ -35,7 +35,7 @@ def run(capsys, *argv):
 def test_detect_json(capsys, user_data):
     pool_csv, demos_csv, _, _ = user_data
     code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--json",
-                         "--task", "navigate to the goal")
+                         "--task", "navigate to the goal", "--detector", "independent")
     assert code == 0, err
     result = json.loads(out)
     assert set(result) == {"underspecified", "posterior", "marginals", "explanation", "variances", "floored",
@@ -49,9 +49,9 @@ def test_detect_json(capsys, user_data):
     assert result["marginals"]["obstacle"] > 0.9 > result["marginals"]["goal"]
     assert result["explanation"].startswith("I am uncertain how to handle obstacle. Show me how best to navigate")
     code, out, err = run(capsys, "detect", "--pool", str(pool_csv), "--demos", str(demos_csv), "--json",
-                         "--task", "navigate to the goal", "--detector", "joint")
+                         "--task", "navigate to the goal")
     assert code == 0, err
-    joint = json.loads(out)
+    joint = json.loads(out)  # the joint detector is asq detect's default
     assert joint["detector"] == "joint" and joint["hypotheses_scored"] == 4
     assert joint["underspecified"] == ["obstacle"] and abs(sum(h["probability"] for h in joint["posterior"]) - 1) < 1e-9
 

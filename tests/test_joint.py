@@ -1,6 +1,8 @@
 """The joint detector: its shrunk Gaussians against a plain reference, agreement with the paper's detector where
 features are independent, the gain where they are not, and the inputs it refuses."""
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy.stats import norm
@@ -117,3 +119,65 @@ def test_above_ten_features_it_scores_the_sampled_hypotheses(tmp_path, monkeypat
     path.write_text("{}")
     with pytest.raises(AsqError, match="unknown format"):
         JointReferences.load(path)
+
+
+def skewed_pool(k: int = 4, n: int = 4000, seed: int = 0) -> TrajectoryPool:
+    """Independent features with gamma(0.7) margins: most trajectories near the low end, a long tail."""
+    from scipy.stats import gamma
+
+    return TrajectoryPool(gamma.ppf(np.random.default_rng(seed).random((n, k)), 0.7),
+                          [Feature(f"f{i + 1}") for i in range(k)])
+
+
+def episodes_scored(pool, refs, joint, person, episodes: int = 30, n: int = 10):
+    """Per detector: MAP = truth and P(MAP) > 0.95 on a wrong set, over ``episodes`` neglected sets in turn."""
+    conditions = [c for r in range(1, pool.k) for c in itertools.combinations(pool.names, r)]
+    out = {"independent": [], "joint": []}
+    for e in range(episodes):
+        truth = conditions[e % len(conditions)]
+        rows = person(truth, np.random.default_rng([e, 11]))
+        for label, j in (("independent", None), ("joint", joint)):
+            d = detect(pool.phi_all[rows], refs, joint=j)
+            hit = set(d.underspecified) == set(truth)
+            out[label].append((hit, (not hit) and d.posterior[0][1] > 0.95))
+    return {label: np.array(v, dtype=float).mean(axis=0) for label, v in out.items()}
+
+
+def no_worse(scores, episodes: int) -> bool:
+    """The issue's rule: accuracy at least the paper's minus two binomial SEs, confident-wrong at most plus two."""
+    (acc_i, cw_i), (acc_j, cw_j) = scores["independent"], scores["joint"]
+
+    def se(p):
+        return np.sqrt(max(p * (1 - p), 1 / episodes) / episodes)
+
+    return acc_j >= acc_i - 2 * se(acc_i) and cw_j <= cw_i + 2 * se(cw_i)
+
+
+@pytest.mark.slow
+def test_the_joint_detector_is_no_worse_than_the_papers_on_skewed_independent_features():
+    pool = skewed_pool()
+    refs, joint = ReferenceDistributions.build(pool, 50.0, 10), JointReferences.build(pool, 50.0, 10)
+
+    def boltzmann(truth, rng):
+        return SimulatedHuman(pool, np.ones(4), neglected=truth, beta=50.0).demonstrate(10, rng=rng)
+
+    scores = episodes_scored(pool, refs, joint, boltzmann)
+    assert no_worse(scores, 30), scores
+    assert scores["joint"][0] >= 0.8  # and far better than the paper's there (0.3 in the benchmark)
+
+
+@pytest.mark.slow
+def test_the_joint_detector_is_not_confidently_wrong_for_a_person_off_the_model():
+    """Few feature values and a person who takes the best trajectories with some noise, not Boltzmann at β_ref:
+    with references at β_ref alone the joint detector was confidently wrong in 40% of these episodes."""
+    rng = np.random.default_rng(2)
+    pool = TrajectoryPool(np.floor(rng.random((4000, 4)) * 5) / 4, [Feature(f"f{i + 1}") for i in range(4)])
+    refs, joint = ReferenceDistributions.build(pool, 50.0, 10), JointReferences.build(pool, 50.0, 10)
+    train = pool.indices("train")
+
+    def noisy_best(truth, rng):
+        score = pool.phi_all[train] @ (~np.isin(pool.names, truth)).astype(float)
+        return train[np.argsort(-(score + 0.3 * score.std() * rng.standard_normal(len(score))))[:10]]
+
+    scores = episodes_scored(pool, refs, joint, noisy_best)
+    assert no_worse(scores, 30), scores

@@ -121,10 +121,10 @@ class Sensitivity:
 
     def line(self) -> str:
         """One line for people: stable, or which features flip and where."""
-        where = ", ".join(f"{{{', '.join(u) or 'nothing'}}} at β {b:g}" for b, u in zip(self.betas, self.underspecified))
+        where = ", ".join(f"{{{', '.join(u) or 'nothing'}}} at β {b:.3g}" for b, u in zip(self.betas, self.underspecified))
         if not self.flips:
-            return f"the answer is the same from β {self.betas[0]:g} to {self.betas[-1]:g} ({where})"
-        changed = "; ".join(f"{f} is underspecified at β {', '.join(f'{b:g}' for b in bs) or 'none'}"
+            return f"the answer is the same from β {self.betas[0]:.3g} to {self.betas[-1]:.3g} ({where})"
+        changed = "; ".join(f"{f} is underspecified at β {', '.join(f'{b:.3g}' for b in bs) or 'none'}"
                             for f, bs in self.to_dict()["flips"].items())
         return f"the answer depends on β: {changed} (MAP sets: {where})"
 

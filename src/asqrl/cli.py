@@ -931,10 +931,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_detector_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--detector", choices=("independent", "joint"), default="independent",
-                        help="independent: the paper's (each feature's variance alone, multiplied; the default); "
-                             "joint: the variances' joint density per hypothesis (for correlated features)")
+def _add_detector_argument(parser: argparse.ArgumentParser, default: str = "independent") -> None:
+    """``--detector``: the paper's where the paper is reproduced, the joint one for people's own data (`asq detect`),
+    which the robustness table of benchmarks/detection.py backs: no worse anywhere, far better on skewed and
+    correlated features."""
+    parser.add_argument("--detector", choices=("independent", "joint"), default=default,
+                        help="joint: the variances' joint density per hypothesis, over a range of rationality "
+                             "(no worse than the paper's on any pool measured, far better on skewed or correlated "
+                             "features); independent: the paper's (each feature's variance alone, multiplied) "
+                             f"(default: {default})")
 
 
 def _add_run_arguments(parser: argparse.ArgumentParser, detector: bool = True) -> None:
@@ -1117,7 +1122,7 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--no-cache", action="store_true", help="rebuild the reference distributions, ask the model anew")
     _add_llm_arguments(detect)
     detect.add_argument("--json", action="store_true", help="print one JSON document")
-    _add_detector_argument(detect)
+    _add_detector_argument(detect, default="joint")
     detect.set_defaults(func=cmd_detect)
 
     demos = sub.add_parser("demos", help="recorded demonstrations in (ROS 2 bags, CSV, NPZ)",

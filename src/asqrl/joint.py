@@ -7,18 +7,43 @@ hypothesis, which fails where features trade off (plain distances to objects
 that lie on one side of the table move together). Here every hypothesis φ_hyp
 (the set left unattended) gets a density of the whole variance vector:
 
-1. a Boltzmann demonstrator with β_ref on the attended features (θ = 1 there, 0
-   elsewhere) gives ``n_draws`` sets of n distinct demonstrations, each drawn
-   afresh from the pool's training split (not resampled from one fixed set, so
-   the spread is the demonstrator's, not one sample's);
+1. a Boltzmann demonstrator on the attended features (θ = 1 there, 0 elsewhere)
+   gives ``n_draws`` sets of n distinct demonstrations, each drawn afresh from the
+   pool's training split (not resampled from one fixed set, so the spread is the
+   demonstrator's, not one sample's), its β spread log-uniformly over
+   :data:`BETA_SPREAD` × β_ref in half-octave steps, the same number of sets at
+   each: people are seldom exactly as rational as β_ref says, and references
+   at one β are too sure of what a demonstrator does (below);
 2. each set's vector of feature variances is taken to log(σ² + :data:`OFFSET`)
-   (the log makes the positive, skewed spread near-symmetric; the offset keeps
-   exact zeros of discrete features finite);
+   (the log makes the positive, skewed spread near-symmetric). The offset, 10⁻³
+   of the normalised features' squared range (a standard deviation of about 3%
+   of it), is the resolution below which a difference in spread is not a
+   difference in attention: with 10⁻⁶, the exact zeros of discrete features (a
+   demonstrator who always takes their top level) became a spike far out in log
+   space that no real demonstrator matched, and a person who once took the level
+   below was judged to have ignored the feature;
 3. a Gaussian is fitted to the vectors with a Ledoit–Wolf shrunk covariance
    (Ledoit & Wolf 2004, "A well-conditioned estimator for large-dimensional
    covariance matrices": the convex combination of the sample covariance and a
    scaled identity with the least expected Frobenius loss), so it stays invertible
    when features are nearly collinear.
+
+Why the spread of β: with every reference at β_ref exactly, each hypothesis's
+Gaussian is narrow, and demonstrations from a person more or less rational than
+that, or not Boltzmann at all (the best trajectories with some noise), land off
+every one of them. The posterior then goes, confidently, to whichever hypothesis
+has the broadest density, most often "everything underspecified" (the uniform
+demonstrator's). In ``benchmarks/detection.py``'s robustness table that made the
+joint detector confidently wrong in up to 40% of the episodes of cells where the
+paper's detector, whose densities pool every hypothesis and are broad, was in at
+most 13%. Simulating the demonstrator over a range of β gives each hypothesis the
+breadth its real demonstrators have; the range leans towards less rational
+(β_ref/8 to 2·β_ref), because above β_ref a demonstrator changes little (the best
+trajectories are taken either way) and below it a great deal. A Student-t
+likelihood, a floor on the covariance, an outlier component, a Gaussian copula
+over kernel density marginals and averaging with the paper's detector by their
+evidence were measured too; none did as well as the spread of β with the offset
+above.
 
 Up to :data:`asqrl.reference.ALL_SUBSETS_UP_TO` features every one of the 2^k
 hypotheses is simulated; above, ``max_subsets`` random ones, and the posterior is
@@ -41,10 +66,18 @@ from .demonstrators import sample_distinct
 from .errors import AsqError
 from .files import atomic_write
 from .pool import TrajectoryPool
-from .reference import DEFAULT_DRAWS, DEFAULT_MAX_SUBSETS, subsets
+from .reference import DEFAULT_MAX_SUBSETS, subsets
 
-OFFSET = 1e-6  # added to the variances before the log
-FORMAT_VERSION = 1
+OFFSET = 1e-3  # added to the (normalised) variances before the log: a spread of ~0.03 of a feature's range
+FORMAT_VERSION = 2
+DRAWS = 1008  # simulated sets per hypothesis: 112 at each of the 9 β (the fit's noise decided cells at 504)
+BETA_SPREAD = (1 / 8, 2.0)  # the references' β, as multiples of β_ref: log-uniform in half-octave steps
+
+
+def beta_levels(beta: float) -> np.ndarray:
+    """The β at which the references simulate demonstrators: β·2^(j/2) from BETA_SPREAD[0]·β to BETA_SPREAD[1]·β."""
+    low, high = (int(round(2 * np.log2(f))) for f in BETA_SPREAD)
+    return beta * 2.0 ** (np.arange(low, high + 1) / 2)
 CHUNK_ELEMENTS = 2e7  # logits held at once while drawing (rows × trajectories)
 
 
@@ -85,7 +118,7 @@ class JointReferences:
     max_subsets: int = DEFAULT_MAX_SUBSETS
 
     @classmethod
-    def build(cls, pool: TrajectoryPool, beta: float, n_demos: int = 10, n_draws: int = DEFAULT_DRAWS,
+    def build(cls, pool: TrajectoryPool, beta: float, n_demos: int = 10, n_draws: int = DRAWS,
               seed: int = 0, max_subsets: int = DEFAULT_MAX_SUBSETS, progress: bool = False) -> "JointReferences":
         """Simulate each hypothesis's demonstrator ``n_draws`` times and fit its Gaussian."""
         if n_demos < 2:
@@ -97,13 +130,16 @@ class JointReferences:
             raise AsqError(f"the training split has {len(phi)} trajectories, fewer than {n_demos} demonstrations")
         sets = np.unique(subsets(pool.k, max_subsets, seed), axis=0)  # attended features
         rng = np.random.default_rng([seed, 1])
+        levels = beta_levels(beta)
+        level = levels[np.arange(n_draws) % len(levels)]  # the β of each simulated set, in turn
         logv = np.empty((len(sets), n_draws, pool.k))
         draws_at_once = max(1, int(CHUNK_ELEMENTS // len(phi)))
         for h in tqdm(range(len(sets)), desc="joint references", disable=not progress, leave=False):
-            logits = phi @ (beta * sets[h])
+            score = phi @ sets[h]
             for start in range(0, n_draws, draws_at_once):
                 m = min(draws_at_once, n_draws - start)
-                chosen = sample_distinct(np.broadcast_to(logits, (m, len(phi))), n_demos, rng)
+                logits = level[start:start + m, None] * score[None, :]
+                chosen = sample_distinct(logits, n_demos, rng)
                 logv[h, start:start + m] = np.log(phi[chosen].var(axis=1, ddof=1) + OFFSET)
         mean, cov, _ = shrunk_gaussians(logv)
         return cls(pool.names, ~sets, mean, cov, float(beta), int(n_demos), int(n_draws), int(seed),
@@ -170,7 +206,7 @@ class JointReferences:
 
 
 def cached_joint_references(pool: TrajectoryPool, beta: float, n_demos: int = 10, seed: int = 0,
-                            use_cache: bool = True, progress: bool = False, n_draws: int = DEFAULT_DRAWS,
+                            use_cache: bool = True, progress: bool = False, n_draws: int = DRAWS,
                             max_subsets: int = DEFAULT_MAX_SUBSETS) -> JointReferences:
     """:meth:`JointReferences.build`, kept in the cache folder under the content key of every input."""
     path = None
