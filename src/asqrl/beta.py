@@ -71,7 +71,7 @@ def boltzmann_log_likelihood(demos: np.ndarray, pool: np.ndarray, weights: np.nd
     log_a = betas * (demos @ weights)[None, :] - log_rest  # (B, n): log(w_s / w_rest)
     t = np.exp(LOG_T)
     # log of 1 − exp(−a·t), stably: log(−expm1(−x)) for x = a·t
-    x = np.exp(log_a[:, :, None] + LOG_T[None, None, :])  # (B, n, G)
+    x = np.exp(np.minimum(log_a[:, :, None] + LOG_T[None, None, :], 700.0))  # (B, n, G); e^-700 is 0 already
     with np.errstate(divide="ignore"):  # both branches are evaluated; each is used where it is exact
         log_one_minus = np.where(x < 0.7, np.log(-np.expm1(-x)), np.log1p(-np.exp(-x)))
     integrand = -t[None, :] + log_one_minus.sum(axis=1) + LOG_T[None, :]  # dt = t·d(log t)

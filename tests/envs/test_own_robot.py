@@ -108,7 +108,8 @@ def test_every_command_takes_a_scene_file_as_its_environment(tmp_path, capsys, m
     code, out, err = run(capsys, "demos", "import", "--env", scene, *files, "--out", "demos.npz")
     assert code == 0 and err == "", err
     assert np.allclose(np.load("demos.npz")["features"], pool.raw[human], atol=1e-6)
-    code, out, err = run(capsys, "detect", "--env", scene, "--demos", "demos.npz", "--json")
+    code, out, err = run(capsys, "detect", "--env", scene, "--demos", "demos.npz", "--json", "--detector",
+                         "independent")
     assert code == 0, err
     result = json.loads(out)
     assert result["beta"] == 80.0 and result["env"] == str(scene)  # the environment's β_ref, recorded
