@@ -91,9 +91,7 @@ def _is_scene_file(env: str) -> bool:
 
 def _is_arm(env: str) -> bool:
     """Does ``--env`` name an arm (a shipped one, or a scene file)?"""
-    from .envs.base import is_scene_file
-
-    return env in ARM_ENVIRONMENTS or is_scene_file(env)
+    return env in ARM_ENVIRONMENTS or _is_scene_file(env)
 
 
 def _env_options(args: argparse.Namespace) -> dict:

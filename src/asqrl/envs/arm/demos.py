@@ -61,7 +61,6 @@ class Clipped:
     excess: float
     seconds: float
     source: str
-    recordings: int = 1  # how many recordings were clipped in all
 
 
 def check_limits(arm, recording: Recording, tolerance: float = LIMIT_TOLERANCE) -> tuple[Recording, Clipped | None]:
