@@ -217,8 +217,10 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                     return [reply.status, (await reply.json()).detail];
                 }""")
                 assert reply[0] == 422 and f"at target {other}, not" in reply[1], reply
-                page.click("#redo")
-                page.wait_for_function("document.querySelector('#submit').disabled")
+                page.click("#redo")  # Submit was off already: wait for what the redo changes (no take held)
+                page.wait_for_function("document.querySelector('#redo').disabled && "
+                                       "document.querySelector('#take-check').textContent === ''")
+                assert page.locator("#submit").is_disabled()
                 assert np.allclose(view.session(participant).q, view.start_q)
             gap = record_and_drag(page, view, participant, goal, box, timings)
             assert gap < view.tolerance, f"the cup ended {gap:.3f} m from target {targets[condition]}"
