@@ -618,13 +618,15 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
     env = get_environment(data.protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     pool = env.make_pool()
     result = analyze(data, env, pool, args.out, args.repeats, args.engine, args.seed, args.samples,
-                     progress=not args.json)
+                     progress=not args.json, position=args.position, baseline=args.baseline,
+                     include_practice=args.include_practice)
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
     rule = result["reward"]["rule"]
+    print(f"model: {result['model']}; tasks {', '.join(result['tasks'])}; baseline {result['baseline']}")
     print(f"reward improvement ({result['participants']} participants, {args.repeats} repeats): "
-          f"{f_text(rule.get('anova'))}")
+          f"{f_text(rule.get('anova'))}" + (f" (not fitted: {rule['error']})" if "error" in rule else ""))
     for e in rule.get("emmeans", []):
         print(f"  {e['level']:<12} M = {e['emmean']:+.3f}  SE = {e['se']:.3f}")
     print(f"raw TLX: {f_text(result['workload']['raw_tlx'].get('anova'))}")
@@ -1266,7 +1268,17 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--engine", choices=("python", "r"), default="python",
                      help="fit the mixed models in Python (default) or in R (lme4, lmerTest, emmeans)")
     ana.add_argument("--seed", type=int, default=0, help="random seed of the repeats (default: 0)")
-    ana.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
+    ana.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool (the one "
+                                                             "the study server used; served.json says which)")
+    ana.add_argument("--position", choices=("numeric", "factor", "none"), default="numeric",
+                     help="condition order in every model: a number 1-3 (default, as the paper states its model), a "
+                          "factor, or left out")
+    ana.add_argument("--baseline", choices=("served", "resampled"), default="served",
+                     help="what a participant's improvement is measured from: the reward the robot held in the study, "
+                          "the one Rollout showed (default; served.json), or one learned afresh each repeat from "
+                          "freshly drawn initial demonstrations")
+    ana.add_argument("--include-practice", action="store_true",
+                     help="analyse the practice task with the others (default: every outcome without it)")
     ana.add_argument("--json", action="store_true", help="print the results as JSON")
     ana.set_defaults(func=cmd_study_analyze)
     pw = study_sub.add_parser("power", help="how many participants: simulated studies, analysed",

@@ -1,27 +1,32 @@
 """The study's analysis as the paper ran it (section "Analysis", appendix "Statistical Methodology").
 
-From ``asq study export``'s files:
+From ``asq study export``'s files, over one set of tasks for every outcome (the experimental tasks; the
+practice task too with ``include_practice``):
 
 * **reward improvement** per participant × condition × task: weighted MaxEnt IRL on
   the task's initial demonstrations plus the participant's, the normalised true
-  reward of the top-20 test trajectories under the learned reward, minus the same
-  for the initial demonstrations alone, unweighted: the robot's current reward
-  (:func:`reward_improvement`). The paper's
-  rule weights (ASQ's β rule, the task's feature named) only under the condition
-  that named the feature (a condition whose prompt has ``{feature}``); the two
-  ablations weight every condition, or none. Learning is repeated and the median
-  taken; each repeat draws fresh initial demonstrations (the simulated person of
-  the study file, neglecting the task's feature) and a fresh random subset of the
-  training split as MaxEnt's sample set, which is what varies between repeats;
-* the LMM ``outcome ~ condition + position + (1 | participant)`` (REML, Satterthwaite,
-  emmeans, Tukey; :func:`asqrl.stats.fit_lmm` or R) on the reward improvement
-  (averaged over the experimental tasks), the raw TLX and its subscales, and the
+  reward of the top-20 test trajectories under the learned reward, minus that of the
+  baseline (:func:`reward_improvement`). The baseline is by default the reward the
+  server held (``served``: learned from the initial demonstrations the server drew,
+  the one Rollout showed, recorded in ``served.json``), or (``resampled``) a reward
+  learned in each repeat from freshly drawn initial demonstrations
+  (:mod:`asqrl.study.baseline`). The paper's rule weights (ASQ's β rule, the task's
+  feature named) only under a condition that names the feature (a prompt with
+  ``{feature}``); the two ablations weight every condition, or none. Learning is
+  repeated and the median taken; each repeat draws a fresh random subset of the
+  training split as MaxEnt's sample set;
+* the LMM ``outcome ~ condition + position + (1 | participant)`` (REML, Satterthwaite
+  by lmerTest's rules, emmeans, Tukey; :func:`asqrl.stats.fit_lmm` or R), position a
+  number (the default, as the paper states it), a factor, or left out, on the reward
+  improvement (averaged over the tasks), the raw TLX and its subscales, and the
   demonstrations' durations;
-* a paired t-test of weighted against unweighted within the naming condition,
-  over participant × task; the preferences' counts, χ² and exact multinomial p;
-  the emphasis counts; per-participant feature means and standard deviations and
-  the ratios of standard deviations between conditions;
-* figures laid out like the paper's, ``report.md`` and ``analysis.json``.
+* weighted against unweighted within the naming condition: the paper's paired t-test
+  over participant × task, and the same with each participant's tasks averaged
+  (df = N − 1); the preferences' counts, χ² and exact multinomial p; the emphasis
+  counts; per-participant feature means and standard deviations and the ratios of
+  standard deviations between conditions;
+* figures laid out like the paper's, the paper's numbers beside this study's, ``report.md``
+  and ``analysis.json``.
 """
 
 from __future__ import annotations
@@ -63,6 +68,7 @@ class StudyData:
     demonstrations: list[dict]
     tlx: list[dict]
     emphasis: list[dict]
+    served: dict | None = None  # served.json: the robot's rewards as the server held them (None: not recorded)
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str]) -> "StudyData":
@@ -78,8 +84,14 @@ class StudyData:
             raise AsqError(f"cannot read {study}: {exc}") from None
         # who took part: those who consented (an export from before recruitment has no consent column)
         people = [p for p in _read(folder / "participants.csv") if p.get("consent") in (None, "agreed")]
+        served = None
+        if (folder / "served.json").is_file():
+            try:
+                served = json.loads((folder / "served.json").read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise AsqError(f"cannot read {folder / 'served.json'}: {exc}") from None
         data = cls(folder, protocol, people, _read(folder / "demonstrations.csv"), _read(folder / "tlx.csv"),
-                   _read(folder / "emphasis.csv"))
+                   _read(folder / "emphasis.csv"), served)
         if not data.demonstrations:
             raise AsqError(f"{folder}/demonstrations.csv has no demonstrations to analyse")
         return data
@@ -88,16 +100,31 @@ class StudyData:
     def naming(self) -> tuple[str, ...]:
         """Conditions whose request names the feature (the paper's Explanation): their demonstrations are
         weighted under the paper's rule."""
-        return tuple(c.name for c in self.protocol.conditions if "{feature}" in c.prompt)
+        return self.protocol.naming_conditions
+
+    def tasks(self, include_practice: bool = False) -> tuple:
+        """The tasks every outcome is analysed over: the experimental ones, and the practice task too if asked."""
+        return self.protocol.tasks if include_practice else self.protocol.experimental_tasks
+
+    def served_rewards(self, pool) -> dict:
+        """The served rewards by task (:mod:`asqrl.study.baseline`), checked against ``pool``."""
+        from .baseline import from_record
+
+        if self.served is None:
+            raise AsqError(f"{self.folder} has no served.json (the robot's rewards as the server held them): export "
+                           "the study again with this asqrl, or give --baseline resampled")
+        return from_record(self.served, pool, str(self.folder / "served.json"))
 
 
-def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, ...], samples) -> dict:
+def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, ...], samples,
+                 baseline: dict | None = None) -> dict:
     """One repeat of learning, in one batch: for every cell ``key → (own φ (n, k), initial key, feature)`` and
     ``initial[initial key]`` (pool rows of the initial demonstrations), the change in normalised reward that the
     cell's own demonstrations bring, under each weighting (``asq``: the feature named; ``uniform``).
 
-    The baseline is the same for every weighting: the reward learned from the initial demonstrations alone,
-    unweighted (the robot's current reward, the one Rollout shows)."""
+    The baseline is the same for every weighting: the normalised reward of the robot's current reward. Given
+    ``baseline[initial key]`` it is that (the served reward's, which Rollout showed); otherwise the reward is
+    learned here from the initial demonstrations alone, unweighted, on ``samples``."""
     from ..evaluation import normalized_reward
     from ..irl import WeightedMaxEntIRL
     from ..weighting import Rationality, demonstration_rationalities
@@ -105,6 +132,8 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     names, levels = tuple(pool.names), Rationality()
     problems, index = [], []
     for init_key, rows in initial.items():
+        if baseline is not None:
+            continue
         index.append(("baseline", init_key))
         problems.append((pool.phi_all[rows], demonstration_rationalities(names, len(rows), 0, (), levels,
                                                                           "uniform")))
@@ -117,38 +146,48 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     thetas = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit_many(problems, samples).theta
     test = pool.phi("test")
     score = {i: normalized_reward(theta, test, env.theta_star) for i, theta in zip(index, thetas)}
+    if baseline is not None:
+        score.update({("baseline", k): v for k, v in baseline.items()})
     return {(key, weights): score[(key, weights)] - score[("baseline", init_key)]
             for key, (_, init_key, _) in cells.items() for weights in weightings}
 
 
-def initial_demonstrations(protocol: Protocol, env, pool, task_index: int, rng) -> np.ndarray:
-    """A fresh draw of a task's initial demonstrations: the study file's simulated person, neglecting its feature."""
-    from ..demonstrators import SimulatedHuman
-
-    task = [t for t in protocol.tasks if not t.practice][task_index]
-    human = SimulatedHuman(pool, env.theta_star, neglected=(task.underspecified,), beta=env.beta_ref)
-    return human.demonstrate(protocol.initial_demonstrations, rng=rng)
+BASELINES = ("served", "resampled")
 
 
 def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int = 0,
-                       sample_set: int = SAMPLE_SET, progress: bool = False) -> list[dict]:
-    """One row per participant × condition × task (experimental tasks) with the median over ``repeats`` of the
-    change in normalised reward under each weighting (``weighted``, ``unweighted``) and ``rule``."""
+                       sample_set: int = SAMPLE_SET, progress: bool = False, baseline: str = "served",
+                       include_practice: bool = False) -> list[dict]:
+    """One row per participant × condition × task (the experimental tasks, and the practice task if
+    ``include_practice``) with the median over ``repeats`` of the change in normalised reward under each
+    weighting (``weighted``, ``unweighted``) and ``rule``.
+
+    ``baseline``: ``served`` measures the change from the reward the server held (what Rollout showed),
+    learned from the initial demonstrations the server drew; each repeat draws a fresh sample set.
+    ``resampled`` also draws fresh initial demonstrations for every repeat and learns the baseline from them.
+    """
+    from .baseline import initial_demonstrations
+
     if repeats < 1:
         raise AsqError("repeats must be at least 1")
+    if baseline not in BASELINES:
+        raise AsqError(f"--baseline must be {' or '.join(BASELINES)}, not {baseline!r}")
     p = data.protocol
-    tasks = [t for t in p.tasks if not t.practice]
+    tasks = data.tasks(include_practice)
+    if not tasks:
+        raise AsqError("no experimental task (every task is marked practice): give --include-practice")
     names = tuple(pool.names)
     missing = [f for f in names if f not in data.demonstrations[0]]
     if missing:
         raise AsqError(f"demonstrations.csv has no column for {', '.join(missing)} (features of {env.name})")
+    served = data.served_rewards(pool) if baseline == "served" else None
     raw: dict[tuple, list[np.ndarray]] = {}
     for d in data.demonstrations:
         if d["task"] in {t.name for t in tasks}:
             key = (int(d["participant"]), d["condition"], int(d["position"]), d["task"])
             raw.setdefault(key, []).append(np.array([float(d[f]) for f in names]))
     if not raw:
-        raise AsqError("no demonstrations of an experimental task (every task is marked practice)")
+        raise AsqError("no demonstrations of the analysed tasks")
     under = {t.name: t.underspecified for t in tasks}
     cells = {key: (pool.normalize(np.array(v)), key[3], under[key[3]]) for key, v in sorted(raw.items())}
     train = pool.phi("train")
@@ -161,9 +200,14 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
         repeat_iter = tqdm(repeat_iter, desc="learning", unit="repeat")
     for r in repeat_iter:
         samples = train[rng.choice(len(train), size=min(sample_set, len(train)), replace=False)]
-        initial = {t.name: initial_demonstrations(p, env, pool, i, np.random.default_rng([p.seed, seed, i, r]))
-                   for i, t in enumerate(tasks)}
-        for k, v in improvements(env, pool, cells, initial, ("asq", "uniform"), samples).items():
+        if served is not None:
+            initial = {t.name: served[t.name].rows for t in tasks}
+            fixed = {t.name: served[t.name].normalised for t in tasks}
+        else:
+            initial = {t.name: initial_demonstrations(p, env, pool, t, np.random.default_rng(
+                [p.seed, seed, p.tasks.index(t), r])) for t in tasks}
+            fixed = None
+        for k, v in improvements(env, pool, cells, initial, ("asq", "uniform"), samples, fixed).items():
             out.setdefault(k, []).append(v)
     rows = []
     for key in cells:
@@ -185,22 +229,65 @@ def _mean_over_tasks(rows: list[dict], value: str) -> dict[str, list]:
             "position": [k[2] for k in keys], value: [float(np.mean(cells[k])) for k in keys]}
 
 
-def _lmm(table: dict[str, list], outcome: str, levels: tuple[str, ...], engine: str) -> dict:
-    """The model on one outcome; a table it cannot fit (a constant outcome, one participant) is reported as
-    ``{"error": why}`` so the rest of the analysis goes on."""
+POSITIONS = ("numeric", "factor", "none")
+#: the model each ``--position`` fits
+MODELS = {"numeric": "outcome ~ condition + position + (1 | participant), position numeric (1–3), REML",
+          "factor": "outcome ~ condition + factor(position) + (1 | participant), REML",
+          "none": "outcome ~ condition + (1 | participant), REML"}
+
+
+def _lmm(table: dict[str, list], outcome: str, levels: tuple[str, ...], engine: str,
+         position: str = "numeric") -> dict:
+    """The model on one outcome, with position as ``position`` says; a table it cannot fit (a constant outcome,
+    one participant) is reported as ``{"error": why}`` so the rest of the analysis goes on."""
     from ..stats.mixed import fit_lmm
 
+    if position not in POSITIONS:
+        raise AsqError(f"--position must be {', '.join(POSITIONS)}, not {position!r}")
     present = tuple(level for level in levels if level in table["condition"])
+    numeric = ("position",) if position == "numeric" else ()
+    factors = {"factor_covariates": ("position",)} if position == "factor" else {}
     try:
         if engine == "r":
             from ..stats.r_engine import fit_lmm_r
 
-            return fit_lmm_r(table, outcome, "participant", "condition", ("position",), present)
-        return fit_lmm(table, outcome, "participant", "condition", ("position",), present)
+            return fit_lmm_r(table, outcome, "participant", "condition", numeric, present, **factors)
+        return fit_lmm(table, outcome, "participant", "condition", numeric, present, **factors)
     except AsqError as exc:
         if engine == "r" and "needs R" in str(exc):
             raise
         return {"outcome": outcome, "error": str(exc)}
+
+
+def paired_tests(improvement: list[dict], conditions: tuple[str, ...]) -> dict:
+    """Weighted against unweighted within each condition that names the feature, two ways:
+
+    * ``pairs``, the paper's: a paired t-test over participant × task pairs (t(23) for 12 people and two tasks).
+      A participant's tasks are not independent, so its df overstates the evidence;
+    * ``participants``: each participant's tasks averaged first, then paired over participants (df = N − 1).
+    """
+    from scipy import stats as sps
+
+    out = {}
+    for condition in conditions:
+        rows = [r for r in improvement if r["condition"] == condition]
+        w, u = np.array([r["weighted"] for r in rows]), np.array([r["unweighted"] for r in rows])
+        people = sorted({r["participant"] for r in rows})
+        pw = np.array([np.mean([r["weighted"] for r in rows if r["participant"] == p]) for p in people])
+        pu = np.array([np.mean([r["unweighted"] for r in rows if r["participant"] == p]) for p in people])
+        tests = {}
+        for name, (a, b) in (("pairs", (w, u)), ("participants", (pw, pu))):
+            if len(a) >= 2 and np.ptp(a - b) > 0:
+                test = sps.ttest_rel(a, b)
+                tests[name] = {"n": int(len(a)), "t": float(test.statistic), "df": int(len(a) - 1),
+                               "p": float(test.pvalue), "mean_weighted": float(a.mean()),
+                               "se_weighted": float(a.std(ddof=1) / np.sqrt(len(a))),
+                               "mean_unweighted": float(b.mean()),
+                               "se_unweighted": float(b.std(ddof=1) / np.sqrt(len(b))),
+                               "mean_difference": float((a - b).mean())}
+        if tests:
+            out[condition] = tests
+    return out
 
 
 def p_text(p: float) -> str:
@@ -217,11 +304,14 @@ def f_text(anova: dict | None) -> str:
     return f"F({anova['num_df']:.0f}, {den}) = {anova['F']:.2f}, {p_text(anova['p'])}"
 
 
-def demonstration_stats(data: StudyData, names: tuple[str, ...]) -> dict:
-    """Per participant × condition × task: each feature's mean and standard deviation over the demonstrations;
-    and, per feature and pair of conditions, the median ratio of standard deviations (first over second)."""
+def demonstration_stats(data: StudyData, names: tuple[str, ...], tasks: tuple[str, ...] | None = None) -> dict:
+    """Per participant × condition × task (of ``tasks``; None: all): each feature's mean and standard deviation
+    over the demonstrations; and, per feature and pair of conditions, the median ratio of standard deviations
+    (first over second)."""
     cells: dict[tuple, list[np.ndarray]] = {}
     for d in data.demonstrations:
+        if tasks is not None and d["task"] not in tasks:
+            continue
         cells.setdefault((int(d["participant"]), d["condition"], d["task"]), []).append(
             np.array([float(d[f]) for f in names]))
     per_cell = []
@@ -244,54 +334,59 @@ def demonstration_stats(data: StudyData, names: tuple[str, ...]) -> dict:
 
 
 def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: int = 100, engine: str = "python",
-            seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False) -> dict:
-    """The whole analysis; writes ``analysis.json``, ``report.md``, the tables and the figures to ``out``."""
-    from scipy import stats as sps
+            seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False, position: str = "numeric",
+            baseline: str = "served", include_practice: bool = False) -> dict:
+    """The whole analysis; writes ``analysis.json``, ``report.md``, the tables and the figures to ``out``.
 
+    Every outcome is analysed over the same tasks (:meth:`StudyData.tasks`), every model with position as
+    ``position`` says, every reward improvement against ``baseline``."""
     from ..stats.exact import multinomial_test
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if position not in POSITIONS:
+        raise AsqError(f"--position must be {', '.join(POSITIONS)}, not {position!r}")
     p = data.protocol
     levels = p.condition_names
     names = tuple(pool.names)
-    improvement = reward_improvement(data, env, pool, repeats, seed, sample_set, progress)
+    tasks = tuple(t.name for t in data.tasks(include_practice))
+    improvement = reward_improvement(data, env, pool, repeats, seed, sample_set, progress, baseline,
+                                     include_practice)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     result: dict = {"participants": len(data.participants), "repeats": repeats, "sample_set": sample_set,
                     "engine": engine, "conditions": list(levels), "naming_conditions": list(data.naming),
-                    "model": "outcome ~ condition + position + (1 | participant), REML", "reward": {}}
+                    "position": position, "model": MODELS[position], "baseline": baseline, "tasks": list(tasks),
+                    "practice_included": include_practice, "reward": {}}
+    if baseline == "served":
+        result["served"] = {t: {"theta": dict(zip(names, s.theta.tolist())), "normalised_reward": s.normalised}
+                            for t, s in data.served_rewards(pool).items() if t in tasks}
     for variant, column in VARIANTS.items():
-        result["reward"][variant] = _lmm(_mean_over_tasks(improvement, column), column, levels, engine)
-    paired = {}
-    for condition in data.naming:
-        w = np.array([r["weighted"] for r in improvement if r["condition"] == condition])
-        u = np.array([r["unweighted"] for r in improvement if r["condition"] == condition])
-        if len(w) >= 2:
-            test = sps.ttest_rel(w, u)
-            paired[condition] = {"n": int(len(w)), "t": float(test.statistic), "df": int(len(w) - 1),
-                                 "p": float(test.pvalue), "mean_weighted": float(w.mean()),
-                                 "mean_unweighted": float(u.mean()), "mean_difference": float((w - u).mean())}
-    result["weighted_vs_unweighted"] = paired
+        result["reward"][variant] = _lmm(_mean_over_tasks(improvement, column), column, levels, engine, position)
+    result["weighted_vs_unweighted"] = paired_tests(improvement, data.naming)
     tlx_table = {"participant": [r["participant"] for r in data.tlx], "condition": [r["condition"] for r in data.tlx],
                  "position": [int(r["position"]) for r in data.tlx]}
     result["workload"] = {}
     for scale in ("raw_tlx", *TLX_SCALES):
         table = {**tlx_table, scale: [float(r[scale]) for r in data.tlx]}
-        result["workload"][scale] = _lmm(table, scale, levels, engine)
+        result["workload"][scale] = _lmm(table, scale, levels, engine, position)
+    demos = [d for d in data.demonstrations if d["task"] in tasks]
     result["duration"] = _lmm(_mean_over_tasks(
-        [{**d, "participant": int(d["participant"]), "position": int(d["position"])} for d in data.demonstrations],
-        "duration_s"), "duration_s", levels, engine)
+        [{**d, "participant": int(d["participant"]), "position": int(d["position"])} for d in demos],
+        "duration_s"), "duration_s", levels, engine, position)
+    result["duration_means"] = {c: float(np.mean([float(d["duration_s"]) for d in demos if d["condition"] == c]))
+                                for c in levels if any(d["condition"] == c for d in demos)}
     chosen = [r["preference"] for r in data.participants if r.get("preference")]
     counts = [chosen.count(c) for c in levels]
     result["preference"] = {"counts": dict(zip(levels, counts)), "test": multinomial_test(counts) if chosen else None}
     emphasis = {c: {k: 0 for k in ("underspecified", "other", "both", "none")} for c in levels}
     for e in data.emphasis:
-        if e["condition"] in emphasis and e["category"] in emphasis[e["condition"]]:
+        if e["task"] in tasks and e["condition"] in emphasis and e["category"] in emphasis[e["condition"]]:
             emphasis[e["condition"]][e["category"]] += 1
     result["emphasis"] = emphasis
-    result["demonstrations"] = demonstration_stats(data, names)
+    result["demonstrations"] = demonstration_stats(data, names, tasks)
     write_rows(out / "reward_improvement.csv", improvement)
-    from .report import figures, report
+    from .report import beside_paper, figures, report
 
+    result["paper"] = beside_paper(result)
     result["figures"] = figures(data, improvement, result, env, out)
     atomic_write(out / "report.md", lambda h: h.write(report(data, result)))
     atomic_write(out / "analysis.json", lambda h: json.dump(result, h, indent=1))

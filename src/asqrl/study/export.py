@@ -20,7 +20,11 @@
   reloaded while recording, or another tab took over), ``target changed``, ``grab`` and
   ``release`` of the cup, ``camera reset``;
 * ``study.toml``: the study file the data were collected under (``asq study analyze``
-  reads the tasks, the environment and the initial demonstrations from it).
+  reads the tasks, the environment and the initial demonstrations from it);
+* ``served.json``: the robot's reward for each task as the server held it (its θ, its
+  normalised reward, the pool rows of the initial demonstrations it was learned from, the
+  seed, the pool's fingerprint, size and start-goal pairs, and the sample set: see
+  :mod:`asqrl.study.baseline`); absent where the server had no environment to learn with.
 
 Only recorded answers are exported, so a participant who has not finished has the
 rows of the steps they answered; participants and answers are read in one
@@ -125,6 +129,11 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     events = [{**e, "time": _iso(e["time"]), "detail": neutralised(e["detail"])} for e in store.events()]
     _write(out / "events.csv", ["participant", "condition", "task", "demo", "time", "event", "detail"], events)
     atomic_write(out / "study.toml", lambda handle: handle.write(text))
+    served = store.meta("served")
+    if served:
+        atomic_write(out / "served.json", lambda handle: handle.write(served))
+    elif (out / "served.json").exists():  # an earlier export's into the same folder: not this study's
+        (out / "served.json").unlink()
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)
     return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis),
             "events": len(events)}

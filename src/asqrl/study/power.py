@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import AsqError
-from .analysis import SAMPLE_SET, _lmm, _mean_over_tasks, improvements, initial_demonstrations
+from .analysis import SAMPLE_SET, _lmm, _mean_over_tasks, improvements
+from .baseline import initial_demonstrations
 from .simulate import Model, attention, choose_demonstration
 
 
@@ -73,13 +74,13 @@ def _studies(context: tuple, task: tuple[int, int, int, int]) -> list[float | No
     protocol, model, learner, pool, sample_set = context
     n, first, count, seed = task
     rng = np.random.default_rng([seed, n, first])
-    naming = {c.name for c in protocol.conditions if "{feature}" in c.prompt}
+    naming = set(protocol.naming_conditions)
     tasks = [t for t in protocol.tasks if not t.practice]
     batch, initial = {}, {}
     for s in range(first, first + count):
         batch.update(simulate_cells(protocol, model, learner, pool, n, s, rng))
-        for i, t in enumerate(tasks):
-            initial[(s, t.name)] = initial_demonstrations(protocol, learner, pool, i, rng)
+        for t in tasks:
+            initial[(s, t.name)] = initial_demonstrations(protocol, learner, pool, t, rng)
     train = pool.phi("train")
     samples = train[rng.choice(len(train), size=min(sample_set, len(train)), replace=False)]
     rule = {}

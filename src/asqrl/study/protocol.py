@@ -244,6 +244,13 @@ class Condition:
         """The robot's words for one task ({feature} filled in)."""
         return self.prompt.replace("{feature}", feature_words)
 
+    @property
+    def names_feature(self) -> bool:
+        """Does the robot's request name the task's feature (``{feature}`` in the prompt: the paper's
+        Explanation)? Only then is a demonstrator known to attend to it, so only then does the paper's rule
+        weight the demonstrations."""
+        return "{feature}" in self.prompt
+
 
 @dataclass(frozen=True)
 class Task:
@@ -278,6 +285,19 @@ class Protocol:
 
     def condition(self, name: str) -> Condition:
         return self.conditions[self.condition_names.index(name)]
+
+    @property
+    def naming_conditions(self) -> tuple[str, ...]:
+        """The conditions whose request names the task's feature (:attr:`Condition.names_feature`)."""
+        return tuple(c.name for c in self.conditions if c.names_feature)
+
+    @property
+    def experimental_tasks(self) -> tuple[Task, ...]:
+        """The tasks that are not practice, in order."""
+        return tuple(t for t in self.tasks if not t.practice)
+
+    def task(self, name: str) -> Task:
+        return next(t for t in self.tasks if t.name == name)
 
     def orders(self) -> list[tuple[str, ...]]:
         """Every order of the conditions (6 for three), in a fixed sequence."""

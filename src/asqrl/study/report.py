@@ -65,7 +65,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     names = list(env.names)
     fig, axes = plt.subplots(1, len(names), figsize=(3.0 * len(names), 3.4), squeeze=False)
     rows = [{**d, "participant": int(d["participant"]), "position": int(d["position"])}
-            for d in data.demonstrations]
+            for d in data.demonstrations if d["task"] in result["tasks"]]
     for ax, feature in zip(axes[0], names):
         table = _mean_over_tasks(rows, feature)
         by = {c: [v for v, cc in zip(table[feature], table["condition"]) if cc == c] for c in levels}
@@ -112,6 +112,97 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     return written
 
 
+#: the paper's study results (section "Results", H1–H3), set beside a study's own in report.md
+PAPER_CONDITIONS = ("Unguided", "Rollout", "Explanation")
+PAPER = {
+    "reward": "F(2, 22) = 14.94, p < .001",
+    "reward_means": {"Unguided": "M = -0.018, SE = 0.005", "Rollout": "M = -0.016, SE = 0.005",
+                     "Explanation": "M = 0.021, SE = 0.005"},
+    "reward_contrasts": {"Unguided - Explanation": "t = -6.31, p < .001", "Rollout - Explanation": "t = -6.06, "
+                         "p < .001", "Unguided - Rollout": "p = .966"},
+    "paired": "t(23) = 4.56, p < .001, mean difference = 0.038",
+    "paired_means": "weighted M = 0.021, SE = 0.007; unweighted M = -0.017, SE = 0.003",
+    "all_weighted": "no condition difference significant (all p ≥ .183)",
+    "tlx": "F(2, 22) = 0.76, p = .480",
+    "tlx_means": "Unguided M = 28.1, Rollout M = 28.3, Explanation M = 25.6 (SE = 3.7)",
+    "tlx_contrasts": "all p ≥ .530",
+    "tlx_subscales": "no effect on any subscale (all p > .19)",
+    "duration": "F(2, 22) = 1.25, p = .307",
+    "duration_means": "Unguided 17.3 s, Rollout 14.6 s, Explanation 16.6 s",
+    "preference": "Unguided 2, Rollout 5, Explanation 5; χ² = 1.50, p = .616",
+}
+
+
+def _all_p(fits: list[dict]) -> str:
+    """The smallest p of the F tests and Tukey contrasts of some fits, as "all p ≥ .xxx"."""
+    from .analysis import p_text
+
+    ps = [f["anova"]["p"] for f in fits if "anova" in f] + [c["p"] for f in fits for c in f.get("contrasts", [])]
+    if not ps:
+        return "not fitted"
+    return "all " + p_text(min(ps)).replace("p = ", "p ≥ ").replace("p < ", "some p < ")
+
+
+def beside_paper(result: dict) -> list[dict]:
+    """The paper's study numbers beside this study's, from the same analysis: one row per claim, ``paper`` and
+    ``ours`` as a paper writes them ("–" where this study has no such number)."""
+    from .analysis import f_text, p_text
+
+    def fitted(fit: dict) -> bool:
+        return "anova" in fit
+
+    rule, weighted = result["reward"]["rule"], result["reward"]["all_weighted"]
+    rows = [{"claim": "H1: condition on reward improvement (the paper's rule)", "paper": PAPER["reward"],
+             "ours": f_text(rule["anova"]) if fitted(rule) else "not fitted: " + rule["error"]}]
+    means = {e["level"]: e for e in rule.get("emmeans", [])}
+    for c in PAPER_CONDITIONS:
+        e = means.get(c)
+        rows.append({"claim": f"H1: {c}, estimated marginal mean", "paper": PAPER["reward_means"][c],
+                     "ours": f"M = {e['emmean']:.3f}, SE = {e['se']:.3f}" if e else "–"})
+    contrasts = {c["contrast"]: c for c in rule.get("contrasts", [])}
+    for name, text in PAPER["reward_contrasts"].items():
+        c = contrasts.get(name)
+        rows.append({"claim": f"H1: {name} (Tukey)", "paper": text,
+                     "ours": f"t({c['df']:.1f}) = {c['t']:.2f}, {p_text(c['p'])}" if c else "–"})
+    paired = result["weighted_vs_unweighted"].get("Explanation", {})
+    for name, label in (("pairs", "the paper's test, over participant × task pairs"),
+                        ("participants", "tasks averaged per participant, df = N − 1")):
+        t = paired.get(name)
+        rows.append({"claim": f"Explanation, weighted against unweighted ({label})",
+                     "paper": PAPER["paired"] if name == "pairs" else "not reported",
+                     "ours": f"t({t['df']}) = {t['t']:.2f}, {p_text(t['p'])}, mean difference = "
+                             f"{t['mean_difference']:.3f}" if t else "–"})
+    t = paired.get("pairs")
+    rows.append({"claim": "Explanation, weighted and unweighted means (participant × task)",
+                 "paper": PAPER["paired_means"],
+                 "ours": f"weighted M = {t['mean_weighted']:.3f}, SE = {t['se_weighted']:.3f}; unweighted M = "
+                         f"{t['mean_unweighted']:.3f}, SE = {t['se_unweighted']:.3f}" if t else "–"})
+    rows.append({"claim": "Every condition weighted: condition differences", "paper": PAPER["all_weighted"],
+                 "ours": _all_p([weighted]) if fitted(weighted) else "not fitted"})
+    tlx = result["workload"]["raw_tlx"]
+    rows.append({"claim": "H2: condition on raw TLX", "paper": PAPER["tlx"],
+                 "ours": f_text(tlx["anova"]) if fitted(tlx) else "not fitted"})
+    rows.append({"claim": "H2: raw TLX, estimated marginal means", "paper": PAPER["tlx_means"],
+                 "ours": ", ".join(f"{e['level']} M = {e['emmean']:.1f}" for e in tlx.get("emmeans", [])) +
+                 (f" (SE = {tlx['emmeans'][0]['se']:.1f})" if tlx.get("emmeans") else "–")})
+    rows.append({"claim": "H2: raw TLX, pairwise (Tukey)", "paper": PAPER["tlx_contrasts"],
+                 "ours": _all_p([{"contrasts": tlx.get("contrasts", [])}])})
+    subscales = [f for k, f in result["workload"].items() if k != "raw_tlx" and fitted(f)]
+    rows.append({"claim": "H2: TLX subscales", "paper": PAPER["tlx_subscales"],
+                 "ours": _all_p([{"anova": f["anova"]} for f in subscales])})
+    duration = result["duration"]
+    rows.append({"claim": "Duration of demonstrations", "paper": PAPER["duration"],
+                 "ours": f_text(duration["anova"]) if fitted(duration) else "not fitted: " + duration["error"]})
+    rows.append({"claim": "Duration, means", "paper": PAPER["duration_means"],
+                 "ours": ", ".join(f"{c} {m:.1f} s" for c, m in result.get("duration_means", {}).items()) or "–"})
+    pref = result["preference"]
+    test = pref["test"]
+    rows.append({"claim": "H3: preference", "paper": PAPER["preference"],
+                 "ours": ", ".join(f"{c} {n}" for c, n in pref["counts"].items()) +
+                 (f"; χ² = {test['chi2']:.2f}, {p_text(test['p'])}" if test else "; none given")})
+    return rows
+
+
 def _model_lines(fit: dict) -> list[str]:
     from .analysis import f_text, p_text
 
@@ -128,30 +219,51 @@ def _model_lines(fit: dict) -> list[str]:
 
 
 def report(data, result: dict) -> str:
-    """``report.md``: every test as a paper writes it, the figures and the model formulas."""
+    """``report.md``: every test as a paper writes it, the paper's numbers beside ours, the figures and the
+    model formulas."""
     from .analysis import p_text
 
     names = {"rule": "as the paper weights (ASQ's rule where the feature was named, unweighted elsewhere)",
              "all_weighted": "ablation: every condition weighted", "all_unweighted": "ablation: no condition weighted"}
+    position = {"numeric": "position (1–3) as a number", "factor": "position as a factor (three levels)",
+                "none": "no position term"}[result["position"]]
+    tasks = ", ".join(result["tasks"])
+    practice = ("the practice task included (--include-practice)" if result["practice_included"]
+                else "the practice task excluded")
+    baseline = {"served": "the reward the robot held in the study (learned by the server from the initial "
+                          "demonstrations it drew, the one Rollout showed; `served.json`)",
+                "resampled": "a reward learned afresh in every repeat from freshly drawn initial demonstrations"
+                }[result["baseline"]]
+    repeats = (f"each with a fresh sample set of {result['sample_set']} training trajectories" if
+               result["baseline"] == "served" else f"each with fresh initial demonstrations and a fresh sample set "
+                                                   f"of {result['sample_set']} training trajectories")
     out = [f"# {data.protocol.title}: analysis", "",
            f"{result['participants']} participants; conditions {', '.join(result['conditions'])}. Every model is "
-           "`outcome ~ condition + position + (1 | participant)`, fitted by REML, with the F-test for condition "
-           "(type III, Satterthwaite's denominator degrees of freedom), estimated marginal means over position at "
-           "its mean, and Tukey-adjusted pairwise contrasts at each contrast's Satterthwaite df "
-           f"(engine: {result['engine']}).", "",
-           "## Reward improvement", "",
-           f"Per participant × condition × task: weighted MaxEnt IRL on the task's initial demonstrations plus the "
-           f"participant's, the normalised true reward of the top 20 test trajectories, minus the same for the "
-           f"reward learned from the initial demonstrations alone, unweighted (the robot's current reward); "
-           f"the median over {result['repeats']} repeats (each with fresh initial "
-           f"demonstrations and a fresh sample set of {result['sample_set']} training trajectories), averaged over "
-           "the experimental tasks.", "", "![reward improvement](reward_improvement.png)", ""]
+           f"`{result['model']}` ({position}), with the F-test for condition "
+           "(type III, Satterthwaite's denominator degrees of freedom by lmerTest's rules), estimated marginal "
+           "means (covariates at their mean, a position factor averaged over its levels), and Tukey-adjusted "
+           f"pairwise contrasts at each contrast's Satterthwaite df (engine: {result['engine']}). Every outcome "
+           f"is analysed over the same tasks: {tasks} ({practice}).", "",
+           "## The paper beside this study", "",
+           "Each of the paper's study results (section Results, H1–H3) beside the same number from these data.", "",
+           "| result | paper | this study |", "|---|---|---|"]
+    out += [f"| {r['claim']} | {r['paper']} | {r['ours']} |" for r in result["paper"]]
+    out += ["", "## Reward improvement", "",
+            f"Per participant × condition × task: weighted MaxEnt IRL on the task's initial demonstrations plus the "
+            f"participant's, the normalised true reward of the top 20 test trajectories, minus the same for the "
+            f"baseline: {baseline}. The median over {result['repeats']} repeats ({repeats}), averaged over the "
+            "tasks.", "", "![reward improvement](reward_improvement.png)", ""]
     for variant, fit in result["reward"].items():
         out += [f"**{names[variant]}.** " + " ".join(_model_lines(fit)), ""]
-    for condition, t in result["weighted_vs_unweighted"].items():
-        out += [f"Within {condition}, weighted rewards (M = {t['mean_weighted']:.3f}) against unweighted "
-                f"(M = {t['mean_unweighted']:.3f}): t({t['df']}) = {t['t']:.2f}, {p_text(t['p'])}, mean difference "
-                f"= {t['mean_difference']:.3f} (paired, over participant × task).", ""]
+    for condition, tests in result["weighted_vs_unweighted"].items():
+        for name, label in (("pairs", "paired over participant × task, as the paper tests it; a participant's "
+                                      "tasks are not independent, so this df overstates the evidence"),
+                            ("participants", "each participant's tasks averaged, paired over participants")):
+            t = tests.get(name)
+            if t:
+                out += [f"Within {condition}, weighted rewards (M = {t['mean_weighted']:.3f}) against unweighted "
+                        f"(M = {t['mean_unweighted']:.3f}): t({t['df']}) = {t['t']:.2f}, {p_text(t['p'])}, mean "
+                        f"difference = {t['mean_difference']:.3f} ({label}).", ""]
     out += ["## Workload (NASA-TLX)", ""]
     for scale, fit in result["workload"].items():
         out += [f"**{'raw TLX' if scale == 'raw_tlx' else scale}.** " + " ".join(_model_lines(fit)), ""]

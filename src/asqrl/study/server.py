@@ -20,8 +20,9 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
   order is assigned when they consent), list everyone's progress;
 * ``POST /api/admin/participants/{n}/demonstration`` ``{"step", "t", "q"}``: a simulated
   participant's demonstration as raw samples (admin token only);
-* ``GET /api/ready``: whether every task's rollout is learned (participants get a 503
-  until then; ``asq study serve`` learns them before it listens);
+* ``GET /api/ready``: whether every task's current reward and rollout is learned and the
+  served rewards recorded (participants get a 503 until then; ``asq study serve`` learns
+  them before it listens);
 * ``POST /api/admin/participants/{n}/recording?kind=mcap|db3|zip``: a real arm's ROS 2
   bag as participant ``n``'s current demonstration; ``GET /api/admin/rollout/{task}
   ?format=csv|json|mcap``: the task's rollout as ``asq rollout`` writes it, for the
@@ -529,7 +530,8 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
 
     @app.get("/api/ready")
     def ready() -> dict:
-        """Whether the study is ready for participants (every task's rollout learned); no data, no token."""
+        """Whether the study is ready for participants (every task's reward and rollout learned); no data, no
+        token."""
         if not study.ready:
             prepare_in_background()
         return {"ready": study.ready, "rollout_tasks": len(study.rollout_tasks), "error": failed[0] if failed

@@ -47,6 +47,9 @@ class Study:
         self.features = tuple(arm.names)
         self.descriptions = {f.name: f.description for f in arm.features}
         self._rollouts: dict[str, dict] = {}
+        self._served: dict[str, object] = {}  # task → baseline.Served
+        self._pool = None  # the environment's pool, built on first need
+        self._recorded = False  # the served rewards are in the store
         self._rollout_lock = threading.Lock()  # the rollouts are learned once, outside the store's lock
         self._locks: dict[int, threading.Lock] = {}
         self._sessions: dict[tuple[str, ...], list[Step]] = {}
@@ -60,55 +63,83 @@ class Study:
         return [t.name for t in self.protocol.tasks]
 
     def prepare(self, progress: bool = False) -> None:
-        """Learn every task's rollout (and build the pool it needs) now, so no request ever waits for it;
-        ``progress`` shows a bar on the terminal."""
+        """Learn every task's served reward and rollout (and build the pool they need) now, so no request ever
+        waits for them, and record the served rewards in the store (``asq study export`` writes them for the
+        analysis); ``progress`` shows a bar on the terminal."""
         from tqdm.auto import tqdm
 
-        tasks = self.rollout_tasks
-        for name in tqdm(tasks, desc="the robot's rollouts", unit="task", disable=not progress or not tasks):
+        if self.env is None:
+            return
+        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards", unit="task", disable=not progress):
+            self.served(task.name)
+        for name in self.rollout_tasks:
             self.rollout(name)
+        self._record_served()
 
     @property
     def ready(self) -> bool:
-        """Is every rollout a participant may be shown learned?"""
-        return all(name in self._rollouts for name in self.rollout_tasks)
+        """Is every served reward learned and recorded, and every rollout a participant may be shown?"""
+        if self.env is None:
+            return True
+        return self._recorded and all(name in self._rollouts for name in self.rollout_tasks)
+
+    def served(self, task_name: str):
+        """The robot's current reward for a task (:func:`asqrl.study.baseline.served_reward`), learned once and
+        kept while the server runs."""
+        from .baseline import served_reward
+
+        with self._rollout_lock:
+            if task_name not in self._served:
+                if self._pool is None:
+                    self._pool = self.env.make_pool()
+                self._served[task_name] = served_reward(self.protocol, self.env, self._pool,
+                                                        self.protocol.task(task_name))
+            return self._served[task_name]
+
+    def _record_served(self) -> None:
+        """Write the served rewards into the store's ``served`` record (replacing one from an earlier run only
+        if it differs, so the record always says what this server holds)."""
+        import json
+
+        from .baseline import record
+
+        text = json.dumps(record(self.protocol, self.env, self._pool,
+                                 [self._served[t.name] for t in self.protocol.tasks]))
+        if self.store.meta("served") != text:
+            self.store.set_meta("served", text)
+        self._recorded = True
 
     def rollout(self, task_name: str) -> dict | None:
         """What the robot shows under Rollout for a task: its current best trajectory, timed.
 
-        The current reward is learned (plain MaxEnt IRL, every feature weighted
-        alike) from the study file's initial demonstrations of a simulated person who
-        neglects the task's feature (fixed seed), and the trajectory is the pool's
-        best under it. Computed once per task and kept while the server runs
-        (:meth:`prepare` does it before anyone is served).
+        The current reward is the task's served reward (:meth:`served`: plain MaxEnt IRL,
+        every feature weighted alike, on the initial demonstrations of a simulated person
+        who neglects the task's feature, drawn with the study file's seed), and the
+        trajectory is the pool's best under it. Computed once per task and kept while the
+        server runs (:meth:`prepare` does it before anyone is served).
         """
         if self.env is None:
             return None
         if task_name in self._rollouts:
             return self._rollouts[task_name]
+        served = self.served(task_name)
         with self._rollout_lock:
             if task_name not in self._rollouts:
-                self._rollouts[task_name] = self._learn_rollout(task_name)
+                self._rollouts[task_name] = self._show(served)
         return self._rollouts[task_name]
 
-    def _learn_rollout(self, task_name: str) -> dict:
-        from ..demonstrators import SimulatedHuman
-        from ..irl import WeightedMaxEntIRL
+    def _show(self, served) -> dict:
         from ..rollout import time_scale
 
-        task = next(t for t in self.protocol.tasks if t.name == task_name)
-        env, pool = self.env, self.env.make_pool()
-        human = SimulatedHuman(pool, env.theta_star, neglected=(task.underspecified,), beta=env.beta_ref)
-        rows = human.demonstrate(self.protocol.initial_demonstrations, rng=np.random.default_rng(self.protocol.seed))
-        theta = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit(
-            pool.phi_all[rows], np.ones(pool.k), pool.phi("train")).theta_
-        best = int(np.argmax(pool.phi_all @ theta))
+        pool = self._pool
+        best = int(np.argmax(pool.phi_all @ served.theta))
         q = pool.info["q"][best]
         t = time_scale(q, self.arm.chain.velocity)
         if t[-1] < MIN_ROLLOUT_S:  # slower than the arm can go, so that a participant sees what it does
             t = t * (MIN_ROLLOUT_S / t[-1])
         return {"target": str(pool.info["target"][best]), "t": t.tolist(), "q": q.tolist(),
-                "joint_names": list(self.arm.chain.joint_names), "theta": dict(zip(pool.names, theta.tolist()))}
+                "joint_names": list(self.arm.chain.joint_names),
+                "theta": dict(zip(pool.names, served.theta.tolist()))}
 
     def _steps(self, order: tuple[str, ...]) -> list[Step]:
         """The session's steps; before consent (no order yet) those of any order: the first, consent, is the

@@ -200,7 +200,7 @@ def attention(protocol, condition_name: str, task_name: str, model: Model, names
     """The features a simulated participant attends to under a condition, for a task (see the module)."""
     condition = protocol.condition(condition_name)
     task = next(t for t in protocol.tasks if t.name == task_name)
-    if "{feature}" in condition.prompt:
+    if condition.names_feature:
         return (task.underspecified,)
     if condition.rollout:
         if rng.random() < model.identify:
