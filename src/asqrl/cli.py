@@ -629,6 +629,11 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
           f"{f_text(rule.get('anova'))}" + (f" (not fitted: {rule['error']})" if "error" in rule else ""))
     for e in rule.get("emmeans", []):
         print(f"  {e['level']:<12} M = {e['emmean']:+.3f}  SE = {e['se']:.3f}")
+    for condition, tests in result["weighted_vs_unweighted"].items():
+        said = [f"t({t['df']}) = {t['t']:.2f}, {p_text(t['p'])} ({label})" for name, label in
+                (("pairs", "participant × task, the paper's"), ("participants", "per participant")) if
+                (t := tests.get(name))]
+        print(f"{condition}, weighted against unweighted: {'; '.join(said)}")
     print(f"raw TLX: {f_text(result['workload']['raw_tlx'].get('anova'))}")
     pref = result["preference"]
     if pref["test"]:

@@ -29,8 +29,10 @@ def export(tmp_path_factory):
     app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
     with running(app) as url:
         simulate(url, "admin-secret", 12, 0, 60)
+        shown = {t.name: app.state.study.rollout(t.name) for t in protocol.tasks}  # what Rollout showed
     write_export(store, folder / "export")
     store.close()
+    (folder / "export" / "shown.json").write_text(json.dumps(shown))  # what Rollout showed, for the tests
     return folder / "export"
 
 
@@ -51,10 +53,16 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     assert rule["n"] == 36 and rule["groups"] == 12 and [e["level"] for e in rule["emmeans"]] == [
         "Unguided", "Rollout", "Explanation"]
     assert len(rule["contrasts"]) == 3 and 0 <= rule["anova"]["p"] <= 1
-    assert result["weighted_vs_unweighted"]["Explanation"]["df"] == 23  # 12 participants × 2 tasks, paired
+    paired = result["weighted_vs_unweighted"]["Explanation"]
+    assert paired["pairs"]["df"] == 23  # the paper's: 12 participants × 2 tasks, paired
+    assert paired["participants"]["df"] == 11  # tasks averaged per participant
     assert sum(result["preference"]["counts"].values()) == 12
     assert result["preference"]["test"]["n"] == 12
-    assert all(sum(c.values()) == 12 * 3 for c in result["emphasis"].values())
+    # one task set for every outcome: the practice task is in none of them
+    assert result["tasks"] == ["human", "laptop"] and not result["practice_included"]
+    assert all(sum(c.values()) == 12 * 2 for c in result["emphasis"].values())
+    assert {c["task"] for c in result["demonstrations"]["cells"]} == {"human", "laptop"}
+    assert result["baseline"] == "served" and result["position"] == "numeric"
     assert set(result["workload"]) == {"raw_tlx", "mental", "physical", "temporal", "performance", "effort",
                                        "frustration"}
     assert "error" in result["duration"]  # simulated demonstrations all last 4 s: said, not a crash
@@ -64,6 +72,77 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     assert f_text({"num_df": 2, "den_df": 22.0, "F": 14.941, "p": 0.0001}) == "F(2, 22) = 14.94, p < .001"
     assert f_text({"num_df": 2, "den_df": 21.374, "F": 1.5, "p": 0.2466}) == "F(2, 21.37) = 1.50, p = .247"
     assert "![reward improvement](reward_improvement.png)" in report and "χ²(2, N = 12)" in report
+    # the paper beside this study: every claim a row, the paper's number and ours from the same data
+    claims = {r["claim"]: r for r in result["paper"]}
+    assert claims["H1: condition on reward improvement (the paper's rule)"] == {
+        "claim": "H1: condition on reward improvement (the paper's rule)", "paper": "F(2, 22) = 14.94, p < .001",
+        "ours": f_text(anova)}
+    assert claims["H3: preference"]["paper"].endswith("χ² = 1.50, p = .616")
+    assert f"χ² = {result['preference']['test']['chi2']:.2f}" in claims["H3: preference"]["ours"]
+    assert "t(23)" in claims["Explanation, weighted against unweighted (the paper's test, over participant × task "
+                             "pairs)"]["ours"]
+    assert "t(11)" in claims["Explanation, weighted against unweighted (tasks averaged per participant, df = N − 1)"][
+        "ours"]
+    assert len(claims) == 18
+    for row in result["paper"]:
+        assert f"| {row['claim']} | {row['paper']} | {row['ours']} |" in report
+    assert "`outcome ~ condition + position + (1 | participant), position numeric (1–3), REML`" in report
+    assert "the practice task excluded" in report and "the one Rollout showed" in report
+
+
+def test_the_served_baseline_is_what_rollout_showed(export):
+    """served.json holds each task's reward as the server held it: the θ whose best trajectory Rollout showed,
+    learned from the initial demonstrations the one shared function draws."""
+    from asqrl.study.baseline import served_reward
+
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    pool = env.make_pool()
+    shown = json.loads((export / "shown.json").read_text())
+    served = data.served_rewards(pool)
+    assert set(served) == {t.name for t in data.protocol.tasks}
+    for task in data.protocol.tasks:
+        s = served[task.name]
+        assert np.allclose([shown[task.name]["theta"][f] for f in pool.names], s.theta, atol=1e-12)
+        again = served_reward(data.protocol, env, pool, task)
+        assert np.array_equal(again.rows, s.rows) and np.allclose(again.theta, s.theta, atol=1e-12)
+        best = int(np.argmax(pool.phi_all @ s.theta))
+        assert np.allclose(np.asarray(shown[task.name]["q"])[-1], pool.info["q"][best][-1], atol=1e-6)
+    assert data.served["pool"]["pairs"] == 60 and data.served["seed"] == data.protocol.seed
+
+
+def test_a_pool_other_than_the_servers_is_refused_with_its_fix(export, tmp_path, capsys):
+    code = main(["study", "analyze", "--data", str(export), "--out", str(tmp_path / "a"), "--repeats", "1",
+                 "--pairs", "40"])
+    err = capsys.readouterr().err
+    assert code != 0 and err.count("\n") == 1
+    assert "give --pairs 60, or --baseline resampled" in err
+    assert not (tmp_path / "a").exists()  # nothing half-written
+    # an export without served.json (an older asqrl's) needs --baseline resampled, and says so
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(export, old)
+    (old / "served.json").unlink()
+    assert main(["study", "analyze", "--data", str(old), "--out", str(tmp_path / "b"), "--repeats", "1",
+                 "--pairs", "60"]) != 0
+    assert "no served.json" in capsys.readouterr().err
+
+
+def test_the_options_change_what_they_say(export, tmp_path, capsys):
+    """--position, --baseline resampled and --include-practice: each changes the model, baseline or tasks, and
+    the report says which."""
+    out = tmp_path / "b"
+    assert main(["study", "analyze", "--data", str(export), "--out", str(out), "--repeats", "1", "--pairs", "60",
+                 "--position", "none", "--baseline", "resampled", "--include-practice", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["tasks"] == ["familiarisation", "human", "laptop"] and result["practice_included"]
+    assert {r["task"] for r in result["reward_improvement"]} == {"familiarisation", "human", "laptop"}
+    assert all(sum(c.values()) == 12 * 3 for c in result["emphasis"].values())
+    assert result["model"] == "outcome ~ condition + (1 | participant), REML"
+    assert result["baseline"] == "resampled" and "served" not in result
+    report = (out / "report.md").read_text()
+    assert "no position term" in report and "practice task included" in report and "freshly drawn" in report
 
 
 def test_repeats_change_only_what_they_should(export):
@@ -71,45 +150,78 @@ def test_repeats_change_only_what_they_should(export):
     data = StudyData.load(export)
     env = get_environment("franka", pairs=60)
     pool = env.make_pool()
-    a = reward_improvement(data, env, pool, repeats=2, seed=1)
-    b = reward_improvement(data, env, pool, repeats=2, seed=1)
-    assert a == b
-    c = reward_improvement(data, env, pool, repeats=2, seed=2)
-    assert [(r["participant"], r["task"]) for r in c] == [(r["participant"], r["task"]) for r in a]
-    assert any(x["weighted"] != y["weighted"] for x, y in zip(a, c))
+    for baseline, sample_set in (("served", 100), ("resampled", 2000)):  # what varies: the sample set; the draw
+        a = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=sample_set, baseline=baseline)
+        b = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=sample_set, baseline=baseline)
+        assert a == b
+        c = reward_improvement(data, env, pool, repeats=2, seed=2, sample_set=sample_set, baseline=baseline)
+        assert [(r["participant"], r["task"]) for r in c] == [(r["participant"], r["task"]) for r in a]
+        assert any(x["weighted"] != y["weighted"] for x, y in zip(a, c)), baseline
+    # the served baseline with the whole training split as the sample set (this small pool's 360 < 2000): nothing
+    # varies between repeats, and the seed changes nothing
+    a, c = (reward_improvement(data, env, pool, repeats=2, seed=s) for s in (1, 2))
+    assert a == c
 
 
-def test_one_cell_against_plain_learning(export):
-    """The batched engine's improvement for one cell equals learning that cell alone with fit()."""
-    from asqrl.demonstrators import SimulatedHuman
+@pytest.mark.parametrize("baseline", ["served", "resampled"])
+def test_one_cell_against_plain_learning(export, baseline):
+    """The batched engine's improvement for one cell equals learning that cell alone with fit(), from the served
+    reward (the server's initial demonstrations and θ) or from a fresh draw learned alike."""
     from asqrl.evaluation import normalized_reward
     from asqrl.irl import WeightedMaxEntIRL
+    from asqrl.study.baseline import initial_demonstrations
     from asqrl.weighting import Rationality, demonstration_rationalities
 
     data = StudyData.load(export)
     env = get_environment("franka", pairs=60)
     pool = env.make_pool()
-    rows = reward_improvement(data, env, pool, repeats=1, seed=0, sample_set=10**9)  # the whole training split
+    rows = reward_improvement(data, env, pool, repeats=1, seed=0, sample_set=10**9,  # the whole training split
+                              baseline=baseline)
     cell = rows[0]
     own = [d for d in data.demonstrations if int(d["participant"]) == cell["participant"]
            and d["condition"] == cell["condition"] and d["task"] == cell["task"]]
     own_phi = pool.normalize(np.array([[float(d[f]) for f in pool.names] for d in own]))
-    task_index = [t.name for t in data.protocol.tasks if not t.practice].index(cell["task"])
-    under = next(t.underspecified for t in data.protocol.tasks if t.name == cell["task"])
-    initial = SimulatedHuman(pool, env.theta_star, neglected=(under,), beta=env.beta_ref).demonstrate(
-        data.protocol.initial_demonstrations, rng=np.random.default_rng([data.protocol.seed, 0, task_index, 0]))
-    init = pool.phi_all[initial]
+    task = data.protocol.task(cell["task"])
     learner = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr)
 
     def score(phi, beta):
         theta = learner.fit(phi, beta, pool.phi("train")).theta_
         return normalized_reward(theta, pool.phi("test"), env.theta_star)
 
-    alone = score(init, np.ones((len(init), len(pool.names))))  # the current reward: plain MaxEnt IRL
+    if baseline == "served":
+        served = json.loads((export / "served.json").read_text())["tasks"][task.name]
+        init = pool.phi_all[served["initial_rows"]]
+        alone = served["normalised_reward"]
+        assert alone == pytest.approx(normalized_reward(np.array(served["theta"]), pool.phi("test"), env.theta_star))
+    else:
+        initial = initial_demonstrations(data.protocol, env, pool, task, np.random.default_rng(
+            [data.protocol.seed, 0, data.protocol.tasks.index(task), 0]))
+        init = pool.phi_all[initial]
+        alone = score(init, np.ones((len(init), len(pool.names))))  # the current reward: plain MaxEnt IRL
     for weights, column in (("asq", "weighted"), ("uniform", "unweighted")):
         with_own = score(np.vstack([init, own_phi]), demonstration_rationalities(
-            pool.names, len(init), len(own_phi), (under,), Rationality(), weights))
+            pool.names, len(init), len(own_phi), (task.underspecified,), Rationality(), weights))
         assert cell[column] == pytest.approx(with_own - alone, abs=1e-9)
+
+
+def test_both_paired_tests_against_scipy(export):
+    """The paper's paired t over participant × task, and the per-participant one (tasks averaged, df N − 1)."""
+    from scipy import stats
+
+    from asqrl.study.analysis import paired_tests
+
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    rows = [r for r in reward_improvement(data, env, env.make_pool(), repeats=1) if r["condition"] == "Explanation"]
+    tests = paired_tests(rows, ("Explanation",))["Explanation"]
+    w, u = [r["weighted"] for r in rows], [r["unweighted"] for r in rows]
+    assert tests["pairs"]["t"] == pytest.approx(stats.ttest_rel(w, u).statistic) and tests["pairs"]["n"] == 24
+    people = sorted({r["participant"] for r in rows})
+    pw = [np.mean([r["weighted"] for r in rows if r["participant"] == p]) for p in people]
+    pu = [np.mean([r["unweighted"] for r in rows if r["participant"] == p]) for p in people]
+    expected = stats.ttest_rel(pw, pu)
+    assert tests["participants"]["t"] == pytest.approx(expected.statistic)
+    assert tests["participants"]["p"] == pytest.approx(expected.pvalue) and tests["participants"]["df"] == 11
 
 
 def test_python_and_r_agree_on_the_studys_models(export):

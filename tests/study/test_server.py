@@ -315,25 +315,25 @@ def test_the_rollout_condition_shows_the_current_best_trajectory(app):
 def test_nothing_slow_runs_in_a_request_or_under_the_stores_lock(tmp_path, monkeypatch):
     import httpx
 
+    from asqrl.study import baseline
     from asqrl.study.server import running
-    from asqrl.study.session import Study
 
-    learn = Study._learn_rollout
+    learn = baseline.served_reward
     held = []
 
-    def slow(self, task):  # a cold cache: building the pool and learning take a while
-        held.append(self.store.lock._is_owned())
+    def slow(protocol, env, pool, task):  # a cold cache: building the pool and learning take a while
+        held.append(store.lock._is_owned())
         time.sleep(1.5)
-        return learn(self, task)
+        return learn(protocol, env, pool, task)
 
-    monkeypatch.setattr(Study, "_learn_rollout", slow)
+    monkeypatch.setattr(baseline, "served_reward", slow)
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     store = Store(tmp_path / "study.sqlite")
     env = get_environment("franka", pairs=60)
     app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
     with running(app) as url, httpx.Client(base_url=url) as http:
         token = {"X-Token": http.post("/api/admin/participants", headers=ADMIN).json()["token"]}
-        assert http.get("/api/ready").json()["ready"] is False  # learning the three tasks' rollouts, in a thread
+        assert http.get("/api/ready").json()["ready"] is False  # learning the three tasks' rewards, in a thread
         for _ in range(5):  # meanwhile everything answers at once
             start = time.perf_counter()
             assert http.get("/api/admin/participants", headers=ADMIN).status_code == 200

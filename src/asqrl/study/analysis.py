@@ -352,7 +352,9 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
                                      include_practice)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result: dict = {"participants": len(data.participants), "repeats": repeats, "sample_set": sample_set,
+    used = min(sample_set, len(pool.indices("train")))  # the sample set's size: at most the training split
+    result: dict = {"participants": len(data.participants), "repeats": repeats, "sample_set": used,
+                    "sample_set_whole_split": used < sample_set or used == len(pool.indices("train")),
                     "engine": engine, "conditions": list(levels), "naming_conditions": list(data.naming),
                     "position": position, "model": MODELS[position], "baseline": baseline, "tasks": list(tasks),
                     "practice_included": include_practice, "reward": {}}

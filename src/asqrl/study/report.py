@@ -234,9 +234,12 @@ def report(data, result: dict) -> str:
                           "demonstrations it drew, the one Rollout showed; `served.json`)",
                 "resampled": "a reward learned afresh in every repeat from freshly drawn initial demonstrations"
                 }[result["baseline"]]
-    repeats = (f"each with a fresh sample set of {result['sample_set']} training trajectories" if
-               result["baseline"] == "served" else f"each with fresh initial demonstrations and a fresh sample set "
-                                                   f"of {result['sample_set']} training trajectories")
+    samples = (f"the whole training split ({result['sample_set']} trajectories) as the sample set"
+               if result["sample_set_whole_split"] else
+               f"a fresh sample set of {result['sample_set']} training trajectories")
+    repeats = (f"each with {samples}" + (", so with the served baseline the repeats do not differ"
+                                         if result["sample_set_whole_split"] else "")
+               if result["baseline"] == "served" else f"each with fresh initial demonstrations and {samples}")
     out = [f"# {data.protocol.title}: analysis", "",
            f"{result['participants']} participants; conditions {', '.join(result['conditions'])}. Every model is "
            f"`{result['model']}` ({position}), with the F-test for condition "
