@@ -734,26 +734,32 @@ def cmd_stats_lmm(args: argparse.Namespace) -> int:
     if not rows:
         raise AsqError(f"table {args.table!r} has no rows")
     table = {c: [r[c] for r in rows] for c in rows[0]}
-    covariates = tuple(c.strip() for c in args.covariates.split(",") if c.strip())
+    factor_covariates = tuple(c.strip() for c in args.factor_covariates.split(",") if c.strip())
+    if args.covariates is None:  # the default, position, gives way when it is a factor covariate
+        covariates = () if "position" in factor_covariates else ("position",)
+    else:
+        covariates = tuple(c.strip() for c in args.covariates.split(",") if c.strip())
     levels = tuple(v.strip() for v in args.levels.split(",")) if args.levels else None
     if args.engine == "r":
         from .stats.r_engine import fit_lmm_r
 
-        order = design(table, args.outcome, args.group, args.factor, covariates, levels).levels
-        result = fit_lmm_r(table, args.outcome, args.group, args.factor, covariates, order)
+        order = design(table, args.outcome, args.group, args.factor, covariates, levels, factor_covariates).levels
+        result = fit_lmm_r(table, args.outcome, args.group, args.factor, covariates, order, factor_covariates)
     else:
-        result = fit_lmm(table, args.outcome, args.group, args.factor, covariates, levels)
+        result = fit_lmm(table, args.outcome, args.group, args.factor, covariates, levels, factor_covariates)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    rhs = " + ".join([args.factor, *covariates, f"(1 | {args.group})"])
+    rhs = " + ".join([args.factor, *covariates, *(f"factor({c})" for c in factor_covariates), f"(1 | {args.group})"])
     a = result["anova"]
     print(f"{args.outcome} ~ {rhs}, REML ({args.engine}); {result['n']} observations, {result['groups']} groups")
     singular = " (a singular fit: the groups add no variance)" if result["variance"]["group"] == 0 else ""
     print(f"variance: {args.group} {result['variance']['group']:.6g}, residual "
           f"{result['variance']['residual']:.6g}{singular}")
     print(f"type III F({a['num_df']:g}, {a['den_df']:.2f}) = {a['F']:.3f}, p = {a['p']:.4g} (Satterthwaite)")
-    print("estimated marginal means" + (f" ({', '.join(covariates)} at the mean)" if covariates else "") + ":")
+    averaged = ([f"{', '.join(covariates)} at the mean"] if covariates else []) + \
+        ([f"averaged over {', '.join(factor_covariates)}"] if factor_covariates else [])
+    print("estimated marginal means" + (f" ({'; '.join(averaged)})" if averaged else "") + ":")
     for e in result["emmeans"]:
         print(f"  {e['level']:<14} {e['emmean']:10.4f}  SE {e['se']:.4f}  df {e['df']:.2f}")
     print("pairwise contrasts, Tukey-adjusted:")
@@ -1291,7 +1297,7 @@ def build_parser() -> argparse.ArgumentParser:
     stats_p = sub.add_parser("stats", help="statistics as a study paper reports them",
                              description="Mixed models as lme4/lmerTest/emmeans compute them.")
     stats_sub = stats_p.add_subparsers(dest="action", required=True, metavar="ACTION")
-    lmm = stats_sub.add_parser("lmm", help="outcome ~ factor + covariates + (1 | group), REML",
+    lmm = stats_sub.add_parser("lmm", help="outcome ~ factor + covariates + factor covariates + (1 | group), REML",
                                description="Fit a random-intercept linear mixed model by REML; type-III F test "
                                            "of the factor (Satterthwaite df), estimated marginal means and "
                                            "Tukey-adjusted pairwise contrasts (each at its Satterthwaite df).")
@@ -1299,8 +1305,12 @@ def build_parser() -> argparse.ArgumentParser:
     lmm.add_argument("--outcome", required=True, help="the numeric outcome column")
     lmm.add_argument("--group", default="participant", help="the random-intercept grouping (default: participant)")
     lmm.add_argument("--factor", default="condition", help="the factor tested (default: condition)")
-    lmm.add_argument("--covariates", default="position", help="numeric covariates, comma-separated (default: "
-                                                              "position; '' for none)")
+    lmm.add_argument("--covariates", help="numeric covariates, comma-separated (default: position, unless "
+                                          "--factor-covariates names it; '' for none)")
+    lmm.add_argument("--factor-covariates", default="",
+                     help="categorical nuisance covariates, comma-separated (treatment coding, R's factor(); "
+                          "marginal means average over their levels with equal weights, as emmeans does), "
+                          "e.g. --factor-covariates position for position as a factor")
     lmm.add_argument("--levels", help="the factor's levels in order, comma-separated (default: first appearance)")
     lmm.add_argument("--engine", choices=("python", "r"), default="python",
                      help="python (default) or r (Rscript with lme4, lmerTest, emmeans)")

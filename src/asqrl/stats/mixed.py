@@ -1,6 +1,8 @@
 """Linear mixed models with a random intercept, as HRI papers report them (lme4, lmerTest, emmeans).
 
-The model is ``y ~ factor + covariates + (1 | group)``: y = Xβ + Zb + ε with
+The model is ``y ~ factor + covariates + factor_covariates + (1 | group)``, the
+covariates numeric and the factor covariates categorical nuisance terms (treatment
+coding, the first of the sorted levels as reference, as R's ``factor()``): y = Xβ + Zb + ε with
 b ~ N(0, σ_b² I) (one intercept per group) and ε ~ N(0, σ² I), fitted by REML.
 Writing λ = σ_b²/σ² and V = σ²H, H is block diagonal by group with blocks
 I + λ11ᵀ, so its inverse and determinant are closed forms; σ² is profiled out
@@ -16,11 +18,13 @@ Inference follows lmerTest and emmeans:
   the variance parameters;
 * the type-III F test of the factor takes the q rows of L that set its coefficients
   to zero, F = (Lβ)ᵀ(LCLᵀ)⁻¹(Lβ)/q, and its denominator df from the q
-  one-dimensional Satterthwaite dfs ν_m of the eigen-directions of LCLᵀ:
-  E = Σ ν_m/(ν_m − 2) over ν_m > 2, ddf = 2E/(E − q) (lmerTest's rule);
-* estimated marginal means at every factor level, covariates at their mean, and
-  all pairwise contrasts (first minus second, in level order), each with its own
-  Satterthwaite df, Tukey-adjusted through the studentized range at that df.
+  one-dimensional Satterthwaite dfs ν_m of the eigen-directions of LCLᵀ, by
+  lmerTest's rule: with q = 1, ν; if all ν_m agree to 1e-8, their mean; else if
+  any ν_m ≤ 2, 2; else E = Σ ν_m/(ν_m − 2) and ddf = 2E/(E − q);
+* estimated marginal means at every factor level, numeric covariates at their mean
+  and factor covariates averaged over their levels with equal weights (emmeans'
+  default), and all pairwise contrasts (first minus second, in level order), each
+  with its own Satterthwaite df, Tukey-adjusted through the studentized range at that df.
 
 Degrees of freedom do not depend on how the variance parameters are written at an
 interior optimum, but they do at the boundary (σ̂_b² = 0, a singular fit): there
@@ -50,14 +54,34 @@ class Design:
     levels: tuple[str, ...]  # the factor's levels, in order
     factor_columns: tuple[int, ...]  # columns of X that are the factor's (treatment coding)
     covariate_means: dict
+    grid_base: np.ndarray  # the reference grid's row at the first level: covariates at their mean,
+    # each factor covariate's dummy columns 1/L (equal weights over its L levels)
+
+
+def _sorted_levels(values: list[str]) -> tuple[str, ...]:
+    """The distinct values sorted as R's ``factor()`` sorts a CSV column: numerically if all are numbers."""
+    distinct = set(values)
+    try:
+        return tuple(sorted(distinct, key=float))
+    except ValueError:
+        return tuple(sorted(distinct))
 
 
 def design(table: dict[str, list], outcome: str, group: str, factor: str, covariates: tuple[str, ...] = (),
-           levels: tuple[str, ...] | None = None) -> Design:
-    """Build the design from a column table; every problem is one AsqError line."""
-    for name in (outcome, group, factor, *covariates):
+           levels: tuple[str, ...] | None = None, factor_covariates: tuple[str, ...] = ()) -> Design:
+    """Build the design from a column table; every problem is one AsqError line.
+
+    ``covariates`` enter as numbers, ``factor_covariates`` as categorical nuisance terms (treatment coding,
+    reference the first sorted level).
+    """
+    for name in (outcome, group, factor, *covariates, *factor_covariates):
         if name not in table:
             raise AsqError(f"the table has no column {name!r} (it has {', '.join(table)})")
+    if factor in factor_covariates:
+        raise AsqError(f"the factor {factor!r} cannot also be a factor covariate")
+    both = sorted(set(covariates) & set(factor_covariates))
+    if both:
+        raise AsqError(f"{', '.join(both)} cannot be both a numeric and a factor covariate")
     n = len(table[outcome])
     try:
         y = np.array([float(v) for v in table[outcome]])
@@ -86,16 +110,46 @@ def design(table: dict[str, list], outcome: str, group: str, factor: str, covari
     if np.ptp(y) == 0:
         raise AsqError(f"the outcome {outcome!r} is constant")
     columns = ["(Intercept)"] + [f"{factor}{lvl}" for lvl in order[1:]] + list(covariates)
-    X = np.column_stack([np.ones(n)] + [np.array([v == lvl for v in f], dtype=float) for lvl in order[1:]] + covs)
+    blocks = [np.ones((n, 1)), np.array(f)[:, None] == np.array(order[1:])[None, :], np.array(covs).reshape(-1, n).T]
+    base = [np.ones(1), np.zeros(len(order) - 1), np.array([c.mean() for c in covs])]
+    for c in factor_covariates:
+        values = np.array([str(v) for v in table[c]])
+        if np.any(values == ""):
+            raise AsqError(f"the factor covariate {c!r} has empty values (NA)")
+        c_levels = _sorted_levels(list(values))
+        columns += [f"{c}{lvl}" for lvl in c_levels[1:]]
+        blocks.append(values[:, None] == np.array(c_levels[1:])[None, :])
+        base.append(np.full(len(c_levels) - 1, 1.0 / len(c_levels)))
+    X = np.hstack(blocks).astype(float)
     if np.linalg.matrix_rank(X) < X.shape[1]:
         raise AsqError("the fixed effects cannot all be estimated (a covariate is constant or collinear)")
     if n - X.shape[1] < 1:
         raise AsqError("too few observations for the fixed effects")
     return Design(y, X, tuple(columns), np.array([g_levels.index(v) for v in g_labels]), order,
-                  tuple(range(1, len(order))), {c: float(v.mean()) for c, v in zip(covariates, covs)})
+                  tuple(range(1, len(order))), {c: float(v.mean()) for c, v in zip(covariates, covs)},
+                  np.concatenate(base))
 
 
 HESSIAN_TOL = 1e-8  # lmerTest's tolerance on the Hessian's eigenvalues
+EQUAL_NU_TOL = 1e-8  # lmerTest's tolerance under which the eigen-directions' dfs count as equal
+
+
+def f_denominator_df(nu: np.ndarray | list[float]) -> float:
+    """lmerTest's denominator df of a q-df F test from its eigen-directions' Satterthwaite dfs ν.
+
+    One ν: ν. All ν equal (consecutive differences below :data:`EQUAL_NU_TOL`): their mean.
+    Any ν ≤ 2 (where ν/(ν − 2), the F's moment match, breaks down): 2.
+    Otherwise E = Σ ν/(ν − 2) and ddf = 2E/(E − q).
+    """
+    nu = np.asarray(nu, dtype=float)
+    if nu.size == 1:
+        return float(nu[0])
+    if np.all(np.abs(np.diff(nu)) < EQUAL_NU_TOL):
+        return float(nu.mean())
+    if np.any(nu <= 2):
+        return 2.0
+    E = float(np.sum(nu / (nu - 2)))
+    return 2 * E / (E - nu.size)
 
 
 def _positive_inverse(h: np.ndarray) -> np.ndarray:
@@ -240,7 +294,11 @@ class RandomIntercept:
         return float(L @ self.beta), float(np.sqrt(v)), df
 
     def anova(self) -> dict:
-        """lmerTest's type-III F test of the factor, Satterthwaite denominator df."""
+        """lmerTest's type-III F test of the factor, Satterthwaite denominator df.
+
+        ``nu`` are the Satterthwaite dfs of LCLᵀ's eigen-directions, largest eigenvalue first (as R's
+        ``eigen``), from which :func:`f_denominator_df` takes the denominator df.
+        """
         cols = list(self.d.factor_columns)
         L = np.zeros((len(cols), self.p))
         L[np.arange(len(cols)), cols] = 1.0
@@ -248,20 +306,17 @@ class RandomIntercept:
         lcl = L @ self.C @ L.T
         est = L @ self.beta
         F = float(est @ np.linalg.solve(lcl, est)) / q
-        values, vectors = np.linalg.eigh(lcl)
-        nus = np.array([self.satterthwaite(vectors[:, m] @ L)[2] for m in range(q)])
-        E = float(np.sum(np.where(nus > 2, nus / (nus - 2), 0.0)))
-        ddf = 2 * E / (E - q) if E > q else float("nan")
-        return {"F": F, "num_df": float(q), "den_df": ddf, "p": float(stats.f.sf(F, q, ddf))}
+        vectors = np.linalg.eigh(lcl)[1][:, ::-1]
+        nus = [self.satterthwaite(vectors[:, m] @ L)[2] for m in range(q)]
+        ddf = f_denominator_df(nus)
+        return {"F": F, "num_df": float(q), "den_df": ddf, "p": float(stats.f.sf(F, q, ddf)), "nu": nus}
 
     def grid_row(self, level: str) -> np.ndarray:
-        """The row of the reference grid for one level: that level, covariates at their mean."""
-        x = np.zeros(self.p)
-        x[0] = 1.0
+        """The row of the reference grid for one level: that level, numeric covariates at their mean,
+        factor covariates averaged over their levels with equal weights."""
+        x = self.d.grid_base.copy()
         if level != self.d.levels[0]:
             x[self.d.factor_columns[self.d.levels.index(level) - 1]] = 1.0
-        for k, mean in enumerate(self.d.covariate_means.values()):
-            x[1 + len(self.d.factor_columns) + k] = mean
         return x
 
     def emmeans(self) -> list[dict]:
@@ -286,9 +341,11 @@ class RandomIntercept:
 
 
 def fit_lmm(table: dict[str, list], outcome: str, group: str = "participant", factor: str = "condition",
-            covariates: tuple[str, ...] = ("position",), levels: tuple[str, ...] | None = None) -> dict:
-    """Fit ``outcome ~ factor + covariates + (1 | group)`` by REML; the result in the shape of ``--json``."""
-    d = design(table, outcome, group, factor, covariates, levels)
+            covariates: tuple[str, ...] = ("position",), levels: tuple[str, ...] | None = None,
+            factor_covariates: tuple[str, ...] = ()) -> dict:
+    """Fit ``outcome ~ factor + covariates + factor_covariates + (1 | group)`` by REML; the result in the
+    shape of ``--json``."""
+    d = design(table, outcome, group, factor, covariates, levels, factor_covariates)
     m = RandomIntercept(d)
     return {"outcome": outcome, "n": int(m.n), "groups": int(len(m.sizes)),
             "variance": {"group": float(m.tau2), "residual": float(m.sigma2)},
