@@ -246,13 +246,13 @@ def _lmm(table: dict[str, list], outcome: str, levels: tuple[str, ...], engine: 
         raise AsqError(f"--position must be {', '.join(POSITIONS)}, not {position!r}")
     present = tuple(level for level in levels if level in table["condition"])
     numeric = ("position",) if position == "numeric" else ()
-    factors = {"factor_covariates": ("position",)} if position == "factor" else {}
+    factors = ("position",) if position == "factor" else ()
     try:
         if engine == "r":
             from ..stats.r_engine import fit_lmm_r
 
-            return fit_lmm_r(table, outcome, "participant", "condition", numeric, present, **factors)
-        return fit_lmm(table, outcome, "participant", "condition", numeric, present, **factors)
+            return fit_lmm_r(table, outcome, "participant", "condition", numeric, present, factor_covariates=factors)
+        return fit_lmm(table, outcome, "participant", "condition", numeric, present, factor_covariates=factors)
     except AsqError as exc:
         if engine == "r" and "needs R" in str(exc):
             raise
