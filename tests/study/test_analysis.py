@@ -224,7 +224,8 @@ def test_both_paired_tests_against_scipy(export):
     assert tests["participants"]["p"] == pytest.approx(expected.pvalue) and tests["participants"]["df"] == 11
 
 
-def test_python_and_r_agree_on_the_studys_models(export):
+@pytest.mark.parametrize("position", ["numeric", "factor", "none"])
+def test_python_and_r_agree_on_the_studys_models(export, position):
     from asqrl.stats.r_engine import r_available
 
     if not r_available():
@@ -234,7 +235,9 @@ def test_python_and_r_agree_on_the_studys_models(export):
     rows = reward_improvement(data, env, env.make_pool(), repeats=2)
     levels = data.protocol.condition_names
     table = _mean_over_tasks(rows, "rule")
-    py, r = _lmm(table, "rule", levels, "python"), _lmm(table, "rule", levels, "r")
+    py, r = _lmm(table, "rule", levels, "python", position), _lmm(table, "rule", levels, "r", position)
+    if py["variance"]["group"] == 0:  # a singular fit (the simulated people are alike): the residual df n − p
+        assert py["anova"]["den_df"] == pytest.approx({"numeric": 32, "factor": 31, "none": 33}[position])
     for key in ("F", "num_df", "den_df"):
         assert py["anova"][key] == pytest.approx(r["anova"][key], rel=1e-6)
     # A small p moves many times faster than F and the degrees of freedom it comes from
