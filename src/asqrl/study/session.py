@@ -70,7 +70,7 @@ class Study:
 
         if self.env is None:
             return
-        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards", unit="task", disable=not progress):
+        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards and rollouts", unit="task", disable=not progress):
             self.served(task.name)
         for name in self.rollout_tasks:
             self.rollout(name)
