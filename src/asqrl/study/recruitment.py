@@ -29,21 +29,23 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Callable
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Request
-from pydantic import BaseModel, Field
 
+from .routes.guards import admin
+from .routes.models import JoinInfo, Joined, Joining, JoiningState, NewLink, Problem, Recruitment
+from .routes.public import page
 from .store import JoinRefused
 
 #: an external ID, study ID or session ID as the entry link may carry it (Prolific's are 24 hexadecimal digits)
 EXTERNAL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 MAX_QUERY = 1000  # characters of the entry link's query string
 
-
-class Joining(BaseModel):
-    open: bool = Field(description="true: new participants may join by the entry link; false: only those who "
-                                   "joined resume")
+#: the join page and API, and the experimenter's recruitment endpoints, for ``create_app`` to include; they read
+#: the app's :class:`asqrl.study.session.Study` and 3D view from ``request.app.state``
+router = APIRouter()
+ADMIN = {401: {"model": Problem, "description": "unknown or missing admin token (X-Admin-Token)"}}
+NOT_CONFIGURED = {404: {"model": Problem, "description": "the study file has no [recruitment] section"}}
 
 
 def _parameter(request: Request, name: str, required: bool) -> str:
@@ -61,89 +63,97 @@ def _parameter(request: Request, name: str, required: bool) -> str:
     return values[0]
 
 
-def recruitment_routes(study, admin: Callable, page: Callable, view=None) -> APIRouter:
-    """The join page and API, and the experimenter's recruitment endpoints, for ``create_app`` to include.
+def _configured(request: Request):
+    """The study file's [recruitment] section; a 404 without one."""
+    recruitment = request.app.state.study.protocol.recruitment
+    if recruitment is None:
+        raise HTTPException(status_code=404, detail="this study takes no participants by link (its study file "
+                                                    "has no [recruitment] section)")
+    return recruitment
 
-    ``study`` is the app's :class:`asqrl.study.session.Study`, ``admin`` its admin-token dependency and ``page``
-    its function serving one of the fixed pages; ``view`` the app's 3D view, if any (a re-issued link revokes
-    the participant's view key too).
-    """
-    store, protocol = study.store, study.protocol
-    router = APIRouter()
 
-    def configured():
-        if protocol.recruitment is None:
-            raise HTTPException(status_code=404, detail="this study takes no participants by link (its study file "
-                                                        "has no [recruitment] section)")
-        return protocol.recruitment
+def _is_open(request: Request) -> bool:
+    """Whether new participants may join: the experimenter's last choice, else the study file's."""
+    study = request.app.state.study
+    state = study.store.meta("joining")
+    return state == "open" if state is not None else bool(study.protocol.recruitment and
+                                                         study.protocol.recruitment.open)
 
-    def is_open() -> bool:
-        state = store.meta("joining")
-        return state == "open" if state is not None else bool(protocol.recruitment and protocol.recruitment.open)
 
-    @router.get("/join", include_in_schema=False)
-    def join_page():
-        return page("join.html")
+@router.get("/join", include_in_schema=False)
+def join_page():
+    return page("join.html")
 
-    @router.get("/api/join")
-    def join_info() -> dict:
-        """What the join page needs before joining: the study's title, the ID parameter's name, whether open."""
-        r = configured()
-        return {"title": protocol.title, "platform": r.platform, "id_parameter": r.id_parameter, "open": is_open()}
 
-    @router.post("/api/join")
-    def join(request: Request, x_token: str = Header(default="", max_length=200)) -> dict:
-        """Join with the entry link's parameters (this request's query string): a new participant bound to the
-        external ID, or, with the token the joining browser kept (``X-Token``), the same one again."""
-        r = configured()
-        if len(request.url.query) > MAX_QUERY:
-            raise HTTPException(status_code=422, detail=f"the entry link's query is over {MAX_QUERY} characters")
-        external = _parameter(request, r.id_parameter, True)
-        study_id = _parameter(request, r.study_parameter, False)
-        session_id = _parameter(request, r.session_parameter, False)
-        try:
-            joined = store.join(external, study_id, session_id, x_token, r.open)
-        except JoinRefused as exc:
-            raise HTTPException(status_code=exc.status, detail=str(exc)) from None
-        return {**joined, "external_id": external}
+@router.get("/api/join", response_model=JoinInfo, responses=NOT_CONFIGURED)
+def join_info(request: Request) -> dict:
+    """What the join page needs before joining: the study's title, the ID parameter's name, whether open."""
+    r = _configured(request)
+    return {"title": request.app.state.study.protocol.title, "platform": r.platform, "id_parameter": r.id_parameter,
+            "open": _is_open(request)}
 
-    @router.get("/api/admin/recruitment", dependencies=[Depends(admin)])
-    def recruitment_state() -> dict:
-        """Joining's state, the entry link's query, the placeholder codes left, and the drop-outs: consented,
-        not finished, no answer for ``dropout_after_minutes`` (30 without a [recruitment] section)."""
-        r = protocol.recruitment
-        minutes = r.dropout_after_minutes if r else 30.0
-        now, dropouts = time.time(), []
-        for p in store.participants():
-            if p["consent"] != "agreed":
-                continue
-            step, _, _ = study.current(p["participant"], tuple(p["conditions"]))
-            idle = (now - (p["last_answer"] or p["created"])) / 60
-            if step is not None and idle >= minutes:
-                dropouts.append({"participant": p["participant"], "idle_minutes": round(idle, 1)})
-        out = {"configured": r is not None, "open": is_open(), "dropout_after_minutes": minutes,
-               "dropouts": dropouts}
-        if r is not None:
-            names = [n for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n]
-            out.update(platform=r.platform, parameters=names, placeholders=r.placeholders,
-                       link="/join?" + "&".join(f"{n}={{{{%{n}%}}}}" for n in names))
-        return out
 
-    @router.post("/api/admin/recruitment", dependencies=[Depends(admin)])
-    def set_joining(body: Joining) -> dict:
-        """Open or close joining by link (kept in the database); those who joined resume either way."""
-        configured()
-        store.set_meta("joining", "open" if body.open else "closed")
-        return {"open": body.open}
+@router.post("/api/join", response_model=Joined, responses={
+    **NOT_CONFIGURED, 403: {"model": Problem, "description": "joining is closed"},
+    409: {"model": Problem, "description": "this external ID joined already, from another browser"}})
+def join(request: Request, x_token: str = Header(default="", max_length=200)) -> dict:
+    """Join with the entry link's parameters (this request's query string): a new participant bound to the
+    external ID, or, with the token the joining browser kept (``X-Token``), the same one again."""
+    r = _configured(request)
+    if len(request.url.query) > MAX_QUERY:
+        raise HTTPException(status_code=422, detail=f"the entry link's query is over {MAX_QUERY} characters")
+    external = _parameter(request, r.id_parameter, True)
+    study_id = _parameter(request, r.study_parameter, False)
+    session_id = _parameter(request, r.session_parameter, False)
+    try:
+        joined = request.app.state.study.store.join(external, study_id, session_id, x_token, r.open)
+    except JoinRefused as exc:
+        raise HTTPException(status_code=exc.status, detail=str(exc)) from None
+    return {**joined, "external_id": external}
 
-    @router.post("/api/admin/participants/{number}/link", dependencies=[Depends(admin)])
-    def reissue(number: int) -> dict:
-        """A fresh private link for participant ``number``; the old one stops working."""
-        token = store.rotate_token(number)
-        if token is None:
-            raise HTTPException(status_code=404, detail=f"no participant {number}")
-        if view is not None:
-            view.revoke(number)  # and the 3D view's key: whoever held the old link loses the arm too
-        return {"participant": number, "token": token}
 
-    return router
+@router.get("/api/admin/recruitment", dependencies=[Depends(admin)], response_model=Recruitment,
+            response_model_exclude_unset=True, responses=ADMIN)
+def recruitment_state(request: Request) -> dict:
+    """Joining's state, the entry link's query, the placeholder codes left, and the drop-outs: consented,
+    not finished, no answer for ``dropout_after_minutes`` (30 without a [recruitment] section)."""
+    study = request.app.state.study
+    r = study.protocol.recruitment
+    minutes = r.dropout_after_minutes if r else 30.0
+    now, dropouts = time.time(), []
+    for p in study.store.participants():
+        if p["consent"] != "agreed":
+            continue
+        step, _, _ = study.current(p["participant"], tuple(p["conditions"]))
+        idle = (now - (p["last_answer"] or p["created"])) / 60
+        if step is not None and idle >= minutes:
+            dropouts.append({"participant": p["participant"], "idle_minutes": round(idle, 1)})
+    out = {"configured": r is not None, "open": _is_open(request), "dropout_after_minutes": minutes,
+           "dropouts": dropouts}
+    if r is not None:
+        names = [n for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n]
+        out.update(platform=r.platform, parameters=names, placeholders=r.placeholders,
+                   link="/join?" + "&".join(f"{n}={{{{%{n}%}}}}" for n in names))
+    return out
+
+
+@router.post("/api/admin/recruitment", dependencies=[Depends(admin)], response_model=JoiningState,
+             responses={**ADMIN, **NOT_CONFIGURED})
+def set_joining(request: Request, body: Joining) -> dict:
+    """Open or close joining by link (kept in the database); those who joined resume either way."""
+    _configured(request)
+    request.app.state.study.store.set_meta("joining", "open" if body.open else "closed")
+    return {"open": body.open}
+
+
+@router.post("/api/admin/participants/{number}/link", dependencies=[Depends(admin)], response_model=NewLink,
+             responses={**ADMIN, 404: {"model": Problem, "description": "no such participant"}})
+def reissue(request: Request, number: int) -> dict:
+    """A fresh private link for participant ``number``; the old one stops working."""
+    token = request.app.state.study.store.rotate_token(number)
+    if token is None:
+        raise HTTPException(status_code=404, detail=f"no participant {number}")
+    arm_view = request.app.state.arm_view
+    if arm_view is not None:
+        arm_view.revoke(number)  # and the 3D view's key: whoever held the old link loses the arm too
+    return {"participant": number, "token": token}
