@@ -653,12 +653,13 @@ def cmd_study_power(args: argparse.Namespace) -> int:
     import tomllib
 
     from .envs.base import get_environment
-    from .study.power import plot_power, power
+    from .study.power import PAPER_F, calibrate, parse_grid, plot_power, power
     from .study.protocol import default_protocol, parse_protocol
     from .study.simulate import Model
 
     if not 0 < args.alpha < 1:
         raise AsqError(f"--alpha must be between 0 and 1, got {args.alpha}")
+    grid = parse_grid(args.calibrate) if args.calibrate else None
     if args.study:
         path = Path(args.study)
         if not path.is_file():
@@ -677,23 +678,41 @@ def cmd_study_power(args: argparse.Namespace) -> int:
     from .experiments.executors import make_executor
 
     jobs, address = _run_resources(args)
-    rows = power(protocol, model, env, pool, args.participants, args.simulations, args.alpha, args.seed,
-                 args.samples, progress=not (args.json or args.quiet), executor=make_executor(args.executor, jobs,
-                                                                                            address))
+    options = dict(simulations=args.simulations, alpha=args.alpha, seed=args.seed, sample_set=args.samples,
+                   progress=not (args.json or args.quiet), executor=make_executor(args.executor, jobs, address),
+                   repeats=args.repeats, baseline=args.baseline)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     from .files import write_rows
 
+    if grid is not None:
+        name, values = grid
+        rows = calibrate(protocol, model, env, pool, name, values, args.participants, **options)
+        out.mkdir(parents=True, exist_ok=True)
+        write_rows(out / "calibration.csv", rows)
+        if args.json:
+            print(json.dumps(rows, indent=1))
+            return 0
+        print(f"median F of the condition effect on reward improvement by {name} ({args.simulations} simulated "
+              f"studies each, {args.repeats} repeat(s), --baseline {args.baseline}; the paper: F(2, 22) = {PAPER_F} "
+              f"at N = 12):")
+        for r in rows:
+            print(f"  {name} = {r['value']:<8g} N = {r['participants']:>3}: median F {r['median_F']:8.2f}, power "
+                  f"{r['power']:.3f} ± {r['mc_se']:.3f}" + ("  <- closest to the paper's F" if r["closest"] else ""))
+        print(f"wrote {out / 'calibration.csv'}")
+        return 0
+    rows = power(protocol, model, env, pool, args.participants, **options)
+    out.mkdir(parents=True, exist_ok=True)
     write_rows(out / "power.csv", rows)
     plot_power(rows, out / "power.png", args.alpha)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
     print(f"power to detect the condition effect on reward improvement (p < {args.alpha:g}), "
-          f"{args.simulations} simulated studies each:")
+          f"{args.simulations} simulated studies each, {args.repeats} learning repeat(s), --baseline {args.baseline}:")
     for r in rows:
         print(f"  N = {r['participants']:>3}: {r['power']:.3f} ± {r['mc_se']:.3f} (Monte Carlo SE); "
-              f"median p {r['median_p']:.3g}" + (f"; {r['failed']} not fitted" if r["failed"] else ""))
+              f"median p {r['median_p']:.3g}, median F {r['median_F']:.2f}"
+              + (f"; {r['failed']} not fitted" if r["failed"] else ""))
     print(f"wrote {out / 'power.csv'} and {out / 'power.png'}")
     return 0
 
@@ -1292,7 +1311,21 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--study", help="the study file (default: the paper's protocol)")
     pw.add_argument("--alpha", type=float, default=0.05, help="significance level (default: 0.05)")
     pw.add_argument("--samples", type=_int_at_least(20), default=2000,
-                    help="training trajectories per batch as MaxEnt's sample set (default: 2000)")
+                    help="training trajectories in each repeat's sample set for MaxEnt, drawn afresh for every "
+                         "study and repeat; the whole training split if it has no more (default: 2000)")
+    pw.add_argument("--repeats", type=_int_at_least(1), default=1,
+                    help="learning repeats per simulated study, each study's improvements the median over them "
+                         "as `asq study analyze --repeats` (the paper: 100); each repeat costs about another "
+                         "study on a pool larger than --samples, and nothing with --baseline served on one no "
+                         "larger (its repeats are then the same problems) (default: 1)")
+    pw.add_argument("--baseline", choices=("served", "resampled"), default="served",
+                    help="as `asq study analyze --baseline`: served, the rewards this study file's server would "
+                         "hold (its seed's initial demonstrations, learned once); resampled, fresh initial "
+                         "demonstrations for every study and repeat (default: served)")
+    pw.add_argument("--calibrate", metavar="NAME=V1,V2,...",
+                    help="instead of the power table: for each value of the [simulation] parameter NAME, the "
+                         "median F of the condition effect at each --participants, beside the paper's "
+                         "F(2, 22) = 14.94 at N = 12, written to calibration.csv")
     pw.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     pw.add_argument("--pairs", type=_int_at_least(1), help="start-goal pairs of the environment's pool")
     pw.add_argument("--out", default="study-power", help="folder for power.csv and power.png (default: study-power)")

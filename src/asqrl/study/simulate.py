@@ -17,6 +17,18 @@ The model (its parameters in the study file's ``[simulation]`` table, defaults b
   and standard deviation ``tlx_sd``, rounded to a multiple of 5 and kept in 0–100;
 * the final preference is uniform over the conditions.
 
+People differ; by default the simulated ones do not. Three spreads, each 0 unless told, give every simulated
+participant their own parameters, drawn once when they join (:meth:`Model.participant`) and kept for the whole
+study, the same way in ``asq study simulate`` and ``asq study power``:
+
+* ``beta_spread``: their β is log-normal around ``beta``, β·e^{beta_spread·z} with z standard normal (the
+  spread is the s.d. of log β; ``beta`` is the median participant's);
+* ``relax_spread``: their relax is ``relax``·e^{relax_spread·z}, likewise;
+* ``identify_spread``: their probability of identifying the neglected feature under Rollout is drawn from the
+  Beta distribution with mean ``identify`` and this standard deviation (below √(identify·(1 − identify))).
+
+With every spread 0 a participant is the model itself and nothing extra is drawn, so runs are as before.
+
 Running it again against the same server resumes: participants are only added up
 to the number asked for, and each goes on from their current step (the server
 keeps the place), so nobody is duplicated and nobody finishes twice. A request that
@@ -27,10 +39,11 @@ as the server answers, or paced as people (``think``).
 
 from __future__ import annotations
 
+import math
 import re
 import time
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -38,11 +51,14 @@ from ..errors import AsqError
 from .protocol import TLX_SCALES, parse_protocol
 
 DEFAULTS = {"beta": 80.0, "relax": 0.1, "identify": 0.6, "seconds": 4.0, "rate": 50.0, "tlx_mean": 30.0,
-            "tlx_sd": 15.0}
+            "tlx_sd": 15.0, "beta_spread": 0.0, "relax_spread": 0.0, "identify_spread": 0.0}
+SPREADS = ("beta_spread", "relax_spread", "identify_spread")  # between participants (see the module)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Model:
+    """The simulated participants' model (see the module); checked when made, so a bad setting is one line."""
+
     beta: float = 80.0
     relax: float = 0.1
     identify: float = 0.6
@@ -50,14 +66,49 @@ class Model:
     rate: float = 50.0
     tlx_mean: float = 30.0
     tlx_sd: float = 15.0
+    beta_spread: float = 0.0
+    relax_spread: float = 0.0
+    identify_spread: float = 0.0
+
+    def __post_init__(self) -> None:
+        negative = [k for k in ("beta", "relax", "tlx_sd", *SPREADS) if getattr(self, k) < 0]
+        if negative:
+            raise AsqError(f"[simulation] {', '.join(negative)} must be at least 0")
+        if not 0 <= self.identify <= 1:
+            raise AsqError(f"[simulation] identify must be a probability (0 to 1), not {self.identify:g}")
+        limit = math.sqrt(self.identify * (1 - self.identify))
+        if self.identify_spread and self.identify_spread >= limit:
+            raise AsqError(f"[simulation] identify_spread must be below √(identify·(1 − identify)) = {limit:.3g} "
+                           f"for identify = {self.identify:g}, not {self.identify_spread:g}")
 
     @classmethod
     def from_study(cls, data: dict) -> "Model":
-        spec = {**DEFAULTS, **(data.get("simulation") or {})}
+        table = data.get("simulation") or {}
+        if not isinstance(table, dict):
+            raise AsqError("[simulation] must be a table of settings")
+        spec = {**DEFAULTS, **table}
         unknown = set(spec) - set(DEFAULTS)
         if unknown:
             raise AsqError(f"unknown [simulation] settings: {', '.join(sorted(unknown))}")
+        bad = [k for k, v in spec.items()
+               if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)]
+        if bad:
+            raise AsqError(f"[simulation] {', '.join(sorted(bad))} must be a number")
         return cls(**{k: float(v) for k, v in spec.items()})
+
+    def participant(self, rng: np.random.Generator) -> "Model":
+        """One simulated participant's own parameters, drawn from ``rng`` by the spreads (see the module); with
+        every spread 0, this model itself, and nothing is drawn."""
+        if not any(getattr(self, k) for k in SPREADS):
+            return self
+        z = rng.standard_normal(2)
+        identify = self.identify
+        if self.identify_spread:
+            total = self.identify * (1 - self.identify) / self.identify_spread ** 2 - 1  # a + b of the Beta
+            identify = float(rng.beta(self.identify * total, (1 - self.identify) * total))
+        return replace(self, beta=self.beta * float(np.exp(self.beta_spread * z[0])),
+                       relax=self.relax * float(np.exp(self.relax_spread * z[1])), identify=identify,
+                       **{k: 0.0 for k in SPREADS})
 
 
 class _Client:
@@ -137,10 +188,11 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
 
     def one(person: dict) -> None:
         rng = np.random.default_rng([seed, person["participant"], person["step"]])
+        me = model.participant(np.random.default_rng([seed, person["participant"]]))  # the same when resumed
         token = {"X-Token": person["token"]}
         tab = _ArmTab(http, token) if arm and protocol.arm == "simulated" else None
         try:
-            _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think)
+            _take_part(http, token, admin, protocol, me, env, pool, names, targets, train, rng, think)
         finally:
             if tab is not None:
                 scenes.append(tab.close())
