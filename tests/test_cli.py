@@ -1,6 +1,8 @@
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,7 +164,8 @@ def test_demo_json(capsys):
     assert code == 0, err
     result = json.loads(out)
     for key in ("underspecified_true", "detected", "posterior", "explanation", "floored",
-                "normalized_reward_before", "normalized_reward_after"):
+                "normalized_reward_before", "normalized_reward_after", "normalized_reward_uniform_before",
+                "normalized_reward_uniform_after"):
         assert key in result
     assert result["underspecified_true"] == ["goal"] and result["detected"] == ["goal"]
     assert "distance to the goal" in result["explanation"]
@@ -177,6 +180,19 @@ def test_demo_for_people(capsys, tmp_path):
     assert (tmp_path / "demo.png").read_bytes()[:4] == b"\x89PNG"
     assert 'Robot says: "I am uncertain how to handle distance to the obstacle.' in out
     assert "before asking" in out and "after asking" in out
+    assert "uniform learner:  10 demonstrations" in out and "15 demonstrations" in out
+
+
+@pytest.mark.slow
+def test_make_demo_runs_an_episode_where_asking_changes_the_outcome(capsys):
+    """The README's first run: asking lifts ASQ, and leaves it ahead of the uniform learner."""
+    makefile = (Path(__file__).parents[1] / "Makefile").read_text()
+    args = re.search(r"^\t\$\(BIN\)/asq demo (.*)$", makefile, re.M).group(1).split()
+    code, out, err = run(capsys, "demo", *args, "--json")
+    assert code == 0, err
+    result = json.loads(out)
+    asked, before, uniform = (result[f"normalized_reward_{k}"] for k in ("after", "before", "uniform_after"))
+    assert asked - before >= 0.02 and asked - uniform >= 0.02, (before, asked, uniform)
 
 
 @pytest.mark.slow

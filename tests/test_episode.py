@@ -21,6 +21,9 @@ def test_teach_is_the_experiments_episode(episodes, grid_env, neglected, seed):
     full = episodes.run(neglected, seed)
     asq = {run.n_extra: i for i, run in enumerate(full.episode.runs) if run.method == "ASQ"}
     assert report.reward_before == full.reward[asq[0]] and report.reward_after == full.reward[asq[3]]
+    uniform = {run.n_extra: i for i, run in enumerate(full.episode.runs) if run.method == "ASQ-Unweighted"}
+    assert report.reward_uniform_before == full.reward[uniform[0]]
+    assert report.reward_uniform_after == full.reward[uniform[3]]
     assert np.allclose(report.theta_after, full.theta[asq[3]], rtol=1e-12)  # batches differ only in rounding
     assert np.array_equal(report.initial, full.episode.initial)
     assert np.array_equal(report.extra, full.episode.extra["ASQ"])

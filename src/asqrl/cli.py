@@ -138,6 +138,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "normalized_reward_before": report.reward_before,
             "normalized_reward_after": report.reward_after,
             "normalized_reward_best": report.reward_best,
+            "normalized_reward_uniform_before": report.reward_uniform_before,
+            "normalized_reward_uniform_after": report.reward_uniform_after,
         }, indent=2))
         return 0
     describe = dict(zip(env.names, (f.description for f in env.features)))
@@ -159,9 +161,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"\nLearned reward weights (beta_high {levels.high:g}, beta_low {levels.low:g}, tuned on validation):")
     print(f"  before asking: {np.array2string(report.theta_before, precision=3)}")
     print(f"  after asking:  {np.array2string(report.theta_after, precision=3)}")
-    print("Normalised reward of the top-20 test trajectories under the learned reward:")
-    print(f"  before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}"
-          f"   (the true reward's own top 20: {report.reward_best:.3f})")
+    n_init, n_all = len(report.initial), len(report.initial) + len(report.extra)
+    print(f"Normalised reward of the top-20 test trajectories under the learned reward "
+          f"(the true reward's own top 20: {report.reward_best:.3f}):")
+    print(f"  ASQ:              before asking {report.reward_before:.3f}  ->  after asking {report.reward_after:.3f}")
+    print(f"  uniform learner:  {n_init:>2} demonstrations {report.reward_uniform_before:.3f}  ->  "
+          f"{n_all:>2} demonstrations {report.reward_uniform_after:.3f}   (the same ones, beta_high everywhere)")
     if args.plot:
         print(f"Drew the demonstrations in {args.plot}")
     return 0

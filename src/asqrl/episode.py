@@ -179,7 +179,12 @@ class Episodes:
 
 @dataclass
 class EpisodeReport:
-    """What ASQ did in one episode, for people (``asq demo``); indices are pool rows."""
+    """What ASQ did in one episode, for people (``asq demo``); indices are pool rows.
+
+    ``reward_uniform_*`` is the uniform learner (ASQ-Unweighted: the same
+    demonstrations, β_high on every feature of every one), so the story can show
+    what the weighting adds to the asking.
+    """
 
     neglected: tuple[str, ...]
     initial: np.ndarray
@@ -192,20 +197,24 @@ class EpisodeReport:
     reward_before: float
     reward_after: float
     reward_best: float
+    reward_uniform_before: float
+    reward_uniform_after: float
 
 
 def teach(episodes: Episodes, neglected: Sequence[str], seed: int, task: str) -> EpisodeReport:
-    """Run ASQ alone on one episode and tell its story: detection, question, answers, reward before and after.
+    """Run ASQ and the uniform learner on one episode and tell its story: detection, question, answers,
+    reward before and after.
 
-    The same episode code as the experiments, so the numbers equal ASQ's rows of
-    an experiment's episode with the same condition and seed.
+    The same episode code as the experiments, so the numbers equal the ASQ and
+    ASQ-Unweighted rows of an experiment's episode with the same condition and seed.
     """
     n_extra = episodes.config.n_extra
-    solo = replace(episodes, config=replace(episodes.config, methods=("ASQ",), eval_points=(0, n_extra)))
-    result = solo.run(neglected, seed)
-    ep = result.episode
+    pair = replace(episodes, config=replace(episodes.config, methods=("ASQ", "ASQ-Unweighted"),
+                                            eval_points=(0, n_extra)))
+    result = pair.run(neglected, seed)  # runs: ASQ at 0 and n_extra, then ASQ-Unweighted at 0 and n_extra
+    ep, reward = result.episode, [float(r) for r in result.reward]
     query = make_query(ep.detection.underspecified, episodes.pool.features, task)
     phi = episodes.pool.phi(episodes.config.split)
     best = normalized_reward(episodes.theta_star, phi, episodes.theta_star, episodes.config.top_k)
     return EpisodeReport(ep.condition, ep.initial, ep.detection, query, explanation(query), ep.extra["ASQ"],
-                         result.theta[0], result.theta[1], float(result.reward[0]), float(result.reward[1]), best)
+                         result.theta[0], result.theta[1], reward[0], reward[1], best, reward[2], reward[3])

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..envs.base import Environment, get_environment
-from ..episode import EpisodeConfig, EpisodeReport, teach
+from ..episode import EpisodeConfig, EpisodeReport, Episodes, teach
 from ..features import feature_mask
 from ..pool import TrajectoryPool
 from ..weighting import Rationality
@@ -43,6 +43,26 @@ def choose_neglected(env: Environment, neglect: Sequence[str] | None, seed: int)
     return (str(np.random.default_rng(seed).choice(singles)),)
 
 
+def demo_episodes(
+    env_name: str = "grid",
+    n_init: int = 10,
+    n_extra: int = 5,
+    options: dict | None = None,
+    progress: bool = False,
+    detector: str = "independent",
+) -> tuple[Environment, Episodes]:
+    """The environment and its episodes at the tuned β: pool, references and β prepared or reused from the cache."""
+    env = get_environment(env_name, **(options or {}))
+    setting = prepare_setting(env, None, n_init, progress, detector)
+    config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
+    template = environment_episodes(env, setting.pool, setting.references, Rationality(), config, setting.prior,
+                                    setting.joint)
+    labels = RowLabels(env.name, "demo", setting.relevance_source)
+    levels, _ = tuned_rationality(template, env.conditions(), None, labels, progress=progress,
+                                  quick=env.quick_demo_tuning)
+    return env, replace(template, levels=levels)
+
+
 def run_demo(
     env_name: str = "grid",
     neglect: Sequence[str] | None = None,
@@ -53,15 +73,8 @@ def run_demo(
     progress: bool = False,
     detector: str = "independent",
 ) -> Demo:
-    """Prepare (or reuse from the cache) pool, references and β, then run one ASQ episode."""
-    env = get_environment(env_name, **(options or {}))
+    """Prepare (or reuse from the cache) pool, references and β, then run one episode of ASQ and the uniform learner."""
+    env, episodes = demo_episodes(env_name, n_init, n_extra, options, progress, detector)
     neglected = choose_neglected(env, neglect, seed)
-    setting = prepare_setting(env, None, n_init, progress, detector)
-    config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
-    template = environment_episodes(env, setting.pool, setting.references, Rationality(), config, setting.prior,
-                                    setting.joint)
-    labels = RowLabels(env.name, "demo", setting.relevance_source)
-    levels, _ = tuned_rationality(template, env.conditions(), None, labels, progress=progress,
-                                  quick=env.quick_demo_tuning)
-    report = teach(replace(template, levels=levels), neglected, seed, env.task)
-    return Demo(env, setting.pool, levels, report)
+    report = teach(episodes, neglected, seed, env.task)
+    return Demo(env, episodes.pool, episodes.levels, report)
