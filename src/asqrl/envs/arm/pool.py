@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ...errors import AsqError
 from ...files import atomic_path
@@ -191,6 +190,8 @@ def generate_pool(
     label: str = "",
 ) -> ArmPoolData:
     """Generate the pool of ``arm`` (an :class:`asqrl.envs.arm.Arm`), deterministic for a seed."""
+    from tqdm.auto import tqdm  # here, not at the top: `asq --help` imports this module and tqdm.auto is slow
+
     if pairs < 1 or per_pair < 1:
         raise AsqError("need at least one start-goal pair and one trajectory per pair")
     chain, scene = arm.chain, arm.scene
