@@ -20,7 +20,9 @@ pytest.importorskip("rosbags")
 from rosbags.rosbag2 import StoragePlugin  # noqa: E402
 from test_recordings import write_bag  # noqa: E402
 
-README = (Path(__file__).parents[2] / "README.md").read_text()
+ROOT = Path(__file__).parents[2]
+GUIDE = (ROOT / "docs" / "recordings.md").read_text()  # the guide to your own robot and recordings
+README = (ROOT / "README.md").read_text()  # shows the same lines as its example of that job
 PAIRS = "300"
 
 
@@ -82,11 +84,13 @@ def recordings(folder, env, pool):
     return initial, extra
 
 
-def test_the_readme_example_runs_from_bags_to_a_rollout(franka, tmp_path, monkeypatch, capsys):
+def test_the_documented_example_runs_from_bags_to_a_rollout(franka, tmp_path, monkeypatch, capsys):
     env, pool = franka
     monkeypatch.chdir(tmp_path)
     initial, extra = recordings(tmp_path / "recordings", env, pool)
-    block = re.search(r"```\n(asq demos import --env franka .*?)```", README, re.S).group(1)
+    pattern = r"```\n(asq demos import --env franka .*?)```"
+    block = re.search(pattern, GUIDE, re.S).group(1)
+    assert re.search(pattern, README, re.S).group(1) == block  # the README's copy is the lines this test runs
     commands = [line for line in block.splitlines() if line.startswith("asq ")]
     assert [c.split()[1] for c in commands] == ["demos", "detect", "demos", "learn", "rollout"]
     outputs = {}
