@@ -140,3 +140,30 @@ def read_feature_csv(path: str | os.PathLike[str], what: str = "file") -> tuple[
             if not np.isfinite(values[r, c]):
                 raise AsqError(f"{label}, line {lines[r + 1]}, column {names[c]!r}: {cell.strip()} is not a finite number")
     return names, values
+
+
+def as_pool_columns(names: list[str], raw: np.ndarray, order: list[str]) -> np.ndarray:
+    """Demonstrations ``raw`` (columns named ``names``) with their columns in the pool's ``order`` of its
+    features; a one-line error naming the columns missing and unknown when the two differ."""
+    if set(names) != set(order):
+        missing = [n for n in order if n not in names]
+        extra = [n for n in names if n not in order]
+        parts = ([f"missing {', '.join(missing)}"] if missing else []) + ([f"unknown {', '.join(extra)}"] if extra else [])
+        raise AsqError(f"the demonstrations' columns differ from the pool's: {'; '.join(parts)}")
+    return raw[:, [names.index(n) for n in order]]
+
+
+def read_table(path: str | os.PathLike[str], what: str = "table") -> dict[str, list[str]]:
+    """A CSV with a header as columns of text (name: values); a one-line error for a missing, unreadable or empty
+    file."""
+    label = f"{what} {str(path)!r}"
+    if not Path(path).is_file():
+        raise AsqError(f"{label} does not exist")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            rows = list(csv.DictReader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise AsqError(f"cannot read {label}: {exc}") from None
+    if not rows:
+        raise AsqError(f"{label} has no rows")
+    return {c: [r[c] for r in rows] for c in rows[0]}

@@ -8,7 +8,8 @@ import pytest
 pytest.importorskip("fastapi")
 from asqrl.cli import main  # noqa: E402
 from asqrl.envs import get_environment  # noqa: E402
-from asqrl.study.analysis import StudyData, _lmm, _mean_over_tasks, f_text, reward_improvement  # noqa: E402
+from asqrl.study.analysis import StudyData, reward_improvement  # noqa: E402
+from asqrl.study.tables import f_text, lmm, mean_over_tasks  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -234,8 +235,8 @@ def test_python_and_r_agree_on_the_studys_models(export, position):
     env = get_environment("franka", pairs=60)
     rows = reward_improvement(data, env, env.make_pool(), repeats=2)
     levels = data.protocol.condition_names
-    table = _mean_over_tasks(rows, "rule")
-    py, r = _lmm(table, "rule", levels, "python", position), _lmm(table, "rule", levels, "r", position)
+    table = mean_over_tasks(rows, "rule")
+    py, r = lmm(table, "rule", levels, "python", position), lmm(table, "rule", levels, "r", position)
     if py["variance"]["group"] == 0:  # a singular fit (the simulated people are alike): the residual df n − p
         assert py["anova"]["den_df"] == pytest.approx({"numeric": 32, "factor": 31, "none": 33}[position])
     for key in ("F", "num_df", "den_df"):

@@ -135,3 +135,17 @@ def tuned_rationality(
                                        executor=executor, store_folder=path.parent / "episodes", labels=labels)
     save_tuning(path, best, table, key)
     return best, table
+
+
+def environment_rationality(env, pool, n_init: int, progress: bool = False) -> Rationality:
+    """β_high/β_low for ``env``'s ``pool`` and ``n_init`` initial demonstrations, tuned on validation as ``asq demo``
+    tunes them (cached): the levels for learning from recorded demonstrations when none are given."""
+    from ..episode import EpisodeConfig
+    from ..reference import cached_references
+    from .runner import environment_episodes
+
+    references = cached_references(pool, env.beta_ref, n_init, progress=progress)
+    template = environment_episodes(env, pool, references, Rationality(), EpisodeConfig(n_init=n_init))
+    levels, _ = tuned_rationality(template, env.conditions(), None, RowLabels(env.name, "demo"), progress=progress,
+                                  quick=env.quick_demo_tuning)
+    return levels

@@ -99,7 +99,7 @@ def design(table: dict[str, list], outcome: str, group: str, factor: str, covari
     order = tuple(dict.fromkeys(f)) if levels is None else tuple(levels)
     unknown = sorted(set(f) - set(order))
     if unknown:
-        raise AsqError(f"--levels does not name the factor's level(s) {', '.join(unknown)}")
+        raise AsqError(f"the levels given do not name the factor's level(s) {', '.join(unknown)}")
     order = tuple(lvl for lvl in order if lvl in set(f))
     if len(order) < 2:
         raise AsqError(f"the factor {factor!r} has one level; a test needs at least two")

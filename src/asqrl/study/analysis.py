@@ -43,6 +43,8 @@ import numpy as np
 from ..errors import AsqError
 from ..files import atomic_write, write_rows
 from .protocol import TLX_SCALES, Protocol, parse_protocol
+from .report import beside_paper, figures, report
+from .tables import MODELS, check_position, lmm, mean_over_tasks
 
 VARIANTS = {"rule": "rule", "all_weighted": "weighted", "all_unweighted": "unweighted"}  # name: column
 SAMPLE_SET = 2000  # trajectories of the training split per repeat (MaxEnt's sample set for log Z)
@@ -171,7 +173,7 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     if repeats < 1:
         raise AsqError("repeats must be at least 1")
     if baseline not in BASELINES:
-        raise AsqError(f"--baseline must be {' or '.join(BASELINES)}, not {baseline!r}")
+        raise AsqError(f"the baseline must be {' or '.join(BASELINES)}, not {baseline!r}")
     p = data.protocol
     tasks = data.tasks(include_practice)
     if not tasks:
@@ -219,46 +221,6 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     return rows
 
 
-def _mean_over_tasks(rows: list[dict], value: str) -> dict[str, list]:
-    """participant × condition means of ``value`` over tasks, as a tidy table for the LMM."""
-    cells: dict[tuple, list[float]] = {}
-    for r in rows:
-        cells.setdefault((r["participant"], r["condition"], r["position"]), []).append(float(r[value]))
-    keys = sorted(cells)
-    return {"participant": [str(k[0]) for k in keys], "condition": [k[1] for k in keys],
-            "position": [k[2] for k in keys], value: [float(np.mean(cells[k])) for k in keys]}
-
-
-POSITIONS = ("numeric", "factor", "none")
-#: the model each ``--position`` fits
-MODELS = {"numeric": "outcome ~ condition + position + (1 | participant), position numeric (1–3), REML",
-          "factor": "outcome ~ condition + factor(position) + (1 | participant), REML",
-          "none": "outcome ~ condition + (1 | participant), REML"}
-
-
-def _lmm(table: dict[str, list], outcome: str, levels: tuple[str, ...], engine: str,
-         position: str = "numeric") -> dict:
-    """The model on one outcome, with position as ``position`` says; a table it cannot fit (a constant outcome,
-    one participant) is reported as ``{"error": why}`` so the rest of the analysis goes on."""
-    from ..stats.mixed import fit_lmm
-
-    if position not in POSITIONS:
-        raise AsqError(f"--position must be {', '.join(POSITIONS)}, not {position!r}")
-    present = tuple(level for level in levels if level in table["condition"])
-    numeric = ("position",) if position == "numeric" else ()
-    factors = ("position",) if position == "factor" else ()
-    try:
-        if engine == "r":
-            from ..stats.r_engine import fit_lmm_r
-
-            return fit_lmm_r(table, outcome, "participant", "condition", numeric, present, factor_covariates=factors)
-        return fit_lmm(table, outcome, "participant", "condition", numeric, present, factor_covariates=factors)
-    except AsqError as exc:
-        if engine == "r" and "needs R" in str(exc):
-            raise
-        return {"outcome": outcome, "error": str(exc)}
-
-
 def paired_tests(improvement: list[dict], conditions: tuple[str, ...]) -> dict:
     """Weighted against unweighted within each condition that names the feature, two ways:
 
@@ -288,20 +250,6 @@ def paired_tests(improvement: list[dict], conditions: tuple[str, ...]) -> dict:
         if tests:
             out[condition] = tests
     return out
-
-
-def p_text(p: float) -> str:
-    """A p-value as a paper writes it: ``p < .001`` or ``p = .034``."""
-    if p < 0.001:
-        return "p < .001"
-    return f"p = {p:.3f}".replace("0.", ".", 1)
-
-
-def f_text(anova: dict | None) -> str:
-    if anova is None:
-        return "not fitted"
-    den = f"{anova['den_df']:.2f}".rstrip("0").rstrip(".")
-    return f"F({anova['num_df']:.0f}, {den}) = {anova['F']:.2f}, {p_text(anova['p'])}"
 
 
 def demonstration_stats(data: StudyData, names: tuple[str, ...], tasks: tuple[str, ...] | None = None) -> dict:
@@ -342,8 +290,7 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     ``position`` says, every reward improvement against ``baseline``."""
     from ..stats.exact import multinomial_test
 
-    if position not in POSITIONS:
-        raise AsqError(f"--position must be {', '.join(POSITIONS)}, not {position!r}")
+    check_position(position)
     p = data.protocol
     levels = p.condition_names
     names = tuple(pool.names)
@@ -362,16 +309,16 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
         result["served"] = {t: {"theta": dict(zip(names, s.theta.tolist())), "normalised_reward": s.normalised}
                             for t, s in data.served_rewards(pool).items() if t in tasks}
     for variant, column in VARIANTS.items():
-        result["reward"][variant] = _lmm(_mean_over_tasks(improvement, column), column, levels, engine, position)
+        result["reward"][variant] = lmm(mean_over_tasks(improvement, column), column, levels, engine, position)
     result["weighted_vs_unweighted"] = paired_tests(improvement, data.naming)
     tlx_table = {"participant": [r["participant"] for r in data.tlx], "condition": [r["condition"] for r in data.tlx],
                  "position": [int(r["position"]) for r in data.tlx]}
     result["workload"] = {}
     for scale in ("raw_tlx", *TLX_SCALES):
         table = {**tlx_table, scale: [float(r[scale]) for r in data.tlx]}
-        result["workload"][scale] = _lmm(table, scale, levels, engine, position)
+        result["workload"][scale] = lmm(table, scale, levels, engine, position)
     demos = [d for d in data.demonstrations if d["task"] in tasks]
-    result["duration"] = _lmm(_mean_over_tasks(
+    result["duration"] = lmm(mean_over_tasks(
         [{**d, "participant": int(d["participant"]), "position": int(d["position"])} for d in demos],
         "duration_s"), "duration_s", levels, engine, position)
     result["duration_means"] = {c: float(np.mean([float(d["duration_s"]) for d in demos if d["condition"] == c]))
@@ -386,8 +333,6 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     result["emphasis"] = emphasis
     result["demonstrations"] = demonstration_stats(data, names, tasks)
     write_rows(out / "reward_improvement.csv", improvement)
-    from .report import beside_paper, figures, report
-
     result["paper"] = beside_paper(result)
     result["figures"] = figures(data, improvement, result, env, out)
     atomic_write(out / "report.md", lambda h: h.write(report(data, result)))

@@ -38,11 +38,34 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import AsqError
-from .analysis import BASELINES, SAMPLE_SET, _lmm, _mean_over_tasks, improvements
+from .analysis import BASELINES, SAMPLE_SET, improvements
 from .baseline import initial_demonstrations, served_reward
+from .protocol import Protocol
 from .simulate import DEFAULTS, Model, attention, choose_demonstration
+from .tables import lmm, mean_over_tasks
 
 PAPER_F = 14.94  # the paper's F(2, 22) for condition on reward improvement, 12 participants
+
+
+def read_study(path: str | None = None) -> tuple[Protocol, Model]:
+    """A study file's protocol and its simulated participants' model ([simulation]); None: the paper's protocol."""
+    import tomllib
+    from pathlib import Path
+
+    from .protocol import default_protocol, parse_protocol
+
+    if path is not None:
+        if not Path(path).is_file():
+            raise AsqError(f"study file {path!r} does not exist")
+        text = Path(path).read_text()
+    else:
+        text = default_protocol()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise AsqError(f"cannot read study file {path!r}: {exc}") from None
+    protocol = parse_protocol(data, f"study file {path!r}" if path is not None else "the paper's protocol")
+    return protocol, Model.from_study(data)
 
 
 def simulate_cells(protocol, model: Model, env, pool, n: int, rng) -> dict:
@@ -159,7 +182,7 @@ def _studies(context: tuple, task: tuple[int, int, int, int]) -> list[tuple[floa
     for study in studies:
         rows = [{"participant": k[1], "condition": k[2], "position": k[3], "rule": v}
                 for k, v in rule.items() if k[0] == study]
-        fit = _lmm(_mean_over_tasks(rows, "rule"), "rule", protocol.condition_names, "python")
+        fit = lmm(mean_over_tasks(rows, "rule"), "rule", protocol.condition_names, "python")
         out.append(None if "error" in fit else (float(fit["anova"]["p"]), float(fit["anova"]["F"])))
     return out
 

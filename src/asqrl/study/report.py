@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .tables import f_text, mean_over_tasks, p_text
+
 CATEGORIES = ("underspecified", "both", "other", "none")
 COLOURS = ("#2f6fd6", "#7aa6e8", "#e39b3b", "#c9ced6")
 
@@ -23,7 +25,6 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .analysis import _mean_over_tasks
 
     levels = list(data.protocol.condition_names)
     written = []
@@ -34,7 +35,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
         named = condition in data.naming
         used, ablation = ("weighted", "unweighted") if named else ("unweighted", "weighted")
         for j, (variant, hatch) in enumerate(((used, None), (ablation, "///"))):
-            means = _mean_over_tasks([r for r in improvement if r["condition"] == condition], variant)[variant]
+            means = mean_over_tasks([r for r in improvement if r["condition"] == condition], variant)[variant]
             ax.bar(i + (j - 0.5) * width, np.mean(means), width, yerr=_se(means), capsize=3,
                    color=COLOURS[0] if j == 0 else "white", edgecolor=COLOURS[0], hatch=hatch,
                    label=None if i else ("as the paper weights" if j == 0 else "ablation (hashed)"))
@@ -67,7 +68,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     rows = [{**d, "participant": int(d["participant"]), "position": int(d["position"])}
             for d in data.demonstrations if d["task"] in result["tasks"]]
     for ax, feature in zip(axes[0], names):
-        table = _mean_over_tasks(rows, feature)
+        table = mean_over_tasks(rows, feature)
         by = {c: [v for v, cc in zip(table[feature], table["condition"]) if cc == c] for c in levels}
         ax.boxplot([by[c] for c in levels], widths=0.5, showfliers=False)
         people = sorted(set(table["participant"]))
@@ -135,7 +136,6 @@ PAPER = {
 
 def _all_p(fits: list[dict]) -> str:
     """The smallest p of the F tests and Tukey contrasts of some fits, as "all p ≥ .xxx"."""
-    from .analysis import p_text
 
     ps = [f["anova"]["p"] for f in fits if "anova" in f] + [c["p"] for f in fits for c in f.get("contrasts", [])]
     if not ps:
@@ -146,7 +146,6 @@ def _all_p(fits: list[dict]) -> str:
 def beside_paper(result: dict) -> list[dict]:
     """The paper's study numbers beside this study's, from the same analysis: one row per claim, ``paper`` and
     ``ours`` as a paper writes them ("–" where this study has no such number)."""
-    from .analysis import f_text, p_text
 
     def fitted(fit: dict) -> bool:
         return "anova" in fit
@@ -204,7 +203,6 @@ def beside_paper(result: dict) -> list[dict]:
 
 
 def _model_lines(fit: dict) -> list[str]:
-    from .analysis import f_text, p_text
 
     if "error" in fit:
         return [f"Not fitted: {fit['error']}."]
@@ -221,7 +219,6 @@ def _model_lines(fit: dict) -> list[str]:
 def report(data, result: dict) -> str:
     """``report.md``: every test as a paper writes it, the paper's numbers beside ours, the figures and the
     model formulas."""
-    from .analysis import p_text
 
     names = {"rule": "as the paper weights (ASQ's rule where the feature was named, unweighted elsewhere)",
              "all_weighted": "ablation: every condition weighted", "all_unweighted": "ablation: no condition weighted"}

@@ -20,10 +20,9 @@ import numpy as np
 
 from ...errors import AsqError
 from ...files import atomic_path, read_mapping
-from ...recordings import DEFAULT_TOPIC, Recording, read_recording, resample, split_at_pauses
+from ...recordings import DEFAULT_TOPIC, LIMIT_TOLERANCE, Recording, read_recording, resample, split_at_pauses
 from .pool import N_WAYPOINTS
 
-LIMIT_TOLERANCE = 0.01  # rad (m for a prismatic joint): how far a reading may pass a URDF limit and be clipped
 # Encoders and controllers let an arm that sits on a limit report a few mrad beyond it (the recordings of issue 20:
 # at most 6 mrad); 10 mrad (0.57°) takes that and refuses anything more, which is a wrong URDF or a wrong joint map.
 
