@@ -272,7 +272,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
     assert people[0]["preference"] == "Explanation" and people[0]["order"] == "+".join(order)
     demos = table("demonstrations.csv")
     assert [d["condition"] for d in demos] == list(order)
-    assert all(d["source"] == "sim" and d["task"] == "laptop" for d in demos)
+    assert all(d["source"] == "browser" and d["task"] == "laptop" for d in demos)
     assert [d["target"] for d in demos] == [targets[c] for c in order]
     assert all(float(d["duration_s"]) > 1.0 for d in demos)
     for d in demos:  # the raw samples: a real drag, from the start towards the chosen target

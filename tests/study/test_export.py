@@ -54,6 +54,7 @@ def test_what_participants_typed_is_neutralised_and_numbers_are_not(tmp_path):
     assert (demos[0]["laptop"], demos[0]["table"], demos[0]["human"], demos[0]["coffee"]) == ("-0.31", "2.5e-12",
                                                                                              "-7", "0")
     assert float(demos[0]["laptop"]) == -0.31  # numeric columns with negative values: unchanged, still numbers
+    assert {d["source"] for d in demos} == {"browser"}  # recorded as "sim" by an earlier version: today's name
     assert read(tmp_path / "out" / "tlx.csv")[0]["raw_tlx"] == "5"
     raw = (tmp_path / "out" / "participants.csv").read_text()
     assert "\n1,Unguided+Rollout+Explanation,30,\"'=HYPERLINK(\"\"http://x\"\",\"\"y\"\")\",2,Rollout,'+1," in raw

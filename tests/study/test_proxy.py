@@ -397,7 +397,7 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
         store.close()
     assert not errors, errors
     assert len(demos) == 1 and demos[0]["condition"] == condition and demos[0]["task"] == "laptop"
-    assert demos[0]["answer"]["source"] == "sim" and demos[0]["answer"]["target"] == "E"
+    assert demos[0]["answer"]["source"] == "browser" and demos[0]["answer"]["target"] == "E"
     # everything went through the proxy under the prefix: the browser asked for nothing else, nginx saw nothing else
     base = f"{https}/asq/"
     assert seen and [u for u in seen if not (u.startswith(base) or u.startswith(("data:", "blob:")))] == []

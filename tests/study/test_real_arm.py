@@ -269,6 +269,6 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     again = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": take["id"]}})
     assert again.status_code == 200 and again.json()["demo"] == 2  # a retry after a lost reply: acknowledged
     recorded = store.answer(number, screen["key"])
-    assert recorded["source"] == "sim" and recorded["q"] == take["q"] and recorded["target"] == "D"
+    assert recorded["source"] == "browser" and recorded["q"] == take["q"] and recorded["target"] == "D"
     assert client.get("/api/arm/take", headers=h).status_code == 404  # submitted: the arm is back at the start
     json.dumps(recorded)

@@ -5,7 +5,8 @@
   external_id, study_id, session_id (the entry link's IDs; empty for a participant
   the experimenter added), consent (agreed | declined | empty: not yet);
 * ``demonstrations.csv``: participant, condition, position (1–3), task, demo (1–3),
-  target, duration_s, source (sim | bag | simulated), one column per feature (the
+  target, duration_s, source (browser | bag | simulated; ``sim`` in a database of an earlier
+  version is written as ``browser``), one column per feature (the
   trajectory's feature sums), trajectory (the raw samples, a CSV under
   ``trajectories/``);
 * ``tlx.csv``: participant, condition, position, the six subscales, raw_tlx (their mean);
@@ -51,6 +52,7 @@ from pathlib import Path
 from ..errors import AsqError
 from ..files import atomic_write, write_rows
 from .protocol import TLX_SCALES, emphasis_category, parse_protocol, raw_tlx
+from .session import RENAMED_SOURCES
 from .store import Store
 
 
@@ -115,7 +117,7 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
             atomic_write(out / "trajectories" / name, write_trajectory)
             features = features or list(answer["features"])
             demos.append({**base, "task": row["task"], "demo": row["demo"], "target": answer["target"],
-                          "duration_s": f"{answer['duration_s']:.4f}", "source": answer["source"],
+                          "duration_s": f"{answer['duration_s']:.4f}", "source": RENAMED_SOURCES.get(answer["source"], answer["source"]),
                           **{f: f"{v:.10g}" for f, v in answer["features"].items()},
                           "trajectory": f"trajectories/{name}"})
     for person in people.values():

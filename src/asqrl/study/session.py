@@ -29,9 +29,12 @@ from .store import Store
 from .takes import TakeCheck, check_take
 
 MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
-#: how a demonstration arrived, set by the server from the path it came by (never by the client): ``sim`` a take on
-#: the browser's 3D arm, ``bag`` a real arm's recording, ``simulated`` a simulated participant's (admin token)
-SOURCES = ("sim", "bag", "simulated")
+#: how a demonstration arrived, set by the server from the path it came by (never by the client): ``browser`` a
+#: person's take on the browser's 3D arm, ``bag`` a real arm's recording, ``simulated`` a simulated participant's
+#: (admin token)
+SOURCES = ("browser", "bag", "simulated")
+#: what earlier versions recorded under another name (read back as the name of today)
+RENAMED_SOURCES = {"sim": "browser"}
 MIN_ROLLOUT_S = 6.0  # the robot's rollout lasts at least this long when shown (within half its velocity limits)
 
 

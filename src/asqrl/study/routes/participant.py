@@ -58,11 +58,11 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     take = arm_view.take(number)
     if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
         if study.store.answer(number, current.key) is not None:  # already recorded: a retry
-            return study.submit(number, order, current.key, answer, source="sim")
+            return study.submit(number, order, current.key, answer, source="browser")
         raise Conflict("that take is no longer held (it was redone or replaced): record the demonstration "
                        "again")
     out = study.submit(number, order, current.key, {"t": take["t"], "q": take["q"], "take": take["id"]},
-                       source="sim")
+                       source="browser")
     arm_view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
     return out
 
