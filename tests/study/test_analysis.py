@@ -9,7 +9,7 @@ pytest.importorskip("fastapi")
 from asqrl.cli import main  # noqa: E402
 from asqrl.envs import get_environment  # noqa: E402
 from asqrl.study.analysis import StudyData, reward_improvement  # noqa: E402
-from asqrl.study.tables import f_text, lmm, mean_over_tasks  # noqa: E402
+from asqrl.study.tables import f_text, lmm, mean_over_tasks, p_text  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -75,11 +75,14 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     assert "![reward improvement](reward_improvement.png)" in report and "χ²(2, N = 12)" in report
     # the paper beside this study: every claim a row, the paper's number and ours from the same data
     claims = {r["claim"]: r for r in result["paper"]}
-    assert claims["H1: condition on reward improvement (the paper's rule)"] == {
-        "claim": "H1: condition on reward improvement (the paper's rule)", "paper": "F(2, 22) = 14.94, p < .001",
-        "ours": f_text(anova)}
-    assert claims["H3: preference"]["paper"].endswith("χ² = 1.50, p = .616")
-    assert f"χ² = {result['preference']['test']['chi2']:.2f}" in claims["H3: preference"]["ours"]
+    h1 = claims["H1: condition on reward improvement (the paper's rule)"]
+    assert h1["paper"] == "F(2, 22) = 14.94, p < .001" and h1["ours"].startswith(f_text(anova))
+    assert ("singular fit" in h1["ours"]) == (rule["variance"]["group"] == 0)
+    preference = claims["H3: preference (exact p over outcomes ordered by χ², as the paper's .616 is)"]
+    assert preference["paper"].endswith("χ² = 1.50, p = .616")
+    test = result["preference"]["test"]
+    assert f"χ² = {test['chi2']:.2f}, {p_text(test['p_chi2'])} (ordered by probability: {p_text(test['p'])})" in (
+        preference["ours"])
     assert "t(23)" in claims["Explanation, weighted against unweighted (the paper's test, over participant × task "
                              "pairs)"]["ours"]
     assert "t(11)" in claims["Explanation, weighted against unweighted (tasks averaged per participant, df = N − 1)"][
@@ -88,6 +91,7 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     for row in result["paper"]:
         assert f"| {row['claim']} | {row['paper']} | {row['ours']} |" in report
     assert "`outcome ~ condition + position + (1 | participant), position numeric (1–3), REML`" in report
+    assert "Environment franka, its pool of 600 trajectories (60 start-goal pairs" in report
     assert "the practice task excluded" in report and "the one Rollout showed" in report
 
 
@@ -117,7 +121,7 @@ def test_a_pool_other_than_the_servers_is_refused_with_its_fix(export, tmp_path,
                  "--pairs", "40"])
     err = capsys.readouterr().err
     assert code != 0 and err.count("\n") == 1
-    assert "give --pairs 60, or --baseline resampled" in err
+    assert "served.json was learned on another pool" in err and "give --pairs 60, or --baseline resampled" in err
     assert not (tmp_path / "a").exists()  # nothing half-written
     # an export without served.json (an older asqrl's) needs --baseline resampled, and says so
     import shutil
@@ -143,7 +147,7 @@ def test_the_options_change_what_they_say(export, tmp_path, capsys):
     assert result["model"] == "outcome ~ condition + (1 | participant), REML"
     assert result["baseline"] == "resampled" and "served" not in result
     report = (out / "report.md").read_text()
-    assert "no position term" in report and "practice task included" in report and "freshly drawn" in report
+    assert "(no position term)" in report and "practice task included" in report and "freshly drawn" in report
 
 
 def test_repeats_change_only_what_they_should(export):

@@ -183,7 +183,8 @@ def add_study(sub) -> None:
     serve.set_defaults(func=cmd_study_serve)
     export = study_sub.add_parser("export", help="the study's data as tidy CSVs",
                                   description="Write participants.csv, demonstrations.csv (and trajectories/), "
-                                              "tlx.csv and emphasis.csv.")
+                                              "tlx.csv, emphasis.csv and events.csv, the study file (study.toml) "
+                                              "and the robot's rewards as the server held them (served.json).")
     export.add_argument("--db", required=True, help="the study database")
     export.add_argument("--out", required=True, help="folder to write into")
     export.set_defaults(func=cmd_study_export)

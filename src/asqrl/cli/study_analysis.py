@@ -26,7 +26,8 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
         return 0
     rule = result["reward"]["rule"]
     print(f"model: {result['model']}; tasks {', '.join(result['tasks'])}; baseline {result['baseline']}")
-    print(f"reward improvement ({result['participants']} participants, {args.repeats} repeats): "
+    print(f"reward improvement ({result['participants']} participants, {args.repeats} repeat"
+          f"{'s' if args.repeats != 1 else ''}): "
           f"{f_text(rule.get('anova'))}" + (f" (not fitted: {rule['error']})" if "error" in rule else ""))
     for e in rule.get("emmeans", []):
         print(f"  {e['level']:<12} M = {e['emmean']:+.3f}  SE = {e['se']:.3f}")

@@ -289,6 +289,7 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     Every outcome is analysed over the same tasks (:meth:`StudyData.tasks`), every model with position as
     ``position`` says, every reward improvement against ``baseline``."""
     from ..stats.exact import multinomial_test
+    from .baseline import pool_identity
 
     check_position(position)
     p = data.protocol
@@ -304,7 +305,8 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
                     "sample_set_whole_split": used < sample_set or used == len(pool.indices("train")),
                     "engine": engine, "conditions": list(levels), "naming_conditions": list(data.naming),
                     "position": position, "model": MODELS[position], "baseline": baseline, "tasks": list(tasks),
-                    "practice_included": include_practice, "reward": {}}
+                    "practice_included": include_practice, "environment": env.name, "pool": pool_identity(pool),
+                    "seed": seed, "study_seed": p.seed, "reward": {}}
     if baseline == "served":
         result["served"] = {t: {"theta": dict(zip(names, s.theta.tolist())), "normalised_reward": s.normalised}
                             for t, s in data.served_rewards(pool).items() if t in tasks}

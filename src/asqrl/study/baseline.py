@@ -93,13 +93,15 @@ def from_record(data: dict, pool, where: str) -> dict[str, Served]:
         used, ours = data["pool"], pool_identity(pool)
         if used["fingerprint"] != ours["fingerprint"]:
             fix = f"--pairs {used['pairs']}" if used.get("pairs") else "the study server's --pairs"
-            raise AsqError(f"the study's served rewards were learned on a pool of {used['trajectories']} "
-                           f"trajectories ({used.get('pairs')} start-goal pairs), not this one of "
-                           f"{ours['trajectories']} ({ours['pairs']} pairs): give {fix}, or --baseline resampled")
+            raise AsqError(f"{where} was learned on another pool: {used['trajectories']} trajectories "
+                           f"({used.get('pairs')} start-goal pairs), not this one of {ours['trajectories']} "
+                           f"({ours['pairs']} pairs): give {fix}, or --baseline resampled")
         if list(data["features"]) != list(pool.names):
             raise AsqError(f"{where} has the features {', '.join(data['features'])}, not {', '.join(pool.names)}")
         return {name: Served(name, t["underspecified"], np.asarray(t["initial_rows"], dtype=int),
                              np.asarray(t["theta"], dtype=float), float(t["normalised_reward"]))
                 for name, t in data["tasks"].items()}
+    except AsqError:
+        raise
     except (KeyError, TypeError, ValueError) as exc:
         raise AsqError(f"{where} is not a record of served rewards ({exc})") from None

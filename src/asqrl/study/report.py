@@ -38,7 +38,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
             means = mean_over_tasks([r for r in improvement if r["condition"] == condition], variant)[variant]
             ax.bar(i + (j - 0.5) * width, np.mean(means), width, yerr=_se(means), capsize=3,
                    color=COLOURS[0] if j == 0 else "white", edgecolor=COLOURS[0], hatch=hatch,
-                   label=None if i else ("as the paper weights" if j == 0 else "ablation (hashed)"))
+                   label=None if i else ("as the paper weights" if j == 0 else "ablation (hatched)"))
     ax.axhline(0, color="black", lw=0.8)
     ax.set_xticks(range(len(levels)), levels)
     ax.set_ylabel("change in normalised reward")
@@ -150,9 +150,16 @@ def beside_paper(result: dict) -> list[dict]:
     def fitted(fit: dict) -> bool:
         return "anova" in fit
 
+    def f_of(fit: dict) -> str:
+        """The F test as a paper writes it, and, at a singular fit, why its df is the residual df."""
+        if not fitted(fit):
+            return "not fitted: " + fit["error"]
+        singular = fit["variance"]["group"] <= 1e-12 * max(fit["variance"]["residual"], 1e-300)
+        return f_text(fit["anova"]) + (" (a singular fit: participant variance 0, so df = n − p)" if singular else "")
+
     rule, weighted = result["reward"]["rule"], result["reward"]["all_weighted"]
     rows = [{"claim": "H1: condition on reward improvement (the paper's rule)", "paper": PAPER["reward"],
-             "ours": f_text(rule["anova"]) if fitted(rule) else "not fitted: " + rule["error"]}]
+             "ours": f_of(rule)}]
     means = {e["level"]: e for e in rule.get("emmeans", [])}
     for c in PAPER_CONDITIONS:
         e = means.get(c)
@@ -176,11 +183,12 @@ def beside_paper(result: dict) -> list[dict]:
                  "paper": PAPER["paired_means"],
                  "ours": f"weighted M = {t['mean_weighted']:.3f}, SE = {t['se_weighted']:.3f}; unweighted M = "
                          f"{t['mean_unweighted']:.3f}, SE = {t['se_unweighted']:.3f}" if t else "–"})
-    rows.append({"claim": "Every condition weighted: condition differences", "paper": PAPER["all_weighted"],
+    rows.append({"claim": "Every condition weighted: smallest p of the F test and the Tukey contrasts",
+                 "paper": PAPER["all_weighted"],
                  "ours": _all_p([weighted]) if fitted(weighted) else "not fitted"})
     tlx = result["workload"]["raw_tlx"]
     rows.append({"claim": "H2: condition on raw TLX", "paper": PAPER["tlx"],
-                 "ours": f_text(tlx["anova"]) if fitted(tlx) else "not fitted"})
+                 "ours": f_of(tlx)})
     rows.append({"claim": "H2: raw TLX, estimated marginal means", "paper": PAPER["tlx_means"],
                  "ours": ", ".join(f"{e['level']} M = {e['emmean']:.1f}" for e in tlx.get("emmeans", [])) +
                  (f" (SE = {tlx['emmeans'][0]['se']:.1f})" if tlx.get("emmeans") else "–")})
@@ -191,14 +199,16 @@ def beside_paper(result: dict) -> list[dict]:
                  "ours": _all_p([{"anova": f["anova"]} for f in subscales])})
     duration = result["duration"]
     rows.append({"claim": "Duration of demonstrations", "paper": PAPER["duration"],
-                 "ours": f_text(duration["anova"]) if fitted(duration) else "not fitted: " + duration["error"]})
+                 "ours": f_of(duration)})
     rows.append({"claim": "Duration, means", "paper": PAPER["duration_means"],
                  "ours": ", ".join(f"{c} {m:.1f} s" for c, m in result.get("duration_means", {}).items()) or "–"})
     pref = result["preference"]
     test = pref["test"]
-    rows.append({"claim": "H3: preference", "paper": PAPER["preference"],
+    rows.append({"claim": "H3: preference (exact p over outcomes ordered by χ², as the paper's .616 is)",
+                 "paper": PAPER["preference"],
                  "ours": ", ".join(f"{c} {n}" for c, n in pref["counts"].items()) +
-                 (f"; χ² = {test['chi2']:.2f}, {p_text(test['p'])}" if test else "; none given")})
+                 (f"; χ² = {test['chi2']:.2f}, {p_text(test['p_chi2'])} (ordered by probability: "
+                  f"{p_text(test['p'])})" if test else "; none given")})
     return rows
 
 
@@ -222,8 +232,9 @@ def report(data, result: dict) -> str:
 
     names = {"rule": "as the paper weights (ASQ's rule where the feature was named, unweighted elsewhere)",
              "all_weighted": "ablation: every condition weighted", "all_unweighted": "ablation: no condition weighted"}
-    position = {"numeric": "position (1–3) as a number", "factor": "position as a factor (three levels)",
-                "none": "no position term"}[result["position"]]
+    means = {"numeric": "estimated marginal means at position's mean",
+             "factor": "estimated marginal means averaged over position's levels",
+             "none": "estimated marginal means (no position term)"}[result["position"]]
     tasks = ", ".join(result["tasks"])
     practice = ("the practice task included (--include-practice)" if result["practice_included"]
                 else "the practice task excluded")
@@ -238,11 +249,15 @@ def report(data, result: dict) -> str:
                                          if result["sample_set_whole_split"] else "")
                if result["baseline"] == "served" else f"each with fresh initial demonstrations and {samples}")
     out = [f"# {data.protocol.title}: analysis", "",
+           f"Environment {result['environment']}, its pool of {result['pool']['trajectories']} trajectories "
+           f"({result['pool']['pairs']} start-goal pairs, fingerprint {result['pool']['fingerprint'][:12]}); the "
+           f"study file's seed {result['study_seed']}; baseline `{result['baseline']}`; {result['repeats']} "
+           f"learning repeat{'s' if result['repeats'] != 1 else ''} (seed {result['seed']}), sample sets of "
+           f"{result['sample_set']}; engine {result['engine']}.", "",
            f"{result['participants']} participants; conditions {', '.join(result['conditions'])}. Every model is "
-           f"`{result['model']}` ({position}), with the F-test for condition "
-           "(type III, Satterthwaite's denominator degrees of freedom by lmerTest's rules), estimated marginal "
-           "means (covariates at their mean, a position factor averaged over its levels), and Tukey-adjusted "
-           f"pairwise contrasts at each contrast's Satterthwaite df (engine: {result['engine']}). Every outcome "
+           f"`{result['model']}`, with the F-test for condition "
+           "(type III, Satterthwaite's denominator degrees of freedom by lmerTest's rules), "
+           f"{means}, and Tukey-adjusted pairwise contrasts at each contrast's Satterthwaite df. Every outcome "
            f"is analysed over the same tasks: {tasks} ({practice}).", "",
            "## The paper beside this study", "",
            "Each of the paper's study results (section Results, H1–H3) beside the same number from these data.", "",
@@ -272,7 +287,8 @@ def report(data, result: dict) -> str:
     if test:
         out += ["## Preference", "", ", ".join(f"{c}: {n}" for c, n in pref["counts"].items()) +
                 f". χ²({test['df']}, N = {test['n']}) = {test['chi2']:.2f} against a uniform choice; exact "
-                f"multinomial test {p_text(test['p'])}.", ""]
+                f"multinomial test {p_text(test['p'])} (outcomes ordered by probability), {p_text(test['p_chi2'])} "
+                f"(ordered by χ², as the paper's p = .616 for 5, 5, 2 is).", ""]
     out += ["## Emphasis", "", "![emphasis](emphasis.png)", "", "| condition | " + " | ".join(CATEGORIES) + " |",
             "|---|" + "---|" * len(CATEGORIES)]
     for c, counts in result["emphasis"].items():
