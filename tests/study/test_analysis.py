@@ -243,17 +243,30 @@ def test_python_and_r_agree_on_the_studys_models(export, position):
     py, r = lmm(table, "rule", levels, "python", position), lmm(table, "rule", levels, "r", position)
     if py["variance"]["group"] == 0:  # a singular fit (the simulated people are alike): the residual df n − p
         assert py["anova"]["den_df"] == pytest.approx({"numeric": 32, "factor": 31, "none": 33}[position])
+    # The simulated study differs from run to run (participants consent in the order their threads get there),
+    # and some draws put the participant variance just off zero, where lme4's optimiser stops within its own
+    # tolerance of the optimum (seen: σ_b² 2.2724e-6 against our 2.2738e-6). There the engines may differ by
+    # more than 1e-6, and the one with the lower REML criterion is the better fit: it must be ours.
+    from asqrl.stats.mixed import RandomIntercept, design
+
+    model = RandomIntercept(design(table, "rule", "participant", "condition",
+                                   ("position",) if position == "numeric" else (), levels,
+                                   factor_covariates=("position",) if position == "factor" else ()))
+    ratio_r = r["variance"]["group"] / r["variance"]["residual"]
+    assert model._profile(model.lam)[0] <= model._profile(ratio_r)[0] + 1e-9
+    agree = abs(model.lam - ratio_r) <= 1e-4 * max(model.lam, 1e-8)  # the same optimum, to lme4's tolerance
+    rel = 1e-6 if agree else 1e-3
     for key in ("F", "num_df", "den_df"):
-        assert py["anova"][key] == pytest.approx(r["anova"][key], rel=1e-6)
+        assert py["anova"][key] == pytest.approx(r["anova"][key], rel=rel)
     # A small p moves many times faster than F and the degrees of freedom it comes from
     # (R's Satterthwaite derivative is numerical, and BLAS differs between machines), so p
     # is compared on the log scale, where the same 1e-6 means the same agreement.
-    assert np.log(py["anova"]["p"]) == pytest.approx(np.log(r["anova"]["p"]), rel=1e-6)
+    assert np.log(py["anova"]["p"]) == pytest.approx(np.log(r["anova"]["p"]), rel=rel)
     for a, b in zip(py["contrasts"], r["contrasts"]):
         assert a["contrast"] == b["contrast"]
         # Tukey's p comes from the studentized range's tail, which R's ptukey and scipy each
         # integrate numerically to an absolute accuracy; far out in the tail only that is shared.
-        assert a["p"] == pytest.approx(b["p"], rel=1e-6, abs=1e-9)
+        assert a["p"] == pytest.approx(b["p"], rel=rel, abs=1e-9)
 
 
 def test_bad_folders_are_one_line_errors(tmp_path, capsys, export):
