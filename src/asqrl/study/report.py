@@ -37,15 +37,19 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
         for j, (variant, hatch) in enumerate(((used, None), (ablation, "///"))):
             means = mean_over_tasks([r for r in improvement if r["condition"] == condition], variant)[variant]
             ax.bar(i + (j - 0.5) * width, np.mean(means), width, yerr=_se(means), capsize=3,
-                   color=COLOURS[0] if j == 0 else "white", edgecolor=COLOURS[0], hatch=hatch,
-                   label=None if i else ("as the paper weights" if j == 0 else "ablation (hatched)"))
+                   color=COLOURS[0] if j == 0 else "white", edgecolor=COLOURS[0], hatch=hatch)
     ax.axhline(0, color="black", lw=0.8)
     ax.set_xticks(range(len(levels)), levels)
     ax.set_ylabel("change in normalised reward")
     ax.set_title(f"Reward improvement by condition (median of {result['repeats']} repeats)")
-    ax.legend(frameon=False, fontsize=8)
+    from matplotlib.patches import Patch
+
+    ax.legend([Patch(facecolor=COLOURS[0], edgecolor=COLOURS[0]),
+               Patch(facecolor="white", edgecolor=COLOURS[0], hatch="///")],
+              ["as the paper weights", "ablation: the other weighting"],
+              frameon=False, fontsize=8, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.08))
     fig.tight_layout()
-    fig.savefig(out / "reward_improvement.png", dpi=130)
+    fig.savefig(out / "reward_improvement.png", dpi=130, bbox_inches="tight")
     plt.close(fig)
     written.append("reward_improvement.png")
     # 2. emphasis as stacked bars
