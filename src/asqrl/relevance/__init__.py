@@ -11,8 +11,9 @@ task file through :mod:`.task` without importing the prior's detector (scipy).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_names
 
 #: Each public name and the submodule that defines it.
 _SOURCES = {"DEFAULT_STRENGTH": "prior", "relevance_prior": "prior",
@@ -25,14 +26,4 @@ if TYPE_CHECKING:
     from .task import Relevance, RelevanceTask, load_task, static_relevance
 
 
-def __getattr__(name: str) -> Any:
-    """Import a public name's submodule on first use and keep the name here."""
-    if name not in _SOURCES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{_SOURCES[name]}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _SOURCES, globals(), __all__)
