@@ -9,7 +9,7 @@ import pytest
 import asqrl
 import asqrl.relevance
 
-HEAVY = ("scipy", "matplotlib", "fastapi", "viser", "ray", "pybullet", "tqdm")
+HEAVY = ("numpy", "scipy", "matplotlib", "fastapi", "viser", "ray", "pybullet", "tqdm")
 
 
 def _heavy_modules_after(code: str) -> list[str]:

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AsqError
+from .tolerances import LIMIT_TOLERANCE  # noqa: F401  (asqrl.envs.arm.demos takes it from here)
 
 TIME_COLUMNS = ("t", "time", "time_s")
 DEFAULT_TOPIC = "/joint_states"
 REST_TOLERANCE = 1e-3  # rad (or m): a joint that moves less than this is at rest
-LIMIT_TOLERANCE = 0.01  # rad (m for a prismatic joint): how far a reading may pass a URDF limit and be clipped
 
 
 @dataclass(frozen=True)

@@ -36,11 +36,11 @@ import numpy as np
 
 from .errors import AsqError
 from .files import atomic_path, atomic_write, read_mapping
+from .tolerances import GOAL_TOLERANCE
 
 FORMATS = (".csv", ".json", ".mcap")
 SPEED_FRACTION = 0.5  # of each joint's velocity limit
 TOPIC = "/joint_trajectory"
-GOAL_TOLERANCE = 0.05  # m: how near a goal point a pool trajectory must end
 LEAD_IN_STEPS = 10  # waypoints of the straight move from the current pose
 
 

@@ -168,7 +168,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def add_demos(sub) -> None:
-    from ..recordings import LIMIT_TOLERANCE
+    from ..tolerances import LIMIT_TOLERANCE
 
     demos = sub.add_parser("demos", help="recorded demonstrations in (ROS 2 bags, CSV, NPZ)",
                            description="Work with recorded joint trajectories of an arm environment.")
@@ -215,7 +215,7 @@ def add_learn(sub) -> None:
 
 
 def add_rollout(sub) -> None:
-    from ..rollout import GOAL_TOLERANCE
+    from ..tolerances import GOAL_TOLERANCE
 
     rollout = sub.add_parser("rollout", help="the trajectory a learned reward ranks best, timed for a controller",
                              description="Pick the pool trajectory to --target (or ending near --goal) that the "
