@@ -133,9 +133,7 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
 
     names, levels = tuple(pool.names), Rationality()
     problems, index = [], []
-    for init_key, rows in initial.items():
-        if baseline is not None:
-            continue
+    for init_key, rows in (initial.items() if baseline is None else ()):  # the baseline, learned here
         index.append(("baseline", init_key))
         problems.append((pool.phi_all[rows], demonstration_rationalities(names, len(rows), 0, (), levels,
                                                                           "uniform")))
