@@ -70,3 +70,26 @@ def test_one_place_decides_which_condition_names_the_feature_and_draws_the_initi
             calls = [n for n in ast.walk(ast.parse(text)) if isinstance(n, ast.Call)
                      and getattr(n.func, "attr", getattr(n.func, "id", "")) == "demonstrate"]
             assert not calls, name
+
+
+def test_the_server_records_what_it_holds_and_says_when_that_changed(setting, tmp_path, caplog):
+    from asqrl.study.session import Study
+    from asqrl.study.store import Store
+
+    protocol, env, _ = setting
+    store = Store(tmp_path / "study.sqlite")
+    study = Study(protocol, store, env.arm, env)
+    assert not study.ready
+    study.prepare()
+    assert study.ready
+    recorded = json.loads(store.meta("served"))
+    assert set(recorded["tasks"]) == {t.name for t in protocol.tasks}
+    with caplog.at_level("WARNING", logger="asqrl.study"):
+        Study(protocol, store, env.arm, env).prepare()  # served again, the same: nothing to say
+    assert not caplog.records
+    store.set_meta("served", json.dumps({**recorded, "seed": 99}))  # as if served before with another study file
+    with caplog.at_level("WARNING", logger="asqrl.study"):
+        Study(protocol, store, env.arm, env).prepare()
+    assert "participants until now were shown the earlier ones" in caplog.text
+    assert json.loads(store.meta("served")) == recorded
+    store.close()

@@ -73,7 +73,8 @@ class Study:
 
         if self.env is None:
             return
-        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards and rollouts", unit="task", disable=not progress):
+        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards and rollouts", unit="task",
+                         disable=not progress):
             self.served(task.name)
         for name in self.rollout_tasks:
             self.rollout(name)
@@ -101,14 +102,22 @@ class Study:
 
     def _record_served(self) -> None:
         """Write the served rewards into the store's ``served`` record (replacing one from an earlier run only
-        if it differs, so the record always says what this server holds)."""
+        if it differs, so the record always says what this server holds, and saying so: participants before
+        this run were shown another reward)."""
         import json
+        import logging
 
         from .baseline import record
 
         text = json.dumps(record(self.protocol, self.env, self._pool,
                                  [self._served[t.name] for t in self.protocol.tasks]))
-        if self.store.meta("served") != text:
+        earlier = self.store.meta("served")
+        if earlier != text:
+            if earlier:
+                logging.getLogger("asqrl.study").warning(
+                    "the robot's rewards differ from those this study's database recorded when it was served before "
+                    "(another pool or study file?): participants until now were shown the earlier ones, and the "
+                    "export will hold these")
             self.store.set_meta("served", text)
         self._recorded = True
 
