@@ -31,9 +31,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     options = env_options(args)
     if is_arm(args.env):
         options["progress"] = progress
+    if args.explain == "visual":
+        check_visual(args, options)
     demo = run_demo(args.env, args.neglect, args.seed, args.initial, args.extra, options, progress, args.detector)
     env, pool, levels, report = demo.env, demo.pool, demo.levels, demo.report
-    if args.plot:
+    explained = demo_explanation(demo) if args.explain else None
+    if args.explain == "visual":
+        from ..explanation import plot_explanation
+
+        if explained.feature is None:
+            raise AsqError("the demonstrations look complete (nothing detected), so there is no uncertain feature "
+                           "to draw; try another --seed or --neglect")
+        plot_explanation(env, pool, explained, args.plot)
+    elif args.plot:
         if env.plot_demonstrations is None:
             raise AsqError(f"environment {env.name!r} cannot draw demonstrations")
         env.plot_demonstrations(pool, {"initial": report.initial, "targeted": report.extra}, args.plot)
@@ -57,6 +67,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "normalized_reward_best": report.reward_best,
             "normalized_reward_uniform_before": report.reward_uniform_before,
             "normalized_reward_uniform_after": report.reward_uniform_after,
+            **({"explanation_data": explained.to_dict()} if explained is not None else {}),
         }, indent=2))
         return 0
     describe = dict(zip(env.names, (f.description for f in env.features)))
@@ -69,6 +80,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print_posterior(d)
     print(f"\nDetected as underspecified: {', '.join(d.underspecified) or 'nothing'}")
     print(f'Robot says: "{report.explanation}"\n')
+    if explained is not None:
+        print_explanation(explained, pool)
     focus = f"focusing on {', '.join(report.query.features)}" if report.query else "as before"
     print(f"The person answers with {len(report.extra)} targeted demonstrations ({focus}).")
     phi = pool.phi_all
@@ -85,8 +98,47 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  uniform learner:  {n_init:>2} demonstrations {report.reward_uniform_before:.3f}  ->  "
           f"{n_all:>2} demonstrations {report.reward_uniform_after:.3f}   (the same ones, beta_high everywhere)")
     if args.plot:
-        print(f"Drew the demonstrations in {args.plot}")
+        print(f"Drew the {'explanation' if args.explain == 'visual' else 'demonstrations'} in {args.plot}")
     return 0
+
+
+def check_visual(args: argparse.Namespace, options: dict) -> None:
+    """``--explain visual`` needs ``--plot FILE`` and an environment that draws explanations: say so before the run."""
+    from ..envs.base import get_environment
+
+    if not args.plot:
+        raise AsqError("--explain visual draws the explanation into a picture; give --plot FILE.png")
+    env = get_environment(args.env, **options)
+    if env.explainer is None:
+        raise AsqError(f"environment {env.name!r} cannot draw an explanation; use --explain text")
+
+
+def demo_explanation(demo):
+    """The explanation of the demo's detection under the reward learned from the initial demonstrations."""
+    from ..explanation import explain
+
+    report = demo.report
+    return explain(demo.env, demo.pool, report.theta_before, report.detection.underspecified, demo.env.task)
+
+
+def print_explanation(explained, pool) -> None:
+    """The explanation in words: the current best trajectory, the feature along it, its region, the pair."""
+    print("What the robot would do now (the reward learned from the initial demonstrations), best of the "
+          f"{explained.split} split:")
+    if explained.feature is None:
+        print(f"  trajectory {explained.best}; no feature to explain.\n")
+        return
+    column = pool.names.index(explained.feature)
+    print(f"  trajectory {explained.best}: {explained.description} {pool.phi_all[explained.best, column]:.2f} "
+          "(summed along the path, 0-1 scale)")
+    if len(explained.values):
+        print(f"  {explained.description} at each waypoint: {' '.join(f'{v:.2f}' for v in explained.values)}")
+    if explained.region is not None:
+        params = ", ".join(f"{k} {json.dumps(v)}" for k, v in explained.region.params.items())
+        print(f"  where it matters ({explained.region.kind}): {params}")
+    if explained.counterfactual is not None:
+        print(f"  {explained.counterfactual.sentence}")
+    print()
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -128,6 +180,10 @@ def add_demo(sub) -> None:
                            "otherwise)")
     demo.add_argument("--plot", metavar="PNG", help="also draw the initial and targeted demonstrations")
     demo.add_argument("--json", action="store_true", help="print one JSON document")
+    demo.add_argument("--explain", nargs="?", const="text", choices=("text", "visual"),
+                      help="also explain what the robot is unsure of: its current best trajectory, the feature along "
+                           "it, where it matters and a counterfactual pair; text (the default) prints it, visual "
+                           "draws it into --plot PNG instead of the demonstrations")
     add_detector_argument(demo)
     demo.set_defaults(func=cmd_demo)
 

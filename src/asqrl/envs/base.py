@@ -40,6 +40,9 @@ class Environment:
         (a scene file's ``instruction`` and labels).
     spec: what ``--env`` takes to get this environment back (its name, or
         the path of its scene file).
+    explainer: optional :class:`asqrl.explanation.Explainer`: the feature's
+        value waypoint by waypoint, the region where it matters, the tool's path
+        and the picture of an explanation (``asq demo --explain visual``).
     """
 
     name: str
@@ -56,6 +59,7 @@ class Environment:
     arm: object | None = field(default=None, repr=False)
     relevance: RelevanceTask | None = field(default=None, repr=False)
     spec: str = ""
+    explainer: object | None = field(default=None, repr=False)
 
     def conditions(self, size: int = 1) -> list[tuple[str, ...]]:
         """Every set of ``size`` task-relevant features (θ* ≠ 0), each underspecified in turn."""

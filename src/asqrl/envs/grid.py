@@ -122,6 +122,7 @@ def environment() -> Environment:
         lr=0.01,
         make_pool=make_pool,
         plot_demonstrations=plot_demonstrations,
+        explainer=GridExplainer(),
     )
 
 
@@ -165,4 +166,102 @@ def plot_demonstrations(pool: TrajectoryPool, groups: dict[str, np.ndarray], pat
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
+    plt.close(fig)
+
+
+#: Cells within this many cells of the goal or the obstacle are the region where its feature matters most.
+REGION_RADIUS = 1.0
+_OBJECT = {"goal": "goal", "obstacle": "obstacle"}
+
+
+class GridExplainer:
+    """Grid's hooks for :mod:`asqrl.explanation`: configurations, per-step distances, the cells near the object."""
+
+    def groups(self, pool: TrajectoryPool) -> np.ndarray:
+        """One id per configuration (start, goal and obstacle)."""
+        return np.asarray(pool.info["config"])
+
+    def waypoint_values(self, pool: TrajectoryPool, rows, feature: str) -> np.ndarray:
+        """(M, 9): −distance to the goal or +distance to the obstacle at each state; sums are ``pool.raw``."""
+        rows = np.asarray(rows, dtype=int)
+        target = pool.info[_OBJECT[feature]][rows].astype(float)
+        gap = np.linalg.norm(pool.states[rows] - target[:, None, :], axis=-1)
+        return -gap if feature == "goal" else gap
+
+    def region(self, pool: TrajectoryPool, row: int, feature: str):
+        """The cells within :data:`REGION_RADIUS` of the goal (``goal``) or the obstacle (``obstacle``)."""
+        from ..explanation import Region
+
+        centre = pool.info[_OBJECT[feature]][row]
+        near = CELLS[np.linalg.norm(CELLS - centre, axis=1) <= REGION_RADIUS]
+        return Region("cells", feature, {"object": _OBJECT[feature], "centre": [int(v) for v in centre],
+                                         "radius": REGION_RADIUS, "cells": near.tolist()})
+
+    def path(self, pool: TrajectoryPool, rows) -> np.ndarray:
+        """(M, 9, 3): the cells visited, z = 0."""
+        xy = pool.states[np.asarray(rows, dtype=int)]
+        return np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1)
+
+    def plot(self, pool: TrajectoryPool, explanation, path) -> None:
+        plot_explanation(self, pool, explanation, path)
+
+
+def plot_explanation(explainer: GridExplainer, pool: TrajectoryPool, explanation, path) -> None:
+    """Three grids: the current best path, and the counterfactual pair; the feature coloured along each, its region
+    shaded; saves a PNG."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from ..files import atomic_path
+
+    feature, pair = explanation.feature, explanation.counterfactual
+    description = explanation.description or feature
+    rows = [explanation.best, pair.matters, pair.ignored]
+    titles = [f"current best (trajectory {rows[0]})", f"if {description} mattered\n(trajectory {rows[1]})",
+              f"if it did not matter\n(trajectory {rows[2]})"]
+    values = explainer.waypoint_values(pool, rows, feature)
+    norm = plt.Normalize(values.min(), values.max())
+    cmap = plt.get_cmap("viridis")
+    fig, axes = plt.subplots(1, 3, figsize=(10.2, 4.6))
+    column = pool.names.index(feature)
+    for ax, row, title, v in zip(axes, rows, titles, values):
+        ax.set_xlim(-0.5, SIZE - 0.5)
+        ax.set_ylim(-0.5, SIZE - 0.5)
+        ax.set_aspect("equal")
+        ax.set_xticks(range(SIZE))
+        ax.set_yticks(range(SIZE))
+        ax.tick_params(labelsize=7)
+        for edge in np.arange(-0.5, SIZE, 1.0):
+            ax.axhline(edge, color="0.85", lw=0.5)
+            ax.axvline(edge, color="0.85", lw=0.5)
+        region = explainer.region(pool, row, feature)
+        for i, cell in enumerate(region.params["cells"]):
+            ax.add_patch(plt.Rectangle(np.asarray(cell) - 0.5, 1, 1, color="#fdd9a0", zorder=0,
+                                       label="region: cells next to the " + region.params["object"] if i == 0 else None))
+        ob, go, st = pool.info["obstacle"][row], pool.info["goal"][row], pool.info["start"][row]
+        ax.add_patch(plt.Rectangle(ob - 0.4, 0.8, 0.8, color="0.15", zorder=1, label="obstacle"))
+        ax.plot(*go, marker="*", ms=14, color="#2ca02c", ls="none", zorder=2, label="goal")
+        ax.plot(*st, marker="o", ms=8, color="#1f77b4", ls="none", zorder=2, label="start")
+        xy = pool.states[row] + np.linspace(-0.15, 0.15, N_STATES)[:, None]  # offset repeats a little
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)
+        ax.add_collection(LineCollection(segments, colors=cmap(norm((v[:-1] + v[1:]) / 2)), lw=3, zorder=3))
+        ax.scatter(xy[:, 0], xy[:, 1], c=v, cmap=cmap, norm=norm, s=28, edgecolors="k", linewidths=0.4, zorder=4)
+        ax.set_title(f"{title}\n{description}: {pool.phi_all[row, column]:.2f} (0-1 scale)", fontsize=9)
+        ax.set_xlabel("x (cell)", fontsize=8)
+    axes[0].set_ylabel("y (cell)", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.subplots_adjust(left=0.05, right=0.88, top=0.76, bottom=0.16, wspace=0.25)
+    bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes([0.91, 0.2, 0.013, 0.52]))
+    sign = " (negated: larger is nearer)" if feature == "goal" else ""
+    bar.set_label(f"{description} at each step (cells){sign}", fontsize=8)
+    words = "\n".join(textwrap.wrap(f'Robot: "{explanation.sentence}"', 120) + textwrap.wrap(pair.sentence, 120))
+    fig.suptitle(words, fontsize=8.5)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)

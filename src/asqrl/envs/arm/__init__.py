@@ -22,6 +22,7 @@ from ...features import Feature
 from ...pool import TrajectoryPool
 from ...robots import Chain
 from ..base import Environment
+from .explain import ArmExplainer
 from .features import declared_features, waypoint_features
 from .pool import ArmPoolData, generate_pool, load_pool, pool_stats, save_pool
 from .scene import ArmScene, load_scene, parse_scene
@@ -188,6 +189,7 @@ def arm_environment(
         arm=arm,
         relevance=relevance,
         spec=spec,
+        explainer=ArmExplainer(arm, k),
     )
 
 

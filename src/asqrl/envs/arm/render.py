@@ -237,3 +237,154 @@ def plot_paths(arm, q: np.ndarray, path: str | os.PathLike[str], labels: list[st
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
+
+
+def _coloured_path(ax, xyz: np.ndarray, values: np.ndarray, norm, cmap, style: str, width: float, three_d: bool):
+    """A path whose segments take the colour of the feature's value (mean of their two waypoints)."""
+    from matplotlib.collections import LineCollection
+
+    colours = cmap(norm((values[:-1] + values[1:]) / 2))
+    if three_d:
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        segments = np.stack([xyz[:-1], xyz[1:]], axis=1)
+        ax.add_collection3d(Line3DCollection(segments, colors=colours, linewidths=width, linestyles=style))
+        ax.scatter(*xyz.T, c=values, cmap=cmap, norm=norm, s=10, depthshade=False)
+    else:
+        segments = np.stack([xyz[:-1, :2], xyz[1:, :2]], axis=1)
+        ax.add_collection(LineCollection(segments, colors=colours, linewidths=width, linestyles=style, zorder=5))
+        ax.scatter(xyz[:, 0], xyz[:, 1], c=values, cmap=cmap, norm=norm, s=10, zorder=6)
+    ends = (xyz[0], xyz[-1]) if three_d else (xyz[0, :2], xyz[-1, :2])
+    ax.plot(*[[v] for v in ends[0]], "o", color="k", mfc="none", ms=7, zorder=7)
+    ax.plot(*[[v] for v in ends[1]], "s", color="k", mfc="none", ms=7, zorder=7)
+
+
+def _table_view(ax, scene, region) -> None:
+    """Top view: the table, the robot, the objects, the targets and the region."""
+    import matplotlib.pyplot as plt
+
+    cx, cy = scene.table_center
+    sx, sy = scene.table_size
+    ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="#e8dac5", zorder=0))
+    ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
+    ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=8)
+    for name, o in scene.objects.items():
+        w, d = o.size[:2]
+        x, y = o.position[:2]
+        ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
+        ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=8, va="center", zorder=4)
+    for name, xyz in (scene.endpoints.targets or {}).items():
+        ax.plot(xyz[0], xyz[1], marker="x", color="#b8860b", ms=6, zorder=4)
+    if region is not None and region.kind == "distance":
+        centre, radius = region.params["centre"], region.params["radius"]
+        if radius is not None:
+            ax.add_patch(plt.Circle(centre[:2], radius, facecolor="#f4a582", alpha=0.35, edgecolor="#b2182b",
+                                    ls="--", zorder=1, label=f"region: within {radius:g} m of the "
+                                                             f"{region.params['object']}"))
+    xs = [cx - sx / 2, cx + sx / 2] + [o.position[0] for o in scene.objects.values()]
+    ys = [cy - sy / 2, cy + sy / 2] + [o.position[1] for o in scene.objects.values()]
+    ax.set_xlim(min(xs) - 0.15, max(xs) + 0.15)
+    ax.set_ylim(min(ys) - 0.15, max(ys) + 0.15)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def _region_3d(ax, scene, region, zmax: float) -> str:
+    """The region in the 3-D view; returns its words for the legend."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    top = scene.table_top
+    if region.kind == "distance" and region.params["radius"] is not None:
+        (x, y, z), r = region.params["centre"], region.params["radius"]
+        a = np.linspace(0, 2 * np.pi, 60)
+        if region.params["plane"] == "xy":  # a vertical cylinder: the cap does not depend on height
+            for h in np.linspace(top, zmax, 3):
+                ax.plot(x + r * np.cos(a), y + r * np.sin(a), np.full_like(a, h), color="#b2182b", lw=0.8, ls="--")
+            return f"within {r:g} m (in the table's plane) of the {region.params['object']}"
+        for tilt in np.linspace(0, np.pi, 4, endpoint=False):  # a sphere, as a few great circles
+            ax.plot(x + r * np.cos(a) * np.cos(tilt), y + r * np.cos(a) * np.sin(tilt), z + r * np.sin(a),
+                    color="#b2182b", lw=0.8, ls="--")
+        return f"within {r:g} m of the {region.params['object']}"
+    if region.kind == "height":
+        cx, cy = scene.table_center
+        sx, sy = scene.table_size
+        h = top + region.params["band"]
+        box = [[cx - sx / 2, cy - sy / 2], [cx + sx / 2, cy - sy / 2], [cx + sx / 2, cy + sy / 2],
+               [cx - sx / 2, cy + sy / 2]]
+        ax.add_collection3d(Poly3DCollection([[(u, v, h) for u, v in box]], facecolor="#f4a582", alpha=0.25,
+                                             edgecolor="#b2182b"))
+        return f"the band up to {region.params['band']:.2f} m above the table ({region.params['prefer']} is better)"
+    if region.kind == "tilt":
+        return f"the cup's axis within {region.params['degrees']:g}° of upright (arrows: its axis)"
+    return region.kind
+
+
+def plot_explanation(explainer, pool, explanation, path: str | os.PathLike[str]) -> None:
+    """Top view and 3-D view of an explanation: the counterfactual pair and the current best path, the feature
+    colour-coded along each, the region where it matters; saves a PNG."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    scene = explainer.arm.scene
+    feature, pair = explanation.feature, explanation.counterfactual
+    description = explanation.description or feature
+    column = pool.names.index(feature)
+    rows = [pair.matters, pair.ignored, explanation.best]
+    names = [f"if {description} mattered (trajectory {pair.matters}, {pool.phi_all[pair.matters, column]:.2f})",
+             f"if it did not (trajectory {pair.ignored}, {pool.phi_all[pair.ignored, column]:.2f})",
+             f"current best (trajectory {explanation.best}, {pool.phi_all[explanation.best, column]:.2f})"]
+    styles, widths = ["solid", (0, (4, 2)), (0, (1, 1.5))], [3.0, 2.4, 1.6]
+    xyz = explainer.path(pool, rows)
+    values = explainer.waypoint_values(pool, rows, feature)
+    norm = plt.Normalize(values.min(), values.max())
+    cmap = plt.get_cmap("viridis")
+    region = explanation.region
+    fig = plt.figure(figsize=(13.0, 6.4))
+    top = fig.add_axes([0.04, 0.17, 0.42, 0.62])
+    view = fig.add_axes([0.47, 0.13, 0.42, 0.70], projection="3d")
+    _table_view(top, scene, region)
+    for p, v, s, w in zip(xyz, values, styles, widths):
+        _coloured_path(top, p, v, norm, cmap, s, w, three_d=False)
+    top.set_title("from above (○ start, □ goal)", fontsize=10)
+    cx, cy = scene.table_center
+    sx, sy = scene.table_size
+    zmax = max(float(xyz[..., 2].max()), scene.table_top + 0.3)
+    table = [[cx - sx / 2, cy - sy / 2], [cx + sx / 2, cy - sy / 2], [cx + sx / 2, cy + sy / 2],
+             [cx - sx / 2, cy + sy / 2], [cx - sx / 2, cy - sy / 2]]
+    view.plot(*np.array(table).T, np.full(5, scene.table_top), color="#8c6d46", lw=1)
+    for name, o in scene.objects.items():
+        x, y, z = o.position
+        h = min(o.size[2], zmax - scene.table_top)
+        view.plot([x, x], [y, y], [max(z, scene.table_top), z + o.size[2] if z >= scene.table_top else
+                                   scene.table_top + h], color=o.color, lw=4)
+        view.text(x, y, max(z, scene.table_top) + 0.02, name, fontsize=7)
+    words = _region_3d(view, scene, region, zmax) if region is not None else "none"
+    for p, v, s, w in zip(xyz, values, styles, widths):
+        _coloured_path(view, p, v, norm, cmap, s, w, three_d=True)
+    if region is not None and region.kind == "tilt" and hasattr(explainer, "axis_path"):
+        axes = explainer.axis_path(pool, rows[:2], feature)
+        for p, a in zip(xyz[:2], axes):
+            view.quiver(*p[::2].T, *a[::2].T, length=0.06, color="0.3", lw=0.7)
+    view.set_xlabel("x (m)", fontsize=8)
+    view.set_ylabel("y (m)", fontsize=8)
+    view.set_zlabel("z (m)", fontsize=8)
+    view.tick_params(labelsize=7)
+    view.set_zlim(scene.table_top, zmax)
+    view.set_title("in 3D", fontsize=10)
+    handles = [Line2D([], [], color="k", ls=s, lw=w) for s, w in zip(styles, widths)]
+    handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="#f4a582", alpha=0.5, edgecolor="#b2182b", ls="--"))
+    fig.legend(handles, names + [f"region: {words}"], loc="lower center", ncol=2, fontsize=8.5, frameon=False)
+    bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes([0.92, 0.2, 0.012, 0.55]))
+    unit = {"distance": "m", "height": "m, negated: lower is larger", "tilt": "cosine to upright"}
+    bar.set_label(f"{description} at each waypoint ({unit.get(region.kind if region else '', '')})", fontsize=8)
+    text = textwrap.wrap(f'Robot: "{explanation.sentence}"', 150) + textwrap.wrap(pair.sentence, 150)
+    fig.suptitle("\n".join(text), fontsize=9)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
