@@ -346,11 +346,14 @@ def plot_explanation(explainer, pool, explanation, path: str | os.PathLike[str])
     cmap = plt.get_cmap("viridis")
     region = explanation.region
     fig = plt.figure(figsize=(13.0, 6.4))
-    top = fig.add_axes([0.04, 0.17, 0.42, 0.62])
-    view = fig.add_axes([0.47, 0.13, 0.42, 0.70], projection="3d")
+    top = fig.add_axes([0.06, 0.16, 0.38, 0.64])
+    view = fig.add_axes([0.42, 0.08, 0.50, 0.74], projection="3d")
     _table_view(top, scene, region)
-    for p, v, s, w in zip(xyz, values, styles, widths):
+    for p, v, s, w, tag in zip(xyz, values, styles, widths, ("mattered", "did not", "now")):
         _coloured_path(top, p, v, norm, cmap, s, w, three_d=False)
+        mid = p[len(p) // 2]
+        top.annotate(tag, mid[:2], xytext=(6, 6), textcoords="offset points", fontsize=8, zorder=8,
+                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.5", "alpha": 0.85})
     top.set_title("from above (○ start, □ goal)", fontsize=10)
     cx, cy = scene.table_center
     sx, sy = scene.table_size
@@ -376,13 +379,19 @@ def plot_explanation(explainer, pool, explanation, path: str | os.PathLike[str])
     view.set_zlabel("z (m)", fontsize=8)
     view.tick_params(labelsize=7)
     view.set_zlim(scene.table_top, zmax)
-    view.set_title("in 3D", fontsize=10)
+    spans = [np.ptp(view.get_xlim()), np.ptp(view.get_ylim()), zmax - scene.table_top]
+    spans[2] = max(spans[2], 0.35 * max(spans[:2]))  # heights stretched where the scene is flat, to be seen
+    view.set_box_aspect(spans)
+    fig.text(0.67, 0.805, "in 3D", ha="center", fontsize=10)
     handles = [Line2D([], [], color="k", ls=s, lw=w) for s, w in zip(styles, widths)]
     handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="#f4a582", alpha=0.5, edgecolor="#b2182b", ls="--"))
     fig.legend(handles, names + [f"region: {words}"], loc="lower center", ncol=2, fontsize=8.5, frameon=False)
-    bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes([0.92, 0.2, 0.012, 0.55]))
-    unit = {"distance": "m", "height": "m, negated: lower is larger", "tilt": "cosine to upright"}
-    bar.set_label(f"{description} at each waypoint ({unit.get(region.kind if region else '', '')})", fontsize=8)
+    bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes([0.93, 0.2, 0.012, 0.55]))
+    unit = {"distance": "m", "tilt": "cosine of the tilt from upright, 1 = upright"}
+    if region is not None and region.kind == "height":
+        unit["height"] = "−height in m: larger is lower" if region.params["prefer"] == "low" else "m"
+    bar.set_label(f"{description} at each waypoint ({unit.get(region.kind if region else '', 'per waypoint')})",
+                  fontsize=8)
     text = textwrap.wrap(f'Robot: "{explanation.sentence}"', 150) + textwrap.wrap(pair.sentence, 150)
     fig.suptitle("\n".join(text), fontsize=9)
     with atomic_path(path) as tmp:
