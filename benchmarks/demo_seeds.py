@@ -9,6 +9,11 @@ first seed where ASQ after asking beats both ASQ before asking and the uniform
 learner after asking by at least 0.05 (marked *). The test columns, and the counts
 under them, say how typical that seed is.
 
+The pool, and so every episode, depends on the last bits of OpenBLAS's matrix
+products, which depend on the CPU's kernels: `make demo`'s seed is the first
+starred under both `OPENBLAS_CORETYPE=Haswell` and `OPENBLAS_CORETYPE=SkylakeX`
+(run the script once with each, each with its own `ASQ_CACHE_DIR`).
+
 Run with `PYTHONPATH=src python benchmarks/demo_seeds.py [--env jaco] [--pairs 1000] [--seeds 20]`.
 """
 
