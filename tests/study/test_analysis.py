@@ -159,9 +159,14 @@ def test_repeats_change_only_what_they_should(export):
         a = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=sample_set, baseline=baseline)
         b = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=sample_set, baseline=baseline)
         assert a == b
-        c = reward_improvement(data, env, pool, repeats=2, seed=2, sample_set=sample_set, baseline=baseline)
-        assert [(r["participant"], r["task"]) for r in c] == [(r["participant"], r["task"]) for r in a]
-        assert any(x["weighted"] != y["weighted"] for x, y in zip(a, c)), baseline
+        # another seed draws another sample set (or initial demonstrations); on this 600-trajectory pool two draws
+        # can still give the same top-20 rewards (the pool, and so which, depends on the CPU's BLAS kernels), so
+        # among a few other seeds at least one must move a median
+        others = [reward_improvement(data, env, pool, repeats=2, seed=s, sample_set=sample_set, baseline=baseline)
+                  for s in (2, 3, 4)]
+        for c in others:
+            assert [(r["participant"], r["task"]) for r in c] == [(r["participant"], r["task"]) for r in a]
+        assert any(x["weighted"] != y["weighted"] for c in others for x, y in zip(a, c)), baseline
     # the served baseline with the whole training split as the sample set (this small pool's 360 < 2000): nothing
     # varies between repeats, and the seed changes nothing
     a, c = (reward_improvement(data, env, pool, repeats=2, seed=s) for s in (1, 2))
