@@ -135,3 +135,105 @@ def test_init_does_not_overwrite(tmp_path, capsys):
                                                    (["laptop", "coffee"], "both"), ([], "none")])
 def test_emphasis_categories(emphasised, category):
     assert emphasis_category(emphasised, "laptop") == category
+
+
+FIVE = "unguided,rollout,explanation,visual,askfirst"
+
+
+@pytest.fixture
+def five(tmp_path):
+    path = tmp_path / "five.toml"
+    assert main(["study", "init", "--out", str(path), "--conditions", FIVE]) == 0
+    return load_protocol(path)
+
+
+def test_init_writes_the_named_conditions(five, tmp_path, capsys):
+    assert five.condition_names == ("Unguided", "Rollout", "Explanation", "Visual", "Ask-first")
+    visual, ask = five.condition("Visual"), five.condition("Ask-first")
+    assert visual.visual and not visual.ask and visual.names_feature
+    assert ask.ask == "Does {feature} matter for this task?" and not ask.visual and ask.names_feature
+    assert ask.question("distance to the laptop") == "Does distance to the laptop matter for this task?"
+    assert not any(five.condition(c).visual or five.condition(c).ask for c in ("Unguided", "Rollout", "Explanation"))
+    assert five.naming_conditions == ("Explanation", "Visual", "Ask-first")
+    assert "in five modes" in five.instructions
+    # the paper's three in another order, and only two
+    path = tmp_path / "two.toml"
+    assert main(["study", "init", "--out", str(path), "--conditions", "askfirst,unguided"]) == 0
+    assert load_protocol(path).condition_names == ("Ask-first", "Unguided")
+    assert "in two modes" in load_protocol(path).instructions
+    assert default_protocol(conditions=["unguided", "rollout", "explanation"]) == default_protocol()
+    capsys.readouterr()
+    for bad, message in (("unguided,telepathy", "no condition 'telepathy' (choose from unguided, rollout, "
+                                                "explanation, visual, askfirst)"),
+                         ("visual", "at least two conditions"), ("visual,visual", "each once")):
+        assert main(["study", "init", "--out", str(tmp_path / "bad.toml"), "--conditions", bad]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad.toml").exists()
+
+
+def test_the_new_condition_fields_are_checked_by_name():
+    for field_name, value, message in (("visual", "yes", "conditions\\[0\\]: visual must be true or false"),
+                                       ("ask", "  ", "conditions\\[0\\]: ask must be a non-empty yes/no question"),
+                                       ("ask", 3, "conditions\\[0\\]: ask must be")):
+        data = tomllib.loads(default_protocol())
+        data["conditions"][0][field_name] = value
+        with pytest.raises(AsqError, match=message):
+            parse_protocol(data)
+
+
+def test_an_ask_first_no_ends_that_task_there(five):
+    order = five.order_for(0)
+    full = session_steps(five, order)
+    asks = [s for s in full if s.kind == "ask"]
+    assert [s.task for s in asks] == [t.name for t in five.tasks] and {s.condition for s in asks} == {"Ask-first"}
+    for ask in asks:  # each task's question comes just before its request
+        after = full[full.index(ask) + 1]
+        assert (after.kind, after.condition, after.task) == ("request", "Ask-first", ask.task)
+    assert len(full) == 2 + 5 * (1 + 3 * 6 + 1) + 3 + 1
+    fewer = session_steps(five, order, {("Ask-first", "laptop")})
+    gone = {s.key for s in full} - {s.key for s in fewer}
+    assert len(fewer) == len(full) - 6 and {k.split("/")[2] for k in gone} == {"laptop"}
+    assert {k.split("/")[3] for k in gone} == {"request", "target", "demonstration", "emphasis"}
+    assert any(s.kind == "ask" and s.task == "laptop" for s in fewer)  # the question stays, answered
+    # a "no" under a condition that does not ask changes nothing
+    assert session_steps(five, order, {("Unguided", "laptop")}) == full
+
+
+def test_an_ask_answer_is_yes_or_no(five):
+    ask = next(s for s in session_steps(five, five.order_for(0)) if s.kind == "ask")
+    check_answer(five, ask, {"matters": True})
+    check_answer(five, ask, {"matters": False})
+    for answer, message in (({"matters": "no"}, "matters = true \\(yes\\) or matters = false \\(no\\), not a text"),
+                            ({}, "matters is missing"), ({"matters": True, "why": 1}, "unexpected field 'why'")):
+        with pytest.raises(AsqError, match=message):
+            check_answer(five, ask, answer)
+
+
+def _neighbours(orders):
+    return Counter((a, b) for order in orders for a, b in zip(order, order[1:]))
+
+
+@pytest.mark.parametrize("k", range(2, 9))
+def test_williams_designs_balance_positions_and_neighbours(k):
+    from asqrl.study.protocol import williams
+
+    orders = williams(k)
+    assert len(orders) == (k if k % 2 == 0 else 2 * k)
+    assert all(sorted(o) == list(range(k)) for o in orders)
+    for position in range(k):  # every condition equally often at every position
+        assert Counter(o[position] for o in orders) == Counter({c: len(orders) // k for c in range(k)})
+    pairs = _neighbours(orders)  # every ordered pair of distinct conditions equally often next to each other
+    assert set(pairs) == {(a, b) for a in range(k) for b in range(k) if a != b}
+    assert set(pairs.values()) == {1 if k % 2 == 0 else 2}
+
+
+@pytest.mark.parametrize("k, expected", [(2, 2), (3, 6), (4, 24), (5, 10), (6, 6), (7, 14), (8, 8), (12, 12)])
+def test_any_number_of_conditions_is_counterbalanced(k, expected):
+    data = tomllib.loads(default_protocol())
+    data["conditions"] = [{"name": f"C{i}", "introduction": "Hello.", "prompt": "Show me."} for i in range(k)]
+    protocol = parse_protocol(data)
+    orders = protocol.orders()
+    assert len(orders) == expected and len(set(orders)) == expected
+    assert all(sorted(o) == sorted(protocol.condition_names) for o in orders)
+    first = Counter(protocol.order_for(i)[0] for i in range(expected))
+    assert set(first.values()) == {expected // k}  # a full round of participants: each condition first alike

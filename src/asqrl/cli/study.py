@@ -15,18 +15,21 @@ from .arguments import int_at_least
 
 def cmd_study_init(args: argparse.Namespace) -> int:
     from ..files import atomic_write
-    from ..study.protocol import default_protocol, load_protocol, session_steps
+    from ..study.protocol import ALL_ORDERS_UP_TO, default_protocol, load_protocol, session_steps
 
     out = Path(args.out)
     if out.exists() and not args.force:
         raise AsqError(f"{out} exists; give --force to replace it")
-    text = default_protocol(args.recruitment)
+    conditions = None if args.conditions is None else [c for c in args.conditions.split(",") if c.strip()]
+    text = default_protocol(args.recruitment, conditions)
     atomic_write(out, lambda f: f.write(text))
     protocol = load_protocol(out)
     steps = session_steps(protocol, protocol.order_for(0))
+    design = "every order" if len(protocol.conditions) <= ALL_ORDERS_UP_TO else "a Williams design"
     print(f"Wrote {out}: {len(protocol.conditions)} conditions ({', '.join(protocol.condition_names)}), "
           f"{len(protocol.tasks)} tasks, {protocol.demonstrations_per_task} demonstrations each, "
-          f"{len(protocol.orders())} counterbalanced orders, {len(steps)} steps per participant")
+          f"{len(protocol.orders())} counterbalanced orders ({design}), {len(steps)} steps per participant"
+          + (" (fewer after a no to the robot's question)" if any(c.ask for c in protocol.conditions) else ""))
     r = protocol.recruitment
     if r is not None:
         query = "&".join(f"{n}=…" for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n)
@@ -161,6 +164,10 @@ def add_study(sub) -> None:
     init.add_argument("--recruitment", choices=["prolific"],
                       help="also write a [recruitment] section: participants join online through an entry link "
                            "(Prolific's parameters), joining open, placeholder completion codes to replace")
+    init.add_argument("--conditions", metavar="NAMES",
+                      help="the conditions, comma-separated, in this order, at least two, of unguided, rollout, "
+                           "explanation (the paper's three, the default), visual (the 3D view shows the explanation) "
+                           "and askfirst (a yes/no question before each task)")
     init.set_defaults(func=cmd_study_init)
     serve = study_sub.add_parser("serve", help="run the study server (participant and experimenter pages)",
                                  description="Serve the study (JSON API under /api/) from a study file, keeping "

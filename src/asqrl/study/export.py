@@ -19,7 +19,15 @@
   passes the checks, or why not), ``redo``, ``refused`` (a take submitted that does not
   pass, with the reason), ``submitted``, ``take interrupted`` (the page was closed or
   reloaded while recording, or another tab took over), ``target changed``, ``grab`` and
-  ``release`` of the cup, ``camera reset``;
+  ``release`` of the cup, ``camera reset``, ``explanation text|trace|counterfactual``;
+* ``explanations.csv``: every explanation shown (:meth:`asqrl.study.session.Study.shown`):
+  participant, condition, task, what (``text``: the robot's sentence naming the feature;
+  ``trace``: the 3D view's trace coloured by it; ``counterfactual``: the "Show me" pair
+  played), detail (the sentence, the feature, or what the page reported), time (as in
+  events.csv), one row per screen that showed it;
+* ``answers.csv``: each ask-first question's answer: participant, condition, task, feature
+  (the task's underspecified one, the question's subject), matters (``yes`` | ``no``: a
+  "no" makes the feature irrelevant, its weight fixed at 0, and ends the task), time;
 * ``study.toml``: the study file the data were collected under (``asq study analyze``
   reads the tasks, the environment and the initial demonstrations from it);
 * ``served.json``: the robot's reward for each task as the server held it (its θ, its
@@ -52,7 +60,7 @@ from pathlib import Path
 from ..errors import AsqError
 from ..files import atomic_write, write_rows
 from .protocol import TLX_SCALES, emphasis_category, parse_protocol, raw_tlx
-from .session import RENAMED_SOURCES
+from .session import EXPLANATION_EVENT, RENAMED_SOURCES
 from .store import Store
 
 
@@ -78,7 +86,7 @@ def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
 
 
 def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
-    """Write the four tables (and the trajectories) to ``out``; returns the number of rows of each."""
+    """Write the tables (and the trajectories) to ``out``; returns the number of rows of each."""
     text = store.meta("protocol")
     if not text:
         raise AsqError(f"{store.path} records no study file; was it served by `asq study serve`?")
@@ -91,7 +99,7 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
                                  "external_id": p["external_id"] or "", "study_id": p["study_id"] or "",
                                  "session_id": p["session_id"] or "", "consent": p["consent"] or ""}
               for p in participants}
-    demos, tlx, emphasis, features = [], [], [], []
+    demos, tlx, emphasis, features, asked = [], [], [], [], []
     for row in answers:
         answer, who = row["answer"], row["participant"]
         base = {"participant": who, "condition": row["condition"], "position": row["position"]}
@@ -99,6 +107,10 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
             people[who].update(age=answer["age"], gender=answer["gender"], robot_experience=answer["robot_experience"])
         elif row["kind"] == "preference":
             people[who].update(preference=answer["preference"], preference_reason=answer.get("reason", ""))
+        elif row["kind"] == "ask":
+            asked.append({"participant": who, "condition": row["condition"], "task": row["task"],
+                          "feature": underspecified.get(row["task"], ""),
+                          "matters": "yes" if answer["matters"] else "no", "time": _iso(row["time"])})
         elif row["kind"] == "tlx":
             tlx.append({**base, **{s: answer[s] for s in TLX_SCALES}, "raw_tlx": f"{raw_tlx(answer):.4g}"})
         elif row["kind"] == "emphasis":
@@ -130,6 +142,11 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)
     events = [{**e, "time": _iso(e["time"]), "detail": neutralised(e["detail"])} for e in store.events()]
     _write(out / "events.csv", ["participant", "condition", "task", "demo", "time", "event", "detail"], events)
+    shown = [{"participant": e["participant"], "condition": e["condition"], "task": e["task"],
+              "what": e["event"][len(EXPLANATION_EVENT):], "detail": e["detail"], "time": e["time"]}
+             for e in events if e["event"].startswith(EXPLANATION_EVENT)]
+    _write(out / "explanations.csv", ["participant", "condition", "task", "what", "detail", "time"], shown)
+    _write(out / "answers.csv", ["participant", "condition", "task", "feature", "matters", "time"], asked)
     atomic_write(out / "study.toml", lambda handle: handle.write(text))
     served = store.meta("served")
     if served:
@@ -138,7 +155,7 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
         (out / "served.json").unlink()
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)
     return {"participants": len(people), "demonstrations": len(demos), "tlx": len(tlx), "emphasis": len(emphasis),
-            "events": len(events)}
+            "events": len(events), "explanations": len(shown), "answers": len(asked)}
 
 
 def _iso(seconds: float) -> str:

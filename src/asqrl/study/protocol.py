@@ -11,7 +11,12 @@ A participant's session is the list of :class:`Step` of their condition order
 (:func:`session_steps`): consent, demographics, then for each condition its
 introduction (with the objectives), for each task the robot's request, the choice
 of a target, the demonstrations and the question which features they emphasised,
-NASA-TLX after the condition, and at the end the forced-choice preference.
+NASA-TLX after the condition, and at the end the forced-choice preference. A
+condition with ``ask`` (Ask-first) puts a yes/no question before each task's
+request; a "no" ends the task there, so the steps depend on the answers. A
+condition with ``visual = true`` shows the explanation in the 3D view.
+``asq study init --conditions`` writes any of :data:`CONDITION_TEMPLATES`; the
+orders are counterbalanced for any number of conditions (:func:`balanced_orders`).
 :func:`check_answer` says whether an answer fits its step. Nothing here knows of
 HTTP or SQL; the web layer and the store sit on top.
 
@@ -28,6 +33,7 @@ import itertools
 import os
 import re
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote, urlsplit
@@ -53,7 +59,7 @@ EXPERIENCE_SCALE = (1, 7)
 ARMS = ("simulated", "real")
 
 # The paper's protocol (appendix "User Study Details"), word for word.
-PAPER_PROTOCOL = '''\
+_PROTOCOL_HEAD = '''\
 # The user study of the ASQ paper (appendix "User Study Details"), as asqrl runs it.
 # Edit freely: add or remove conditions and tasks, change the words, the targets or the robot.
 
@@ -73,12 +79,19 @@ You will teach it in three modes. Your job is to provide the most specific demon
 that explicitly focuses on just what the robot doesn't understand."
 consent = "I have read the information about this study and agree to take part. I know that I can stop at any time."
 
+'''
+#: the conditions ``asq study init --conditions`` names, each a ``[[conditions]]`` table: the paper's three word for
+#: word, and the two of issue 24 (Visual: the 3D view shows the explanation; Ask-first: a yes/no question first)
+CONDITION_TEMPLATES = {
+    'unguided': '''\
 [[conditions]]
 name = "Unguided"
 introduction = "The robot will ask you to show it how to move the mug to the edge of the table. It won't say or \
 show you anything. Choose any target, from the positions A through H, that allows you to best demonstrate the task."
 prompt = "Show me how to move the mug to the edge of the table."
 
+''',
+    'rollout': '''\
 [[conditions]]
 name = "Rollout"
 introduction = "The robot will show you how it thinks it should move, and then ask you to demonstrate. You should \
@@ -88,6 +101,8 @@ before_rollout = "This is how I think I should do it"
 rollout = true
 prompt = "Show me how best to move to the edge of the table."
 
+''',
+    'explanation': '''\
 [[conditions]]
 name = "Explanation"
 introduction = "The robot will provide an explanation that specifies the part of the task that it doesn't \
@@ -96,6 +111,35 @@ target, from the positions A through H, that allows you to best demonstrate to t
 prompt = "I am uncertain how to handle {feature}. Show me how best to move to the edge of the table, focusing on \
 {feature}."
 
+''',
+    'visual': '''\
+[[conditions]]
+name = "Visual"
+introduction = "The robot will show you in the 3D view how it thinks it should move, coloured by the part of the \
+task that it doesn't understand, with the place where that part matters highlighted. Press \\"Show me\\" to see how it \
+would move if that part mattered and how it would move if it did not. You should focus your demonstration on just \
+what the robot shows that it doesn't understand. Choose any target, from the positions A through H, that allows you \
+to best demonstrate to the robot what it doesn't understand."
+prompt = "I am uncertain how to handle {feature}: my path is coloured by it. Show me how best to move to the edge of \
+the table, focusing on {feature}."
+visual = true
+
+''',
+    'askfirst': '''\
+[[conditions]]
+name = "Ask-first"
+introduction = "Before each task, the robot will ask you whether a part of the task matters. If you answer no, the \
+robot will leave that part out and the task ends. If you answer yes, the robot will ask you to demonstrate, and you \
+should focus your demonstration on just what the robot says that it doesn't understand. Choose any target, from the \
+positions A through H, that allows you to best demonstrate to the robot what it doesn't understand."
+ask = "Does {feature} matter for this task?"
+prompt = "I am uncertain how to handle {feature}. Show me how best to move to the edge of the table, focusing on \
+{feature}."
+
+''',
+}
+PAPER_CONDITIONS = ('unguided', 'rollout', 'explanation')
+_PROTOCOL_TAIL = '''\
 [[tasks]]
 name = "familiarisation"
 underspecified = "coffee"
@@ -127,6 +171,7 @@ target_tolerance = 0.04
 initial_demonstrations = 10
 seed = 0
 '''
+PAPER_PROTOCOL = _PROTOCOL_HEAD + ''.join(CONDITION_TEMPLATES[c] for c in PAPER_CONDITIONS) + _PROTOCOL_TAIL
 
 #: ``asq study init --recruitment NAME``: a ``[recruitment]`` section for an online platform, joining open and
 #: placeholder codes to replace with the platform's
@@ -239,17 +284,23 @@ class Condition:
     prompt: str
     rollout: bool = False
     before_rollout: str = ""
+    visual: bool = False  # the 3D view shows the explanation: the trace, the region, a "Show me" counterfactual pair
+    ask: str = ""  # non-empty: the ask-first condition's yes/no question, asked before each task's request
 
     def request(self, feature_words: str) -> str:
         """The robot's words for one task ({feature} filled in)."""
         return self.prompt.replace("{feature}", feature_words)
 
+    def question(self, feature_words: str) -> str:
+        """The ask-first question for one task ({feature} filled in); "" for a condition that does not ask."""
+        return self.ask.replace("{feature}", feature_words)
+
     @property
     def names_feature(self) -> bool:
-        """Does the robot's request name the task's feature (``{feature}`` in the prompt: the paper's
-        Explanation)? Only then is a demonstrator known to attend to it, so only then does the paper's rule
-        weight the demonstrations."""
-        return "{feature}" in self.prompt
+        """Does the condition name the task's feature (``{feature}`` in the prompt: the paper's Explanation; a
+        visual explanation; an ask-first question)? Only then is a demonstrator known to attend to it, so only
+        then does the paper's rule weight the demonstrations."""
+        return "{feature}" in self.prompt or self.visual or bool(self.ask)
 
 
 @dataclass(frozen=True)
@@ -300,8 +351,10 @@ class Protocol:
         return next(t for t in self.tasks if t.name == name)
 
     def orders(self) -> list[tuple[str, ...]]:
-        """Every order of the conditions (6 for three), in a fixed sequence."""
-        return list(itertools.permutations(self.condition_names))
+        """The counterbalanced condition orders, in a fixed sequence (:func:`balanced_orders`): every order for
+        up to :data:`ALL_ORDERS_UP_TO` conditions (6 for three, 24 for four), else a Williams design (10 for
+        five, 6 for six)."""
+        return [tuple(self.condition_names[i] for i in order) for order in balanced_orders(len(self.conditions))]
 
     def order_for(self, index: int) -> tuple[str, ...]:
         """The condition order of the ``index``-th participant (0-based): the orders in turn, so any multiple
@@ -310,14 +363,63 @@ class Protocol:
         return orders[index % len(orders)]
 
 
-def default_protocol(recruitment: str | None = None) -> str:
+#: up to this many conditions every order is used (4! = 24); beyond, a balanced Latin square (Williams design)
+ALL_ORDERS_UP_TO = 4
+
+
+def williams(k: int) -> list[tuple[int, ...]]:
+    """A Williams design for ``k`` conditions (Williams 1949): k orders for even k, 2k for odd k, in which every
+    condition comes once at each position and every ordered pair of neighbours equally often (once for even k,
+    twice for odd k), so first-order carry-over is balanced.
+
+    >>> williams(4)
+    [(0, 1, 3, 2), (1, 2, 0, 3), (2, 3, 1, 0), (3, 0, 2, 1)]
+    """
+    if k < 1:
+        raise AsqError("a Williams design needs at least one condition")
+    first = [0]  # 0, 1, k-1, 2, k-2, ...: the differences of neighbours run through every non-zero residue once
+    low, high = 1, k - 1
+    while len(first) < k:
+        first.append(low)
+        low += 1
+        if len(first) < k:
+            first.append(high)
+            high -= 1
+    rows = [tuple((c + r) % k for c in first) for r in range(k)]
+    return rows if k % 2 == 0 else rows + [row[::-1] for row in rows]
+
+
+def balanced_orders(k: int) -> list[tuple[int, ...]]:
+    """Condition orders (indices) that counterbalance ``k`` conditions: all k! for k ≤ :data:`ALL_ORDERS_UP_TO`,
+    else a Williams design (:func:`williams`)."""
+    if k <= ALL_ORDERS_UP_TO:
+        return list(itertools.permutations(range(k)))
+    return williams(k)
+
+
+_COUNTS = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
+
+
+def default_protocol(recruitment: str | None = None, conditions: tuple[str, ...] | list[str] | None = None) -> str:
     """The paper's protocol as a study file (TOML), with ``recruitment`` (a key of :data:`RECRUITMENT_TEMPLATES`)
-    a ``[recruitment]`` section for that platform."""
+    a ``[recruitment]`` section for that platform, and ``conditions`` (keys of :data:`CONDITION_TEMPLATES`, at
+    least two, each once, in the order given; None: the paper's three) the conditions."""
+    text = PAPER_PROTOCOL
+    if conditions is not None:
+        conditions = [c.strip().lower() for c in conditions]
+        unknown = [c for c in conditions if c not in CONDITION_TEMPLATES]
+        if unknown:
+            raise AsqError(f"no condition {unknown[0]!r} (choose from {', '.join(CONDITION_TEMPLATES)})")
+        if len(conditions) < 2 or len(set(conditions)) != len(conditions):
+            raise AsqError(f"name at least two conditions, each once (of {', '.join(CONDITION_TEMPLATES)})")
+        k = len(conditions)
+        head = _PROTOCOL_HEAD.replace("in three modes", f"in {_COUNTS[k] if k < len(_COUNTS) else k} modes")
+        text = head + "".join(CONDITION_TEMPLATES[c] for c in conditions) + _PROTOCOL_TAIL
     if recruitment is None:
-        return PAPER_PROTOCOL
+        return text
     if recruitment not in RECRUITMENT_TEMPLATES:
         raise AsqError(f"no recruitment template {recruitment!r} (there is {', '.join(RECRUITMENT_TEMPLATES)})")
-    return PAPER_PROTOCOL + RECRUITMENT_TEMPLATES[recruitment]
+    return text + RECRUITMENT_TEMPLATES[recruitment]
 
 
 def _text(section: dict, key: str, where: str, default: str | None = None) -> str:
@@ -347,18 +449,22 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
         where = f"{label}: conditions[{i}]"
         if not isinstance(spec, dict):
             raise AsqError(f"{where} must be a table")
-        rollout = spec.get("rollout", False)
+        rollout, visual = spec.get("rollout", False), spec.get("visual", False)
         if not isinstance(rollout, bool):
             raise AsqError(f"{where}: rollout must be true or false")
+        if not isinstance(visual, bool):
+            raise AsqError(f"{where}: visual must be true or false")
+        ask = spec.get("ask", "")
+        if not isinstance(ask, str) or ("ask" in spec and not ask.strip()) or len(ask) > 500:
+            raise AsqError(f"{where}: ask must be a non-empty yes/no question of at most 500 characters, e.g. "
+                           f"\"Does {{feature}} matter for this task?\" (leave it out for a condition that does not ask)")
         conditions.append(Condition(_text(spec, "name", where), _text(spec, "introduction", where),
                                     _text(spec, "prompt", where), rollout,
-                                    _text(spec, "before_rollout", where, "")))
+                                    _text(spec, "before_rollout", where, ""), visual, ask))
     if len(conditions) < 2:
         raise AsqError(f"{label} needs at least two [[conditions]]")
     if len({c.name for c in conditions}) != len(conditions):
         raise AsqError(f"{label}: two conditions share a name")
-    if len(conditions) > 6:
-        raise AsqError(f"{label}: at most 6 conditions (their orders are counterbalanced: 720 orders for 6)")
     tasks = []
     for i, spec in enumerate(data.get("tasks") or []):
         where = f"{label}: tasks[{i}]"
@@ -421,7 +527,7 @@ def _beside(protocol: Protocol, folder: Path) -> Protocol:
 class Step:
     """One screen of a participant's session."""
 
-    kind: str  # consent, demographics, introduction, request, target, demonstration, emphasis, tlx, preference
+    kind: str  # consent, demographics, introduction, ask, request, target, demonstration, emphasis, tlx, preference
     position: int = 0  # 1-based position of the condition in the participant's order (0: outside any condition)
     condition: str = ""
     task: str = ""
@@ -434,15 +540,25 @@ class Step:
         return "/".join(p for p in parts if p and p != "0")
 
 
-def session_steps(protocol: Protocol, order: tuple[str, ...]) -> list[Step]:
-    """Every step of a session with this condition order, in order."""
+def session_steps(protocol: Protocol, order: tuple[str, ...],
+                  declined: Collection[tuple[str, str]] = ()) -> list[Step]:
+    """Every step of a session with this condition order, in order.
+
+    In an ask-first condition (:attr:`Condition.ask`) each task begins with an ``ask`` step; ``declined`` holds the
+    (condition, task) pairs whose question was answered "no": such a task ends at its question (no request,
+    target, demonstrations or emphasis), so the steps depend on the answers given so far."""
     unknown = [c for c in order if c not in protocol.condition_names]
     if unknown or sorted(order) != sorted(protocol.condition_names):
         raise AsqError(f"an order must hold each condition once: {', '.join(protocol.condition_names)}")
     steps = [Step("consent"), Step("demographics")]
     for position, condition in enumerate(order, start=1):
         steps.append(Step("introduction", position, condition))
+        asks = bool(protocol.condition(condition).ask)
         for task in protocol.tasks:
+            if asks:
+                steps.append(Step("ask", position, condition, task.name))
+                if (condition, task.name) in declined:
+                    continue
             steps += [Step("request", position, condition, task.name), Step("target", position, condition, task.name)]
             steps += [Step("demonstration", position, condition, task.name, d)
                       for d in range(1, protocol.demonstrations_per_task + 1)]
@@ -461,6 +577,7 @@ def raw_tlx(answer: dict) -> float:
 #: fields depend on how it arrives, so :class:`asqrl.study.session.Study` checks them)
 ANSWER_FIELDS: dict[str, tuple[str, ...]] = {
     "consent": ("agree",), "demographics": ("age", "gender", "robot_experience"), "introduction": (),
+    "ask": ("matters",),
     "request": (), "target": ("target",), "emphasis": ("emphasised",), "tlx": TLX_SCALES,
     "preference": ("preference", "reason"),
 }
@@ -529,6 +646,10 @@ def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[s
         _whole("demographics", "age", answer["age"], 18, 120)
         _text_field("demographics", "gender", answer["gender"], 100)
         _whole("demographics", "robot_experience", answer["robot_experience"], *EXPERIENCE_SCALE)
+    elif step.kind == "ask":  # matters = false: the feature is irrelevant, the task ends here
+        if not isinstance(answer["matters"], bool):
+            raise AsqError(f"ask: the answer is matters = true (yes) or matters = false (no), not "
+                           f"{_kind_of(answer['matters'])}")
     elif step.kind == "target":
         if answer["target"] not in protocol.targets:
             raise AsqError(f"target: choose one of {', '.join(protocol.targets)}")

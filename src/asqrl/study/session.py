@@ -11,6 +11,15 @@ A participant's condition order is assigned when they consent (the k-th to conse
 gets ``protocol.order_for(k)``), so those who decline or never consent leave the
 orders balanced; until then their order is ``()`` and their screen is the consent.
 Declining (``{"agree": false}``) ends the session: their screen is ``declined``.
+
+The steps depend on the answers: under an ask-first condition a ``{"matters": false}``
+to a task's question ends that task (:func:`asqrl.study.protocol.session_steps`), so a
+participant's steps are computed from their stored answers each time, and a resumed
+session has the same steps. The robot's words stay in view (``said``) on every screen
+of a task; a visual condition's task screens carry the explanation's 3D data
+(``visual``), an ask step its question (``question``); neither reaches a condition
+that must not name the feature. Every explanation shown is an event
+(:meth:`Study.shown`).
 A participant who joined by link (an external ID) is given the study file's
 completion code and address on the ``done`` screen, its no-consent code on the
 ``declined`` one (``"ending"``).
@@ -36,6 +45,13 @@ SOURCES = ("browser", "bag", "simulated")
 #: what earlier versions recorded under another name (read back as the name of today)
 RENAMED_SOURCES = {"sim": "browser"}
 MIN_ROLLOUT_S = 6.0  # the robot's rollout lasts at least this long when shown (within half its velocity limits)
+#: what :meth:`Study.shown` records: the robot's sentence naming the feature, the 3D view's trace coloured by it, the
+#: "Show me" counterfactual pair played (each an ``explanation WHAT`` event; ``asq study export``'s explanations.csv)
+SHOWN = ("text", "trace", "counterfactual")
+EXPLANATION_EVENT = "explanation "  # + what
+#: the screens of a task that show the explanation (its words beside them, its 3D data in a visual condition)
+TASK_SCREENS = ("request", "target", "demonstration")
+SAID_SCREENS = ("request", "demonstration")  # those that show the robot's words (the request, then beside the arm)
 
 
 class Conflict(Exception):
@@ -55,7 +71,8 @@ class Study:
         self._recorded = False  # the served rewards are in the store
         self._rollout_lock = threading.Lock()  # the rollouts are learned once, outside the store's lock
         self._locks: dict[int, threading.Lock] = {}
-        self._sessions: dict[tuple[str, ...], list[Step]] = {}
+        self._sessions: dict[tuple[tuple[str, ...], frozenset], list[Step]] = {}
+        self._visuals: dict[str, dict | None] = {}  # task → the 3D view's explanation (visual conditions)
         self._locks_lock = threading.Lock()
 
     @property
@@ -78,6 +95,8 @@ class Study:
             self.served(task.name)
         for name in self.rollout_tasks:
             self.rollout(name)
+        for name in self.visual_tasks:
+            self.visual(name)
         self._record_served()
 
     @property
@@ -85,7 +104,31 @@ class Study:
         """Is every served reward learned and recorded, and every rollout a participant may be shown?"""
         if self.env is None:
             return True
-        return self._recorded and all(name in self._rollouts for name in self.rollout_tasks)
+        return self._recorded and all(name in self._rollouts for name in self.rollout_tasks) \
+            and all(name in self._visuals for name in self.visual_tasks)
+
+    @property
+    def visual_tasks(self) -> list[str]:
+        """The tasks whose screens carry the 3D explanation (none without an environment or a visual condition)."""
+        if self.env is None or not any(c.visual for c in self.protocol.conditions):
+            return []
+        return [t.name for t in self.protocol.tasks]
+
+    def visual(self, task_name: str) -> dict | None:
+        """What a visual condition's 3D view shows for a task (:func:`explanation_payload`: the current trajectory's
+        trace coloured by the task's feature, the region where it matters, the counterfactual pair), from the
+        task's served reward; None without an environment or where the explanation has none. Computed once per
+        task (:meth:`prepare` does it before anyone is served)."""
+        if self.env is None:
+            return None
+        if task_name not in self._visuals:
+            served = self.served(task_name)
+            with self._rollout_lock:
+                if task_name not in self._visuals:
+                    task = self.protocol.task(task_name)
+                    self._visuals[task_name] = explanation_payload(self.env, self._pool, served.theta,
+                                                                   task.underspecified, task_name)
+        return self._visuals[task_name]
 
     def served(self, task_name: str):
         """The robot's current reward for a task (:func:`asqrl.study.baseline.served_reward`), learned once and
@@ -153,13 +196,26 @@ class Study:
                 "joint_names": list(self.arm.chain.joint_names),
                 "theta": dict(zip(pool.names, served.theta.tolist()))}
 
-    def _steps(self, order: tuple[str, ...]) -> list[Step]:
-        """The session's steps; before consent (no order yet) those of any order: the first, consent, is the
-        same for all, and so is their number."""
+    def _steps(self, order: tuple[str, ...], declined: frozenset = frozenset()) -> list[Step]:
+        """The session's steps, ``declined`` the (condition, task) pairs answered "no" (:meth:`declined`); before
+        consent (no order yet) those of any order: the first, consent, is the same for all, and so is their
+        number."""
         order = tuple(order or self.protocol.condition_names)
-        if order not in self._sessions:  # a few orders (6 for three conditions), each built once
-            self._sessions[order] = session_steps(self.protocol, order)
-        return self._sessions[order]
+        if (order, declined) not in self._sessions:  # a few orders (6 for three conditions), each built once
+            self._sessions[order, declined] = session_steps(self.protocol, order, declined)
+        return self._sessions[order, declined]
+
+    def declined(self, participant: int) -> frozenset:
+        """The (condition, task) pairs whose ask-first question the participant answered "no" (from the store,
+        so a resumed session has the same steps)."""
+        if not any(c.ask for c in self.protocol.conditions):
+            return frozenset()
+        return frozenset((a["condition"], a["task"]) for a in self.store.answers_of_kind(participant, "ask")
+                         if a["answer"].get("matters") is False)
+
+    def steps(self, participant: int, order: tuple[str, ...]) -> list[Step]:
+        """The participant's steps as their answers so far make them."""
+        return self._steps(order, self.declined(participant) if order else frozenset())
 
     def task_label(self, task_name: str) -> str:
         """What the page calls a task: "Practice", or "Task 1", "Task 2"… in the study file's order, never its
@@ -174,7 +230,7 @@ class Study:
 
     def current(self, participant: int, order: tuple[str, ...]) -> tuple[Step | None, int, int]:
         """The participant's current step (None when done), its index and the number of steps."""
-        steps = self._steps(order)
+        steps = self.steps(participant, order)
         if not order:  # no order: not consented yet (or declined), so nothing is answered
             return steps[0], 0, len(steps)
         done = self.store.answered_steps(participant)
@@ -205,6 +261,8 @@ class Study:
         elif step.kind == "introduction":
             out.update(text=p.condition(step.condition).introduction, objectives=list(p.objectives),
                        instructions=p.instructions)
+        elif step.kind == "ask":  # the robot's question is its words on this screen
+            out.update(question=self._question(step), said=self._question(step))
         elif step.kind == "request":
             condition = p.condition(step.condition)
             task = next(t for t in p.tasks if t.name == step.task)
@@ -223,7 +281,9 @@ class Study:
             out["tolerance_m"] = p.takes.target_tolerance
             # the robot's words stay beside the arm while the participant demonstrates
             out["said"] = self._request_text(step)
-        elif step.kind == "emphasis":
+        if step.kind in TASK_SCREENS and p.condition(step.condition).visual:
+            out["visual"] = self.visual(step.task)
+        if step.kind == "emphasis":
             out["features"] = [{"name": f, "description": self.descriptions[f]} for f in self.features]
         elif step.kind == "tlx":
             out["scales"] = [{"name": s, "title": TLX_ANCHORS[s][0], "question": TLX_ANCHORS[s][1],
@@ -239,6 +299,12 @@ class Study:
         words = self.descriptions.get(task.underspecified, task.underspecified)
         return self.protocol.condition(step.condition).request(words)
 
+    def _question(self, step: Step) -> str:
+        """The ask-first question for this step's task ({feature} filled in with its description)."""
+        task = self.protocol.task(step.task)
+        return self.protocol.condition(step.condition).question(self.descriptions.get(task.underspecified,
+                                                                                      task.underspecified))
+
     def chosen_target(self, participant: int, step: Step) -> str:
         """The target the participant chose for this step's task ("" before choosing)."""
         chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
@@ -253,12 +319,38 @@ class Study:
                           self.protocol.takes)
 
     def log(self, participant: int, event: str, detail: str = "") -> None:
-        """Keep an event on the participant's current screen (see :meth:`asqrl.study.store.Store.log`)."""
+        """Keep an event on the participant's current screen (see :meth:`asqrl.study.store.Store.log`); a
+        ``screen`` event (the screen shown) also records the explanations that screen shows (:meth:`shown`): the
+        robot's words where they name the task's feature (``text``), the 3D trace (``trace``)."""
         person = self.store.person(participant)
         if person is None:
             return
         step, _, _ = self.current(participant, tuple(person["conditions"]))
         self.store.log(participant, step, event, detail)
+        if event == "screen" and step is not None and step.kind in TASK_SCREENS:
+            condition = self.protocol.condition(step.condition)
+            if "{feature}" in condition.prompt and step.kind in SAID_SCREENS:
+                self.store.log(participant, step, EXPLANATION_EVENT + "text", self._request_text(step))
+            if condition.visual and self.visual(step.task) is not None:
+                self.store.log(participant, step, EXPLANATION_EVENT + "trace", self.visual(step.task)["feature"])
+
+    def shown(self, participant: int, what: str, detail: str = "") -> None:
+        """Record that an explanation was shown to the participant on their current screen: ``what`` one of
+        :data:`SHOWN` (the page reports ``counterfactual`` when "Show me" played the pair; the server records
+        ``text`` and ``trace`` with each screen), ``detail`` what of it (at most 500 characters kept).
+        ``asq study export`` writes them to explanations.csv."""
+        if what not in SHOWN:
+            raise AsqError(f"shown: what must be one of {', '.join(SHOWN)}, not {str(what)[:40]!r}")
+        if not isinstance(detail, str):
+            raise AsqError("shown: detail must be a text")
+        person = self.store.person(participant)
+        if person is None:
+            raise AsqError(f"no participant {participant}")
+        step, _, _ = self.current(participant, tuple(person["conditions"]))
+        if what != "text" and (step is None or step.kind not in TASK_SCREENS
+                               or not self.protocol.condition(step.condition).visual):
+            raise Conflict(f"no {what} is shown on this screen ({step.key if step else 'the study is finished'})")
+        self.store.log(participant, step, EXPLANATION_EVENT + what, detail)
 
     def change_target(self, participant: int, order: tuple[str, ...], target: str) -> dict:
         """At a demonstration, choose another target for the rest of this task's demonstrations (one that
@@ -364,7 +456,7 @@ class Study:
         """Record the answer (see :meth:`submit`); returns the participant's order (consent assigns it)."""
         person = self.store.person(participant) or {}
         order = order or tuple(person.get("conditions", ()))  # consent in another tab may have assigned it since
-        steps = {s.key: s for s in self._steps(order)}
+        steps = {s.key: s for s in self.steps(participant, order)}
         if key not in steps:
             raise AsqError(f"no step {key!r} in this session")
         if not isinstance(answer, dict):
@@ -398,3 +490,17 @@ class Study:
             self.store.log(participant, step, "submitted", f"{stored['source']}, {stored['duration_s']:.1f} s, "
                                                            f"target {stored['target']}")
         return order
+
+
+def explanation_payload(env, pool, theta: np.ndarray, feature: str, task: str) -> dict | None:
+    """The 3D view's data for one task (:func:`asqrl.explanation.visual_payload` of the explanation of ``feature``
+    under the reward ``theta``), or None where there is none (no explanation module, an environment without
+    the hooks it needs, or the demonstrations look complete)."""
+    try:
+        from ..explanation import explain, visual_payload
+    except ImportError:  # the core's explanation is not in this build
+        return None
+    explanation = explain(env, pool, theta, (feature,), task, feature=feature)
+    if explanation.feature is None:
+        return None
+    return visual_payload(env, pool, explanation)

@@ -14,7 +14,9 @@ Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
 * ``events`` (version 4): what happened on the way (participant, when, the
   condition, task and demonstration of the screen it happened on, the event, a
   detail): takes recorded, stopped, refused and submitted, grabs of the cup, camera
-  resets, screens shown, a target changed.
+  resets, screens shown, a target changed, and every explanation shown
+  (``explanation text``, ``explanation trace``, ``explanation counterfactual``: see
+  :meth:`asqrl.study.session.Study.shown`).
 
 A step is answered at most once (the primary key), so a retried submission can
 never duplicate a record; a submission and everything derived from it go in in
@@ -292,6 +294,13 @@ class Store:
         """The keys of the steps one participant has answered (without reading the answers)."""
         return {row[0] for row in self._read("SELECT step FROM answers WHERE participant = ?", (participant,))}
 
+    def answers_of_kind(self, participant: int, kind: str) -> list[dict]:
+        """One participant's answers to the steps of one kind (e.g. ``ask``), in answering order: the step's key,
+        condition and task, and the answer."""
+        rows = self._read("SELECT step, condition, task, answer FROM answers WHERE participant = ? AND kind = ? "
+                          "ORDER BY rowid", (participant, kind))
+        return [{"step": k, "condition": c, "task": t, "answer": json.loads(a)} for k, c, t, a in rows]
+
     def answer(self, participant: int, step: str) -> dict | None:
         """One recorded answer, or ``None``."""
         rows = self._read("SELECT answer FROM answers WHERE participant = ? AND step = ?", (participant, step))
@@ -388,10 +397,10 @@ def _participants(db: sqlite3.Connection) -> list[dict]:
 
 
 def _answers(db: sqlite3.Connection) -> list[dict]:
-    rows = db.execute("SELECT participant, step, kind, position, condition, task, demo, answer FROM answers "
+    rows = db.execute("SELECT participant, step, kind, position, condition, task, demo, answer, created FROM answers "
                       "ORDER BY participant, rowid").fetchall()
     keys = ("participant", "step", "kind", "position", "condition", "task", "demo")
-    return [{**dict(zip(keys, r[:7])), "answer": json.loads(r[7])} for r in rows]
+    return [{**dict(zip(keys, r[:7])), "answer": json.loads(r[7]), "time": r[8]} for r in rows]
 
 
 def _copy(db: sqlite3.Connection, path: Path) -> dict[str, int]:
