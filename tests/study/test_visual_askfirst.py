@@ -179,3 +179,25 @@ def test_show_me_is_recorded_only_where_it_is_shown(study, env):
         walk(client, token, env, stop_after=view["key"])
     played = [e for e in store.events() if e["event"] == "explanation counterfactual"]
     assert len(played) == 1 and played[0]["condition"] == "Visual" and played[0]["detail"] == "matters, then ignored"
+
+
+def test_the_visual_view_carries_the_explanations_3d_data(tmp_path, env):
+    """Without a stand-in: the core's explanation of the task's feature under its served reward."""
+    text = default_protocol(conditions=("visual", "unguided"))
+    protocol = parse_protocol(tomllib.loads(text))
+    store = Store(tmp_path / "study.sqlite")
+    study = Study(protocol, store, env.arm, env)
+    study.prepare()
+    assert study.ready and set(study._visuals) == {t.name for t in protocol.tasks}
+    for task in protocol.tasks:
+        shown = study.visual(task.name)
+        json.dumps(shown)  # JSON-able, as the view sends it
+        assert shown["feature"] == task.underspecified and shown["region"]["feature"] == task.underspecified
+        trace = shown["trace"]
+        assert len(trace["points"]) == len(trace["values"]) and all(len(p) == 3 for p in trace["points"])
+        assert trace["low"] - 1e-6 <= min(trace["values"]) and max(trace["values"]) <= trace["high"] + 1e-6
+        served = study.served(task.name)
+        pool = study._pool
+        assert trace["row"] == int(pool.indices("test")[(pool.phi("test") @ served.theta).argmax()])
+        assert shown["pair"]["matters"]["row"] != shown["pair"]["ignored"]["row"]
+    store.close()

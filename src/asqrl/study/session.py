@@ -51,6 +51,7 @@ SHOWN = ("text", "trace", "counterfactual")
 EXPLANATION_EVENT = "explanation "  # + what
 #: the screens of a task that show the explanation (its words beside them, its 3D data in a visual condition)
 TASK_SCREENS = ("request", "target", "demonstration")
+EXPLAINED_TASK = "move the mug to the edge of the table"  # the task as the explanation's sentences word it
 SAID_SCREENS = ("request", "demonstration")  # those that show the robot's words (the request, then beside the arm)
 
 
@@ -494,13 +495,10 @@ class Study:
 
 def explanation_payload(env, pool, theta: np.ndarray, feature: str, task: str) -> dict | None:
     """The 3D view's data for one task (:func:`asqrl.explanation.visual_payload` of the explanation of ``feature``
-    under the reward ``theta``), or None where there is none (no explanation module, an environment without
-    the hooks it needs, or the demonstrations look complete)."""
-    try:
-        from ..explanation import explain, visual_payload
-    except ImportError:  # the core's explanation is not in this build
+    under the reward ``theta``), or None where there is none (an environment without an explainer)."""
+    from ..explanation import explain, visual_payload
+
+    if getattr(env, "explainer", None) is None:
         return None
-    explanation = explain(env, pool, theta, (feature,), task, feature=feature)
-    if explanation.feature is None:
-        return None
+    explanation = explain(env, pool, theta, (feature,), EXPLAINED_TASK, feature=feature)
     return visual_payload(env, pool, explanation)
