@@ -90,7 +90,8 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
     assert len(claims) == 18
     for row in result["paper"]:
         assert f"| {row['claim']} | {row['paper']} | {row['ours']} |" in report
-    assert "`outcome ~ condition + position + (1 | participant), position numeric (1–3), REML`" in report
+    assert ("`outcome ~ condition + position + (1 | participant), position numeric (1, 2, …: the place in the order), "
+            "REML`") in report
     assert "Environment franka, its pool of 600 trajectories (60 start-goal pairs" in report
     assert "the practice task excluded" in report and "the one Rollout showed" in report
 

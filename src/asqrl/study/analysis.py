@@ -14,8 +14,12 @@ practice task too with ``include_practice``):
   feature named) only under a condition that names the feature (a prompt with
   ``{feature}``); the two ablations weight every condition, or none. Learning is
   repeated and the median taken; each repeat draws a fresh random subset of the
-  training split as MaxEnt's sample set;
-* the LMM ``outcome ~ condition + position + (1 | participant)`` (REML, Satterthwaite
+  training split as MaxEnt's sample set. An ask-first task answered "no" (``answers.csv``)
+  has no demonstrations: its reward is the initial demonstrations' with the feature's
+  rationality 0 on every one of them (β_f = 0, so its weight stays 0), scored like any
+  other cell, so every participant × condition × task has a value;
+* the LMM ``outcome ~ condition + position + (1 | participant)`` with as many levels of
+  condition as the study file has (REML, Satterthwaite
   by lmerTest's rules, emmeans, Tukey; :func:`asqrl.stats.fit_lmm` or R), position a
   number (the default, as the paper states it), a factor, or left out, on the reward
   improvement (averaged over the tasks), the raw TLX and its subscales, and the
@@ -35,7 +39,7 @@ import csv
 import json
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +75,7 @@ class StudyData:
     tlx: list[dict]
     emphasis: list[dict]
     served: dict | None = None  # served.json: the robot's rewards as the server held them (None: not recorded)
+    answers: list[dict] = field(default_factory=list)  # answers.csv: the ask-first answers (none in older exports)
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str]) -> "StudyData":
@@ -92,8 +97,9 @@ class StudyData:
                 served = json.loads((folder / "served.json").read_text())
             except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
                 raise AsqError(f"cannot read {folder / 'served.json'}: {exc}") from None
+        answers = _read(folder / "answers.csv") if (folder / "answers.csv").is_file() else []
         data = cls(folder, protocol, people, _read(folder / "demonstrations.csv"), _read(folder / "tlx.csv"),
-                   _read(folder / "emphasis.csv"), served)
+                   _read(folder / "emphasis.csv"), served, answers)
         if not data.demonstrations:
             raise AsqError(f"{folder}/demonstrations.csv has no demonstrations to analyse")
         return data
@@ -103,6 +109,17 @@ class StudyData:
         """Conditions whose request names the feature (the paper's Explanation): their demonstrations are
         weighted under the paper's rule."""
         return self.protocol.naming_conditions
+
+    def irrelevant(self) -> dict[tuple, str]:
+        """The ask-first answers "no" of those who took part: ``(participant, condition, position, task) →``
+        the feature they made irrelevant (position from the participant's order)."""
+        orders = {int(p["participant"]): p.get("order", "").split("+") for p in self.participants}
+        out = {}
+        for a in self.answers:
+            who = int(a["participant"])
+            if a["matters"] == "no" and who in orders and a["condition"] in orders[who]:
+                out[(who, a["condition"], orders[who].index(a["condition"]) + 1, a["task"])] = a["feature"]
+        return out
 
     def tasks(self, include_practice: bool = False) -> tuple:
         """The tasks every outcome is analysed over: the experimental ones, and the practice task too if asked."""
@@ -124,6 +141,10 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     ``initial[initial key]`` (pool rows of the initial demonstrations), the change in normalised reward that the
     cell's own demonstrations bring, under each weighting (``asq``: the feature named; ``uniform``).
 
+    A cell ``(own φ, initial key, feature, True)`` is a feature answered irrelevant (an ask-first "no"): no own
+    demonstrations, and the initial ones learned with rationality 0 on the feature and 1 elsewhere, under
+    every weighting, so the feature's weight stays 0 (its gradient is 0) and the rest is learned as before.
+
     The baseline is the same for every weighting: the normalised reward of the robot's current reward. Given
     ``baseline[initial key]`` it is that (the served reward's, which Rollout showed); otherwise the reward is
     learned here from the initial demonstrations alone, unweighted, on ``samples``."""
@@ -137,19 +158,24 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
         index.append(("baseline", init_key))
         problems.append((pool.phi_all[rows], demonstration_rationalities(names, len(rows), 0, (), levels,
                                                                           "uniform")))
-    for key, (own, init_key, feature) in cells.items():
+    for key, (own, init_key, feature, *irrelevant) in cells.items():
         init = pool.phi_all[initial[init_key]]
         for weights in weightings:
             index.append((key, weights))
-            problems.append((np.vstack([init, own]), demonstration_rationalities(names, len(init), len(own),
-                                                                                 (feature,), levels, weights)))
+            if irrelevant and irrelevant[0]:
+                beta = np.tile(levels.uniform(len(names)), (len(init), 1))
+                beta[:, names.index(feature)] = 0.0
+                problems.append((init, beta))
+            else:
+                problems.append((np.vstack([init, own]), demonstration_rationalities(names, len(init), len(own),
+                                                                                     (feature,), levels, weights)))
     thetas = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit_many(problems, samples).theta
     test = pool.phi("test")
     score = {i: normalized_reward(theta, test, env.theta_star) for i, theta in zip(index, thetas)}
     if baseline is not None:
         score.update({("baseline", k): v for k, v in baseline.items()})
     return {(key, weights): score[(key, weights)] - score[("baseline", init_key)]
-            for key, (_, init_key, _) in cells.items() for weights in weightings}
+            for key, (_, init_key, *_) in cells.items() for weights in weightings}
 
 
 BASELINES = ("served", "resampled")
@@ -186,10 +212,17 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
         if d["task"] in {t.name for t in tasks}:
             key = (int(d["participant"]), d["condition"], int(d["position"]), d["task"])
             raw.setdefault(key, []).append(np.array([float(d[f]) for f in names]))
-    if not raw:
-        raise AsqError("no demonstrations of the analysed tasks")
     under = {t.name: t.underspecified for t in tasks}
-    cells = {key: (pool.normalize(np.array(v)), key[3], under[key[3]]) for key, v in sorted(raw.items())}
+    none = {key: feature for key, feature in data.irrelevant().items() if key[3] in under}  # ask-first "no"s
+    strange = sorted({f for f in none.values() if f not in names})
+    if strange:
+        raise AsqError(f"answers.csv names the feature {strange[0]!r}, not one of {', '.join(names)}")
+    if not raw and not none:
+        raise AsqError("no demonstrations of the analysed tasks")
+    cells = {key: (pool.normalize(np.array(v)), key[3], under[key[3]]) for key, v in raw.items()}
+    cells.update({key: (np.zeros((0, len(names))), key[3], feature, True) for key, feature in none.items()
+                  if key not in cells})
+    cells = dict(sorted(cells.items()))
     train = pool.phi("train")
     rng = np.random.default_rng([seed, p.seed])
     out: dict[tuple, list[float]] = {}

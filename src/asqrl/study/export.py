@@ -4,7 +4,7 @@
   who never consented), age, gender, robot_experience, preference, preference_reason,
   external_id, study_id, session_id (the entry link's IDs; empty for a participant
   the experimenter added), consent (agreed | declined | empty: not yet);
-* ``demonstrations.csv``: participant, condition, position (1–3), task, demo (1–3),
+* ``demonstrations.csv``: participant, condition, position (1, 2, …), task, demo (1, 2, …),
   target, duration_s, source (browser | bag | simulated; ``sim`` in a database of an earlier
   version is written as ``browser``), one column per feature (the
   trajectory's feature sums), trajectory (the raw samples, a CSV under

@@ -41,7 +41,7 @@ from ..errors import AsqError
 from .analysis import BASELINES, SAMPLE_SET, improvements
 from .baseline import initial_demonstrations, served_reward
 from .protocol import Protocol
-from .simulate import DEFAULTS, Model, attention, choose_demonstration
+from .simulate import DEFAULTS, Model, answers_matters, attention, choose_demonstration
 from .tables import lmm, mean_over_tasks
 
 PAPER_F = 14.94  # the paper's F(2, 22) for condition on reward improvement, 12 participants
@@ -70,7 +70,9 @@ def read_study(path: str | None = None) -> tuple[Protocol, Model]:
 
 def simulate_cells(protocol, model: Model, env, pool, n: int, rng) -> dict:
     """The cells of one simulated study of ``n`` participants, over the experimental tasks:
-    ``(participant, condition, position, task) → (own φ, task, feature)``."""
+    ``(participant, condition, position, task) → (own φ, task, feature)``; under an ask-first condition a "no"
+    (:func:`asqrl.study.simulate.answers_matters`) makes the cell ``(no φ, task, feature, True)``: no
+    demonstrations, the feature irrelevant (:func:`asqrl.study.analysis.improvements`)."""
     names = list(pool.names)
     targets = np.asarray(pool.info["target"])
     train = set(pool.indices("train").tolist())
@@ -80,7 +82,13 @@ def simulate_cells(protocol, model: Model, env, pool, n: int, rng) -> dict:
         person = model.participant(rng)
         given: list[int] = []
         for position, condition in enumerate(protocol.order_for(i), start=1):
+            asks = bool(protocol.condition(condition).ask)
             for task in protocol.tasks:
+                if asks and not answers_matters(env.theta_star, names, task.underspecified, person, rng):
+                    if task.name in experimental:
+                        cells[(i + 1, condition, position, task.name)] = (np.zeros((0, pool.k)), task.name,
+                                                                          task.underspecified, True)
+                    continue
                 focus = attention(protocol, condition, task.name, person, names, rng)
                 target = str(rng.choice(protocol.targets))
                 rows = []
@@ -156,8 +164,8 @@ def study_improvements(protocol, model: Model, learner, pool, plan: Plan, n: int
             else:
                 initial.update({(s, r, t.name): initial_demonstrations(protocol, learner, pool, t, initials)
                                 for t in experimental})
-            for (i, condition, position, name), (own, _, feature) in cells.items():
-                group[(s, r, i, condition, position, name)] = (own, name if plan.served else (s, r, name), feature)
+            for (i, condition, position, name), (own, _, *rest) in cells.items():
+                group[(s, r, i, condition, position, name)] = (own, name if plan.served else (s, r, name), *rest)
     fixed = None if plan.served is None else {t: v.normalised for t, v in plan.served.items()}
     values: dict[tuple, list[float]] = {}
     for rows, cells, initial in groups.values():

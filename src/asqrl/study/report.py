@@ -29,7 +29,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     levels = list(data.protocol.condition_names)
     written = []
     # 1. change in normalised reward by condition; the ablations hashed
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(max(6.4, 1.6 * len(levels)), 3.8))
     width = 0.38
     for i, condition in enumerate(levels):
         named = condition in data.naming
@@ -53,7 +53,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     plt.close(fig)
     written.append("reward_improvement.png")
     # 2. emphasis as stacked bars
-    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.5 * len(levels)), 3.6))
     bottom = np.zeros(len(levels))
     for category, colour in zip(CATEGORIES, COLOURS):
         counts = np.array([result["emphasis"][c][category] for c in levels])
@@ -68,7 +68,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     written.append("emphasis.png")
     # 3. per-feature box plots, each participant's conditions joined by a line
     names = list(env.names)
-    fig, axes = plt.subplots(1, len(names), figsize=(3.0 * len(names), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(max(3.0, 0.75 * len(levels)) * len(names), 3.4), squeeze=False)
     rows = [{**d, "participant": int(d["participant"]), "position": int(d["position"])}
             for d in data.demonstrations if d["task"] in result["tasks"]]
     for ax, feature in zip(axes[0], names):
@@ -162,8 +162,14 @@ def beside_paper(result: dict) -> list[dict]:
         return f_text(fit["anova"]) + (" (a singular fit: participant variance 0, so df = n − p)" if singular else "")
 
     rule, weighted = result["reward"]["rule"], result["reward"]["all_weighted"]
-    rows = [{"claim": "H1: condition on reward improvement (the paper's rule)", "paper": PAPER["reward"],
-             "ours": f_of(rule)}]
+    conditions = tuple(result.get("conditions", PAPER_CONDITIONS))
+    # another set of conditions: the F tests have another numerator df, the Tukey p adjust over other pairs
+    k = len(conditions)
+    other = "" if conditions == PAPER_CONDITIONS else f" (this study: {k} conditions)"
+    rows = [{"claim": "Conditions", "paper": ", ".join(PAPER_CONDITIONS), "ours": ", ".join(conditions)}] \
+        if other else []
+    rows.append({"claim": f"H1: condition on reward improvement (the paper's rule){other}", "paper": PAPER["reward"],
+                 "ours": f_of(rule)})
     means = {e["level"]: e for e in rule.get("emmeans", [])}
     for c in PAPER_CONDITIONS:
         e = means.get(c)
@@ -172,7 +178,7 @@ def beside_paper(result: dict) -> list[dict]:
     contrasts = {c["contrast"]: c for c in rule.get("contrasts", [])}
     for name, text in PAPER["reward_contrasts"].items():
         c = contrasts.get(name)
-        rows.append({"claim": f"H1: {name} (Tukey)", "paper": text,
+        rows.append({"claim": f"H1: {name} (Tukey{f' over {k} conditions' if other else ''})", "paper": text,
                      "ours": f"t({c['df']:.1f}) = {c['t']:.2f}, {p_text(c['p'])}" if c else "–"})
     paired = result["weighted_vs_unweighted"].get("Explanation", {})
     for name, label in (("pairs", "the paper's test, over participant × task pairs"),
@@ -191,7 +197,7 @@ def beside_paper(result: dict) -> list[dict]:
                  "paper": PAPER["all_weighted"],
                  "ours": _all_p([weighted]) if fitted(weighted) else "not fitted"})
     tlx = result["workload"]["raw_tlx"]
-    rows.append({"claim": "H2: condition on raw TLX", "paper": PAPER["tlx"],
+    rows.append({"claim": f"H2: condition on raw TLX{other}", "paper": PAPER["tlx"],
                  "ours": f_of(tlx)})
     rows.append({"claim": "H2: raw TLX, estimated marginal means", "paper": PAPER["tlx_means"],
                  "ours": ", ".join(f"{e['level']} M = {e['emmean']:.1f}" for e in tlx.get("emmeans", [])) +
@@ -202,7 +208,7 @@ def beside_paper(result: dict) -> list[dict]:
     rows.append({"claim": "H2: TLX subscales", "paper": PAPER["tlx_subscales"],
                  "ours": _all_p([{"anova": f["anova"]} for f in subscales])})
     duration = result["duration"]
-    rows.append({"claim": "Duration of demonstrations", "paper": PAPER["duration"],
+    rows.append({"claim": f"Duration of demonstrations{other}", "paper": PAPER["duration"],
                  "ours": f_of(duration)})
     rows.append({"claim": "Duration, means", "paper": PAPER["duration_means"],
                  "ours": ", ".join(f"{c} {m:.1f} s" for c, m in result.get("duration_means", {}).items()) or "–"})

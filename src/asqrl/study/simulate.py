@@ -9,7 +9,14 @@ The model (its parameters in the study file's ``[simulation]`` table, defaults b
   named feature and relax the others to ``relax``·β; under one that shows a rollout
   (Rollout) they identify the task's neglected feature with probability ``identify``
   (else they take another of the features at random) and attend to it the same way;
+  under a visual condition (Visual: the 3D view colours the robot's path by the feature)
+  they attend to the shown feature with probability ``visual_identify`` (else another
+  at random), their own probability, since a picture is read less surely than a sentence;
   under any other (Unguided) they attend to all the features;
+* under an ask-first condition (Ask-first) they answer the robot's question "Does
+  {feature} matter?" truthfully (yes iff the feature's true weight θ* is not 0) except
+  with probability ``ask_error``, when they give the other answer; after a "yes" they
+  attend to the named feature as under Explanation, after a "no" the task ends;
 * a demonstration is sent as the chosen trajectory's 21 waypoints played over
   ``seconds`` s and sampled at ``rate`` Hz (linear in between);
 * they report having emphasised the features they attended to;
@@ -51,7 +58,8 @@ from ..errors import AsqError
 from .protocol import TLX_SCALES, parse_protocol
 
 DEFAULTS = {"beta": 80.0, "relax": 0.1, "identify": 0.6, "seconds": 4.0, "rate": 50.0, "tlx_mean": 30.0,
-            "tlx_sd": 15.0, "beta_spread": 0.0, "relax_spread": 0.0, "identify_spread": 0.0}
+            "tlx_sd": 15.0, "beta_spread": 0.0, "relax_spread": 0.0, "identify_spread": 0.0,
+            "visual_identify": 0.8, "ask_error": 0.1}
 SPREADS = ("beta_spread", "relax_spread", "identify_spread")  # between participants (see the module)
 
 
@@ -69,13 +77,16 @@ class Model:
     beta_spread: float = 0.0
     relax_spread: float = 0.0
     identify_spread: float = 0.0
+    visual_identify: float = 0.8  # Visual: the probability of attending to the feature the 3D view shows
+    ask_error: float = 0.1  # Ask-first: the probability of answering the robot's question wrongly
 
     def __post_init__(self) -> None:
         negative = [k for k in ("beta", "relax", "tlx_sd", *SPREADS) if getattr(self, k) < 0]
         if negative:
             raise AsqError(f"[simulation] {', '.join(negative)} must be at least 0")
-        if not 0 <= self.identify <= 1:
-            raise AsqError(f"[simulation] identify must be a probability (0 to 1), not {self.identify:g}")
+        for name in ("identify", "visual_identify", "ask_error"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise AsqError(f"[simulation] {name} must be a probability (0 to 1), not {getattr(self, name):g}")
         limit = math.sqrt(self.identify * (1 - self.identify))
         if self.identify_spread and self.identify_spread >= limit:
             raise AsqError(f"[simulation] identify_spread must be below √(identify·(1 − identify)) = {limit:.3g} "
@@ -252,6 +263,10 @@ def attention(protocol, condition_name: str, task_name: str, model: Model, names
     """The features a simulated participant attends to under a condition, for a task (see the module)."""
     condition = protocol.condition(condition_name)
     task = next(t for t in protocol.tasks if t.name == task_name)
+    if condition.visual:
+        if rng.random() < model.visual_identify:
+            return (task.underspecified,)
+        return (str(rng.choice([n for n in names if n != task.underspecified])),)
     if condition.names_feature:
         return (task.underspecified,)
     if condition.rollout:
@@ -259,6 +274,13 @@ def attention(protocol, condition_name: str, task_name: str, model: Model, names
             return (task.underspecified,)
         return (str(rng.choice([n for n in names if n != task.underspecified])),)
     return tuple(names)
+
+
+def answers_matters(theta_star, names, feature: str, model: Model, rng) -> bool:
+    """A simulated participant's answer to "Does {feature} matter for this task?": the truth (θ*'s weight of the
+    feature is not 0), the other answer with probability ``ask_error``."""
+    truth = bool(np.asarray(theta_star)[list(names).index(feature)] != 0)
+    return truth != bool(rng.random() < model.ask_error)
 
 
 def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tuple[str, ...]:
@@ -292,6 +314,9 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
         elif kind == "demographics":
             answer = {"age": int(rng.integers(19, 65)), "gender": str(rng.choice(["female", "male", "non-binary"])),
                       "robot_experience": int(rng.integers(1, 8))}
+        elif kind == "ask":
+            answer = {"matters": answers_matters(env.theta_star, names, protocol.task(view["task"]).underspecified,
+                                                 model, rng)}
         elif kind in ("introduction", "request"):
             answer = {}
             if kind == "request":

@@ -9,7 +9,8 @@ from ..errors import AsqError
 
 POSITIONS = ("numeric", "factor", "none")
 #: the model each ``position`` fits
-MODELS = {"numeric": "outcome ~ condition + position + (1 | participant), position numeric (1–3), REML",
+MODELS = {"numeric": "outcome ~ condition + position + (1 | participant), position numeric (1, 2, …: the place in "
+                     "the order), REML",
           "factor": "outcome ~ condition + factor(position) + (1 | participant), REML",
           "none": "outcome ~ condition + (1 | participant), REML"}
 
