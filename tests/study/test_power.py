@@ -106,6 +106,8 @@ def test_no_spread_is_the_model_itself_and_draws_nothing(setting):
     ({"identify": 1.2}, "identify must be a probability"),
     ({"spread": 1.0}, "unknown [simulation] settings: spread"),
     ({"beta_spread": "wide"}, "beta_spread must be a number"),
+    ({"ask_error": 1.5}, "ask_error must be a probability"),
+    ({"visual_identify": -0.1}, "visual_identify must be a probability"),
 ])
 def test_bad_simulation_settings_are_one_line_errors(table, message, tmp_path, capsys):
     with pytest.raises(AsqError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -177,3 +179,27 @@ def test_calibrate_reports_the_median_f_of_each_value(tmp_path, capsys):
     assert sum(r["closest"] for r in rows) == 1
     best = min(rows, key=lambda r: abs(r["median_F"] - power_module.PAPER_F))
     assert best["closest"] and (tmp_path / "c" / "calibration.csv").is_file()
+
+
+def test_the_five_conditions_are_simulated_as_their_model_says(setting):
+    """Ask-first: truthful answers (every Franka task's feature matters) except at the error rate, a "no" a cell
+    without demonstrations; Visual: the shown feature attended with its own probability."""
+    import tomllib
+
+    from asqrl.study.simulate import attention
+
+    _, env, pool = setting
+    protocol = parse_protocol(tomllib.loads(default_protocol(conditions=(
+        "unguided", "rollout", "explanation", "visual", "askfirst"))))
+    for error, irrelevant in ((0.0, 0), (1.0, 10 * 2)):
+        cells = simulate_cells(protocol, Model(ask_error=error), env, pool, 10, np.random.default_rng(0))
+        assert len(cells) == 10 * 5 * 2
+        noes = [k for k, v in cells.items() if len(v) > 3 and v[3]]
+        assert len(noes) == irrelevant and all(k[1] == "Ask-first" for k in noes)
+        assert all(len(cells[k][0]) == 0 for k in noes)
+        assert all(len(v[0]) == 3 for k, v in cells.items() if k not in noes)
+    rng = np.random.default_rng(1)
+    seen = [attention(protocol, "Visual", "laptop", Model(visual_identify=0.3), list(pool.names), rng)
+            for _ in range(2000)]
+    assert abs(seen.count(("laptop",)) / 2000 - 0.3) < 0.04 and all(len(f) == 1 for f in seen)
+    assert attention(protocol, "Ask-first", "laptop", Model(), list(pool.names), rng) == ("laptop",)
