@@ -174,8 +174,9 @@ def test_show_me_is_recorded_only_where_it_is_shown(study, env):
             if view["condition"] == "Visual":
                 s.shown(view["participant"], "counterfactual", "matters, then ignored")
             else:
-                with pytest.raises(Conflict, match="no counterfactual is shown on this screen"):
-                    s.shown(view["participant"], "counterfactual", "")
+                for what in ("counterfactual", "trace", "text"):
+                    with pytest.raises(Conflict, match=f"no {what} is shown on this screen"):
+                        s.shown(view["participant"], what, "")
         walk(client, token, env, stop_after=view["key"])
     played = [e for e in store.events() if e["event"] == "explanation counterfactual"]
     assert len(played) == 1 and played[0]["condition"] == "Visual" and played[0]["detail"] == "matters, then ignored"

@@ -348,8 +348,10 @@ class Study:
         if person is None:
             raise AsqError(f"no participant {participant}")
         step, _, _ = self.current(participant, tuple(person["conditions"]))
-        if what != "text" and (step is None or step.kind not in TASK_SCREENS
-                               or not self.protocol.condition(step.condition).visual):
+        condition = self.protocol.condition(step.condition) if step is not None and step.condition else None
+        shows = condition is not None and step.task != "" and (
+            condition.names_feature if what == "text" else condition.visual and step.kind in TASK_SCREENS)
+        if not shows:  # nothing names the feature where the condition must not
             raise Conflict(f"no {what} is shown on this screen ({step.key if step else 'the study is finished'})")
         self.store.log(participant, step, EXPLANATION_EVENT + what, detail)
 
