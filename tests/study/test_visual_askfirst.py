@@ -40,8 +40,8 @@ def study(tmp_path, env, monkeypatch):
     words = {f.name: f.description for f in env.arm.features}
     calls = []
 
-    def payload(env_, pool, theta, feature, task):
-        calls.append(task)
+    def payload(env_, pool, theta, feature):
+        calls.append(feature)
         return {"feature": feature, "label": words[feature], "trace": {"points": [[0, 0, 0]], "values": [1.0],
                                                                         "low": 0, "high": 1}}
 
@@ -50,7 +50,7 @@ def study(tmp_path, env, monkeypatch):
     store = Store(tmp_path / "study.sqlite")
     app = create_app(protocol, store, env.arm, "admin-secret", TEXT, env)
     app.state.study.prepare()
-    assert sorted(calls) == sorted(t.name for t in protocol.tasks)  # learned before anyone is served, once each
+    assert sorted(calls) == sorted(t.underspecified for t in protocol.tasks)  # before anyone is served, once each
     yield TestClient(app), app, store, protocol, words
     store.close()
 

@@ -11,18 +11,19 @@ A participant's condition order is assigned when they consent (the k-th to conse
 gets ``protocol.order_for(k)``), so those who decline or never consent leave the
 orders balanced; until then their order is ``()`` and their screen is the consent.
 Declining (``{"agree": false}``) ends the session: their screen is ``declined``.
+A participant who joined by link (an external ID) is given the study file's
+completion code and address on the ``done`` screen, its no-consent code on the
+``declined`` one (``"ending"``).
 
 The steps depend on the answers: under an ask-first condition a ``{"matters": false}``
 to a task's question ends that task (:func:`asqrl.study.protocol.session_steps`), so a
 participant's steps are computed from their stored answers each time, and a resumed
-session has the same steps. The robot's words stay in view (``said``) on every screen
-of a task; a visual condition's task screens carry the explanation's 3D data
+session has the same steps. The robot's words are the request's ``text`` and stay in
+view (``said``) on its question and its demonstrations; a visual condition's task
+screens carry the explanation's 3D data
 (``visual``), an ask step its question (``question``); neither reaches a condition
 that must not name the feature. Every explanation shown is an event
 (:meth:`Study.shown`).
-A participant who joined by link (an external ID) is given the study file's
-completion code and address on the ``done`` screen, its no-consent code on the
-``declined`` one (``"ending"``).
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ class Study:
                 if task_name not in self._visuals:
                     task = self.protocol.task(task_name)
                     self._visuals[task_name] = explanation_payload(self.env, self._pool, served.theta,
-                                                                   task.underspecified, task_name)
+                                                                   task.underspecified)
         return self._visuals[task_name]
 
     def served(self, task_name: str):
@@ -495,7 +496,7 @@ class Study:
         return order
 
 
-def explanation_payload(env, pool, theta: np.ndarray, feature: str, task: str) -> dict | None:
+def explanation_payload(env, pool, theta: np.ndarray, feature: str) -> dict | None:
     """The 3D view's data for one task (:func:`asqrl.explanation.visual_payload` of the explanation of ``feature``
     under the reward ``theta``), or None where there is none (an environment without an explainer)."""
     from ..explanation import explain, visual_payload
