@@ -20,7 +20,8 @@ PAGES = {"/", "/favicon.ico", "/admin", "/static/{name}", "/join", "/arm/{key}/"
 #: the JSON API, every endpoint (a route lost in a refactor fails here)
 API = {("/api/ready", "get"), ("/api/session", "get"), ("/api/session", "post"), ("/api/arm", "post"),
        ("/api/arm/record", "post"), ("/api/arm/target", "post"), ("/api/arm/take", "get"), ("/api/arm/play", "post"),
-       ("/api/arm/view", "post"), ("/api/admin/participants", "post"), ("/api/admin/participants", "get"),
+       ("/api/arm/view", "post"), ("/api/arm/counterfactual", "post"), ("/api/admin/participants", "post"),
+       ("/api/admin/participants", "get"),
        ("/api/admin/participants/{number}/recording", "post"), ("/api/admin/participants/{number}/demonstration",
                                                                  "post"),
        ("/api/admin/participants/{number}/link", "post"), ("/api/admin/rollout/{task}", "get"),

@@ -17,6 +17,7 @@ pytest.importorskip("viser")
 
 from browser_helpers import camera_reaches, drag, drag_to, settled, tab  # noqa: E402
 
+from asqrl.errors import AsqError  # noqa: E402
 from asqrl.study.arm_view import CAMERA_FOV, TARGET_TOLERANCE  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
@@ -198,3 +199,113 @@ def test_the_camera_stays_above_the_table_and_reset_view_brings_the_default_back
     assert reply.status_code == 200 and reply.json()["views"] == 1
     assert camera_reaches(client, position)
     assert np.allclose(client.camera.look_at, look_at, atol=0.01)
+
+
+# -- a Visual condition's explanation in the scene ------------------------------------------------------------
+class Drawn:
+    """A stand-in for one tab's viser scene: what was added to it, by name (each a handle that can be removed)."""
+
+    def __init__(self):
+        self.nodes = {}
+
+    def __getattr__(self, method):
+        if not method.startswith("add_"):
+            raise AttributeError(method)
+
+        def add(name, *args, **kwargs):
+            handle = SimpleNamespace(kind=method[4:], args=args, visible=True, **kwargs)
+            handle.remove = lambda: self.nodes.pop(name, None)
+            self.nodes[name] = handle
+            return handle
+        return add
+
+
+def visual_for(view):
+    """A Visual condition's payload (the contract's ``visual_payload`` shape) on the Franka scene: the trace passes
+    over the laptop, the pair's two paths go from the start to targets C and G."""
+    laptop = np.asarray(view.scene.objects["laptop"].position, dtype=float)
+    start, targets = view._start_position(), view.scene.endpoints.targets
+    line = np.linspace(start, targets["E"], 9)
+    values = np.minimum(np.linalg.norm(line[:, :2] - laptop[:2], axis=1), 0.5)
+    return {"feature": "laptop", "label": "distance to the laptop",
+            "trace": {"points": line.tolist(), "values": values.tolist(), "low": 0.0, "high": 0.5},
+            "region": {"kind": "distance", "centre": laptop.tolist(), "radius": 0.5, "plane": "xy"},
+            "pair": {"matters": {"points": np.linspace(start, targets["G"], 6).tolist(), "label": "if it mattered"},
+                     "ignored": {"points": np.linspace(start, targets["C"], 6).tolist(), "label": "if not"},
+                     "sentence": "If the distance to the laptop mattered, I would keep further from it."}}
+
+
+def test_the_trace_is_red_at_the_features_low_end_and_blue_at_its_high_end():
+    from asqrl.study.arm_view import SCALE, trace_colours
+
+    colours = trace_colours([0.0, 0.25, 0.5, 0.9], low=0.0, high=0.5)
+    assert np.array_equal(colours[0], SCALE[0]) and np.array_equal(colours[2], SCALE[2])
+    assert np.array_equal(colours[1], SCALE[1]) and np.array_equal(colours[3], SCALE[2])  # beyond the end: clipped
+    assert np.array_equal(trace_colours([2.0, 2.0]), np.tile(SCALE[1], (2, 1)))  # a flat trace: all pale yellow
+
+
+def test_a_region_is_cut_to_the_table():
+    from asqrl.study.arm_view import _clip_to_box
+
+    angle = np.linspace(0, 2 * np.pi, 200)[:-1]
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=1) * 0.5 + [0.9, 0.0]  # half off the box's right edge
+    cut = _clip_to_box(circle, np.array([0.0, -1.0]), np.array([1.0, 1.0]))
+    assert cut[:, 0].max() == pytest.approx(1.0) and cut[:, 0].min() == pytest.approx(0.4, abs=1e-3)
+    x, y = cut[:, 0], cut[:, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    segment = 0.25 * np.arccos(0.1 / 0.5) - 0.1 * np.sqrt(0.25 - 0.01)  # the circle's part past x = 1
+    assert area == pytest.approx(np.pi * 0.25 - segment, rel=1e-3)
+    assert len(_clip_to_box(circle + [5.0, 0.0], np.array([0.0, -1.0]), np.array([1.0, 1.0]))) < 3  # apart
+
+
+def test_the_explanation_is_drawn_in_every_tab_and_show_me_plays_the_pair_one_path_after_the_other(arm_view,
+                                                                                                  monkeypatch):
+    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 1.5)
+    visual = visual_for(arm_view)
+    participant = 998
+    tabs = [SimpleNamespace(client_id=9981, scene=Drawn()), SimpleNamespace(client_id=9982, scene=Drawn())]
+    session = arm_view.session(participant)
+    session.clients[tabs[0].client_id] = (tabs[0], [], SimpleNamespace(position=None, wxyz=None))
+    try:
+        assert arm_view.explain(participant, visual) and not arm_view.explain(participant, dict(visual))
+        nodes = tabs[0].scene.nodes
+        assert {"/explanation/trace", "/explanation/trace-dots", "/explanation/region",
+                "/explanation/region-edge"} <= set(nodes)
+        colours = nodes["/explanation/trace"].args[1]
+        values = np.asarray(visual["trace"]["values"])
+        redness = np.r_[colours[:, 0, 0], colours[-1, 1, 0]].astype(int) - np.r_[colours[:, 0, 2], colours[-1, 1, 2]]
+        assert colours.shape == (8, 2, 3) and np.argmax(redness) == np.argmin(values)  # reddest nearest the laptop
+        assert np.argmin(redness) == np.argmax(values)
+        region = nodes["/explanation/region"].args[0]
+        half = arm_view.scene.table_size / 2
+        assert np.all(np.abs(region[:, :2] - arm_view.scene.table_center) <= half + 1e-9)  # on the table only
+        # a tab opened later gets it too (its scene is built with it)
+        session.clients[tabs[1].client_id] = (tabs[1], [], SimpleNamespace(position=None, wxyz=None))
+        arm_view._draw_explanation(tabs[1], session)
+        assert set(tabs[1].scene.nodes) == set(nodes)
+        seen = []
+        arm_view.show_pair(participant)
+        with pytest.raises(AsqError, match="wait until"):  # once at a time
+            arm_view.show_pair(participant)
+        deadline = time.monotonic() + 30
+        while arm_view.state(participant)["playing"] and time.monotonic() < deadline:
+            showing = arm_view.state(participant)["showing"]
+            if showing and showing not in seen:
+                seen.append(showing)
+                assert not nodes["/explanation/trace"].visible  # the trace is hidden while the pair plays
+                time.sleep(0.2)
+                assert f"/explanation/{showing}" in nodes and f"/explanation/{showing}-label" in nodes
+            time.sleep(0.05)
+        assert seen == ["matters", "ignored"]
+        state = arm_view.state(participant)
+        assert not state["playing"] and state["showing"] is None
+        assert np.allclose(session.q, arm_view.start_q)  # back at the start
+        nodes = tabs[0].scene.nodes
+        assert nodes["/explanation/trace"].visible and "/explanation/matters" not in nodes  # the trace is back
+        assert arm_view.explain(participant, None) and not tabs[0].scene.nodes  # another screen: nothing drawn
+        with pytest.raises(AsqError, match="no counterfactual pair"):
+            arm_view.show_pair(participant)
+    finally:
+        session.clients.clear()
+        session.drawn.clear()
+        arm_view.explain(participant, None)

@@ -14,6 +14,14 @@ towards the gizmo's); while recording, every configuration reached is a sample
 redone; the page submits it by its id, and the server records the take it holds
 (never samples the page sends) through the same checks and featurisation as any
 other recording.
+
+In a Visual condition the scene also shows the robot's explanation
+(:meth:`ArmView.explain`, the view's ``"visual"`` payload from
+:func:`asqrl.explanation.visual_payload`): its current best trajectory as a trace
+coloured by the uncertain feature's value (:func:`trace_colours`: red at the
+feature's low end, blue at its high end), the region where the feature counts drawn
+translucent, and on "Show me" (:meth:`ArmView.show_pair`) the counterfactual pair,
+one path after the other, the arm moving along each as it is drawn.
 """
 
 from __future__ import annotations
@@ -51,6 +59,14 @@ IK_ROUNDS = 6
 IK_TOLERANCE = 1e-3  # metres
 MAX_TAKE_S = 120.0
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
+#: the explanation's colour scale from the feature's low end to its high end (ColorBrewer's RdYlBu: red, pale
+#: yellow, blue, which stay apart for the common colour blindnesses); the page's legend draws the same three
+SCALE = np.array([(215, 48, 39), (254, 224, 144), (69, 117, 180)], dtype=float)
+REGION = (240, 130, 40)  # the region where the feature counts: translucent orange, unlike the targets' blue
+#: the counterfactual pair's paths: "if it mattered" purple, "if it did not" dark grey
+PAIR = {"matters": (118, 42, 131), "ignored": (80, 80, 80)}
+PAIR_SECONDS = 4.0  # how long the arm takes along each path of the pair
+TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twice as wide
 
 
 def _rotation(wxyz: np.ndarray) -> np.ndarray:
@@ -137,6 +153,42 @@ class ArmSession:
     lock: threading.RLock = field(default_factory=threading.RLock)
     marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label)}, start's label)
     shown: tuple = (None, False)  # what the tabs' markers show: the target the cup is at, the start's label
+    visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
+    drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
+    showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
+
+
+def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
+    """(n, 3) RGB colours (0-255) of a feature's values on :data:`SCALE`: ``low`` red, ``high`` blue, between
+    them through pale yellow (by default the values' own range; a flat trace is all yellow)."""
+    v = np.asarray(values, dtype=float)
+    low = float(np.min(v)) if low is None else float(low)
+    high = float(np.max(v)) if high is None else float(high)
+    x = np.clip((v - low) / (high - low), 0.0, 1.0) if high > low else np.full(v.shape, 0.5)
+    return np.stack([np.interp(x, [0.0, 0.5, 1.0], SCALE[:, c]) for c in range(3)], axis=-1).round()
+
+
+def _segments(points: np.ndarray) -> np.ndarray:
+    """(n, k) points as the (n - 1, 2, k) segments of the path through them."""
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def _clip_to_box(polygon: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The part of a convex (n, 2) polygon inside the box ``low``-``high`` (Sutherland-Hodgman, one edge of
+    the box at a time); fewer than 3 points when they do not overlap."""
+    for axis, bound, sign in ((0, low[0], 1), (0, high[0], -1), (1, low[1], 1), (1, high[1], -1)):
+        if len(polygon) == 0:
+            break
+        nxt = np.roll(polygon, -1, axis=0)
+        a, b = sign * (polygon[:, axis] - bound), sign * (nxt[:, axis] - bound)
+        out = []
+        for p, q, da, db in zip(polygon, nxt, a, b):
+            if da >= 0:
+                out.append(p)
+            if (da >= 0) != (db >= 0):
+                out.append(p + (q - p) * da / (da - db))
+        polygon = np.array(out).reshape(-1, 2)
+    return polygon
 
 
 class ArmView:
@@ -285,6 +337,7 @@ class ArmView:
         for session in sessions:
             with session.lock:
                 session.marks.pop(client.client_id, None)
+                session.drawn.pop(client.client_id, None)
                 if session.clients.pop(client.client_id, None) is not None and current and session.recording:
                     self._stop(session, interrupted="the page was closed or reloaded")
 
@@ -322,10 +375,149 @@ class ArmView:
             session.clients[client.client_id] = (client, frames, gizmo)
             session.marks[client.client_id] = (marks, start)
             self._mark((marks, start), shown, self._shows(session.q))
+            self._draw_explanation(client, session)
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
                 session.marks.pop(client.client_id, None)
+                session.drawn.pop(client.client_id, None)
+
+    # -- the explanation (a Visual condition) ------------------------------------------------------
+    def explain(self, participant: int, visual: dict | None) -> bool:
+        """Show ``visual`` (the view's ``"visual"`` payload; None: nothing) in every tab of the participant's
+        scene, and in those opened later; returns whether it changed what the scene shows."""
+        session = self.session(participant)
+        with session.lock:
+            if visual == session.visual:
+                return False
+            session.visual = visual
+            for client, _, _ in list(session.clients.values()):
+                self._draw_explanation(client, session)
+            return True
+
+    def _draw_explanation(self, client, session: ArmSession) -> None:
+        """Draw the session's explanation in one tab's scene, replacing what was drawn there before (the caller
+        holds the session's lock): the trace, coloured point by point (:func:`trace_colours`), and the region."""
+        for handle in session.drawn.pop(client.client_id, {}).values():
+            handle.remove()
+        visual = session.visual
+        if not visual:
+            return
+        scene, drawn = client.scene, {}
+        trace = visual.get("trace") or {}
+        points = np.asarray(trace.get("points") or [], dtype=float).reshape(-1, 3)
+        if len(points) >= 2:
+            values = np.asarray(trace.get("values") or [], dtype=float)
+            colours = (trace_colours(values, trace.get("low"), trace.get("high")) if len(values) == len(points)
+                       else np.tile(SCALE[1], (len(points), 1))).astype(np.uint8)
+            drawn["trace"] = scene.add_line_segments("/explanation/trace", _segments(points), _segments(colours),
+                                                     thickness=TRACE_WIDTH)
+            drawn["dots"] = scene.add_point_cloud("/explanation/trace-dots", points, colours,
+                                                  point_size=2.5 * TRACE_WIDTH, point_shape="circle")
+        drawn.update(self._draw_region(scene, visual.get("region") or {}))
+        session.drawn[client.client_id] = drawn
+
+    def _draw_region(self, scene, region: dict) -> dict:
+        """The region where the feature counts, translucent: a distance's cap around its object as the part of
+        the table within it (in the table's plane; a ball for a distance in 3D), a height's band as a slab over
+        the table; nothing for a tilt (the trace's colours show it)."""
+        sc, kind = self.scene, region.get("kind")
+        top = sc.table_top + 0.003
+        if kind == "distance" and region.get("centre") is not None and region.get("radius"):
+            centre, radius = np.asarray(region["centre"], dtype=float), float(region["radius"])
+            if not np.isfinite(radius):
+                return {}
+            if region.get("plane", "xy") != "xy":
+                return {"region": scene.add_icosphere("/explanation/region", radius=radius, color=REGION,
+                                                      opacity=0.18, position=tuple(centre))}
+            angle = np.linspace(0.0, 2 * np.pi, 97)[:-1]
+            circle = centre[:2] + radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            polygon = _clip_to_box(circle, sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2)
+            if len(polygon) < 3:
+                return {}
+            flat = np.column_stack([polygon, np.full(len(polygon), top)])
+            middle = np.array([*polygon.mean(axis=0), top])
+            n = len(flat)
+            faces = np.column_stack([np.full(n, n), np.arange(n), (np.arange(n) + 1) % n])
+            ring = np.stack([flat, np.roll(flat, -1, axis=0)], axis=1)
+            return {"region": scene.add_mesh_simple("/explanation/region", np.vstack([flat, middle]), faces,
+                                                    color=REGION, opacity=0.28, side="double"),
+                    "edge": scene.add_line_segments("/explanation/region-edge", ring,
+                                                    np.full(ring.shape, REGION, dtype=np.uint8), thickness=0.004)}
+        if kind == "height":
+            low = float(region.get("bottom", sc.table_top))
+            high = region.get("top")
+            if high is None and region.get("band") is not None:
+                high = low + float(region["band"])
+            if high is None or not np.isfinite(float(high)) or float(high) <= low:
+                return {}
+            high = min(float(high), sc.table_top + MAX_LIFT)
+            return {"region": scene.add_box("/explanation/region", color=REGION, opacity=0.15,
+                                            dimensions=(*sc.table_size, high - low),
+                                            position=(*sc.table_center, (low + high) / 2))}
+        return {}
+
+    def show_pair(self, participant: int) -> None:
+        """Play the explanation's counterfactual pair in the participant's scene: "if it mattered", then "if it
+        did not", each path drawn as the arm moves along it (its joint path where the payload has one, else
+        the cup's points reached by IK, upright), :data:`PAIR_SECONDS` each; the trace is hidden meanwhile and
+        back at the end, with the arm at the start. :meth:`state` says which path is showing."""
+        session = self.session(participant)
+        with session.lock:
+            pair = (session.visual or {}).get("pair") or {}
+            paths = [(which, pair[which]) for which in PAIR if isinstance(pair.get(which), dict)]
+            if not paths:
+                raise AsqError("the robot has no counterfactual pair to show here")
+            if session.playing or session.recording:
+                raise AsqError("wait until the robot has finished showing its trajectory")
+            session.playing = True
+
+        def run() -> None:
+            try:
+                for which, path in paths:
+                    points = np.asarray(path.get("points") or [], dtype=float).reshape(-1, 3)
+                    joints = path.get("q")
+                    if len(points) < 2:
+                        continue
+                    q = self.start_q.copy()
+                    for k in range(1, len(points) + 1):
+                        q = (np.asarray(joints[k - 1], dtype=float) if joints and len(joints) == len(points)
+                             else self._ik(q, points[k - 1], UP))
+                        with session.lock:
+                            session.showing, session.q = which, q
+                            self._show(session, q, move_gizmo=True)
+                            self._draw_path(session, which, points[:max(k, 2)])
+                        time.sleep(PAIR_SECONDS / len(points))
+                    time.sleep(0.8)
+            finally:
+                with session.lock:
+                    session.playing, session.showing = False, None
+                    session.q = self.start_q.copy()
+                    self._show(session, session.q, move_gizmo=True)
+                    for client, _, _ in list(session.clients.values()):
+                        self._draw_explanation(client, session)  # the pair's paths go, the trace comes back
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def _draw_path(self, session: ArmSession, which: str, points: np.ndarray) -> None:
+        """One path of the counterfactual pair, as far as the arm has come, in every tab (the trace hidden)."""
+        words = {"matters": "if it mattered", "ignored": "if it did not matter"}[which]
+        for client, _, _ in list(session.clients.values()):
+            drawn = session.drawn.setdefault(client.client_id, {})
+            for name in ("trace", "dots"):
+                if name in drawn:
+                    drawn[name].visible = False
+            segments = _segments(points)
+            colours = np.full(segments.shape, PAIR[which], dtype=np.uint8)
+            if which in drawn:
+                drawn[which].points, drawn[which].colors = segments, colours
+                drawn[f"{which}-label"].position = tuple(points[-1] + [0.0, 0.0, 0.06])
+            else:
+                drawn[which] = client.scene.add_line_segments(f"/explanation/{which}", segments, colours,
+                                                              thickness=TRACE_WIDTH)
+                drawn[f"{which}-label"] = client.scene.add_label(
+                    f"/explanation/{which}-label", words, position=tuple(points[-1] + [0.0, 0.0, 0.06]),
+                    font_screen_scale=1.3, anchor="bottom-center")
 
     def _label(self, name: str) -> str:
         """What the robot calls an object: the end of the first feature's description that names it, from its
@@ -665,7 +857,8 @@ class ArmView:
         session = self.session(participant)
         with session.lock:
             take = session.take
-            return {"recording": session.recording, "playing": session.playing, "views": len(session.clients),
+            return {"recording": session.recording, "playing": session.playing, "showing": session.showing,
+                    "views": len(session.clients),
                     "take": None if take is None else {"id": take["id"], "samples": len(take["t"]),
                                                        "duration_s": take["t"][-1] - take["t"][0],
                                                        "interrupted": take.get("interrupted")}}

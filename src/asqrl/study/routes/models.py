@@ -37,6 +37,12 @@ class Record(BaseModel):
     discard: StrictBool = Field(False, description="start: throw away the take held (the page asked first)")
 
 
+class Played(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    step: str = Field(max_length=200, description="the key of the screen whose explanation is played (the "
+                                                  "current one)")
+
+
 class TargetChoice(BaseModel):
     model_config = ConfigDict(extra="forbid")
     target: str = Field(max_length=40, description="another of the study's targets, for this task's demonstrations")
@@ -85,6 +91,8 @@ class ArmState(BaseModel):
     """The participant's 3D arm: recording or playing, how many tabs view it, the take held."""
     recording: bool
     playing: bool
+    showing: str | None = Field(None, description="the path of the counterfactual pair being shown (matters or "
+                                                  "ignored), while the robot shows it")
     views: int
     take: TakeSummary | None
 
@@ -94,6 +102,7 @@ class OpenedArm(BaseModel):
     view: str = Field(description="the view's URL path, /arm/{key}/ (the key is this participant's capability)")
     recording: bool
     playing: bool
+    showing: str | None = Field(None, description="the path of the counterfactual pair being shown, if any")
     views: int
     take: TakeSummary | None
 

@@ -2,7 +2,9 @@
 
 A demonstration on the 3D arm is the take the server holds (``{"take": ID}``); one
 browser tab drives the arm at a time (``X-Tab``), and a request from another tab is a
-409 that says so.
+409 that says so. In a Visual condition the 3D view shows the current screen's
+explanation (its ``"visual"``) from the moment the page opens the arm, and "Show me"
+plays its counterfactual pair; both are recorded as shown (:meth:`Study.shown`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 
 from ..session import Conflict
 from .guards import arm_view_of, browser_tab, participant
-from .models import ArmState, OpenedArm, Problem, Record, Screen, Submission, Take, TargetChoice
+from .models import ArmState, OpenedArm, Played, Problem, Record, Screen, Submission, Take, TargetChoice
 
 router = APIRouter(responses={
     401: {"model": Problem, "description": "no participant has this token (X-Token)"},
@@ -90,8 +92,21 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     """The participant's 3D view for this browser tab (``X-Tab``, the page's id for itself), which drives the
     arm from now on: where to load it (under the proxy's prefix, if any), and the take's state."""
     number, order = who
-    key = arm_view_of(request).claim(number, tab)
+    arm_view = arm_view_of(request)
+    key = arm_view.claim(number, tab)
+    visual = request.app.state.study.view(number, order).get("visual")
+    if arm_view.explain(number, visual) and visual:  # drawn now for this participant: recorded as shown
+        shown(request, number, "trace", visual)
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
+
+
+def shown(request: Request, number: int, what: str, visual: dict) -> None:
+    """Record that the participant was shown ``what`` ("trace" or "counterfactual") of the explanation
+    ``visual`` (a view's ``"visual"``), for ``explanations.csv``."""
+    detail = visual.get("feature") or ""
+    if what == "counterfactual":
+        detail = (visual.get("pair") or {}).get("sentence") or detail
+    request.app.state.study.shown(number, what, detail)
 
 
 @router.post("/api/arm/record", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
@@ -141,6 +156,27 @@ def play(request: Request, who=Depends(participant)) -> dict:
     if screen.get("kind") != "request" or not trajectory:
         raise Conflict("the robot shows a trajectory only at a Rollout request")
     arm_view.play(number, trajectory["t"], trajectory["q"])
+    return arm_view.state(number)
+
+
+@router.post("/api/arm/counterfactual", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
+def counterfactual(request: Request, body: Played, who=Depends(participant)) -> dict:
+    """Play the current screen's counterfactual pair on the participant's arm ("Show me" in a Visual
+    condition: the best way if the feature mattered, then if it did not), and record that it was shown."""
+    number, order = who
+    arm_view, study = arm_view_of(request), request.app.state.study
+    screen = study.view(number, order)
+    if screen.get("key") != body.step:
+        raise Conflict(f"step {body.step[:60]!r} is not the current one ({screen.get('key') or screen['kind']})")
+    visual = screen.get("visual")
+    if not visual or not visual.get("pair"):
+        raise Conflict("the robot shows what it would do either way only with a Visual condition's explanation")
+    if arm_view.state(number)["playing"]:
+        raise Conflict("the robot is showing it already")
+    if arm_view.explain(number, visual):
+        shown(request, number, "trace", visual)
+    arm_view.show_pair(number)
+    shown(request, number, "counterfactual", visual)
     return arm_view.state(number)
 
 

@@ -34,6 +34,74 @@ function robotFace() {  // drawn here: no emoji font is needed
 }
 
 function card(...children) { return el("div", { class: "card" }, ...children); }
+
+// the 3D view's explanation in a Visual condition (the screen's "visual"), in words: what the trace's colours
+// mean, where the feature counts and, while "Show me" plays, which path is which. A Visual condition names the
+// feature, so these words may; the page says nothing of it elsewhere.
+function legendWords(v) {
+  if (v.legend) return v.legend;  // the payload's own words, where it has them
+  const label = v.label || v.feature || "it";
+  const region = v.region || {};
+  const thing = (label.match(/\bthe\s+(?!.*\bthe\s).+$/) || [label])[0];  // "distance to the laptop": "the laptop"
+  const cm = r => `${Math.round(100 * r)} cm`;
+  const the = w => (/^the\s/.test(w) ? w : `the ${w}`);
+  if (region.kind === "distance") {
+    return { low: `close to ${thing}`, high: `far from ${thing}`,
+             region: region.radius ? `within ${cm(region.radius)} of ${thing}, where ${the(label)} counts` : null };
+  }
+  if (region.kind === "height") {  // the values grow with the height, or shrink (a feature that prefers low)
+    const t = v.trace || {}, z = (t.points || []).map(p => p[2]), vals = t.values || [];
+    let c = 0;
+    const mz = z.reduce((a, b) => a + b, 0) / (z.length || 1), mv = vals.reduce((a, b) => a + b, 0) / (vals.length || 1);
+    z.forEach((zi, i) => { c += (zi - mz) * ((vals[i] ?? mv) - mv); });
+    const up = "high above the table", down = "low over the table";
+    return { low: c >= 0 ? down : up, high: c >= 0 ? up : down, region: "the band over the table where the height counts" };
+  }
+  if (region.kind === "tilt" || region.kind === "alignment") return { low: "tilted", high: "upright", region: null };
+  return { low: `low ${label}`, high: `high ${label}`, region: null };
+}
+
+function swatch(colour) { return el("span", { class: "swatch", style: `background: ${colour}` }); }
+
+function explanationLegend(v) {
+  const words = legendWords(v);
+  return el("div", { class: "legend", id: "legend" },
+    el("div", {}, "The coloured line is how I would move now:"),
+    el("div", { class: "bar", "aria-hidden": "true" }),
+    el("div", {}, swatch("rgb(215,48,39)"), `red: ${words.low}`),
+    el("div", {}, swatch("rgb(69,117,180)"), `blue: ${words.high}`),
+    words.region && v.region ? el("div", {}, swatch("rgba(240,130,40,.55)"), `orange: ${words.region}`) : null);
+}
+
+// "Show me": the robot plays the two ways it could move (if the feature mattered, if it did not), one after the
+// other on the arm, the path being shown named in words beside it; the server records that it was played
+function pairButton(s, err) {
+  const showing = el("div", { class: "showing", id: "showing", "aria-live": "polite" });
+  const show = el("button", { id: "show-pair", onclick: async () => {
+    show.disabled = true;
+    err.textContent = "";
+    const mark = (which) => {  // the path being drawn, in words, with its colour in the view
+      const path = which && s.visual.pair[which];
+      if (path) showing.replaceChildren(swatch(which === "matters" ? "rgb(118,42,131)" : "rgb(80,80,80)"), path.label);
+    };
+    try {
+      let state = await call("POST", "api/arm/counterfactual", headers, { step: s.key });
+      mark(state.showing);
+      clearInterval(poller);
+      poller = setInterval(async () => {  // cleared by the next screen, should the participant go on meanwhile
+        try { state = await call("POST", "api/arm", headers); } catch (e) { return; }
+        mark(state.showing);
+        if (!state.playing) {
+          clearInterval(poller);
+          if (s.visual.pair.sentence) showing.replaceChildren(s.visual.pair.sentence);
+          show.disabled = false;
+          show.textContent = "Show me again";
+        }
+      }, 300);
+    } catch (e) { err.textContent = e.message; show.disabled = false; }
+  } }, "Show me");
+  return [show, showing];
+}
 function errorLine() { return el("div", { class: "error", role: "alert" }); }
 
 async function submit(answer, errorNode, button) {
@@ -127,7 +195,16 @@ const screens = {
     const body = card(el("h2", {}, s.task_label === "Practice" ? "Practice task" : "The robot asks"),
       el("div", { class: "robot" }, robotFace(), said),
       el("div", { class: "actions" }, go), err);
-    if (s.rollout) {
+    if (s.visual) {  // the explanation in the 3D view, what it shows in words, and its "Show me"
+      said.textContent = s.text;
+      const [show, showing] = s.visual.pair ? pairButton(s, err) : [null, null];
+      body.insertBefore(explanationLegend(s.visual), body.querySelector(".actions"));
+      if (show) {
+        body.querySelector(".actions").prepend(show);
+        body.insertBefore(showing, err);  // below the buttons: what it says never moves them
+      }
+      showArm(true).catch(e => { err.textContent = e.message; });
+    } else if (s.rollout) {
       said.textContent = s.before_rollout || "This is how I think I should do it";
       go.disabled = true;
       const show = el("button", { id: "play", onclick: async () => {
@@ -165,7 +242,24 @@ const screens = {
     } }, t));
     return card(el("h2", {}, "Choose a target"),
       el("p", {}, "Where will you move the mug to? The targets are the blue marks with their letters in the view."),
-      el("div", { class: "targets" }, buttons), el("div", { class: "actions" }, go), err);
+      el("div", { class: "targets" }, buttons), el("div", { class: "actions" }, go), err,
+      s.visual ? explanationLegend(s.visual) : null);
+  },
+  ask(s) {  // the robot asks first whether the feature matters; a No ends the task (the server says what follows)
+    const err = errorLine();
+    const answer = (matters) => async () => {
+      yes.disabled = no.disabled = true;
+      await submit({ matters }, err, matters ? yes : no);
+      if (err.textContent) { yes.disabled = false; no.disabled = false; }
+    };
+    // alike, side by side: neither answer is the page's suggestion
+    const yes = el("button", { class: "answer", id: "yes", onclick: answer(true) }, "Yes");
+    const no = el("button", { class: "answer", id: "no", onclick: answer(false) }, "No");
+    return card(el("h2", {}, s.task_label === "Practice" ? "Practice task" : "The robot asks"),
+      el("div", { class: "robot" }, robotFace(), el("div", { class: "bubble", id: "robot-says" }, s.question)),
+      el("div", { class: "actions answers", role: "group", "aria-label": "your answer" }, yes, no),
+      el("p", { class: "status" }, "Yes: the robot then asks you to show it how. No: the robot leaves it out, " +
+                                   "and this task ends here."), err);
   },
   demonstration(s) {
     const err = errorLine();
@@ -261,7 +355,7 @@ const screens = {
     // the buttons stay where they are whatever the robot says (a longer sentence must not move Record)
     return card(heading, goal,
       el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err, said,
-      el("div", { class: "change-target" }, others));
+      s.visual ? explanationLegend(s.visual) : null, el("div", { class: "change-target" }, others));
   },
   emphasis(s) {
     const err = errorLine();
@@ -346,7 +440,7 @@ function render(s) {
   practiceNote = null;
   current = s;
   setProgress(s);
-  const armScreens = ["target", "demonstration"].includes(s.kind) || (s.kind === "request" && s.rollout);
+  const armScreens = ["target", "demonstration"].includes(s.kind) || (s.kind === "request" && (s.rollout || s.visual));
   if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
   else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
   screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
