@@ -418,9 +418,10 @@ class ArmView:
         session.drawn[client.client_id] = drawn
 
     def _draw_region(self, scene, region: dict) -> dict:
-        """The region where the feature counts, translucent: a distance's cap around its object as the part of
-        the table within it (in the table's plane; a ball for a distance in 3D), a height's band as a slab over
-        the table; nothing for a tilt (the trace's colours show it)."""
+        """The region where the feature counts (:func:`asqrl.explanation.visual_payload`'s ``region``), translucent:
+        a distance's cap around its object as the part of the table within it (in the table's plane; a ball for
+        a distance in 3D; nothing when uncapped), a height's band as a slab over the table; nothing for a tilt
+        (the trace's colours show it)."""
         sc, kind = self.scene, region.get("kind")
         top = sc.table_top + 0.003
         if kind == "distance" and region.get("centre") is not None and region.get("radius"):
@@ -444,14 +445,9 @@ class ArmView:
                                                     color=REGION, opacity=0.28, side="double"),
                     "edge": scene.add_line_segments("/explanation/region-edge", ring,
                                                     np.full(ring.shape, REGION, dtype=np.uint8), thickness=0.004)}
-        if kind == "height":
-            low = float(region.get("bottom", sc.table_top))
-            high = region.get("top")
-            if high is None and region.get("band") is not None:
-                high = low + float(region["band"])
-            if high is None or not np.isfinite(float(high)) or float(high) <= low:
-                return {}
-            high = min(float(high), sc.table_top + MAX_LIFT)
+        if kind == "height" and region.get("band"):  # the band above the table top ("top") where paths start and end
+            low = float(region.get("top", sc.table_top))
+            high = min(low + float(region["band"]), sc.table_top + MAX_LIFT)
             return {"region": scene.add_box("/explanation/region", color=REGION, opacity=0.15,
                                             dimensions=(*sc.table_size, high - low),
                                             position=(*sc.table_center, (low + high) / 2))}

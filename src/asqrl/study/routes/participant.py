@@ -3,8 +3,9 @@
 A demonstration on the 3D arm is the take the server holds (``{"take": ID}``); one
 browser tab drives the arm at a time (``X-Tab``), and a request from another tab is a
 409 that says so. In a Visual condition the 3D view shows the current screen's
-explanation (its ``"visual"``) from the moment the page opens the arm, and "Show me"
-plays its counterfactual pair; both are recorded as shown (:meth:`Study.shown`).
+explanation (its ``"visual"``) from the moment the page opens the arm (the trace is
+recorded as shown with the screen), and "Show me" plays its counterfactual pair,
+recorded as shown too (:meth:`asqrl.study.session.Study.shown`).
 """
 
 from __future__ import annotations
@@ -94,19 +95,9 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     number, order = who
     arm_view = arm_view_of(request)
     key = arm_view.claim(number, tab)
-    visual = request.app.state.study.view(number, order).get("visual")
-    if arm_view.explain(number, visual) and visual:  # drawn now for this participant: recorded as shown
-        shown(request, number, "trace", visual)
+    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen)
+    arm_view.explain(number, request.app.state.study.view(number, order).get("visual"))
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
-
-
-def shown(request: Request, number: int, what: str, visual: dict) -> None:
-    """Record that the participant was shown ``what`` ("trace" or "counterfactual") of the explanation
-    ``visual`` (a view's ``"visual"``), for ``explanations.csv``."""
-    detail = visual.get("feature") or ""
-    if what == "counterfactual":
-        detail = (visual.get("pair") or {}).get("sentence") or detail
-    request.app.state.study.shown(number, what, detail)
 
 
 @router.post("/api/arm/record", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
@@ -173,10 +164,9 @@ def counterfactual(request: Request, body: Played, who=Depends(participant)) -> 
         raise Conflict("the robot shows what it would do either way only with a Visual condition's explanation")
     if arm_view.state(number)["playing"]:
         raise Conflict("the robot is showing it already")
-    if arm_view.explain(number, visual):
-        shown(request, number, "trace", visual)
+    arm_view.explain(number, visual)
     arm_view.show_pair(number)
-    shown(request, number, "counterfactual", visual)
+    study.shown(number, "counterfactual", (visual["pair"].get("sentence") or visual.get("feature") or "")[:500])
     return arm_view.state(number)
 
 

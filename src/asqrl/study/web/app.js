@@ -49,16 +49,33 @@ function legendWords(v) {
     return { low: `close to ${thing}`, high: `far from ${thing}`,
              region: region.radius ? `within ${cm(region.radius)} of ${thing}, where ${the(label)} counts` : null };
   }
-  if (region.kind === "height") {  // the values grow with the height, or shrink (a feature that prefers low)
-    const t = v.trace || {}, z = (t.points || []).map(p => p[2]), vals = t.values || [];
-    let c = 0;
-    const mz = z.reduce((a, b) => a + b, 0) / (z.length || 1), mv = vals.reduce((a, b) => a + b, 0) / (vals.length || 1);
-    z.forEach((zi, i) => { c += (zi - mz) * ((vals[i] ?? mv) - mv); });
-    const up = "high above the table", down = "low over the table";
-    return { low: c >= 0 ? down : up, high: c >= 0 ? up : down, region: "the band over the table where the height counts" };
+  if (region.kind === "height") {  // the values grow with the height (prefer = "high") or shrink ("low")
+    let up = region.prefer === "high";
+    if (!region.prefer) {  // no word on it: how the trace's values go with its height
+      const t = v.trace || {}, z = (t.points || []).map(p => p[2]), vals = t.values || [];
+      const mean = a => a.reduce((x, y) => x + y, 0) / (a.length || 1);
+      const mz = mean(z), mv = mean(vals);
+      up = z.reduce((c, zi, i) => c + (zi - mz) * ((vals[i] ?? mv) - mv), 0) >= 0;
+    }
+    const high = "high above the table", low = "low over the table";
+    return { low: up ? low : high, high: up ? high : low,
+             region: region.band ? `up to ${cm(region.band)} above the table, the height of the start and the targets` : null };
   }
   if (region.kind === "tilt" || region.kind === "alignment") return { low: "tilted", high: "upright", region: null };
   return { low: `low ${label}`, high: `high ${label}`, region: null };
+}
+
+// what the two paths of "Show me" are, in words: the scene labels them "if it mattered", "if it did not matter"
+function pairWords(v) {
+  const label = v.label || v.feature || "it";
+  const the = /^the\s/.test(label) ? label : `the ${label}`;
+  const pair = v.pair || {};
+  const same = pair.matters && pair.ignored && pair.matters.row !== undefined && pair.matters.row === pair.ignored.row;
+  return { matters: `If ${the} mattered, I would move like this (purple).`,
+           ignored: "If it did not matter, I would move like this (grey).",
+           // the payload's own sentence names pool rows and scales: for the record (explanations.csv), not for here
+           done: same ? `Whether ${the} mattered or not, I would move the same way here.`
+                      : `That was how I would move if ${the} mattered (purple), then if it did not (grey).` };
 }
 
 function swatch(colour) { return el("span", { class: "swatch", style: `background: ${colour}` }); }
@@ -81,8 +98,8 @@ function pairButton(s, err) {
     show.disabled = true;
     err.textContent = "";
     const mark = (which) => {  // the path being drawn, in words, with its colour in the view
-      const path = which && s.visual.pair[which];
-      if (path) showing.replaceChildren(swatch(which === "matters" ? "rgb(118,42,131)" : "rgb(80,80,80)"), path.label);
+      const words = which && pairWords(s.visual)[which];
+      if (words) showing.replaceChildren(swatch(which === "matters" ? "rgb(118,42,131)" : "rgb(80,80,80)"), words);
     };
     try {
       let state = await call("POST", "api/arm/counterfactual", headers, { step: s.key });
@@ -93,7 +110,7 @@ function pairButton(s, err) {
         mark(state.showing);
         if (!state.playing) {
           clearInterval(poller);
-          if (s.visual.pair.sentence) showing.replaceChildren(s.visual.pair.sentence);
+          showing.replaceChildren(pairWords(s.visual).done);
           show.disabled = false;
           show.textContent = "Show me again";
         }
