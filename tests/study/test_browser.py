@@ -291,3 +291,172 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
     assert [e["category"] for e in emphasis] == ["underspecified"] * 3
     if SHOTS:
         shutil.copy(tmp_path / "study.toml", Path(SHOTS) / "study-used-for-the-screenshots.toml")
+
+
+# -- the two conditions of issue 24: Ask-first's question, Visual's explanation in the 3D view -----------------------
+def two_condition_file(folder: Path) -> Path:
+    """Ask-first and Visual, two tasks (the person, the laptop), one demonstration each."""
+    from asqrl.study.protocol import default_protocol
+
+    text = default_protocol(conditions=["visual", "askfirst"])
+    text = text.replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    text = text.replace('[[tasks]]\nname = "familiarisation"\nunderspecified = "coffee"\npractice = true\n\n', "")
+    path = folder / "study.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def live_two(tmp_path):
+    from asqrl.envs import get_environment
+    from asqrl.study.arm_view import ArmView
+    from asqrl.study.protocol import load_protocol
+    from asqrl.study.server import create_app, running
+    from asqrl.study.store import Store
+
+    path = two_condition_file(tmp_path)
+    protocol = load_protocol(path)
+    assert [t.name for t in protocol.tasks] == ["human", "laptop"]
+    env = get_environment("franka", pairs=60)
+    view = ArmView(env.arm)
+    store = Store(tmp_path / "study.sqlite")
+    app = create_app(protocol, store, env.arm, "admin-secret", path.read_text(), env, view)
+    app.state.study.prepare()
+    with running(app) as url:
+        yield url, view, store, env
+    view.close()
+    store.close()
+
+
+def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, tmp_path):
+    """Ask-first: No for the person's task ends it (the next question follows), Yes for the laptop's leads to
+    the Explanation request; Visual: the trace and region in the 3D view with their words, Show me plays the
+    counterfactual pair path by path, named in words, and is recorded. At 1280×800, every answer a click."""
+    from playwright.sync_api import sync_playwright
+
+    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 2.5)
+    url, view, store, env = live_two
+    words = {f.name: f.description for f in env.arm.features}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
+            "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
+        context = browser.new_context(viewport=VIEWPORT)
+        context.set_default_timeout(120_000)
+        number, token = store.add_participant()
+        page = context.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(f"{url}/#token={token}")
+        page.click("#agree")
+        page.click("#next")
+        page.click("#age")
+        page.keyboard.type("41")
+        page.click("input[name=experience][value='2']")
+        page.click("#next")
+        order = store.participants()[0]["conditions"]
+        assert sorted(order) == ["Ask-first", "Visual"]
+        demonstrated = []
+
+        def step():
+            return page.evaluate("document.body.dataset.step")
+
+        def demonstrate(target):
+            page.click(f"[data-target={target}]")
+            page.click("#next")
+            page.wait_for_selector("#record")
+            box = page.locator("#view").bounding_box()
+            gap = record_and_drag(page, view, number, env.arm.scene.endpoints.targets[target], box)
+            assert gap < view.tolerance
+            page.click("#submit")
+            page.wait_for_selector("input[name=emphasised]")
+            page.click("input[name=emphasised][value=laptop]")
+            page.click("#next")
+            demonstrated.append(target)
+
+        def rate():
+            page.wait_for_selector(".tlx input[type=range]")
+            for slider in page.locator(".tlx input[type=range]").all():
+                b = slider.bounding_box()
+                page.mouse.click(b["x"] + b["width"] * 0.3, b["y"] + b["height"] / 2)
+            page.click("#next")
+
+        for position, condition in enumerate(order, start=1):
+            page.wait_for_selector("text=I am ready")
+            page.click("#next")
+            if condition == "Ask-first":
+                page.wait_for_selector("#yes")
+                assert step().endswith("/human/ask")
+                assert page.inner_text("#robot-says") == "Does distance to the person matter for this task?"
+                assert in_view(page, "#yes") and in_view(page, "#no")
+                assert not any(w in header_text(page) for w in (*words, *words.values())), header_text(page)
+                # the two answers look alike: the page suggests neither
+                assert page.get_attribute("#yes", "class") == page.get_attribute("#no", "class")
+                assert page.locator("#view-box").is_hidden()
+                shot(page, "8-ask-first")
+                page.click("#no")  # the person's task ends here: the laptop's question follows
+                page.wait_for_function("document.body.dataset.step.endsWith('/laptop/ask')")
+                assert page.inner_text("#robot-says") == "Does distance to the laptop matter for this task?"
+                page.click("#yes")  # the Explanation request follows
+                page.wait_for_function("document.body.dataset.step.endsWith('/laptop/request')")
+                assert "I am uncertain how to handle distance to the laptop" in page.inner_text("#robot-says")
+                assert in_view(page)
+                page.click("#next")
+                demonstrate("D")
+            else:
+                for task in ("human", "laptop"):
+                    page.wait_for_function(f"document.body.dataset.step.endsWith('/{task}/request')")
+                    said = page.inner_text("#robot-says")
+                    assert said.startswith(f"I am uncertain how to handle {words[task]}: my path is coloured by it")
+                    thing = words[task].removeprefix("distance to ")
+                    legend = page.inner_text("#legend")
+                    assert f"red: close to {thing}" in legend and f"blue: far from {thing}" in legend, legend
+                    assert in_view(page) and in_view(page, "#show-pair")
+                    client, _ = tab(view, number)
+                    drawn = view.session(number).drawn[client.client_id]
+                    assert {"trace", "dots"} <= set(drawn)  # the trace is in the 3D view
+                    assert view.session(number).visual["feature"] == task
+                    if task == "human":
+                        page.wait_for_timeout(8_000)  # software WebGL: the scene's labels come late
+                        shot(page, "9-visual")
+                        page.click("#show-pair")
+                        page.wait_for_function("document.querySelector('#showing').textContent.includes('mattered')")
+                        assert view.session(number).showing == "matters"
+                        assert page.inner_text("#showing").startswith(f"If the {words[task]} mattered")
+                        page.wait_for_function(
+                            "document.querySelector('#showing').textContent.includes('did not matter')")
+                        assert "ignored" in drawn and not drawn["trace"].visible
+                        shot(page, "10-show-me")
+                        page.wait_for_function("!document.querySelector('#show-pair').disabled")
+                        assert page.inner_text("#show-pair") == "Show me again"
+                        drawn = view.session(number).drawn[client.client_id]  # drawn again
+                        assert drawn["trace"].visible and "ignored" not in drawn  # the trace is back
+                    page.click("#next")
+                    page.wait_for_selector("[data-target]")
+                    assert "red: close to" in page.inner_text("#legend")  # the words stay beside the view
+                    demonstrate({"human": "B", "laptop": "G"}[task])
+            rate()
+        page.wait_for_selector("input[name=preference]")
+        page.click("input[name=preference][value=Visual]")
+        page.click("#next")
+        page.wait_for_selector("text=Thank you")
+        assert not errors, errors
+        browser.close()
+    from asqrl.study.export import export
+
+    export(store, tmp_path / "export")
+
+    def table(name):
+        with open(tmp_path / "export" / name, newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+
+    asked = table("answers.csv")
+    assert [(a["task"], a["feature"], a["matters"]) for a in asked] == [("human", "human", "no"),
+                                                                      ("laptop", "laptop", "yes")], asked
+    demos = table("demonstrations.csv")
+    assert sorted((d["condition"], d["task"], d["target"]) for d in demos) == [
+        ("Ask-first", "laptop", "D"), ("Visual", "human", "B"), ("Visual", "laptop", "G")]  # none after the No
+    shown = table("explanations.csv")
+    played = [e for e in shown if e["what"] == "counterfactual"]
+    assert [(e["condition"], e["task"]) for e in played] == [("Visual", "human")], shown
+    assert {e["task"] for e in shown if e["what"] == "trace" and e["condition"] == "Visual"} == {"human", "laptop"}
+    assert not any(e["what"] in ("trace", "counterfactual") for e in shown if e["condition"] == "Ask-first")

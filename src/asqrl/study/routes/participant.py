@@ -29,12 +29,17 @@ NO_ARM = {404: {"model": Problem, "description": "this study has no arm in the b
 def get_session(request: Request, who=Depends(participant)) -> dict:
     """The participant's current screen."""
     number, order = who
-    study, shown = request.app.state.study, request.app.state.shown
-    out = study.view(number, order)
-    screen = out.get("key") or out["kind"]
-    if shown.get(number) != screen:  # the time spent on each screen is the gap to the next one
+    return given(request, number, request.app.state.study.view(number, order))
+
+
+def given(request: Request, number: int, out: dict) -> dict:
+    """The screen ``out`` the participant is given (by a GET, or as the reply to an answer), logged once when
+    it is new to them: the time spent on each screen is the gap to the next one, and a screen's log also records
+    the explanations it shows (:meth:`asqrl.study.session.Study.log`)."""
+    shown, screen = request.app.state.shown, out.get("key") or out["kind"]
+    if shown.get(number) != screen:
         shown[number] = screen
-        study.log(number, "screen", screen)
+        request.app.state.study.log(number, "screen", screen)
     return out
 
 
@@ -48,7 +53,7 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     study = request.app.state.study
     current, _, _ = study.current(number, order)
     if current is None or current.key != submission.step or current.kind != "demonstration":
-        return study.submit(number, order, submission.step, submission.answer)
+        return given(request, number, study.submit(number, order, submission.step, submission.answer))
     if study.protocol.arm == "real":
         raise HTTPException(status_code=403, detail="in this study your experimenter records your "
                                                     "demonstration on the robot; this page moves on by itself")
@@ -61,13 +66,13 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     take = arm_view.take(number)
     if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
         if study.store.answer(number, current.key) is not None:  # already recorded: a retry
-            return study.submit(number, order, current.key, answer, source="browser")
+            return given(request, number, study.submit(number, order, current.key, answer, source="browser"))
         raise Conflict("that take is no longer held (it was redone or replaced): record the demonstration "
                        "again")
     out = study.submit(number, order, current.key, {"t": take["t"], "q": take["q"], "take": take["id"]},
                        source="browser")
     arm_view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
-    return out
+    return given(request, number, out)
 
 
 def arm_state(request: Request, number: int, order: tuple[str, ...]) -> dict:
