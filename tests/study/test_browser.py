@@ -416,7 +416,8 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                     assert {"trace", "dots"} <= set(drawn)  # the trace is in the 3D view
                     assert view.session(number).visual["feature"] == task
                     if task == "human":
-                        page.wait_for_timeout(8_000)  # software WebGL: the scene's labels come late
+                        if SHOTS:
+                            page.wait_for_timeout(20_000)  # software WebGL draws the labels' text late
                         shot(page, "9-visual")
                         page.click("#show-pair")
                         page.wait_for_function("document.querySelector('#showing').textContent.includes('mattered')")
@@ -425,6 +426,8 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                         page.wait_for_function(
                             "document.querySelector('#showing').textContent.includes('did not matter')")
                         assert "ignored" in drawn and not drawn["trace"].visible
+                        if SHOTS:
+                            page.wait_for_timeout(1_500)  # the second path most of the way along
                         shot(page, "10-show-me")
                         page.wait_for_function("!document.querySelector('#show-pair').disabled")
                         assert page.inner_text("#show-pair") == "Show me again"

@@ -1,6 +1,8 @@
 """Every screen of the study at the two small screens labs and participants have (1280×800, 1366×768): its main
-button is in the window with nothing scrolled. The answers go through the API (the arm is not needed here: the
-browser test drags it); the page is reloaded at each step, as a participant resuming would see it."""
+button is in the window with nothing scrolled (a Visual request's Show me too), and the ask-first question's answers
+are reached with the keyboard. The answers go through the API (the arm is not needed here: the browser test drags
+it); the page is reloaded at each step, as a participant resuming would see it. The study has Rollout, Visual and
+Ask-first, so that every kind of screen is seen (Ask-first's request is the Explanation's)."""
 
 import os
 from pathlib import Path
@@ -15,7 +17,7 @@ CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")]
 SIZES = ((1280, 800), (1366, 768))
-MAIN = {"demonstration": "#record"}  # the screen's button to go on; #next elsewhere
+MAIN = {"demonstration": "#record", "ask": "#yes, #no"}  # the screen's buttons to go on; #next elsewhere
 
 
 def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path):
@@ -27,7 +29,8 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
 
-    text = default_protocol().replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    text = default_protocol(conditions=["rollout", "visual", "askfirst"])
+    text = text.replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
     text = text.replace('[[tasks]]\nname = "human"\nunderspecified = "human"\n\n', "")
     (tmp_path / "study.toml").write_text(text)
     protocol = load_protocol(tmp_path / "study.toml")
@@ -37,7 +40,7 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     app.state.study.prepare()
     answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
                "target": {"target": "C"}, "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in TLX_SCALES},
-               "preference": {"preference": "Explanation", "reason": ""}}
+               "ask": {"matters": True}, "preference": {"preference": "Visual", "reason": ""}}
     seen = []
     with running(app) as url, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
@@ -51,11 +54,19 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                 if view["kind"] == "done":
                     break
                 page.wait_for_function(f"document.body.dataset.step === {view['key']!r}")
-                button = page.locator(MAIN.get(view["kind"], "#next")).first
-                button.wait_for()
-                box = button.bounding_box()
-                assert page.evaluate("window.scrollY") == 0
-                assert box["y"] + box["height"] <= height, (width, height, view["key"], box)
+                page.locator(MAIN.get(view["kind"], "#next")).first.wait_for()
+                selectors = MAIN.get(view["kind"], "#next").split(", ")
+                if view["kind"] == "request" and view.get("visual"):
+                    selectors.append("#show-pair")
+                for selector in selectors:
+                    box = page.locator(selector).bounding_box()
+                    assert page.evaluate("window.scrollY") == 0
+                    assert box["y"] + box["height"] <= height, (width, height, view["key"], selector, box)
+                if view["kind"] == "ask":  # the answers by keyboard too: the first stop is Yes, then No
+                    page.keyboard.press("Tab")
+                    assert page.evaluate("document.activeElement.id") == "yes"
+                    page.keyboard.press("Tab")
+                    assert page.evaluate("document.activeElement.id") == "no"
                 seen.append((width, view["kind"]))
                 if view["kind"] == "demonstration":
                     t, q = reaching(env, view["target"])
@@ -69,6 +80,6 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                 page.reload()
         browser.close()
     store.close()
-    kinds = {"consent", "demographics", "introduction", "request", "target", "demonstration", "emphasis", "tlx",
-             "preference"}
+    kinds = {"consent", "demographics", "introduction", "ask", "request", "target", "demonstration", "emphasis",
+             "tlx", "preference"}
     assert {k for w, k in seen if w == 1280} == kinds == {k for w, k in seen if w == 1366}

@@ -63,8 +63,8 @@ MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
 #: yellow, blue, which stay apart for the common colour blindnesses); the page's legend draws the same three
 SCALE = np.array([(215, 48, 39), (254, 224, 144), (69, 117, 180)], dtype=float)
 REGION = (240, 130, 40)  # the region where the feature counts: translucent orange, unlike the targets' blue
-#: the counterfactual pair's paths: "if it mattered" purple, "if it did not" dark grey
-PAIR = {"matters": (118, 42, 131), "ignored": (80, 80, 80)}
+#: the counterfactual pair's paths: "if it mattered" purple, "if it did not" teal (neither on the trace's scale)
+PAIR = {"matters": (118, 42, 131), "ignored": (0, 150, 140)}
 PAIR_SECONDS = 4.0  # how long the arm takes along each path of the pair
 TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twice as wide
 
@@ -456,8 +456,8 @@ class ArmView:
     def show_pair(self, participant: int) -> None:
         """Play the explanation's counterfactual pair in the participant's scene: "if it mattered", then "if it
         did not", each path drawn as the arm moves along it (its joint path where the payload has one, else
-        the cup's points reached by IK, upright), :data:`PAIR_SECONDS` each; the trace is hidden meanwhile and
-        back at the end, with the arm at the start. :meth:`state` says which path is showing."""
+        the cup's points reached by IK, upright), :data:`PAIR_SECONDS` each; the trace and the cup's handles are
+        hidden meanwhile and back at the end, with the arm at the start. :meth:`state` says which path is showing."""
         session = self.session(participant)
         with session.lock:
             pair = (session.visual or {}).get("pair") or {}
@@ -468,8 +468,14 @@ class ArmView:
                 raise AsqError("wait until the robot has finished showing its trajectory")
             session.playing = True
 
+        def gizmos(visible: bool) -> None:  # nothing to drag while the robot shows it: the cup's handles hide
+            for _, _, gizmo in list(session.clients.values()):
+                gizmo.visible = visible
+
         def run() -> None:
             try:
+                with session.lock:
+                    gizmos(False)
                 for which, path in paths:
                     points = np.asarray(path.get("points") or [], dtype=float).reshape(-1, 3)
                     joints = path.get("q")
@@ -490,6 +496,7 @@ class ArmView:
                     session.playing, session.showing = False, None
                     session.q = self.start_q.copy()
                     self._show(session, session.q, move_gizmo=True)
+                    gizmos(True)
                     for client, _, _ in list(session.clients.values()):
                         self._draw_explanation(client, session)  # the pair's paths go, the trace comes back
 
@@ -505,15 +512,15 @@ class ArmView:
                     drawn[name].visible = False
             segments = _segments(points)
             colours = np.full(segments.shape, PAIR[which], dtype=np.uint8)
+            top = tuple(points[int(np.argmax(points[:, 2]))] + [0.0, 0.0, 0.03])  # its label: over its highest point
             if which in drawn:
                 drawn[which].points, drawn[which].colors = segments, colours
-                drawn[f"{which}-label"].position = tuple(points[-1] + [0.0, 0.0, 0.06])
+                drawn[f"{which}-label"].position = top
             else:
                 drawn[which] = client.scene.add_line_segments(f"/explanation/{which}", segments, colours,
-                                                              thickness=TRACE_WIDTH)
-                drawn[f"{which}-label"] = client.scene.add_label(
-                    f"/explanation/{which}-label", words, position=tuple(points[-1] + [0.0, 0.0, 0.06]),
-                    font_screen_scale=1.3, anchor="bottom-center")
+                                                              thickness=1.5 * TRACE_WIDTH)
+                drawn[f"{which}-label"] = client.scene.add_label(f"/explanation/{which}-label", words, position=top,
+                                                                 font_screen_scale=1.3, anchor="bottom-center")
 
     def _label(self, name: str) -> str:
         """What the robot calls an object: the end of the first feature's description that names it, from its

@@ -72,10 +72,10 @@ function pairWords(v) {
   const pair = v.pair || {};
   const same = pair.matters && pair.ignored && pair.matters.row !== undefined && pair.matters.row === pair.ignored.row;
   return { matters: `If ${the} mattered, I would move like this (purple).`,
-           ignored: "If it did not matter, I would move like this (grey).",
+           ignored: "If it did not matter, I would move like this (teal).",
            // the payload's own sentence names pool rows and scales: for the record (explanations.csv), not for here
            done: same ? `Whether ${the} mattered or not, I would move the same way here.`
-                      : `That was how I would move if ${the} mattered (purple), then if it did not (grey).` };
+                      : `That was how I would move if ${the} mattered (purple), then if it did not (teal).` };
 }
 
 function swatch(colour) { return el("span", { class: "swatch", style: `background: ${colour}` }); }
@@ -99,7 +99,7 @@ function pairButton(s, err) {
     err.textContent = "";
     const mark = (which) => {  // the path being drawn, in words, with its colour in the view
       const words = which && pairWords(s.visual)[which];
-      if (words) showing.replaceChildren(swatch(which === "matters" ? "rgb(118,42,131)" : "rgb(80,80,80)"), words);
+      if (words) showing.replaceChildren(swatch(which === "matters" ? "rgb(118,42,131)" : "rgb(0,150,140)"), words);
     };
     try {
       let state = await call("POST", "api/arm/counterfactual", headers, { step: s.key });
@@ -133,6 +133,9 @@ async function submit(answer, errorNode, button) {
   }
 }
 
+const DRAG_HINT = "Drag the blue square to move the cup over the table, the blue arrow to lift it, a ring to tilt " +
+  "it. Drag the background to look around.";
+
 async function showArm(on) {
   document.body.classList.toggle("with-arm", on);
   if (!on) { viewBox.hidden = true; return null; }
@@ -142,6 +145,9 @@ async function showArm(on) {
     viewFrame.src = arm.view;
   }
   viewBox.hidden = false;
+  // the hint says what can be done in the view now: before the demonstrations, only looking around
+  const drag = current && ["target", "demonstration"].includes(current.kind);
+  document.getElementById("view-hint").textContent = drag ? DRAG_HINT : "Drag the background to look around.";
   return arm;
 }
 
