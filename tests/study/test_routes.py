@@ -83,3 +83,66 @@ def test_a_screen_keeps_the_fields_of_its_kind_and_a_reply_only_what_the_route_r
     recruitment = client.get("/api/admin/recruitment", headers=admin).json()
     assert recruitment["configured"] is False and "link" not in recruitment and "platform" not in recruitment
     assert client.get("/api/ready").json() == {"ready": True, "rollout_tasks": 0, "error": None}
+
+
+def test_show_me_plays_the_current_visual_screens_pair_and_refuses_what_does_not_fit(tmp_path, monkeypatch):
+    """POST /api/arm/counterfactual: the participant's token, the current screen's key, a Visual screen with a
+    pair; then the pair plays on the arm and is recorded as shown (explanations.csv)."""
+    import time
+
+    from study_helpers import reaching
+
+    from asqrl.study.arm_view import ArmView
+    from asqrl.study.protocol import TLX_SCALES
+
+    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 0.5)
+    text = default_protocol(conditions=["unguided", "visual"]).replace("demonstrations_per_task = 3",
+                                                                      "demonstrations_per_task = 1")
+    env = get_environment("franka", pairs=60)
+    view = ArmView(env.arm)
+    store = Store(tmp_path / "study.sqlite")
+    try:
+        app = create_app(parse_protocol(tomllib.loads(text)), store, env.arm, "admin-secret", text, env, view)
+        app.state.study.prepare()
+        client = TestClient(app)
+        number, token = store.add_participant()
+        h = {"X-Token": token}
+        answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
+                   "target": {"target": "C"}, "emphasis": {"emphasised": []}, "tlx": {s: 50 for s in TLX_SCALES}}
+        refused_elsewhere = False
+        while True:
+            screen = client.get("/api/session", headers=h).json()
+            if screen["kind"] == "request" and screen["condition"] == "Visual":
+                break
+            if screen["kind"] == "request":  # Unguided: no explanation, nothing to show
+                reply = client.post("/api/arm/counterfactual", headers=h, json={"step": screen["key"]})
+                assert reply.status_code == 409 and "Visual" in reply.json()["detail"]
+                refused_elsewhere = True
+            if screen["kind"] == "demonstration":
+                t, q = reaching(env, screen["target"])
+                client.post(f"/api/admin/participants/{number}/demonstration", headers={"X-Admin-Token": "admin-secret"},
+                            json={"step": screen["key"], "t": t, "q": q})
+                continue
+            assert client.post("/api/session", headers=h, json={"step": screen["key"], "answer": answers.get(
+                screen["kind"], {})}).status_code == 200
+        assert screen["visual"]["pair"] and (refused_elsewhere or screen["position"] == 1)
+        assert client.post("/api/arm/counterfactual", json={"step": screen["key"]}).status_code == 401
+        for body in ({}, {"step": screen["key"], "extra": 1}, {"step": 3}):
+            assert client.post("/api/arm/counterfactual", headers=h, json=body).status_code == 422, body
+        reply = client.post("/api/arm/counterfactual", headers=h, json={"step": "1/Visual/laptop/target"})
+        assert reply.status_code == 409 and "not the current one" in reply.json()["detail"]
+        client.post("/api/arm", headers=h)  # the page opens the arm: the explanation is drawn for it
+        assert view.session(number).visual == screen["visual"]
+        reply = client.post("/api/arm/counterfactual", headers=h, json={"step": screen["key"]})
+        assert reply.status_code == 200 and reply.json()["playing"]
+        again = client.post("/api/arm/counterfactual", headers=h, json={"step": screen["key"]})
+        assert again.status_code == 409 and "already" in again.json()["detail"]
+        deadline = time.monotonic() + 20
+        while view.state(number)["playing"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not view.state(number)["playing"]
+        shown = [e for e in store.events() if e["event"] == "explanation counterfactual"]
+        assert len(shown) == 1 and shown[0]["detail"] == screen["visual"]["pair"]["sentence"]
+    finally:
+        view.close()
+        store.close()
