@@ -464,7 +464,9 @@ class ArmView:
             paths = [(which, pair[which]) for which in PAIR if isinstance(pair.get(which), dict)]
             if not paths:
                 raise AsqError("the robot has no counterfactual pair to show here")
-            if session.playing or session.recording:
+            if session.recording:
+                raise AsqError("a take is being recorded: press Stop first")
+            if session.playing:
                 raise AsqError("wait until the robot has finished showing its trajectory")
             session.playing = True
 

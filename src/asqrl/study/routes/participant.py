@@ -14,6 +14,7 @@ import secrets
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 
+from ...errors import AsqError
 from ..session import Conflict
 from .guards import arm_view_of, browser_tab, participant
 from .models import ArmState, OpenedArm, Played, Problem, Record, Screen, Submission, Take, TargetChoice
@@ -170,7 +171,10 @@ def counterfactual(request: Request, body: Played, who=Depends(participant)) -> 
     if arm_view.state(number)["playing"]:
         raise Conflict("the robot is showing it already")
     arm_view.explain(number, visual)
-    arm_view.show_pair(number)
+    try:
+        arm_view.show_pair(number)
+    except AsqError as exc:  # a take being recorded, or another play begun meanwhile: not now
+        raise Conflict(str(exc)) from None
     study.shown(number, "counterfactual", (visual["pair"].get("sentence") or visual.get("feature") or "")[:500])
     return arm_view.state(number)
 

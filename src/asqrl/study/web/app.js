@@ -119,6 +119,7 @@ function pairButton(s, err) {
   } }, "Show me");
   return [show, showing];
 }
+
 function errorLine() { return el("div", { class: "error", role: "alert" }); }
 
 async function submit(answer, errorNode, button) {
