@@ -309,3 +309,17 @@ def test_the_explanation_is_drawn_in_every_tab_and_show_me_plays_the_pair_one_pa
         session.clients.clear()
         session.drawn.clear()
         arm_view.explain(participant, None)
+
+
+def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
+    participant = 997
+    gizmo = SimpleNamespace(visible=True, position=None, wxyz=None)
+    session = arm_view.session(participant)
+    session.clients[1] = (SimpleNamespace(client_id=1, scene=Drawn()), [], gizmo)
+    try:
+        arm_view.grabbable(participant, False)
+        assert not gizmo.visible and not session.grab
+        arm_view.grabbable(participant, True)
+        assert gizmo.visible
+    finally:
+        session.clients.clear()

@@ -156,6 +156,7 @@ class ArmSession:
     visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
     drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
+    grab: bool = True  # the cup's handles are shown (the screen has something to drag)
 
 
 def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
@@ -368,8 +369,11 @@ class ArmView:
             marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
         start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN, shown[1])[2]
         frames = self.model.add_to(scene, q)
+        with session.lock:
+            grab = session.grab and not session.playing
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
-                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)))
+                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)),
+                                             visible=grab)
         gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase))
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
@@ -394,6 +398,15 @@ class ArmView:
             for client, _, _ in list(session.clients.values()):
                 self._draw_explanation(client, session)
             return True
+
+    def grabbable(self, participant: int, on: bool) -> None:
+        """Show the cup's handles in every tab (``on``: a screen where the cup is dragged) or hide them (the
+        robot's request: nothing to drag there, and the handles would hide the start of its trace)."""
+        session = self.session(participant)
+        with session.lock:
+            session.grab = on
+            for _, _, gizmo in list(session.clients.values()):
+                gizmo.visible = on and not session.playing
 
     def _draw_explanation(self, client, session: ArmSession) -> None:
         """Draw the session's explanation in one tab's scene, replacing what was drawn there before (the caller
@@ -498,7 +511,7 @@ class ArmView:
                     session.playing, session.showing = False, None
                     session.q = self.start_q.copy()
                     self._show(session, session.q, move_gizmo=True)
-                    gizmos(True)
+                    gizmos(session.grab)
                     for client, _, _ in list(session.clients.values()):
                         self._draw_explanation(client, session)  # the pair's paths go, the trace comes back
 

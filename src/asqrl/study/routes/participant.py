@@ -101,8 +101,11 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     number, order = who
     arm_view = arm_view_of(request)
     key = arm_view.claim(number, tab)
-    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen)
-    arm_view.explain(number, request.app.state.study.view(number, order).get("visual"))
+    screen = request.app.state.study.view(number, order)
+    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen), and no
+    # cup's handles at the robot's request (nothing to drag there)
+    arm_view.explain(number, screen.get("visual"))
+    arm_view.grabbable(number, screen["kind"] != "request")
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
 
 
