@@ -2,7 +2,10 @@
 
 A demonstration on the 3D arm is the take the server holds (``{"take": ID}``); one
 browser tab drives the arm at a time (``X-Tab``), and a request from another tab is a
-409 that says so.
+409 that says so. In a Visual condition the 3D view shows the current screen's
+explanation (its ``"visual"``) from the moment the page opens the arm (the trace is
+recorded as shown with the screen), and "Show me" plays its counterfactual pair,
+recorded as shown too (:meth:`asqrl.study.session.Study.shown`).
 """
 
 from __future__ import annotations
@@ -11,9 +14,10 @@ import secrets
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 
+from ...errors import AsqError
 from ..session import Conflict
 from .guards import arm_view_of, browser_tab, participant
-from .models import ArmState, OpenedArm, Problem, Record, Screen, Submission, Take, TargetChoice
+from .models import ArmState, OpenedArm, Played, Problem, Record, Screen, Submission, Take, TargetChoice
 
 router = APIRouter(responses={
     401: {"model": Problem, "description": "no participant has this token (X-Token)"},
@@ -26,12 +30,17 @@ NO_ARM = {404: {"model": Problem, "description": "this study has no arm in the b
 def get_session(request: Request, who=Depends(participant)) -> dict:
     """The participant's current screen."""
     number, order = who
-    study, shown = request.app.state.study, request.app.state.shown
-    out = study.view(number, order)
-    screen = out.get("key") or out["kind"]
-    if shown.get(number) != screen:  # the time spent on each screen is the gap to the next one
+    return given(request, number, request.app.state.study.view(number, order))
+
+
+def given(request: Request, number: int, out: dict) -> dict:
+    """The screen ``out`` the participant is given (by a GET, or as the reply to an answer), logged once when
+    it is new to them: the time spent on each screen is the gap to the next one, and a screen's log also records
+    the explanations it shows (:meth:`asqrl.study.session.Study.log`)."""
+    shown, screen = request.app.state.shown, out.get("key") or out["kind"]
+    if shown.get(number) != screen:
         shown[number] = screen
-        study.log(number, "screen", screen)
+        request.app.state.study.log(number, "screen", screen)
     return out
 
 
@@ -45,7 +54,7 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     study = request.app.state.study
     current, _, _ = study.current(number, order)
     if current is None or current.key != submission.step or current.kind != "demonstration":
-        return study.submit(number, order, submission.step, submission.answer)
+        return given(request, number, study.submit(number, order, submission.step, submission.answer))
     if study.protocol.arm == "real":
         raise HTTPException(status_code=403, detail="in this study your experimenter records your "
                                                     "demonstration on the robot; this page moves on by itself")
@@ -58,13 +67,13 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     take = arm_view.take(number)
     if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
         if study.store.answer(number, current.key) is not None:  # already recorded: a retry
-            return study.submit(number, order, current.key, answer, source="browser")
+            return given(request, number, study.submit(number, order, current.key, answer, source="browser"))
         raise Conflict("that take is no longer held (it was redone or replaced): record the demonstration "
                        "again")
     out = study.submit(number, order, current.key, {"t": take["t"], "q": take["q"], "take": take["id"]},
                        source="browser")
     arm_view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
-    return out
+    return given(request, number, out)
 
 
 def arm_state(request: Request, number: int, order: tuple[str, ...]) -> dict:
@@ -90,7 +99,13 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     """The participant's 3D view for this browser tab (``X-Tab``, the page's id for itself), which drives the
     arm from now on: where to load it (under the proxy's prefix, if any), and the take's state."""
     number, order = who
-    key = arm_view_of(request).claim(number, tab)
+    arm_view = arm_view_of(request)
+    key = arm_view.claim(number, tab)
+    screen = request.app.state.study.view(number, order)
+    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen), and no
+    # cup's handles at the robot's request (nothing to drag there)
+    arm_view.explain(number, screen.get("visual"))
+    arm_view.grabbable(number, screen["kind"] != "request")
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
 
 
@@ -141,6 +156,29 @@ def play(request: Request, who=Depends(participant)) -> dict:
     if screen.get("kind") != "request" or not trajectory:
         raise Conflict("the robot shows a trajectory only at a Rollout request")
     arm_view.play(number, trajectory["t"], trajectory["q"])
+    return arm_view.state(number)
+
+
+@router.post("/api/arm/counterfactual", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
+def counterfactual(request: Request, body: Played, who=Depends(participant)) -> dict:
+    """Play the current screen's counterfactual pair on the participant's arm ("Show me" in a Visual
+    condition: the best way if the feature mattered, then if it did not), and record that it was shown."""
+    number, order = who
+    arm_view, study = arm_view_of(request), request.app.state.study
+    screen = study.view(number, order)
+    if screen.get("key") != body.step:
+        raise Conflict(f"step {body.step[:60]!r} is not the current one ({screen.get('key') or screen['kind']})")
+    visual = screen.get("visual")
+    if not visual or not visual.get("pair"):
+        raise Conflict("the robot shows what it would do either way only with a Visual condition's explanation")
+    if arm_view.state(number)["playing"]:
+        raise Conflict("the robot is showing it already")
+    arm_view.explain(number, visual)
+    try:
+        arm_view.show_pair(number)
+    except AsqError as exc:  # a take being recorded, or another play begun meanwhile: not now
+        raise Conflict(str(exc)) from None
+    study.shown(number, "counterfactual", (visual["pair"].get("sentence") or visual.get("feature") or "")[:500])
     return arm_view.state(number)
 
 
