@@ -160,7 +160,7 @@ def test_the_demo_draws_the_explanation_and_adds_it_to_json(capsys, tmp_path):
     code, out, err = run(capsys, "demo", "--neglect", "obstacle", "--explain", "visual", "--plot", str(png))
     assert code == 0, err
     assert png.read_bytes()[:4] == b"\x89PNG"
-    assert "If distance to the obstacle mattered, I would take trajectory" in out
+    assert "If distance to the obstacle mattered, I would take another path than if it did not" in out
     assert f"Drew the explanation in {png}" in out
     code, out, err = run(capsys, "demo", "--neglect", "obstacle", "--explain", "--json")
     assert code == 0, err

@@ -175,12 +175,11 @@ def counterfactual_pair(phi: np.ndarray, groups: np.ndarray, theta: np.ndarray, 
 
 
 def _pair_sentence(description: str, matters: int, ignored: int, difference: float) -> str:
+    """The pair in words a participant can follow (no pool rows: those are in the dict)."""
     if matters == ignored:
-        return (f"Whether {description} mattered or not, I would take the same path (trajectory {matters}): "
-                f"here it makes no difference.")
-    return (f"If {description} mattered, I would take trajectory {matters}; if it did not, trajectory {ignored}. "
-            f"I predict the first scores {difference:.2f} better on {description} (summed along the path, on the "
-            f"pool's 0-1 scale).")
+        return f"Whether {description} mattered or not, I would take the same path: here it makes no difference."
+    return (f"If {description} mattered, I would take another path than if it did not: I predict it scores "
+            f"{difference:.2f} higher on {description} (summed along the path, on a 0-1 scale).")
 
 
 def explain(env, pool: TrajectoryPool, theta: np.ndarray, underspecified: Sequence[str], task: str,
