@@ -73,6 +73,11 @@ def test_a_five_condition_study_runs_end_to_end(tmp_path, env, capsys):
         demos = list(csv.DictReader(handle))
     asked = {(int(d["participant"]), d["task"]) for d in demos if d["condition"] == "Ask-first"}
     assert not noes & asked  # a "no": no demonstrations of that task
+    with open(tmp_path / "export" / "explanations.csv", newline="") as handle:
+        shown = list(csv.DictReader(handle))
+    # what each condition showed: the robot's sentence where it names the feature, the trace only in Visual
+    assert {s["condition"] for s in shown if s["what"] == "text"} == {"Explanation", "Visual", "Ask-first"}
+    assert {s["condition"] for s in shown if s["what"] == "trace"} == {"Visual"}
     data = StudyData.load(tmp_path / "export")
     rows = reward_improvement(data, env, env.make_pool(), repeats=2)
     assert len(rows) == 10 * 5 * 2  # every participant × condition × experimental task has a value
