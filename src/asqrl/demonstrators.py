@@ -9,7 +9,9 @@ distribution as n successive softmax draws, each excluding the ones before.
 
 Simulated and real demonstrators share :class:`Demonstrator`: asked for ``n``
 demonstrations, optionally focusing on some features, they answer with rows of
-the pool.
+the pool. The simulated human also answers yes/no questions "does this feature
+matter?" (:meth:`SimulatedHuman.answer`, for ASQ-AskFirst): truthfully (yes iff
+θ*_f ≠ 0), each answer flipped with a given error probability.
 """
 
 from __future__ import annotations
@@ -118,6 +120,23 @@ class SimulatedHuman:
             if np.any(self.theta_star[mask] != 0):
                 return np.where(mask, self.beta, 0.0)
         return np.where(self._neglected, 0.0, self.beta)
+
+    def answer(self, features: Sequence[str], rng: np.random.Generator, error: float = 0.0) -> dict[str, bool]:
+        """"Does {feature} matter for this task?" for each of ``features``: ``True`` (yes) iff θ*_f ≠ 0, each
+        answer wrong with probability ``error``.
+
+        One uniform number is drawn per feature of the pool (all of them, in pool order, whichever are asked),
+        so a feature's answer does not depend on which others are asked, and an answer wrong at one error
+        rate is wrong at every higher one (the same ``rng`` state).
+        """
+        if not (np.isfinite(error) and 0.0 <= error <= 1.0):
+            raise AsqError(f"the answer error rate must be a probability in [0, 1], got {error}")
+        unknown = [f for f in features if f not in self.pool.names]
+        if unknown:
+            raise AsqError(f"unknown feature {', '.join(map(repr, unknown))}; known: {', '.join(self.pool.names)}")
+        wrong = dict(zip(self.pool.names, rng.random(self.pool.k) < error))
+        matters = dict(zip(self.pool.names, self.theta_star != 0))
+        return {f: bool(matters[f] != wrong[f]) for f in features}
 
     def demonstrate(
         self,

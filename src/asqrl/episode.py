@@ -13,6 +13,8 @@ extra requests from another (restarted for every method, so two methods that ask
 the same questions get the same answers), and each method's own random choices
 (the random baselines' requests) come from a stream of (seed, condition, method).
 So running one method alone gives exactly its rows of a run with all five.
+ASQ-AskFirst's yes/no answers come from a stream of their own (:func:`answer_stream`),
+drawn only when that method runs, so adding it changes no other method's rows.
 
 This module knows nothing of environments: it takes the pool, the references,
 the person's true weights and rationality, the rationality levels and the learner.
@@ -29,18 +31,19 @@ import numpy as np
 from .artefacts import artefact_key
 from .joint import JointReferences
 from .demonstrators import SimulatedHuman
+from .errors import AsqError
 from .detection import Detection, Prior, detect
 from .evaluation import TOP_K, normalized_reward
 from .features import join_names
 from .irl import WeightedMaxEntIRL
-from .methods import METHODS, Plan, make_plan
+from .methods import ASK_FIRST, METHODS, Plan, make_plan
 from .pool import TrajectoryPool
 from .query import Query, explanation, make_query
 from .reference import ReferenceDistributions
 from .weighting import Rationality
 
 #: The methods whose questions come from the detector (the others use the truth or chance).
-USES_DETECTOR = ("ASQ", "ASQ-Unweighted")
+USES_DETECTOR = ("ASQ", "ASQ-Unweighted", ASK_FIRST)
 #: Part of every episode's key: bump it when the episode code changes what an episode gives, so that
 #: stored episodes and tunings made by older code are not reused.
 EPISODE_VERSION = 1
@@ -69,6 +72,11 @@ def demonstration_streams(seed: int, condition: Sequence[str]) -> tuple[np.rando
     """Generators for the initial demonstrations and for the answers to extra requests."""
     children = np.random.SeedSequence([seed, _code(join_names(condition))]).spawn(2)
     return np.random.default_rng(children[0]), np.random.default_rng(children[1])
+
+
+def answer_stream(seed: int, condition: Sequence[str]) -> np.random.Generator:
+    """The generator of the simulated person's yes/no answers (ASQ-AskFirst's questions) in one episode."""
+    return np.random.default_rng(np.random.SeedSequence([seed, _code(join_names(condition)), _code("answers"), 1]))
 
 
 def method_stream(seed: int, condition: Sequence[str], method: str) -> np.random.Generator:
@@ -126,6 +134,8 @@ class Episodes:
     irl: the learner (its Adam settings).
     config: numbers of demonstrations, methods, evaluation split.
     prior: P(φ_hyp) over the analysed features (uniform when ``None``).
+    answer_error: the probability that the person answers a yes/no question wrongly (ASQ-AskFirst's
+        "does it matter?"); part of :meth:`key` only when ASQ-AskFirst is among the methods, since only it asks.
     """
 
     pool: TrajectoryPool
@@ -137,12 +147,18 @@ class Episodes:
     config: EpisodeConfig = EpisodeConfig()
     prior: Prior | None = None
     joint: JointReferences | None = None  # given: the joint detector (asqrl.joint) instead of the paper's
+    answer_error: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.answer_error) and 0.0 <= self.answer_error <= 1.0):
+            raise AsqError(f"the answer error rate must be a probability in [0, 1], got {self.answer_error}")
 
     def key(self) -> str:
         """Content hash of everything that decides an episode's results but its (condition, seed)."""
         parts = ("episodes", EPISODE_VERSION, self.pool.fingerprint(), self.references.key(), self.theta_star,
                  float(self.beta), self.levels, self.irl, self.config, self.prior)
-        return artefact_key(*parts, *(("joint", self.joint.key()) if self.joint is not None else ()))
+        asks = ("answer_error", float(self.answer_error)) if ASK_FIRST in self.config.methods else ()
+        return artefact_key(*parts, *(("joint", self.joint.key()) if self.joint is not None else ()), *asks)
 
     def plan(self, condition: Sequence[str], seed: int) -> EpisodeRuns:
         """Demonstrate, detect and ask for every method: everything but the learning."""
@@ -153,10 +169,12 @@ class Episodes:
         initial = human.demonstrate(config.n_init, rng=rng_init)
         detection = detect(pool.phi_all[initial], self.references, self.prior, names=pool.names, joint=self.joint)
         answers = rng_extra.bit_generator.state
+        said = (human.answer(detection.underspecified, answer_stream(seed, condition), self.answer_error)
+                if ASK_FIRST in config.methods else None)  # "does it matter?", only when a method asks it
         plans, extra, runs, problems = {}, {}, [], []
         for method in config.methods:
             plan = make_plan(method, pool.names, detection.underspecified, condition, config.n_extra,
-                             method_stream(seed, condition, method))
+                             method_stream(seed, condition, method), said if method == ASK_FIRST else None)
             rng_extra.bit_generator.state = answers
             given = list(initial)
             for request in plan.requests:
@@ -164,7 +182,7 @@ class Episodes:
             plans[method], extra[method] = plan, np.asarray(given[config.n_init:], dtype=int)
             for n in config.points():
                 runs.append(Run(method, n, plan.asked(pool.names, n)))
-                problems.append((pool.phi_all[given[: config.n_init + n]],
+                problems.append((pool.phi_all[given[: config.n_init + plan.used(n)]],
                                  plan.rationalities(pool.names, config.n_init, n, self.levels)))
         return EpisodeRuns(condition, seed, detection, initial, plans, extra, runs, problems)
 

@@ -42,6 +42,50 @@ def positive_float(text: str) -> float:
 positive_float.__name__ = "number"
 
 
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (0.0 <= value <= 1.0):  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be a probability between 0 and 1, got {text}")
+    return value
+
+
+probability.__name__ = "probability"
+
+
+def method_list(text: str) -> tuple[str, ...]:
+    """``--methods``: names separated by commas; a list starting with ``+`` adds to the paper's five."""
+    from ..methods import parse_methods
+
+    try:
+        return parse_methods(text)
+    except AsqError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+method_list.__name__ = "method list"
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--methods`` and ``--answer-error``: which methods a sweep runs (the opt-in ASQ-AskFirst among them)."""
+    parser.add_argument("--methods", type=method_list, metavar="LIST",
+                        help="methods to run, comma-separated (ASQ, ASQ-Unweighted, Random-Demo, Random-Feat, "
+                             "Oracle, ASQ-AskFirst); a list starting with + adds to the five, e.g. +ASQ-AskFirst "
+                             "(default: the paper's five; β is tuned for ASQ whichever are run)")
+    parser.add_argument("--answer-error", type=probability, default=0.0, metavar="P",
+                        help="ASQ-AskFirst: probability that the simulated person answers a yes/no question "
+                             "'does this feature matter?' wrongly (default: 0)")
+
+
+def chosen_methods(args: argparse.Namespace) -> tuple[str, ...]:
+    """The methods of ``--methods``, the paper's five when it is not given."""
+    from ..methods import METHODS
+
+    return METHODS if args.methods is None else args.methods
+
+
 def beta(text: str) -> float | str:
     """``auto`` or a positive number."""
     return "auto" if text.strip().lower() == "auto" else positive_float(text)

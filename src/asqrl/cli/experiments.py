@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from ..errors import AsqError
-from .arguments import (add_detector_argument, add_env_argument, add_features_argument, add_run_arguments,
-                        int_at_least, is_arm, run_resources)
+from .arguments import (add_detector_argument, add_env_argument, add_features_argument, add_method_arguments,
+                        add_run_arguments, chosen_methods, int_at_least, is_arm, run_resources)
 from .output import detection_json, print_posterior, print_variances, warn_floored
 
 
@@ -93,9 +93,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from ..experiments.experiment import run_experiment
 
     out = args.out or f"runs/{Path(args.env).stem}"  # a scene file's runs go under its name
+    methods = chosen_methods(args)
     jobs, address = run_resources(args)
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=jobs,
-                            executor=args.executor, detector=args.detector, ray_address=address)
+                            executor=args.executor, detector=args.detector, ray_address=address,
+                            methods=methods, answer_error=args.answer_error, relevance=args.relevance)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -104,9 +106,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from ..experiments.reproduce import reproduce
 
+    methods = chosen_methods(args)
     jobs, address = run_resources(args)
     result = reproduce(args.out, quick=args.quick, jobs=jobs, progress=not args.quiet, executor=args.executor,
-                       detector=args.detector, seeds=args.seeds, ray_address=address)
+                       detector=args.detector, seeds=args.seeds, ray_address=address, methods=methods,
+                       answer_error=args.answer_error)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
@@ -140,6 +144,11 @@ def add_experiment(sub) -> None:
                                          "franka or a scene file")
     experiment.add_argument("--seeds", type=int_at_least(1), default=5, help="number of seeds (default: 5)")
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
+    experiment.add_argument("--relevance", choices=("auto", "none"), default="auto",
+                            help="auto: where the setting has distractors (jaco8), filter them by relevance first "
+                                 "(the language model when one is configured, else the static labels); none: the "
+                                 "detector analyses every feature, distractors included (default: auto)")
+    add_method_arguments(experiment)
     add_features_argument(experiment)
     add_run_arguments(experiment)
     experiment.set_defaults(func=cmd_experiment)
@@ -153,6 +162,7 @@ def add_reproduce(sub) -> None:
     reproduce.add_argument("--quick", action="store_true", help="reduced version (2 seeds, small Jaco pool) for CI")
     reproduce.add_argument("--seeds", type=int_at_least(1),
                            help="seeds per condition (default: 5, the paper's; 2 with --quick)")
+    add_method_arguments(reproduce)
     add_run_arguments(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
 

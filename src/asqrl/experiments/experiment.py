@@ -10,6 +10,12 @@ first. Writes, into the output folder:
 * ``references.json`` and ``tuning.json``: the fitted references and the tuning table,
   reused when the command is run again on the same pool;
 * ``episodes/``: every finished episode, so an interrupted run resumes where it stopped.
+
+Opt-in: ``methods`` adds ASQ-AskFirst (:mod:`asqrl.methods`; ``answer_error`` is its
+simulated person's error rate, and ``summary.md`` then also gives the mean numbers
+of extra demonstrations and questions), and ``relevance="none"`` turns off the
+relevance filtering of a setting with distractors, so the detector analyses every
+feature and may name a distractor.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from ..detection import DETECTORS, FactorisedPrior
 from ..envs.base import Environment, get_environment
 from ..episode import EpisodeConfig
 from ..files import atomic_write
-from ..methods import METHODS
+from ..methods import ALL_METHODS, ASK_FIRST, METHODS
 from ..pool import TrajectoryPool
 from ..errors import AsqError
 from ..joint import JointReferences, cached_joint_references
@@ -57,6 +63,15 @@ def summary_table(rows: list[dict]) -> dict[str, dict[int, tuple[float, float]]]
     return {m: {n: mean_and_se(v) for n, v in sorted(by_n.items())} for m, by_n in grouped.items()}
 
 
+def cost_table(rows: list[dict]) -> dict[str, dict[int, tuple[float, float]]]:
+    """Mean extra demonstrations actually given and mean questions asked, per method and n_extra (rows that
+    have the ASQ-AskFirst columns)."""
+    grouped: dict[str, dict[int, list[tuple[int, int]]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        grouped[r["method"]][int(r["n_extra"])].append((int(r["demonstrations"]), int(r["questions"])))
+    return {m: {n: tuple(np.mean(v, axis=0).tolist()) for n, v in sorted(by_n.items())} for m, by_n in grouped.items()}
+
+
 def summary_markdown(rows: list[dict], levels: Rationality, title: str) -> str:
     table = summary_table(rows)
     ns = sorted({int(r["n_extra"]) for r in rows})
@@ -65,8 +80,16 @@ def summary_markdown(rows: list[dict], levels: Rationality, title: str) -> str:
              "Mean normalised reward ± standard error over conditions and seeds (test split).", "",
              "| method | " + " | ".join(f"{n} extra" for n in ns) + " |",
              "|---|" + "---|" * len(ns)]
-    for m in [m for m in METHODS if m in table]:
+    for m in [m for m in ALL_METHODS if m in table]:
         lines.append(f"| {m} | " + " | ".join(f"{table[m][n][0]:.3f} ± {table[m][n][1]:.3f}" for n in ns) + " |")
+    if rows and "questions" in rows[0]:
+        cost = cost_table(rows)
+        lines += ["", "Mean extra demonstrations actually given + yes/no questions asked (ASQ-AskFirst asks one "
+                  "question per detected feature before any demonstration, and requests none when every answer "
+                  "is no).", "",
+                  "| method | " + " | ".join(f"{n} extra" for n in ns) + " |", "|---|" + "---|" * len(ns)]
+        for m in [m for m in ALL_METHODS if m in cost]:
+            lines.append(f"| {m} | " + " | ".join(f"{cost[m][n][0]:.2f} + {cost[m][n][1]:.2f}" for n in ns) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -82,18 +105,28 @@ class Setting:
     joint: JointReferences | None = None  # the joint detector's references, when it is the one chosen
 
 
+#: ``relevance`` of :func:`prepare_setting`: the experiments' rule (language model, else static labels), or none.
+RELEVANCE_MODES = ("auto", "none")
+
+
 def prepare_setting(env: Environment, out: Path | None, n_init: int = 10, progress: bool = False,
-                    detector: str = "independent") -> Setting:
+                    detector: str = "independent", relevance: str = "auto") -> Setting:
     """Make the pool and the references; filter by relevance where the setting has distractors (θ* = 0).
 
+    ``relevance="none"`` skips the filtering: the detector analyses every feature (uniform prior), so it
+    can name a distractor, and the rows record the relevance source ``none``.
     The references are kept in ``out/references.json`` (the joint detector's in
     ``out/joint_references.json``), or in the cache folder when ``out`` is ``None``.
     """
     if detector not in DETECTORS:
         raise AsqError(f"unknown detector {detector!r}; choose {' or '.join(DETECTORS)}")
+    if relevance not in RELEVANCE_MODES:
+        raise AsqError(f"unknown relevance mode {relevance!r}; choose {' or '.join(RELEVANCE_MODES)}")
     pool = env.make_pool()
     prior, source, analysed = None, None, pool
-    if np.any(env.theta_star == 0):
+    if np.any(env.theta_star == 0) and relevance == "none":
+        source = "none"
+    elif np.any(env.theta_star == 0):
         relevance = resolve_relevance(env.relevance_task())
         kept, prior = relevance_prior(relevance, pool.names)
         analysed, source = pool.select(kept), relevance.source
@@ -119,15 +152,18 @@ def sweep_setting(
     progress: bool = False,
     quick_tuning: bool = False,
     label: str = "",
+    answer_error: float = 0.0,
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
-    The tuning is recorded in ``out/tuning.json`` and finished episodes under
-    ``out/episodes``; both are reused on a rerun with the same inputs.
+    The tuning (ASQ alone, whatever ``config.methods``) is recorded in ``out/tuning.json`` and finished
+    episodes under ``out/episodes``; both are reused on a rerun with the same inputs. ``answer_error``
+    is the simulated person's error rate on ASQ-AskFirst's yes/no questions.
     """
     s = setting
     labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
-    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint)
+    template = replace(environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint),
+                       answer_error=answer_error)
     levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
                                       quick=quick_tuning, executor=executor)
     episodes = replace(template, levels=levels)
@@ -152,6 +188,9 @@ def run_experiment(
     executor: str = "local",
     detector: str = "independent",
     ray_address: str | None = None,
+    methods: Sequence[str] = METHODS,
+    answer_error: float = 0.0,
+    relevance: str = "auto",
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -159,19 +198,28 @@ def run_experiment(
     features are first filtered by relevance: the language model when one is
     configured (``OPENAI_BASE_URL`` or ``ASQ_LLM_MODEL``), else the environment's
     static labels; the source is recorded in ``results.csv`` and ``summary.md``.
+    ``relevance="none"`` analyses every feature instead. ``methods`` (default the
+    five) may add ASQ-AskFirst, whose person answers wrongly with probability ``answer_error``.
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
-    setting = prepare_setting(env, out, n_init, progress, detector)
-    config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
+    setting = prepare_setting(env, out, n_init, progress, detector, relevance)
+    config = EpisodeConfig(n_init=n_init, n_extra=n_extra, methods=tuple(methods))
     rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
-                                        make_executor(executor, jobs, ray_address), progress)
+                                        make_executor(executor, jobs, ray_address), progress,
+                                        answer_error=answer_error)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)
     text = summary_markdown(rows, levels, title)
     text += f"\nDetector: {detector}.\n"
-    if setting.relevance_source:
+    if ASK_FIRST in config.methods:
+        text += f"\n{ASK_FIRST}: the simulated person answers each yes/no question wrongly with probability " \
+                f"{answer_error:g}.\n"
+    if setting.relevance_source == "none":
+        text += (f"\nRelevance filtering: none; features analysed by the detector: "
+                 f"{', '.join(setting.references.names)}.\n")
+    elif setting.relevance_source:
         text += (f"\nRelevance source: {setting.relevance_source}; features analysed by the detector: "
                  f"{', '.join(setting.references.names)}.\n")
     atomic_write(out / "summary.md", lambda f: f.write(text))

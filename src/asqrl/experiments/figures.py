@@ -23,6 +23,7 @@ COLORS = {
     "Random-Demo": "#1f77b4",
     "Random-Feat": "#2ca02c",
     "Oracle": "#7f7f7f",
+    "ASQ-AskFirst": "#9467bd",
 }
 
 

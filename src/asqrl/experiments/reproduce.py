@@ -18,6 +18,11 @@ one, per condition), one PNG per paper figure, and ``report.md``. Each setting k
 its references, tuning and finished episodes in a subfolder, so an interrupted run
 resumes. ``quick`` is a reduced version for CI: 2 seeds, a 300-pair Jaco pool and
 β tuned on one seed.
+
+``methods`` may add the opt-in ASQ-AskFirst (``+ASQ-AskFirst`` on the command line),
+whose simulated person answers its yes/no questions wrongly with probability
+``answer_error``; ``results.csv`` then has the columns ``questions``,
+``demonstrations`` and ``irrelevant`` (:mod:`asqrl.experiments.results`).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from pathlib import Path
 from ..envs.base import get_environment
 from ..errors import AsqError
 from ..files import atomic_write, write_rows
-from ..methods import METHODS
+from ..methods import ALL_METHODS, ASK_FIRST, METHODS
 from ..episode import EpisodeConfig
 from .executors import make_executor
 from .experiment import prepare_setting, summary_table, sweep_setting
@@ -94,7 +99,7 @@ def _markdown_summary(summary: list[dict]) -> str:
         cell = {(r["underspecified"], r["method"], r["n_extra"]): f"{float(r['mean']):.3f} ± {float(r['se']):.3f}"
                 for r in items}
         for condition in dict.fromkeys(r["underspecified"] for r in items):
-            for method in METHODS:
+            for method in ALL_METHODS:
                 if (condition, method, ns[0]) in cell:
                     lines.append(f"| {condition} | {method} | " +
                                  " | ".join(cell[condition, method, n] for n in ns) + " |")
@@ -104,17 +109,19 @@ def _markdown_summary(summary: list[dict]) -> str:
 
 def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int = 1,
               progress: bool = True, executor: str = "local", detector: str = "independent",
-              seeds: int | None = None, ray_address: str | None = None) -> dict:
+              seeds: int | None = None, ray_address: str | None = None, methods: tuple[str, ...] = METHODS,
+              answer_error: float = 0.0) -> dict:
     """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes.
 
     ``seeds`` defaults to the paper's 5 (2 when ``quick``); the summaries' standard
-    errors and the figures use however many were run.
+    errors and the figures use however many were run. ``methods`` defaults to the
+    five; ``answer_error`` is ASQ-AskFirst's person's error rate on its questions.
     """
     out = Path(out)
     if seeds is not None and seeds < 1:
         raise AsqError(f"seeds must be at least 1, got {seeds}")
     seeds = seeds if seeds is not None else (2 if quick else 5)
-    config = EpisodeConfig(n_init=10, n_extra=5)
+    config = EpisodeConfig(n_init=10, n_extra=5, methods=tuple(methods))
     all_rows: list[dict] = []
     info = {}
     started = time.perf_counter()
@@ -126,7 +133,7 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         setting = prepare_setting(env, folder, config.n_init, progress, detector)
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
         rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs, ray_address),
-                                        progress, quick_tuning=quick, label=spec.name)
+                                        progress, quick_tuning=quick, label=spec.name, answer_error=answer_error)
         for r in rows:
             r.setdefault("relevance_source", "none")
         all_rows += rows
@@ -147,17 +154,21 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         f"| {d['setting']} | {d['underspecified']} | {d['correct']} / {d['episodes']} |" for d in detection]
     atomic_write(out / "detection.md", lambda f: f.write("\n".join(det_md) + "\n"))
     total = time.perf_counter() - started
-    atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds, detector)))
+    atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds, detector,
+                                                              tuple(methods), answer_error)))
     return {"settings": info, "seconds": total, "detector": detector}
 
 
 def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int,
-            detector: str = "independent") -> str:
+            detector: str = "independent", methods: tuple[str, ...] = METHODS, answer_error: float = 0.0) -> str:
     which = ("the paper's (independent per-feature likelihoods)" if detector == "independent"
              else "the joint one (a Gaussian of the log-variance vector per hypothesis), not the paper's")
+    named = "five methods" if methods == METHODS else f"methods {', '.join(methods)}"
+    if ASK_FIRST in methods:
+        named += f" ({ASK_FIRST}'s simulated person answers wrongly with probability {answer_error:g})"
     lines = ["# ASQ: the paper's simulated experiments", "",
              f"{'Quick (reduced) run' if quick else 'Full-scale run'}: {seeds} seeds, 10 initial and 0-5 extra "
-             f"demonstrations, five methods. Detector: {which}. Total time {total:.0f} s.", "",
+             f"demonstrations, {named}. Detector: {which}. Total time {total:.0f} s.", "",
              "| setting | trajectories | relevance | analysed features | beta_high | beta_low | time (s) |",
              "|---|---|---|---|---|---|---|"]
     for name, s in info.items():
@@ -170,7 +181,7 @@ def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int
         lines += [f"## {name}: {s['caption']}", "", f"![{name}]({s['figure']})", "",
                   "Mean ± standard error over conditions and seeds:", "",
                   "| method | " + " | ".join(f"{n} extra" for n in ns) + " |", "|---|" + "---|" * len(ns)]
-        for m in METHODS:
+        for m in ALL_METHODS:
             if m in s["table"]:
                 lines.append(f"| {m} | " + " | ".join(f"{s['table'][m][n][0]:.3f} ± {s['table'][m][n][1]:.3f}"
                                                     for n in ns) + " |")
