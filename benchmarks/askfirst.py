@@ -82,16 +82,16 @@ def figure(curves: dict[str, list[dict]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.9), sharey=True)
-    shades = {"unfiltered": ["#54278f", "#807dba", "#bcbddc", "#dadaeb"],  # ASQ-AskFirst: purple, green
-              "filtered": ["#006d2c", "#41ab5d", "#a1d99b", "#c7e9c0"]}
     errors = sorted({float(k.split()[-1]) for k in curves if k.startswith(ASK_FIRST)})
+    depth = np.linspace(0.95, 0.45, max(len(errors), 2))  # ASQ-AskFirst: darker for fewer wrong answers
+    shades = {"unfiltered": plt.cm.Purples(depth), "filtered": plt.cm.Greens(depth)}
     for label, rows in curves.items():
         stats = summarise(rows)
         setting = label.split(", ")[1]
         if label.startswith("ASQ,"):
             color, style = {"filtered": "#d62728", "unfiltered": "#ff7f0e"}[setting], "-"
         else:
-            color = shades[setting][min(errors.index(float(label.split()[-1])), 3)]
+            color = shades[setting][errors.index(float(label.split()[-1]))]
             style = "-" if setting == "unfiltered" else "--"
         y = np.array([s["mean"] for s in stats])
         se = np.array([s["se"] for s in stats])

@@ -195,3 +195,26 @@ def test_asq_experiment_runs_ask_first_and_records_questions_and_demonstrations(
     questions = np.mean([int(r["questions"]) for r in rows if r["method"] == ASK_FIRST and r["n_extra"] == "0"])
     assert f"| ASQ-AskFirst | 0.00 + {questions:.2f} |" in summary
     assert "wrongly with probability 0.5" in summary
+
+
+def test_relevance_none_analyses_the_distractors_too(tmp_path, monkeypatch):
+    """`asq experiment --relevance none`: every feature reaches the detector; auto filters by the labels."""
+    from asqrl.envs.base import Environment
+    from asqrl.experiments.experiment import prepare_setting
+    from asqrl.relevance.task import RelevanceTask
+
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    monkeypatch.delenv("ASQ_LLM_MODEL", raising=False)
+    names = ("goal", "obstacle", "lamp")
+    raw = np.random.default_rng(3).random((300, 3))
+    task = RelevanceTask("reach the goal", names, ("the goal", "the obstacle", "a lamp"),
+                         {"goal": 1, "obstacle": 1, "lamp": 0}, "test")
+    env = Environment("toy", tuple(Feature(n) for n in names), "reach the goal", np.array([1.0, 1.0, 0.0]), 50.0,
+                      50, 0.01, lambda **_: TrajectoryPool(raw, [Feature(n) for n in names]), relevance=task)
+    unfiltered = prepare_setting(env, tmp_path / "none", relevance="none")
+    assert unfiltered.references.names == names and unfiltered.prior is None
+    assert unfiltered.relevance_source == "none"
+    filtered = prepare_setting(env, tmp_path / "auto")
+    assert filtered.references.names == ("goal", "obstacle") and filtered.relevance_source == "static"
+    with pytest.raises(AsqError, match="unknown relevance mode 'some'"):
+        prepare_setting(env, tmp_path / "x", relevance="some")
