@@ -53,20 +53,25 @@ def run(runs: Path, seeds: int, errors: list[float], jobs: int, pairs: int | Non
 def summarise(rows: list[dict]) -> list[dict]:
     """Per n_extra: mean and standard error of the reward, mean demonstrations and questions, episodes."""
     by_n: dict[int, list[dict]] = defaultdict(list)
+    last: dict[tuple[str, str], dict] = {}  # each episode's row at its largest n_extra
     for r in rows:
         by_n[int(r["n_extra"])].append(r)
+        key = (r["underspecified"], r["seed"])
+        if key not in last or int(r["n_extra"]) > int(last[key]["n_extra"]):
+            last[key] = r
+    stopped = float(np.mean([int(r["demonstrations"]) == 0 < int(r["n_extra"]) for r in last.values()]))
     out = []
     for n, items in sorted(by_n.items()):
         mean, se = mean_and_se([float(r["normalized_reward"]) for r in items])
         out.append({"n": n, "mean": mean, "se": se, "episodes": len(items),
                     "demonstrations": float(np.mean([int(r["demonstrations"]) for r in items])),
                     "questions": float(np.mean([int(r["questions"]) for r in items])),
-                    "stopped": float(np.mean([r["asked"] == "none" for r in items]))})
+                    "stopped": stopped})
     return out
 
 
 def table(curves: dict[str, list[dict]]) -> str:
-    lines = ["| curve | n_extra | reward | extra demonstrations | questions | no demonstration asked for |",
+    lines = ["| curve | n_extra | reward | extra demonstrations | questions | episodes that asked for no demonstration |",
              "|---|---|---|---|---|---|"]
     for label, rows in curves.items():
         for s in summarise(rows):
@@ -81,7 +86,7 @@ def figure(curves: dict[str, list[dict]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.9), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12.0, 4.0), sharey=True)
     errors = sorted({float(k.split()[-1]) for k in curves if k.startswith(ASK_FIRST)})
     depth = np.linspace(0.95, 0.45, max(len(errors), 2))  # ASQ-AskFirst: darker for fewer wrong answers
     shades = {"unfiltered": plt.cm.Purples(depth), "filtered": plt.cm.Greens(depth)}
@@ -104,10 +109,11 @@ def figure(curves: dict[str, list[dict]], path: Path) -> None:
     axes[0].set_ylabel("normalised reward (test)")
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7, loc="lower right")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="center right")
     fig.suptitle("jaco8, one feature underspecified: ASQ with and without the relevance filter, and ASQ-AskFirst",
                  fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.81, 1))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
