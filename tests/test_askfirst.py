@@ -218,3 +218,12 @@ def test_relevance_none_analyses_the_distractors_too(tmp_path, monkeypatch):
     assert filtered.references.names == ("goal", "obstacle") and filtered.relevance_source == "static"
     with pytest.raises(AsqError, match="unknown relevance mode 'some'"):
         prepare_setting(env, tmp_path / "x", relevance="some")
+
+
+def test_the_reproduction_report_names_the_methods_only_when_they_are_not_the_five():
+    from asqrl.experiments.reproduce import _report
+
+    assert "demonstrations, five methods. Detector" in _report({}, [], 1.0, False, 2)
+    text = _report({}, [], 1.0, False, 2, methods=(*METHODS, ASK_FIRST), answer_error=0.1)
+    assert "methods ASQ, ASQ-Unweighted, Random-Demo, Random-Feat, Oracle, ASQ-AskFirst (ASQ-AskFirst's " \
+           "simulated person answers wrongly with probability 0.1)" in text
