@@ -76,6 +76,7 @@ def demonstration_streams(seed: int, condition: Sequence[str]) -> tuple[np.rando
 
 def answer_stream(seed: int, condition: Sequence[str]) -> np.random.Generator:
     """The generator of the simulated person's yes/no answers (ASQ-AskFirst's questions) in one episode."""
+    # four words, where a method's stream has three: no method name can make it collide with this one
     return np.random.default_rng(np.random.SeedSequence([seed, _code(join_names(condition)), _code("answers"), 1]))
 
 
