@@ -27,12 +27,23 @@ handlers that use them.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
 from collections.abc import Sequence
 
 from ..errors import AsqError
 from . import detection, experiments, pools, recordings, stats, study
 from .output import note
+
+#: BLAS threading variables the command sets to 1 unless they are set already, before numpy loads (none of
+#: the modules imported above loads it).
+#: The work is many small matrix products (the IRL engine's blocks are about 65,536 logits, and each
+#: sweep worker is its own process), where BLAS threads only contend: on 2 shared cores a Jaco
+#: 8-feature episode took 20x as long with OpenBLAS's default threads (benchmarks/profile_reproduce.py).
+SINGLE_THREADED_BLAS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
+for _variable in SINGLE_THREADED_BLAS:
+    os.environ.setdefault(_variable, "1")
 
 EXIT_BAD_INPUT = 2
 #: the commands in the order ``asq --help`` lists them
