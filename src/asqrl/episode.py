@@ -177,6 +177,29 @@ class Episodes:
         return EpisodeResult(episode, theta, reward)
 
 
+def run_together(episodes: Sequence[tuple[Episodes, Sequence[str], int]]) -> list[EpisodeResult]:
+    """:meth:`Episodes.run` for many (family, condition, seed) episodes whose families share the pool and the
+    learner, with all their runs learned in one batch (so identical runs, across episodes too, are learned once).
+
+    Each result equals the episode's :meth:`Episodes.run` up to the rounding of the batch (its θ, not its
+    rows: the tests compare the rows).
+    """
+    if not episodes:
+        return []
+    first = episodes[0][0]
+    if any(e.pool is not first.pool or e.irl != first.irl for e, _, _ in episodes):
+        raise ValueError("run_together needs episodes that share the pool and the learner")
+    plans = [e.plan(condition, seed) for e, condition, seed in episodes]
+    theta = first.irl.fit_many([p for plan in plans for p in plan.problems], first.pool.phi("train")).theta
+    results, start = [], 0
+    for (e, _, _), plan in zip(episodes, plans):
+        mine, start = theta[start:start + len(plan.problems)], start + len(plan.problems)
+        phi = e.pool.phi(e.config.split)
+        reward = np.array([normalized_reward(t, phi, e.theta_star, e.config.top_k) for t in mine])
+        results.append(EpisodeResult(plan, mine, reward))
+    return results
+
+
 @dataclass
 class EpisodeReport:
     """What ASQ did in one episode, for people (``asq demo``); indices are pool rows.

@@ -68,6 +68,30 @@ def test_episodes_are_reproducible(episodes, rows):
     assert run_episode(episodes, ("obstacle",), 0, LABELS) == rows
 
 
+def test_episodes_learned_together_give_the_rows_of_each_alone(episodes):
+    """A sweep learns a condition's seeds, and a tuning its candidates, in one batch: the rows are each episode's."""
+    from dataclasses import replace
+
+    from asqrl.experiments.runner import run_sweeps
+
+    other = replace(episodes, levels=Rationality(5.0, 0.0))
+    together = run_sweeps([episodes, other], CONDITIONS, (0, 1), LABELS)
+    for family, rows in zip((episodes, other), together):
+        assert rows == [r for c in CONDITIONS for seed in (0, 1) for r in run_episode(family, c, seed, LABELS)]
+    assert sweep(episodes) == together[0]
+
+
+def test_run_sweeps_cuts_tasks_by_size_alone(episodes, monkeypatch):
+    from asqrl.experiments import runner as runner_module
+
+    sizes = []
+    real = runner_module.run_together
+    monkeypatch.setattr(runner_module, "run_together", lambda eps: sizes.append(len(eps)) or real(eps))
+    monkeypatch.setattr(runner_module, "BATCH_PROBLEMS", 2 * len(METHODS) * 3)  # two episodes per task
+    sweep(episodes, seeds=(0, 1, 2))
+    assert sizes == [2, 1, 2, 1]  # per condition: seeds 0 and 1 together, then seed 2
+
+
 def test_tuning_scores_on_validation_never_on_test(episodes, grid_pool, monkeypatch):
     from asqrl import episode as episode_module
 
@@ -118,8 +142,8 @@ def test_parallel_and_resumed_sweeps_equal_a_plain_one(episodes, tmp_path, monke
     with pytest.raises(KeyboardInterrupt):
         sweep(episodes, store=store, on_episode=interrupt_after_two)
     ran = []
-    real = runner.run_episode
-    monkeypatch.setattr(runner, "run_episode", lambda e, c, s, lab: ran.append((c, s)) or real(e, c, s, lab))
+    real = runner.run_together
+    monkeypatch.setattr(runner, "run_together", lambda episodes: ran.extend(episodes) or real(episodes))
     assert sweep(episodes, store=store) == plain
     assert len(ran) == 2  # the two episodes finished before the interruption were not run again
     assert sweep(episodes, store=store) == plain
@@ -159,14 +183,14 @@ def test_a_store_is_named_by_every_input(episodes, tmp_path):
 
 
 def test_an_error_in_a_worker_stops_the_sweep_and_leaves_no_worker(episodes, monkeypatch):
-    real = runner.run_episode
+    real = runner.run_together
 
-    def fails_on_seed_1(episodes, condition, seed, labels):
-        if seed == 1:
+    def fails_on_seed_1(episodes):
+        if any(seed == 1 for _, _, seed in episodes):
             raise AsqError("episode failed on purpose")
-        return real(episodes, condition, seed, labels)
+        return real(episodes)
 
-    monkeypatch.setattr(runner, "run_episode", fails_on_seed_1)  # forked workers inherit the patch
+    monkeypatch.setattr(runner, "run_together", fails_on_seed_1)  # forked workers inherit the patch
     with pytest.raises(AsqError, match="on purpose") as caught:
         sweep(episodes, LocalProcesses(2), seeds=(0, 1, 2))
     assert isinstance(caught.value.__cause__, WorkerTraceback)
@@ -186,7 +210,7 @@ def test_odd_worker_failures_are_reported_in_one_line(episodes, monkeypatch, fai
             os._exit(9)  # as if killed by the out-of-memory killer
         raise _TwoArgumentError("left", "right")  # cannot be rebuilt from pickle
 
-    monkeypatch.setattr(runner, "run_episode", broken)
+    monkeypatch.setattr(runner, "run_together", broken)
     expected = (AsqError, "worker process died") if failure == "dies" else (RuntimeError, "left and right")
     with pytest.raises(expected[0], match=expected[1]):
         sweep(episodes, LocalProcesses(2))

@@ -28,7 +28,7 @@ from ..files import atomic_write
 from ..weighting import Rationality
 from .executors import Executor, Serial
 from .results import RowLabels
-from .runner import run_sweep, sweep_store
+from .runner import run_sweeps, sweep_store
 
 BETA_HIGH_GRID = (1.0, 5.0, 20.0, 50.0)
 BETA_LOW_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
@@ -57,19 +57,19 @@ def tune_rationality(
 
     ``episodes`` gives everything but the levels (its own are replaced by each
     candidate) and the split (always validation). With ``store_folder`` finished
-    episodes are kept on disk, so an interrupted tuning resumes.
+    episodes are kept on disk, so an interrupted tuning resumes. ``on_step`` is
+    called after each finished episode, of any candidate.
     """
     grid = list(grid) if grid is not None else rationality_grid()
     validation = validation_episodes(episodes)
-    table = []
-    for levels in grid:
-        candidate = replace(validation, levels=levels)
-        store = sweep_store(store_folder, candidate, labels) if store_folder is not None else None
-        rows = run_sweep(candidate, conditions, seeds, labels, executor, store)
-        table.append({"beta_high": levels.high, "beta_low": levels.low,
-                      "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))})
-        if on_step is not None:
-            on_step()
+    candidates = [replace(validation, levels=levels) for levels in grid]
+    stores = [sweep_store(store_folder, c, labels) if store_folder is not None else None for c in candidates]
+    # every candidate's episode of a (condition, seed) in one batch: the demonstrations are the same, only the
+    # β differ, and runs the β do not change (nothing detected, say) are learned once
+    swept = run_sweeps(candidates, conditions, seeds, labels, executor, stores, on_episode=on_step)
+    table = [{"beta_high": levels.high, "beta_low": levels.low,
+              "validation_reward": float(np.mean([r["normalized_reward"] for r in rows]))}
+             for levels, rows in zip(grid, swept)]
     best = max(range(len(grid)), key=lambda i: (table[i]["validation_reward"], -i))
     return grid[best], table
 
@@ -129,8 +129,8 @@ def tuned_rationality(
     recorded = load_tuning(path, key)
     if recorded is not None:
         return recorded
-    with tqdm(total=len(grid), desc="tuning beta on validation", unit="pair", disable=not progress,
-              leave=False) as bar:
+    with tqdm(total=len(grid) * len(conditions) * len(seeds), desc="tuning beta on validation", unit="episode",
+              disable=not progress, leave=False) as bar:
         best, table = tune_rationality(episodes, conditions, seeds=seeds, grid=grid, on_step=bar.update,
                                        executor=executor, store_folder=path.parent / "episodes", labels=labels)
     save_tuning(path, best, table, key)
