@@ -24,6 +24,7 @@ import contextlib
 import hashlib
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -66,7 +67,7 @@ class Profile:
                 return fn(*args, **kwargs)
         return wrapped
 
-    def record_fit(self, problems, sample_phi, irl, unique: int, seconds: float) -> None:
+    def record_fit(self, problems, sample_phi, irl, unique: int, seconds: float, cpu: float) -> None:
         from asqrl.irl import _reduce
 
         start = time.perf_counter()
@@ -82,7 +83,8 @@ class Profile:
             h.update(batch.data[r].tobytes() + batch.beta[rows].tobytes() + batch.share[rows].tobytes())
             keys.append(h.hexdigest()[:20])
         line = json.dumps({"setting": self.setting, "part": self.stack[-1] if self.stack else "other",
-                           "problems": len(problems), "unique": unique, "keys": keys, "seconds": seconds})
+                           "problems": len(problems), "unique": unique, "keys": keys, "seconds": seconds,
+                           "cpu": cpu})
         with open(self.log, "a") as f:  # one short append per call: whole lines even from several processes
             f.write(line + "\n")
         self.overhead += time.perf_counter() - start
@@ -96,9 +98,10 @@ def install(profile: Profile) -> None:
     original_fit_many = WeightedMaxEntIRL.fit_many
 
     def fit_many(self, problems, sample_phi):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         result = original_fit_many(self, problems, sample_phi)
-        profile.record_fit(problems, sample_phi, self, result.unique_runs, time.perf_counter() - start)
+        profile.record_fit(problems, sample_phi, self, result.unique_runs, time.perf_counter() - start,
+                           time.process_time() - cpu)
         return result
 
     WeightedMaxEntIRL.fit_many = fit_many
@@ -124,7 +127,7 @@ def install(profile: Profile) -> None:
 def table(profile: Profile, total: float, seconds_per_setting: dict[str, float]) -> str:
     calls = [json.loads(line) for line in profile.log.read_text().splitlines()] if profile.log.exists() else []
     lines = [f"{'setting':10s} {'part':10s} {'seconds':>8s} {'share':>6s} {'batches':>7s} {'problems':>8s} "
-             f"{'solved':>7s} {'distinct':>8s} {'IRL s':>7s}"]
+             f"{'solved':>7s} {'distinct':>8s} {'IRL s':>7s} {'IRL cpu':>7s}"]
     seen_anywhere: dict[str, set[str]] = defaultdict(set)  # setting -> keys solved so far (tuning first, then sweep)
     sums = defaultdict(float)
     for setting in seconds_per_setting:
@@ -135,17 +138,19 @@ def table(profile: Profile, total: float, seconds_per_setting: dict[str, float])
             seen_anywhere[setting] |= set(keys)
             s = profile.seconds.get((setting, part), 0.0)
             row = (len(mine), sum(c["problems"] for c in mine), sum(c["unique"] for c in mine), len(distinct),
-                   sum(c["seconds"] for c in mine))
-            for name, v in zip(("seconds", "batches", "problems", "solved", "distinct", "irl"), (s, *row)):
+                   sum(c["seconds"] for c in mine), sum(c["cpu"] for c in mine))
+            for name, v in zip(("seconds", "batches", "problems", "solved", "distinct", "irl", "cpu"), (s, *row)):
                 sums[name] += v
             lines.append(f"{setting:10s} {part:10s} {s:8.1f} {s / total:6.1%} {row[0]:7d} {row[1]:8d} {row[2]:7d} "
-                         f"{row[3]:8d} {row[4]:7.1f}")
+                         f"{row[3]:8d} {row[4]:7.1f} {row[5]:7.1f}")
         lines.append(f"{setting:10s} {'(all)':10s} {seconds_per_setting[setting]:8.1f}")
     lines.append(f"{'total':10s} {'':10s} {total:8.1f} {'':6s} {int(sums['batches']):7d} {int(sums['problems']):8d} "
-                 f"{int(sums['solved']):7d} {int(sums['distinct']):8d} {sums['irl']:7.1f}")
+                 f"{int(sums['solved']):7d} {int(sums['distinct']):8d} {sums['irl']:7.1f} {sums['cpu']:7.1f}")
     lines += ["", "problems: given to fit_many; solved: BatchFit.unique_runs (distinct within its batch);",
               "distinct: not solved before anywhere in the setting (tuning counted first, then the sweep); IRL s: "
-              "time inside fit_many (summed over processes)."]
+              "wall time inside fit_many and IRL cpu its CPU time",
+              "(all threads of the process; summed over processes). On a shared machine the CPU times are the ones",
+              "to compare."]
     return "\n".join(lines)
 
 
@@ -154,6 +159,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="the CI sizes (asq reproduce --quick)")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--seeds", type=int)
+    parser.add_argument("--precision", default="float64", help="the IRL engine's precision (float64 or float32)")
     parser.add_argument("--cache", help="cache folder to use (default: a fresh one, so everything is computed)")
     parser.add_argument("--out", help="write the outputs here instead of a temporary folder")
     args = parser.parse_args()
@@ -167,10 +173,14 @@ def main() -> None:
 
         out = Path(args.out) if args.out else Path(scratch) / "out"
         start = time.perf_counter()
-        info = reproduce(out, quick=args.quick, jobs=args.jobs, progress=False, seeds=args.seeds)
+        info = reproduce(out, quick=args.quick, jobs=args.jobs, progress=False, seeds=args.seeds,
+                         precision=args.precision)
         total = time.perf_counter() - start
+        usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+        cpu = sum(u.ru_utime + u.ru_stime for u in usage)
         print(f"asq reproduce{' --quick' if args.quick else ''}, --jobs {args.jobs}, "
-              f"{'cache ' + args.cache if args.cache else 'fresh cache'}: {total:.1f} s")
+              f"{'cache ' + args.cache if args.cache else 'fresh cache'}, {args.precision}: {total:.1f} s wall, {cpu:.1f} s CPU "
+              f"(this process and its workers)")
         print(table(profile, total, {name: s["seconds"] for name, s in info["settings"].items()}))
         if args.out:
             (out / "profile.txt").write_text(table(profile, total, {n: s["seconds"]

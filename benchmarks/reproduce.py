@@ -1,9 +1,9 @@
-"""Wall time of the full-scale `asq reproduce` from nothing (target: under 10 minutes on 2 cores).
+"""Wall time of the full-scale `asq reproduce` from nothing (target: under 150 s on 2 cores).
 
 Runs the command as a user would, in a fresh cache folder (so the 50,000-trajectory
 Jaco pool is generated, and the reference distributions and β tuning are computed)
 and a fresh output folder, then prints the total, each setting's share (from
-report.md) and the ratio to the 600 s target. Takes several minutes:
+report.md) and the ratio to the 150 s target. Takes several minutes:
 `python benchmarks/reproduce.py [--jobs 2] [--keep DIR]`.
 """
 
@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGET_S = 600.0
+TARGET_S = 150.0  # issue 25: four settings, empty cache, 2 cores (was 600 s)
 
 
 def main() -> None:

@@ -159,6 +159,31 @@ def test_fit_many_needs_problems(problem):
         WeightedMaxEntIRL().fit_many([], problem[2])
 
 
+@pytest.mark.parametrize("scale", [1.0, 40.0])
+def test_float32_engine_stays_close_to_float64(rng, scale):
+    """The float32 option: θ within 1e-4 relative of float64, also where the exact shift is needed (scale 40)."""
+    from asqrl.irl import WeightedMaxEntIRL32
+
+    sample = rng.random((3000, 3)) * scale
+    problems = _problems(rng, sample, 3, count=5)
+    exact = WeightedMaxEntIRL(n_iter=150, lr=0.05).fit_many(problems, sample).theta
+    fast = WeightedMaxEntIRL32(n_iter=150, lr=0.05).fit_many(problems, sample).theta
+    assert np.all(np.isfinite(fast))
+    for a, b in zip(exact, fast):
+        assert 0 < _relative(b, a) < 1e-4  # close, and not secretly the float64 engine
+
+
+def test_precision_names_the_engine_and_keys_it_apart():
+    from asqrl.artefacts import artefact_key
+    from asqrl.irl import WeightedMaxEntIRL32, learner
+
+    assert type(learner(10, 0.1)) is WeightedMaxEntIRL and type(learner(10, 0.1, "float32")) is WeightedMaxEntIRL32
+    assert artefact_key(learner(10, 0.1)) == artefact_key(WeightedMaxEntIRL(n_iter=10, lr=0.1))
+    assert artefact_key(learner(10, 0.1, "float32")) != artefact_key(learner(10, 0.1))
+    with pytest.raises(AsqError, match="unknown precision 'float16'"):
+        learner(10, 0.1, "float16")
+
+
 @pytest.mark.slow
 def test_batched_engine_matches_the_reference_at_jaco_scale(rng):
     """The paper's Jaco learner: 30,000 sample trajectories, 1000 Adam steps at lr 0.001, β up to 50."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.special import logsumexp, softmax
@@ -151,19 +152,20 @@ def _reduce(problems: Sequence[tuple[np.ndarray, np.ndarray]], sample_phi: np.nd
 class _SampleSet:
     """The sample set cut into blocks of columns, with the per-feature range used to bound logits."""
 
-    def __init__(self, sample_phi: np.ndarray, rows: int):
+    def __init__(self, sample_phi: np.ndarray, rows: int, dtype: type = np.float64, max_gap: float = MAX_SHIFT_GAP):
         n = len(sample_phi)
+        self.max_gap = max_gap
         width = int(min(n, max(MIN_BLOCK_WIDTH, BLOCK_ELEMENTS // max(rows, 1))))
         self.n = n
         # A row (column) of ones appended to each block folds the shift and the sum into the two products.
         ones = np.ones((n, 1))
-        self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T)
+        self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T, dtype=dtype)
                        for a in range(0, n, width)]  # (k + 1, c)
         self.blocks_t = [np.ascontiguousarray(b.T) for b in self.blocks]  # (c, k + 1)
         low, high = sample_phi.min(axis=0), sample_phi.max(axis=0)
         self.middle, self.half_span = (low + high) / 2, (high - low) / 2
-        self.buffer = np.empty((rows, width))
-        self.w_shifted = np.empty((rows, sample_phi.shape[1] + 1))
+        self.buffer = np.empty((rows, width), dtype=dtype)
+        self.w_shifted = np.empty((rows, sample_phi.shape[1] + 1), dtype=dtype)
 
     def log_z_and_expectation(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """log Z (importance-sampled) and E[φ] under exp(w·φ) for every row of ``w`` (M, k)."""
@@ -171,7 +173,7 @@ class _SampleSet:
         # over the box of the sample set, w·φ ≤ w·middle + |w|·half_span, at most 2|w|·half_span above the minimum.
         slack = np.abs(w) @ self.half_span
         shift = w @ self.middle + slack
-        if 2 * slack.max() > MAX_SHIFT_GAP:  # the bound could be too loose: take the exact maxima
+        if 2 * slack.max() > self.max_gap:  # the bound could be too loose: take the exact maxima
             shift = np.full(len(w), -np.inf)
             for b in self.blocks:
                 np.maximum(shift, (w @ b[:-1]).max(axis=1), out=shift)
@@ -215,6 +217,10 @@ class WeightedMaxEntIRL:
 
     n_iter: int = 200
     lr: float = 0.01
+    #: Floating type of the sample set and the logits (θ, Adam and the sums are float64 whatever it is).
+    dtype: ClassVar[type] = np.float64
+    #: Largest gap between the log-sum-exp shift bound and the true maximum before the exact maxima are taken.
+    max_shift_gap: ClassVar[float] = MAX_SHIFT_GAP
 
     def fit(self, demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) -> "WeightedMaxEntIRL":
         """Learn θ; sets ``theta_`` and ``loss_`` (the loss at every iteration)."""
@@ -234,7 +240,7 @@ class WeightedMaxEntIRL:
         if sample_phi.ndim != 2 or not np.all(np.isfinite(sample_phi)):
             raise AsqError("the sample set must be a 2-D array of finite numbers")
         batch = _reduce(problems, sample_phi)
-        samples = _SampleSet(sample_phi, len(batch.beta))
+        samples = _SampleSet(sample_phi, len(batch.beta), self.dtype, self.max_shift_gap)
         runs, k = batch.data.shape
         opt = Adam(lr=self.lr)
         theta = np.zeros((runs, k))
@@ -248,3 +254,29 @@ class WeightedMaxEntIRL:
             grad = np.add.reduceat(batch.share[:, None] * batch.beta * expected, batch.first, axis=0) - batch.data
             theta, m, v = opt.step(theta, grad, m, v, t)
         return BatchFit(theta[batch.runs_of], losses[batch.runs_of], runs)
+
+
+@dataclass
+class WeightedMaxEntIRL32(WeightedMaxEntIRL):
+    """:class:`WeightedMaxEntIRL` with the sample set and the logits in float32: an option, not the default.
+
+    About 1.4-2.3x faster per step on this 2-core machine (the exp and the two products in float32); θ
+    agrees with float64 to about 1e-5 relative, so a run's top-k set, and so its normalised reward,
+    rarely changes (docs/how-it-works.md#learning has the measured movements of the summary cells). The
+    shift bound is trusted only within 60 nats, as float32's exp underflows below about −87. A
+    different class, so everything learned with it is keyed apart from the float64 engine's.
+    """
+
+    dtype: ClassVar[type] = np.float32
+    max_shift_gap: ClassVar[float] = 60.0
+
+
+#: The learner's floating precision, by name (``--precision`` of ``asq experiment`` and ``asq reproduce``).
+PRECISIONS = {"float64": WeightedMaxEntIRL, "float32": WeightedMaxEntIRL32}
+
+
+def learner(n_iter: int, lr: float, precision: str = "float64") -> WeightedMaxEntIRL:
+    """The engine at ``precision`` ("float64", the default and the reference's, or "float32")."""
+    if precision not in PRECISIONS:
+        raise AsqError(f"unknown precision {precision!r}; choose {' or '.join(PRECISIONS)}")
+    return PRECISIONS[precision](n_iter=n_iter, lr=lr)

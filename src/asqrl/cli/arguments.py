@@ -117,6 +117,13 @@ def add_run_arguments(parser: argparse.ArgumentParser, detector: bool = True) ->
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def add_precision_argument(parser: argparse.ArgumentParser) -> None:
+    """``--precision``: the IRL engine's floating type (float64, the default, or the faster float32)."""
+    parser.add_argument("--precision", choices=("float64", "float32"), default="float64",
+                        help="the IRL engine's floating type: float64 (default, exact) or float32 (faster, "
+                             "normalised rewards may move slightly)")
+
+
 def run_resources(args: argparse.Namespace) -> tuple[int, str | None]:
     """--jobs and the Ray cluster's address, checked together; a note when --jobs cannot apply."""
     from ..experiments.executors import ray_address

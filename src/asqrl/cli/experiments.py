@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from ..errors import AsqError
-from .arguments import (add_detector_argument, add_env_argument, add_features_argument, add_run_arguments,
-                        int_at_least, is_arm, run_resources)
+from .arguments import (add_detector_argument, add_env_argument, add_features_argument, add_precision_argument,
+                        add_run_arguments, int_at_least, is_arm, run_resources)
 from .output import detection_json, print_posterior, print_variances, warn_floored
 
 
@@ -95,7 +95,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = args.out or f"runs/{Path(args.env).stem}"  # a scene file's runs go under its name
     jobs, address = run_resources(args)
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=jobs,
-                            executor=args.executor, detector=args.detector, ray_address=address)
+                            executor=args.executor, detector=args.detector, ray_address=address,
+                            precision=args.precision)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -106,7 +107,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     jobs, address = run_resources(args)
     result = reproduce(args.out, quick=args.quick, jobs=jobs, progress=not args.quiet, executor=args.executor,
-                       detector=args.detector, seeds=args.seeds, ray_address=address)
+                       detector=args.detector, seeds=args.seeds, ray_address=address, precision=args.precision)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
@@ -142,6 +143,7 @@ def add_experiment(sub) -> None:
     experiment.add_argument("--out", help="output folder (default: runs/ENV)")
     add_features_argument(experiment)
     add_run_arguments(experiment)
+    add_precision_argument(experiment)
     experiment.set_defaults(func=cmd_experiment)
 
 
@@ -154,6 +156,7 @@ def add_reproduce(sub) -> None:
     reproduce.add_argument("--seeds", type=int_at_least(1),
                            help="seeds per condition (default: 5, the paper's; 2 with --quick)")
     add_run_arguments(reproduce)
+    add_precision_argument(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
 
 

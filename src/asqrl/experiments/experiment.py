@@ -119,6 +119,7 @@ def sweep_setting(
     progress: bool = False,
     quick_tuning: bool = False,
     label: str = "",
+    precision: str = "float64",
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
@@ -127,7 +128,7 @@ def sweep_setting(
     """
     s = setting
     labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
-    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint)
+    template = environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint, precision)
     levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
                                       quick=quick_tuning, executor=executor)
     episodes = replace(template, levels=levels)
@@ -152,6 +153,7 @@ def run_experiment(
     executor: str = "local",
     detector: str = "independent",
     ray_address: str | None = None,
+    precision: str = "float64",
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -159,13 +161,14 @@ def run_experiment(
     features are first filtered by relevance: the language model when one is
     configured (``OPENAI_BASE_URL`` or ``ASQ_LLM_MODEL``), else the environment's
     static labels; the source is recorded in ``results.csv`` and ``summary.md``.
+    ``precision`` "float32" learns with the float32 engine (an option; float64 is the default).
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
     setting = prepare_setting(env, out, n_init, progress, detector)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
     rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
-                                        make_executor(executor, jobs, ray_address), progress)
+                                        make_executor(executor, jobs, ray_address), progress, precision=precision)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)

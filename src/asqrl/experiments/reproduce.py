@@ -29,6 +29,7 @@ from pathlib import Path
 
 from ..envs.base import get_environment
 from ..errors import AsqError
+from ..irl import learner
 from ..files import atomic_write, write_rows
 from ..methods import METHODS
 from ..episode import EpisodeConfig
@@ -104,16 +105,18 @@ def _markdown_summary(summary: list[dict]) -> str:
 
 def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int = 1,
               progress: bool = True, executor: str = "local", detector: str = "independent",
-              seeds: int | None = None, ray_address: str | None = None) -> dict:
+              seeds: int | None = None, ray_address: str | None = None, precision: str = "float64") -> dict:
     """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes.
 
     ``seeds`` defaults to the paper's 5 (2 when ``quick``); the summaries' standard
-    errors and the figures use however many were run.
+    errors and the figures use however many were run. ``precision`` "float32" learns with the float32
+    engine (:class:`asqrl.irl.WeightedMaxEntIRL32`); the default float64 is the paper's reproduction.
     """
     out = Path(out)
     if seeds is not None and seeds < 1:
         raise AsqError(f"seeds must be at least 1, got {seeds}")
     seeds = seeds if seeds is not None else (2 if quick else 5)
+    learner(1, 0.1, precision)  # an unknown precision fails here, before any work
     config = EpisodeConfig(n_init=10, n_extra=5)
     all_rows: list[dict] = []
     info = {}
@@ -126,7 +129,7 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         setting = prepare_setting(env, folder, config.n_init, progress, detector)
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
         rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs, ray_address),
-                                        progress, quick_tuning=quick, label=spec.name)
+                                        progress, quick_tuning=quick, label=spec.name, precision=precision)
         for r in rows:
             r.setdefault("relevance_source", "none")
         all_rows += rows

@@ -18,7 +18,7 @@ from ..detection import Prior
 from ..envs.base import Environment
 from ..episode import EpisodeConfig, Episodes, run_together
 from ..features import join_names
-from ..irl import WeightedMaxEntIRL
+from ..irl import learner
 from ..pool import TrajectoryPool
 from ..reference import ReferenceDistributions
 from ..weighting import Rationality
@@ -35,11 +35,13 @@ def environment_episodes(
     config: EpisodeConfig = EpisodeConfig(),
     prior: Prior | None = None,
     joint=None,
+    precision: str = "float64",
 ) -> Episodes:
     """The episodes of an environment: its simulated person (θ*, β_ref) and its learner settings; with
-    ``joint`` (:class:`asqrl.joint.JointReferences`) they detect with the joint detector."""
+    ``joint`` (:class:`asqrl.joint.JointReferences`) they detect with the joint detector; ``precision``
+    "float32" learns with :class:`asqrl.irl.WeightedMaxEntIRL32`."""
     return Episodes(pool, references, env.theta_star, env.beta_ref, levels,
-                    WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr), config, prior, joint)
+                    learner(env.n_iter, env.lr, precision), config, prior, joint)
 
 
 def run_episode(episodes: Episodes, condition: Sequence[str], seed: int, labels: RowLabels) -> list[dict]:
