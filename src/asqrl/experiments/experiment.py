@@ -153,6 +153,7 @@ def sweep_setting(
     quick_tuning: bool = False,
     label: str = "",
     answer_error: float = 0.0,
+    precision: str = "float64",
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
@@ -162,8 +163,8 @@ def sweep_setting(
     """
     s = setting
     labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
-    template = replace(environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint),
-                       answer_error=answer_error)
+    template = replace(environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint,
+                                            precision), answer_error=answer_error)
     levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
                                       quick=quick_tuning, executor=executor)
     episodes = replace(template, levels=levels)
@@ -191,6 +192,7 @@ def run_experiment(
     methods: Sequence[str] = METHODS,
     answer_error: float = 0.0,
     relevance: str = "auto",
+    precision: str = "float64",
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -200,6 +202,7 @@ def run_experiment(
     static labels; the source is recorded in ``results.csv`` and ``summary.md``.
     ``relevance="none"`` analyses every feature instead. ``methods`` (default the
     five) may add ASQ-AskFirst, whose person answers wrongly with probability ``answer_error``.
+    ``precision`` "float32" learns with the float32 engine (an option; float64 is the default).
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
@@ -207,7 +210,7 @@ def run_experiment(
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra, methods=tuple(methods))
     rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
                                         make_executor(executor, jobs, ray_address), progress,
-                                        answer_error=answer_error)
+                                        answer_error=answer_error, precision=precision)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)
