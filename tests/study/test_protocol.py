@@ -165,16 +165,22 @@ def test_init_writes_the_named_conditions(five, tmp_path, capsys):
     capsys.readouterr()
     for bad, message in (("unguided,telepathy", "no condition 'telepathy' (choose from unguided, rollout, "
                                                 "explanation, visual, askfirst)"),
-                         ("visual", "at least two conditions"), ("visual,visual", "each once")):
+                         ("visual", "at least two conditions"),
+                         ("visual,rollout,Visual", "condition 'visual' is named twice")):
         assert main(["study", "init", "--out", str(tmp_path / "bad.toml"), "--conditions", bad]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "bad.toml").exists()
+    # the display names are accepted as they are spelled in the study file
+    assert main(["study", "init", "--out", str(tmp_path / "names.toml"), "--conditions", "Ask-first,Unguided"]) == 0
+    assert load_protocol(tmp_path / "names.toml").condition_names == ("Ask-first", "Unguided")
 
 
 def test_the_new_condition_fields_are_checked_by_name():
     for field_name, value, message in (("visual", "yes", "conditions\\[0\\]: visual must be true or false"),
                                        ("ask", "  ", "conditions\\[0\\]: ask must be a non-empty yes/no question"),
-                                       ("ask", 3, "conditions\\[0\\]: ask must be")):
+                                       ("ask", 3, "conditions\\[0\\]: ask must be"),
+                                       ("ask", "Does {featur} matter?", "ask must name the feature as \\{feature\\}"),
+                                       ("ask", "Does it matter?", "ask must name the feature as \\{feature\\}")):
         data = tomllib.loads(default_protocol())
         data["conditions"][0][field_name] = value
         with pytest.raises(AsqError, match=message):

@@ -300,7 +300,12 @@ class Condition:
         """Does the condition name the task's feature (``{feature}`` in the prompt: the paper's Explanation; a
         visual explanation; an ask-first question)? Only then is a demonstrator known to attend to it, so only
         then does the paper's rule weight the demonstrations."""
-        return "{feature}" in self.prompt or self.visual or bool(self.ask)
+        return self.says_feature or self.visual or bool(self.ask)
+
+    @property
+    def says_feature(self) -> bool:
+        """Do the robot's words on the request name the task's feature (``{feature}`` in the prompt)?"""
+        return "{feature}" in self.prompt
 
 
 @dataclass(frozen=True)
@@ -406,12 +411,16 @@ def default_protocol(recruitment: str | None = None, conditions: tuple[str, ...]
     least two, each once, in the order given; None: the paper's three) the conditions."""
     text = PAPER_PROTOCOL
     if conditions is not None:
-        conditions = [c.strip().lower() for c in conditions]
+        # a condition's display name ("Ask-first") spelled as its key: case, spaces, - and _ do not matter
+        conditions = [c.strip().lower().replace("-", "").replace("_", "").replace(" ", "") for c in conditions]
         unknown = [c for c in conditions if c not in CONDITION_TEMPLATES]
         if unknown:
             raise AsqError(f"no condition {unknown[0]!r} (choose from {', '.join(CONDITION_TEMPLATES)})")
-        if len(conditions) < 2 or len(set(conditions)) != len(conditions):
-            raise AsqError(f"name at least two conditions, each once (of {', '.join(CONDITION_TEMPLATES)})")
+        repeated = [c for i, c in enumerate(conditions) if c in conditions[:i]]
+        if repeated:
+            raise AsqError(f"condition {repeated[0]!r} is named twice: name each condition once")
+        if len(conditions) < 2:
+            raise AsqError(f"name at least two conditions (of {', '.join(CONDITION_TEMPLATES)})")
         k = len(conditions)
         head = _PROTOCOL_HEAD.replace("in three modes", f"in {_COUNTS[k] if k < len(_COUNTS) else k} modes")
         text = head + "".join(CONDITION_TEMPLATES[c] for c in conditions) + _PROTOCOL_TAIL
@@ -458,6 +467,9 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
         if not isinstance(ask, str) or ("ask" in spec and not ask.strip()) or len(ask) > 500:
             raise AsqError(f"{where}: ask must be a non-empty yes/no question of at most 500 characters, e.g. "
                            f"\"Does {{feature}} matter for this task?\" (leave it out for a condition that does not ask)")
+        if ask and (ask.count("{feature}") < 1 or re.search(r"\{(?!feature\})[^}]*\}", ask)):
+            raise AsqError(f"{where}: ask must name the feature as {{feature}} and hold no other {{...}}, e.g. "
+                           f"\"Does {{feature}} matter for this task?\", not {ask!r}")
         conditions.append(Condition(_text(spec, "name", where), _text(spec, "introduction", where),
                                     _text(spec, "prompt", where), rollout,
                                     _text(spec, "before_rollout", where, ""), visual, ask))

@@ -331,7 +331,7 @@ class Study:
         self.store.log(participant, step, event, detail)
         if event == "screen" and step is not None and step.kind in TASK_SCREENS:
             condition = self.protocol.condition(step.condition)
-            if "{feature}" in condition.prompt and step.kind in SAID_SCREENS:
+            if condition.says_feature and step.kind in SAID_SCREENS:
                 self.store.log(participant, step, EXPLANATION_EVENT + "text", self._request_text(step))
             if condition.visual and self.visual(step.task) is not None:
                 self.store.log(participant, step, EXPLANATION_EVENT + "trace", self.visual(step.task)["feature"])
