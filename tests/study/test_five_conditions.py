@@ -93,6 +93,11 @@ def test_a_five_condition_study_runs_end_to_end(tmp_path, env, capsys):
     rule = result["reward"]["rule"]
     assert rule["anova"]["num_df"] == 4 and len(rule["emmeans"]) == 5 and len(rule["contrasts"]) == 10
     assert result["naming_conditions"] == ["Explanation", "Visual", "Ask-first"]
+    experimental_noes = sum(a["matters"] == "no" and a["task"] != "familiarisation" for a in answers)
+    assert result["ask_first"] == {"answers": 10 * 2, "no": experimental_noes, "answers_all_tasks": 10 * 3,
+                                   "no_all_tasks": sum(a["matters"] == "no" for a in answers)}
+    assert f"Ask-first: {experimental_noes} of the 20 questions on the analysed tasks were answered" in (
+        tmp_path / "analysis" / "report.md").read_text()
     assert set(result["weighted_vs_unweighted"]) == {"Explanation", "Visual", "Ask-first"}
     assert result["paper"][0] == {"claim": "Conditions", "paper": "Unguided, Rollout, Explanation",
                                   "ours": "Unguided, Rollout, Explanation, Visual, Ask-first"}

@@ -365,6 +365,11 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
             emphasis[e["condition"]][e["category"]] += 1
     result["emphasis"] = emphasis
     result["demonstrations"] = demonstration_stats(data, names, tasks)
+    if data.answers:  # the ask-first questions: how many were answered, how many "no" (cells with no demonstrations)
+        analysed = [a for a in data.answers if a["task"] in tasks]
+        result["ask_first"] = {"answers": len(analysed), "no": sum(a["matters"] == "no" for a in analysed),
+                               "answers_all_tasks": len(data.answers),
+                               "no_all_tasks": sum(a["matters"] == "no" for a in data.answers)}
     write_rows(out / "reward_improvement.csv", improvement)
     result["paper"] = beside_paper(result)
     result["figures"] = figures(data, improvement, result, env, out)

@@ -278,6 +278,12 @@ def report(data, result: dict) -> str:
             f"participant's, the normalised true reward of the top 20 test trajectories, minus the same for the "
             f"baseline: {baseline}. The median over {result['repeats']} repeats ({repeats}), averaged over the "
             "tasks.", "", "![reward improvement](reward_improvement.png)", ""]
+    if "ask_first" in result:
+        asked = result["ask_first"]
+        out += [f"Ask-first: {asked['no']} of the {asked['answers']} questions on the analysed tasks were answered "
+                f"\"no\" ({asked['no_all_tasks']} of {asked['answers_all_tasks']} on all tasks); each such cell has "
+                "no demonstrations, its reward is the baseline's initial demonstrations learned with that feature's "
+                "weight fixed at 0 (`answers.csv`).", ""]
     for variant, fit in result["reward"].items():
         out += [f"**{names[variant]}.** " + " ".join(_model_lines(fit)), ""]
     for condition, tests in result["weighted_vs_unweighted"].items():
