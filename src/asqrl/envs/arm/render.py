@@ -201,17 +201,7 @@ def plot_paths(arm, q: np.ndarray, path: str | os.PathLike[str], labels: list[st
     fig, ax = plt.subplots(figsize=(7.5, 6.0))
     cx, cy = scene.table_center
     sx, sy = scene.table_size
-    ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="#d9c3a5", zorder=0))
-    ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
-    ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=9)
-    for name, o in scene.objects.items():
-        w, d = o.size[:2]
-        x, y = o.position[:2]
-        ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
-        ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=10, va="center", zorder=4)
-    for name, xyz in (scene.endpoints.targets or {}).items():
-        ax.plot(xyz[0], xyz[1], marker="x", color="#b8860b", ms=8, zorder=4)
-        ax.annotate(name, (xyz[0], xyz[1]), xytext=(xyz[0] + 0.015, xyz[1] + 0.015), fontsize=9, color="#8b6508")
+    _draw_table(ax, scene, table_color="#d9c3a5", fontsize=10, small=9, target_size=8, name_targets=True)
     if groups:
         palette = dict(zip(dict.fromkeys(groups), ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]))
         colors = [palette[g] for g in groups]
@@ -259,22 +249,36 @@ def _coloured_path(ax, xyz: np.ndarray, values: np.ndarray, norm, cmap, style: s
     ax.plot(*[[v] for v in ends[1]], "s", color="k", mfc="none", ms=7, zorder=7)
 
 
+def _draw_table(ax, scene, table_color: str, fontsize: float, small: float, target_size: float,
+                name_targets: bool) -> None:
+    """From above: the table, the robot at the origin, the objects (named, ``fontsize``) and the targets (marked;
+    named too with ``name_targets``); the robot's and the targets' names in ``small``."""
+    import matplotlib.pyplot as plt
+
+    cx, cy = scene.table_center
+    sx, sy = scene.table_size
+    ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color=table_color, zorder=0))
+    ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
+    ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=small)
+    for name, o in scene.objects.items():
+        w, d = o.size[:2]
+        x, y = o.position[:2]
+        ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
+        ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=fontsize, va="center", zorder=4)
+    for name, xyz in (scene.endpoints.targets or {}).items():
+        ax.plot(xyz[0], xyz[1], marker="x", color="#b8860b", ms=target_size, zorder=4)
+        if name_targets:
+            ax.annotate(name, (xyz[0], xyz[1]), xytext=(xyz[0] + 0.015, xyz[1] + 0.015), fontsize=small,
+                        color="#8b6508")
+
+
 def _table_view(ax, scene, region) -> None:
     """Top view: the table, the robot, the objects, the targets and the region."""
     import matplotlib.pyplot as plt
 
     cx, cy = scene.table_center
     sx, sy = scene.table_size
-    ax.add_patch(plt.Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="#e8dac5", zorder=0))
-    ax.add_patch(plt.Circle((0, 0), 0.05, color="0.2", zorder=3))
-    ax.annotate("robot", (0, 0), xytext=(0.06, -0.06), fontsize=8)
-    for name, o in scene.objects.items():
-        w, d = o.size[:2]
-        x, y = o.position[:2]
-        ax.add_patch(plt.Rectangle((x - w / 2, y - d / 2), w, d, color=o.color, zorder=2))
-        ax.annotate(name, (x, y), xytext=(x + w / 2 + 0.02, y), fontsize=8, va="center", zorder=4)
-    for name, xyz in (scene.endpoints.targets or {}).items():
-        ax.plot(xyz[0], xyz[1], marker="x", color="#b8860b", ms=6, zorder=4)
+    _draw_table(ax, scene, table_color="#e8dac5", fontsize=8, small=8, target_size=6, name_targets=False)
     if region is not None and region.kind == "distance":
         centre, radius = region.params["centre"], region.params["radius"]
         if radius is not None:
