@@ -419,18 +419,38 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                         if SHOTS:
                             page.wait_for_timeout(20_000)  # software WebGL draws the labels' text late
                         shot(page, "9-visual")
+                        # every sentence the page puts beside the view, in order: the page polls the server, so
+                        # when it shows a path's words the server may have moved on; the record is what it showed
+                        page.evaluate("""() => { const node = document.querySelector('#showing');
+                            window.said = [];
+                            new MutationObserver(() => { const t = node.textContent;
+                                if (t && window.said[window.said.length - 1] !== t) window.said.push(t); })
+                              .observe(node, {childList: true, characterData: true, subtree: true}); }""")
                         page.click("#show-pair")
-                        page.wait_for_function("document.querySelector('#showing').textContent.includes('mattered')")
-                        assert view.session(number).showing == "matters"
-                        assert page.inner_text("#showing").startswith(f"If the {words[task]} mattered")
-                        page.wait_for_function(
-                            "document.querySelector('#showing').textContent.includes('did not matter')")
-                        assert "ignored" in drawn and not drawn["trace"].visible
+                        session = view.session(number)
+
+                        def during(which):  # the server plays each path for seconds: look while it shows it
+                            deadline = time.monotonic() + 30
+                            while time.monotonic() < deadline:
+                                with session.lock:
+                                    if session.showing == which:
+                                        now = session.drawn[client.client_id]
+                                        return which in now, now["trace"].visible
+                                time.sleep(0.02)
+                            raise AssertionError(f"the robot never showed the path {which!r}")
+
+                        assert during("matters") == (True, False)  # the path drawn, the trace hidden
+                        assert during("ignored") == (True, False)
                         if SHOTS:
                             page.wait_for_timeout(1_500)  # the second path most of the way along
                         shot(page, "10-show-me")
                         page.wait_for_function("!document.querySelector('#show-pair').disabled")
                         assert page.inner_text("#show-pair") == "Show me again"
+                        said = page.evaluate("window.said")
+                        the = f"the {words[task]}"
+                        assert said == [f"If {the} mattered, I would move like this (purple).",
+                                        "If it did not matter, I would move like this (teal).",
+                                        f"That was how I would move if {the} mattered (purple), then if it did not (teal)."]
                         drawn = view.session(number).drawn[client.client_id]  # drawn again
                         assert drawn["trace"].visible and "ignored" not in drawn  # the trace is back
                     page.click("#next")
