@@ -203,3 +203,34 @@ def test_the_five_conditions_are_simulated_as_their_model_says(setting):
             for _ in range(2000)]
     assert abs(seen.count(("laptop",)) / 2000 - 0.3) < 0.04 and all(len(f) == 1 for f in seen)
     assert attention(protocol, "Ask-first", "laptop", Model(), list(pool.names), rng) == ("laptop",)
+
+
+def test_a_simulated_demonstration_is_the_plain_boltzmann_choice(setting):
+    """`choose_demonstration` finds the candidates with array masks; a plain loop over the pool's rows (the
+    training trajectories to the target not yet given) with the same random stream picks the same rows."""
+    from asqrl.study.simulate import choose_demonstration, training_mask
+
+    protocol, env, pool = setting
+    names, targets = list(pool.names), np.asarray(pool.info["target"])
+    train, mask = set(pool.indices("train").tolist()), training_mask(pool)
+    assert mask.sum() == len(train) and all(mask[r] for r in train)
+    model = Model()
+
+    def plain(given, focus, target, rng):
+        rows = np.array([r for r in range(len(targets)) if targets[r] == target and r in train and r not in given])
+        beta = np.array([model.beta if (n in focus or len(focus) == len(names)) else model.relax * model.beta
+                         for n in names])
+        logits = pool.phi_all[rows] @ (beta * env.theta_star)
+        p = np.exp(logits - logits.max())
+        return int(rng.choice(rows, p=p / p.sum()))
+
+    for seed in range(6):
+        target = str(protocol.targets[seed % len(protocol.targets)])
+        focus = (names[seed % len(names)],) if seed % 3 else tuple(names)
+        given: list[int] = []
+        fast_rng, plain_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(3):
+            row = choose_demonstration(env, pool, names, targets, mask, given, focus, target, model, fast_rng)
+            assert row == plain(given, focus, target, plain_rng) and row not in given and mask[row]
+            assert targets[row] == target
+            given.append(row)

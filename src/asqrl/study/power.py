@@ -41,7 +41,7 @@ from ..errors import AsqError
 from .analysis import BASELINES, SAMPLE_SET, improvements
 from .baseline import initial_demonstrations, served_reward
 from .protocol import Protocol
-from .simulate import DEFAULTS, Model, answers_matters, attention, choose_demonstration
+from .simulate import DEFAULTS, Model, answers_matters, attention, choose_demonstration, training_mask
 from .tables import lmm, mean_over_tasks
 
 PAPER_F = 14.94  # the paper's F(2, 22) for condition on reward improvement, 12 participants
@@ -75,7 +75,7 @@ def simulate_cells(protocol, model: Model, env, pool, n: int, rng) -> dict:
     demonstrations, the feature irrelevant (:func:`asqrl.study.analysis.improvements`)."""
     names = list(pool.names)
     targets = np.asarray(pool.info["target"])
-    train = set(pool.indices("train").tolist())
+    train = training_mask(pool)
     experimental = {t.name for t in protocol.experimental_tasks}
     cells = {}
     for i in range(n):

@@ -185,7 +185,7 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
     pool = env.make_pool()
     names = list(env.names)
     targets = np.asarray(pool.info["target"])
-    train = set(pool.indices("train").tolist())
+    train = training_mask(pool)
     people = http.call("GET", "/api/admin/participants", admin).json()
     while len(people) < participants:
         http.call("POST", "/api/admin/participants", admin)
@@ -287,11 +287,20 @@ def _attention(view: dict, protocol, model: Model, names: list[str], rng) -> tup
     return attention(protocol, view["condition"], view["task"], model, names, rng)
 
 
-def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train: set, given: list[int],
+def training_mask(pool) -> np.ndarray:
+    """A boolean per pool row: in the training split (what :func:`choose_demonstration` draws from)."""
+    mask = np.zeros(len(pool.phi_all), dtype=bool)
+    mask[pool.indices("train")] = True
+    return mask
+
+
+def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train: np.ndarray, given: list[int],
                          focus: tuple[str, ...], target: str, model: Model, rng) -> int:
     """The pool row a simulated participant demonstrates: a Boltzmann choice among the training trajectories
-    to ``target`` they have not given yet, attending to ``focus`` with β and relaxing the rest to relax·β."""
-    rows = np.array([r for r in np.flatnonzero(targets == target) if r in train and r not in given])
+    (``train``, :func:`training_mask`) to ``target`` they have not given yet, attending to ``focus`` with β and
+    relaxing the rest to relax·β."""
+    rows = np.flatnonzero((targets == target) & train)
+    rows = rows[~np.isin(rows, given)]
     if not len(rows):
         raise AsqError(f"the pool has no training trajectory to target {target!r} left to demonstrate")
     attends = np.isin(names, focus)
