@@ -3,7 +3,8 @@
 A study of 12 simulated participants is run in this process through the real
 server (uvicorn on 127.0.0.1) on the full FR3 pool (5000 pairs, cached after the
 first run), exported, then analysed with the paper's 100 repeats. Printed: the
-wall time of the analysis, the number of IRL runs (participant × condition × task
+wall time of the analysis (the float64 default, then ``--precision float32``,
+with how far float32 moves each participant's improvement and the models' F), the number of IRL runs (participant × condition × task
 × {weighted, unweighted} plus the baselines, per repeat), the learning time per
 repeat, and the same analysis with the batched engine replaced by one ``fit`` per
 run on a few repeats (the ratio is what batching buys).
@@ -17,6 +18,8 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+
+TARGET_S = 30.0  # issue 25: 12 participants x 100 repeats
 
 
 def simulated_export(folder: Path, participants: int) -> Path:
@@ -66,11 +69,26 @@ def main() -> None:
                      if d["task"] not in practice})
         tasks = sum(not t.practice for t in data.protocol.tasks)
         runs = args.repeats * (2 * cells + tasks)  # weighted and unweighted per cell, one baseline per task
-        start = time.perf_counter()
-        analyze(data, env, pool, Path(tmp) / "analysis", args.repeats, "python", 0, args.samples)
-        total = time.perf_counter() - start
-        print(f"analyze, {args.repeats} repeats, sample set {args.samples}: {total:.1f} s "
-              f"({runs} IRL runs of {env.n_iter} iterations; {total / args.repeats:.2f} s per repeat)")
+        results, totals = {}, {}
+        for precision in ("float64", "float32"):  # side by side: the default, then the option
+            start = time.perf_counter()
+            results[precision] = analyze(data, env, pool, Path(tmp) / precision, args.repeats, "python", 0,
+                                         args.samples, precision=precision)
+            totals[precision] = time.perf_counter() - start
+            print(f"analyze --precision {precision}, {args.repeats} repeats, sample set {args.samples}: "
+                  f"{totals[precision]:.1f} s ({runs} IRL runs of {env.n_iter} iterations; "
+                  f"{totals[precision] / args.repeats:.2f} s per repeat; target {TARGET_S:.0f} s, ratio "
+                  f"{totals[precision] / TARGET_S:.2f})")
+        exact, fast = results["float64"], results["float32"]
+        moved = max(abs(x[c] - y[c]) for x, y in zip(exact["reward_improvement"], fast["reward_improvement"])
+                    for c in ("weighted", "unweighted", "rule"))
+        print(f"float32 against float64: {totals['float64'] / totals['float32']:.2f}x faster; largest move of a "
+              f"participant's improvement {moved:.2g}")
+        for variant in exact["reward"]:
+            a, b = exact["reward"][variant].get("anova", {}), fast["reward"][variant].get("anova", {})
+            if a and b:
+                print(f"  {variant:10s} F {a['F']:8.3f} -> {b['F']:8.3f}, p {a['p']:.3g} -> {b['p']:.3g}; "
+                      f"verdict at 0.05 {'unchanged' if (a['p'] < 0.05) == (b['p'] < 0.05) else 'CHANGED'}")
 
         calls = []
         original = irl.WeightedMaxEntIRL.fit_many

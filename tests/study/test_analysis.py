@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("fastapi")
 from asqrl.cli import main  # noqa: E402
 from asqrl.envs import get_environment  # noqa: E402
+from asqrl.errors import AsqError  # noqa: E402
 from asqrl.study.analysis import StudyData, reward_improvement  # noqa: E402
 from asqrl.study.tables import f_text, lmm, mean_over_tasks, p_text  # noqa: E402
 
@@ -172,6 +173,43 @@ def test_repeats_change_only_what_they_should(export):
     # varies between repeats, and the seed changes nothing
     a, c = (reward_improvement(data, env, pool, repeats=2, seed=s) for s in (1, 2))
     assert a == c
+
+
+def test_repeats_learned_in_parallel_are_the_same(export, tmp_path, capsys):
+    """--jobs spreads the repeats over worker processes; their draws are made first, so nothing moves."""
+    from asqrl.experiments.executors import LocalProcesses
+
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    pool = env.make_pool()
+    for baseline in ("served", "resampled"):
+        alone = reward_improvement(data, env, pool, repeats=5, seed=2, sample_set=100, baseline=baseline)
+        assert reward_improvement(data, env, pool, repeats=5, seed=2, sample_set=100, baseline=baseline,
+                                  executor=LocalProcesses(2)) == alone
+    results = []
+    for jobs in ("1", "2"):
+        assert main(["study", "analyze", "--data", str(export), "--out", str(tmp_path / jobs), "--repeats", "3",
+                     "--pairs", "60", "--samples", "100", "--jobs", jobs, "--json"]) == 0
+        results.append(json.loads(capsys.readouterr().out)["reward_improvement"])
+    assert results[0] == results[1]
+
+
+def test_float32_learns_the_same_improvements_to_rounding(export, tmp_path, capsys):
+    """--precision float32 runs the same analysis on the float32 engine: every cell's improvement stays within
+    a thousandth of float64's (on this small pool a top-20 set rarely changes), and analysis.json says which."""
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    pool = env.make_pool()
+    exact = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=100)
+    fast = reward_improvement(data, env, pool, repeats=2, seed=1, sample_set=100, precision="float32")
+    assert [(r["participant"], r["task"]) for r in fast] == [(r["participant"], r["task"]) for r in exact]
+    moved = [abs(x[c] - y[c]) for x, y in zip(exact, fast) for c in ("weighted", "unweighted")]
+    assert max(moved) < 1e-3, max(moved)
+    with pytest.raises(AsqError, match="precision must be float64 or float32"):
+        reward_improvement(data, env, pool, repeats=1, precision="float16")
+    assert main(["study", "analyze", "--data", str(export), "--out", str(tmp_path / "f"), "--repeats", "1",
+                 "--pairs", "60", "--precision", "float32", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["precision"] == "float32"
 
 
 @pytest.mark.parametrize("baseline", ["served", "resampled"])

@@ -126,6 +126,7 @@ def test_bad_simulation_settings_are_one_line_errors(table, message, tmp_path, c
     (["--study", "missing.toml"], "does not exist"),
     (["--repeats", "0"], "must be at least 1"),
     (["--baseline", "fresh"], "invalid choice"),
+    (["--precision", "float16"], "invalid choice"),
     (["--calibrate", "boldness=1,2"], "--calibrate must be NAME=V1,V2,..."),
     (["--calibrate", "beta=1,x"], "must be numbers separated by commas"),
     (["--calibrate", "beta_spread=-1"], "beta_spread must be at least 0"),
@@ -168,6 +169,23 @@ def test_power_does_not_depend_on_the_executor(tmp_path, capsys):
                      str(tmp_path / jobs), "--json", "--jobs", jobs, "--samples", "200", "--repeats", "2"]) == 0
         tables.append(json.loads(capsys.readouterr().out))
     assert tables[0] == tables[1]
+    assert all(r["precision"] == "float64" for r in tables[0])
+
+
+@pytest.mark.slow
+def test_float32_studies_find_what_float64_ones_do(tmp_path, capsys):
+    """--precision float32 learns the simulated studies on the float32 engine: the same studies, the same
+    verdicts, F within rounding of float64's."""
+    tables = []
+    for precision in ("float64", "float32"):
+        assert main(["study", "power", "--participants", "3,4", "--simulations", "4", "--pairs", "60", "--out",
+                     str(tmp_path / precision), "--json", "--samples", "200", "--precision", precision]) == 0
+        tables.append(json.loads(capsys.readouterr().out))
+    exact, fast = tables
+    assert [r["precision"] for r in fast] == ["float32"] * 2
+    for x, y in zip(exact, fast):
+        assert (x["power"], x["fitted"]) == (y["power"], y["fitted"])
+        assert y["median_F"] == pytest.approx(x["median_F"], rel=1e-2)
 
 
 @pytest.mark.slow

@@ -7,20 +7,23 @@ import json
 from pathlib import Path
 
 from ..errors import AsqError
-from .arguments import add_run_arguments, int_at_least, int_list, run_resources
+from .arguments import add_precision_argument, add_run_arguments, int_at_least, int_list, run_resources
 
 
 def cmd_study_analyze(args: argparse.Namespace) -> int:
     from ..envs.base import get_environment
+    from ..experiments.executors import make_executor
     from ..study.analysis import StudyData, analyze
     from ..study.tables import f_text, p_text
 
     data = StudyData.load(args.data)
     env = get_environment(data.protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     pool = env.make_pool()
+    jobs, address = run_resources(args)
     result = analyze(data, env, pool, args.out, args.repeats, args.engine, args.seed, args.samples,
-                     progress=not args.json, position=args.position, baseline=args.baseline,
-                     include_practice=args.include_practice)
+                     progress=not (args.json or args.quiet), position=args.position, baseline=args.baseline,
+                     include_practice=args.include_practice, precision=args.precision,
+                     executor=make_executor(args.executor, jobs, address))
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
@@ -61,7 +64,7 @@ def cmd_study_power(args: argparse.Namespace) -> int:
     jobs, address = run_resources(args)
     options = dict(simulations=args.simulations, alpha=args.alpha, seed=args.seed, sample_set=args.samples,
                    progress=not (args.json or args.quiet), executor=make_executor(args.executor, jobs, address),
-                   repeats=args.repeats, baseline=args.baseline)
+                   repeats=args.repeats, baseline=args.baseline, precision=args.precision)
     out = Path(args.out)
     if grid is not None:
         name, values = grid
@@ -123,7 +126,9 @@ def add_analyze(study_sub) -> None:
                           "freshly drawn initial demonstrations")
     ana.add_argument("--include-practice", action="store_true",
                      help="analyse the practice task with the others (default: every outcome without it)")
+    add_precision_argument(ana)
     ana.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_run_arguments(ana, detector=False)
     ana.set_defaults(func=cmd_study_analyze)
 
 
@@ -157,6 +162,7 @@ def add_power(study_sub) -> None:
     pw.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     pw.add_argument("--pairs", type=int_at_least(1), help="start-goal pairs of the environment's pool")
     pw.add_argument("--out", default="study-power", help="folder for power.csv and power.png (default: study-power)")
+    add_precision_argument(pw)
     pw.add_argument("--json", action="store_true", help="print the table as JSON")
     add_run_arguments(pw, detector=False)
     pw.set_defaults(func=cmd_study_power)

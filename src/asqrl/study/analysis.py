@@ -46,6 +46,7 @@ import numpy as np
 
 from ..errors import AsqError
 from ..files import atomic_write, write_rows
+from ..irl import PRECISIONS
 from .protocol import TLX_SCALES, Protocol, parse_protocol
 from .report import beside_paper, figures, report
 from .tables import MODELS, check_position, lmm, mean_over_tasks
@@ -136,7 +137,7 @@ class StudyData:
 
 
 def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, ...], samples,
-                 baseline: dict | None = None) -> dict:
+                 baseline: dict | None = None, precision: str = "float64") -> dict:
     """One repeat of learning, in one batch: for every cell ``key → (own φ (n, k), initial key, feature)`` and
     ``initial[initial key]`` (pool rows of the initial demonstrations), the change in normalised reward that the
     cell's own demonstrations bring, under each weighting (``asq``: the feature named; ``uniform``).
@@ -147,9 +148,10 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
 
     The baseline is the same for every weighting: the normalised reward of the robot's current reward. Given
     ``baseline[initial key]`` it is that (the served reward's, which Rollout showed); otherwise the reward is
-    learned here from the initial demonstrations alone, unweighted, on ``samples``."""
+    learned here from the initial demonstrations alone, unweighted, on ``samples``. ``precision``: the engine's
+    floating type (:func:`asqrl.irl.learner`)."""
     from ..evaluation import normalized_reward
-    from ..irl import WeightedMaxEntIRL
+    from ..irl import learner
     from ..weighting import Rationality, demonstration_rationalities
 
     names, levels = tuple(pool.names), Rationality()
@@ -169,7 +171,7 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
             else:
                 problems.append((np.vstack([init, own]), demonstration_rationalities(names, len(init), len(own),
                                                                                      (feature,), levels, weights)))
-    thetas = WeightedMaxEntIRL(n_iter=env.n_iter, lr=env.lr).fit_many(problems, samples).theta
+    thetas = learner(env.n_iter, env.lr, precision).fit_many(problems, samples).theta
     test = pool.phi("test")
     score = {i: normalized_reward(theta, test, env.theta_star) for i, theta in zip(index, thetas)}
     if baseline is not None:
@@ -178,12 +180,39 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
             for key, (_, init_key, *_) in cells.items() for weights in weightings}
 
 
+@dataclass(frozen=True)
+class Learner:
+    """What the analysis needs of an environment, as plain data (it travels to worker processes and Ray)."""
+
+    name: str
+    theta_star: np.ndarray
+    beta_ref: float
+    n_iter: int
+    lr: float
+
+    @classmethod
+    def of(cls, env) -> "Learner":
+        return cls(env.name, np.asarray(env.theta_star, dtype=float), float(env.beta_ref), int(env.n_iter),
+                   float(env.lr))
+
+
 BASELINES = ("served", "resampled")
+
+
+REPEATS_PER_TASK = 4  # repeats of the analysis learned by one task of the executor
+
+
+def _learn_repeats(context: tuple, draws: list) -> list[dict]:
+    """One task of :func:`reward_improvement`: the improvements of a few repeats, each on its own draws."""
+    learner, pool, cells, fixed, precision = context
+    return [improvements(learner, pool, cells, initial, ("asq", "uniform"), pool.phi_all[samples], fixed, precision)
+            for samples, initial in draws]
 
 
 def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int = 0,
                        sample_set: int = SAMPLE_SET, progress: bool = False, baseline: str = "served",
-                       include_practice: bool = False) -> list[dict]:
+                       include_practice: bool = False, precision: str = "float64",
+                       executor=None) -> list[dict]:
     """One row per participant × condition × task (the experimental tasks, and the practice task if
     ``include_practice``) with the median over ``repeats`` of the change in normalised reward under each
     weighting (``weighted``, ``unweighted``) and ``rule``.
@@ -191,6 +220,9 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     ``baseline``: ``served`` measures the change from the reward the server held (what Rollout showed),
     learned from the initial demonstrations the server drew; each repeat draws a fresh sample set.
     ``resampled`` also draws fresh initial demonstrations for every repeat and learns the baseline from them.
+    ``precision``: the learning engine's floating type, float64 (exact) or float32 (faster). ``executor``
+    (:mod:`asqrl.experiments.executors`) learns the repeats in parallel: every repeat's draws are made here
+    first, in order, so the result does not depend on it.
     """
     from .baseline import initial_demonstrations
 
@@ -198,6 +230,8 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
         raise AsqError("repeats must be at least 1")
     if baseline not in BASELINES:
         raise AsqError(f"the baseline must be {' or '.join(BASELINES)}, not {baseline!r}")
+    if precision not in PRECISIONS:
+        raise AsqError(f"the precision must be {' or '.join(PRECISIONS)}, not {precision!r}")
     p = data.protocol
     tasks = data.tasks(include_practice)
     if not tasks:
@@ -223,25 +257,34 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     cells.update({key: (np.zeros((0, len(names))), key[3], feature, True) for key, feature in none.items()
                   if key not in cells})
     cells = dict(sorted(cells.items()))
-    train = pool.phi("train")
+    train = pool.indices("train")
     rng = np.random.default_rng([seed, p.seed])
-    out: dict[tuple, list[float]] = {}
-    repeat_iter = range(repeats)
-    if progress:
-        from tqdm import tqdm
-
-        repeat_iter = tqdm(repeat_iter, desc="learning", unit="repeat")
-    for r in repeat_iter:
+    draws = []  # each repeat's sample set (pool rows) and initial demonstrations, drawn in order
+    for r in range(repeats):
         samples = train[rng.choice(len(train), size=min(sample_set, len(train)), replace=False)]
         if served is not None:
             initial = {t.name: served[t.name].rows for t in tasks}
-            fixed = {t.name: served[t.name].normalised for t in tasks}
         else:
             initial = {t.name: initial_demonstrations(p, env, pool, t, np.random.default_rng(
                 [p.seed, seed, p.tasks.index(t), r])) for t in tasks}
-            fixed = None
-        for k, v in improvements(env, pool, cells, initial, ("asq", "uniform"), samples, fixed).items():
-            out.setdefault(k, []).append(v)
+        draws.append((samples, initial))
+    fixed = None if served is None else {t.name: served[t.name].normalised for t in tasks}
+    chunks = [draws[a:a + REPEATS_PER_TASK] for a in range(0, repeats, REPEATS_PER_TASK)]
+    context = (Learner.of(env), pool, cells, fixed, precision)
+    learned: list = [None] * len(chunks)
+    from tqdm.auto import tqdm
+
+    from ..experiments.executors import Serial
+
+    with tqdm(total=repeats, desc="learning", unit="repeat", disable=not progress) as bar:
+        for index, chunk in (executor or Serial()).map(_learn_repeats, context, chunks):
+            learned[index] = chunk
+            bar.update(len(chunk))
+    out: dict[tuple, list[float]] = {}
+    for chunk in learned:
+        for improvement in chunk:
+            for k, v in improvement.items():
+                out.setdefault(k, []).append(v)
     rows = []
     for key in cells:
         participant, condition, position, task = key
@@ -314,7 +357,8 @@ def demonstration_stats(data: StudyData, names: tuple[str, ...], tasks: tuple[st
 
 def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: int = 100, engine: str = "python",
             seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False, position: str = "numeric",
-            baseline: str = "served", include_practice: bool = False) -> dict:
+            baseline: str = "served", include_practice: bool = False, precision: str = "float64",
+            executor=None) -> dict:
     """The whole analysis; writes ``analysis.json``, ``report.md``, the tables and the figures to ``out``.
 
     Every outcome is analysed over the same tasks (:meth:`StudyData.tasks`), every model with position as
@@ -328,13 +372,13 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     names = tuple(pool.names)
     tasks = tuple(t.name for t in data.tasks(include_practice))
     improvement = reward_improvement(data, env, pool, repeats, seed, sample_set, progress, baseline,
-                                     include_practice)
+                                     include_practice, precision, executor)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     used = min(sample_set, len(pool.indices("train")))  # the sample set's size: at most the training split
     result: dict = {"participants": len(data.participants), "repeats": repeats, "sample_set": used,
                     "sample_set_whole_split": used < sample_set or used == len(pool.indices("train")),
-                    "engine": engine, "conditions": list(levels), "naming_conditions": list(data.naming),
+                    "engine": engine, "precision": precision, "conditions": list(levels), "naming_conditions": list(data.naming),
                     "position": position, "model": MODELS[position], "baseline": baseline, "tasks": list(tasks),
                     "practice_included": include_practice, "environment": env.name, "pool": pool_identity(pool),
                     "seed": seed, "study_seed": p.seed, "reward": {}}

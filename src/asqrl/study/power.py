@@ -38,7 +38,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import AsqError
-from .analysis import BASELINES, SAMPLE_SET, improvements
+from ..irl import PRECISIONS
+from .analysis import BASELINES, SAMPLE_SET, Learner, improvements
 from .baseline import initial_demonstrations, served_reward
 from .protocol import Protocol
 from .simulate import DEFAULTS, Model, answers_matters, attention, choose_demonstration, training_mask
@@ -103,22 +104,6 @@ def simulate_cells(protocol, model: Model, env, pool, n: int, rng) -> dict:
 
 
 @dataclass(frozen=True)
-class Learner:
-    """What the analysis needs of an environment, as plain data (it travels to worker processes and Ray)."""
-
-    name: str
-    theta_star: np.ndarray
-    beta_ref: float
-    n_iter: int
-    lr: float
-
-    @classmethod
-    def of(cls, env) -> "Learner":
-        return cls(env.name, np.asarray(env.theta_star, dtype=float), float(env.beta_ref), int(env.n_iter),
-                   float(env.lr))
-
-
-@dataclass(frozen=True)
 class Plan:
     """How each simulated study is analysed."""
 
@@ -126,6 +111,7 @@ class Plan:
     sample_set: int
     baseline: str  # one of analysis.BASELINES
     served: dict | None  # task → baseline.Served, with ``served``
+    precision: str = "float64"  # the learning engine's floating type (asqrl.irl.learner)
 
 
 STUDIES_PER_TASK = 10  # simulated studies per task of the executor (each still with its own streams)
@@ -174,7 +160,8 @@ def study_improvements(protocol, model: Model, learner, pool, plan: Plan, n: int
             part = {k: v for k, v in cells.items() if (k[3] in naming) == (weights == "asq")}
             if part:
                 inits = {v[1]: initial[v[1]] for v in part.values()}
-                for (k, _), v in improvements(learner, pool, part, inits, (weights,), samples, fixed).items():
+                for (k, _), v in improvements(learner, pool, part, inits, (weights,), samples, fixed,
+                                                      plan.precision).items():
                     values.setdefault((k[0], *k[2:]), []).append(v)
     return {k: float(np.median(v)) for k, v in values.items()}
 
@@ -202,10 +189,11 @@ def served_rewards(protocol, env, pool) -> dict:
 
 def power(protocol, model: Model, env, pool, participants: list[int], simulations: int = 200, alpha: float = 0.05,
           seed: int = 0, sample_set: int = SAMPLE_SET, progress: bool = False, executor=None, repeats: int = 1,
-          baseline: str = "served", served: dict | None = None) -> list[dict]:
+          baseline: str = "served", served: dict | None = None, precision: str = "float64") -> list[dict]:
     """Per N: the share of simulated studies whose condition effect on reward improvement has p < ``alpha``,
     its Monte Carlo standard error, and the median p and F (see the module). ``served``: the served rewards
-    by task, if already learned (:func:`served_rewards`)."""
+    by task, if already learned (:func:`served_rewards`). ``precision``: the engine's floating type for the
+    simulated studies' learning (the served rewards are the server's, float64)."""
     from ..experiments.executors import Serial
 
     if simulations < 2 or not participants or min(participants) < 2:
@@ -216,11 +204,13 @@ def power(protocol, model: Model, env, pool, participants: list[int], simulation
         raise AsqError(f"--baseline must be {' or '.join(BASELINES)}, not {baseline!r}")
     if not protocol.experimental_tasks:
         raise AsqError("the study has no experimental task (every task is marked practice)")
+    if precision not in PRECISIONS:
+        raise AsqError(f"--precision must be {' or '.join(PRECISIONS)}, not {precision!r}")
     if baseline != "served":
         served = None
     elif served is None:
         served = served_rewards(protocol, env, pool)
-    context = (protocol, model, Learner.of(env), pool, Plan(repeats, sample_set, baseline, served))
+    context = (protocol, model, Learner.of(env), pool, Plan(repeats, sample_set, baseline, served, precision))
     tasks = [(n, first, min(STUDIES_PER_TASK, simulations - first), seed)
              for n in participants for first in range(0, simulations, STUDIES_PER_TASK)]
     results: dict[int, list] = {n: [] for n in participants}
@@ -236,7 +226,7 @@ def power(protocol, model: Model, env, pool, participants: list[int], simulation
         fitted = len(fits)
         share = sum(p < alpha for p, _ in fits) / fitted if fitted else float("nan")
         out.append({"participants": n, "simulations": simulations, "repeats": repeats, "baseline": baseline,
-                    "fitted": fitted, "failed": simulations - fitted, "power": share,
+                    "precision": precision, "fitted": fitted, "failed": simulations - fitted, "power": share,
                     "mc_se": float(np.sqrt(share * (1 - share) / fitted)) if fitted else float("nan"),
                     "median_p": float(np.median([p for p, _ in fits])) if fits else float("nan"),
                     "median_F": float(np.median([f for _, f in fits])) if fits else float("nan")})
