@@ -3,13 +3,15 @@
 A study of 12 simulated participants is run in this process through the real
 server (uvicorn on 127.0.0.1) on the full FR3 pool (5000 pairs, cached after the
 first run), exported, then analysed with the paper's 100 repeats. Printed: the
-wall time of the analysis (the float64 default, then ``--precision float32``,
-with how far float32 moves each participant's improvement and the models' F), the number of IRL runs (participant × condition × task
-× {weighted, unweighted} plus the baselines, per repeat), the learning time per
+wall time of the analysis three ways (float64 on one process, float64 on
+``--jobs`` processes, ``--precision float32`` on as many), how far float32 moves
+each participant's improvement and the models' F, the number of IRL runs
+(participant × condition × task × {weighted, unweighted} plus the baselines,
+per repeat), the learning time per
 repeat, and the same analysis with the batched engine replaced by one ``fit`` per
 run on a few repeats (the ratio is what batching buys).
 
-Run: `.venv/bin/python benchmarks/study_analyze.py [--repeats 100] [--samples 2000]`.
+Run: `.venv/bin/python benchmarks/study_analyze.py [--repeats 100] [--samples 2000] [--jobs 2]`.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def main() -> None:
     parser.add_argument("--participants", type=int, default=12)
     parser.add_argument("--repeats", type=int, default=100)
     parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes of the parallel rounds")
     parser.add_argument("--plain-repeats", type=int, default=2, help="repeats timed with one fit() per run")
     args = parser.parse_args()
 
@@ -69,25 +72,31 @@ def main() -> None:
                      if d["task"] not in practice})
         tasks = sum(not t.practice for t in data.protocol.tasks)
         runs = args.repeats * (2 * cells + tasks)  # weighted and unweighted per cell, one baseline per task
+        from asqrl.experiments.executors import LocalProcesses
+
         results, totals = {}, {}
-        for precision in ("float64", "float32"):  # side by side: the default, then the option
+        for precision, jobs in (("float64", 1), ("float64", args.jobs), ("float32", args.jobs)):  # side by side
             start = time.perf_counter()
-            results[precision] = analyze(data, env, pool, Path(tmp) / precision, args.repeats, "python", 0,
-                                         args.samples, precision=precision)
-            totals[precision] = time.perf_counter() - start
-            print(f"analyze --precision {precision}, {args.repeats} repeats, sample set {args.samples}: "
-                  f"{totals[precision]:.1f} s ({runs} IRL runs of {env.n_iter} iterations; "
-                  f"{totals[precision] / args.repeats:.2f} s per repeat; target {TARGET_S:.0f} s, ratio "
-                  f"{totals[precision] / TARGET_S:.2f})")
-        exact, fast = results["float64"], results["float32"]
+            results[precision, jobs] = analyze(data, env, pool, Path(tmp) / f"{precision}-{jobs}", args.repeats,
+                                               "python", 0, args.samples, precision=precision,
+                                               executor=LocalProcesses(jobs))
+            totals[precision, jobs] = time.perf_counter() - start
+            print(f"analyze --precision {precision} --jobs {jobs}, {args.repeats} repeats, sample set "
+                  f"{args.samples}: {totals[precision, jobs]:.1f} s ({runs} IRL runs of {env.n_iter} iterations; "
+                  f"{totals[precision, jobs] / args.repeats:.2f} s per repeat; target {TARGET_S:.0f} s, ratio "
+                  f"{totals[precision, jobs] / TARGET_S:.2f})")
+        one, exact, fast = (results[k] for k in (("float64", 1), ("float64", args.jobs), ("float32", args.jobs)))
+        print(f"--jobs {args.jobs} against --jobs 1: {totals['float64', 1] / totals['float64', args.jobs]:.2f}x "
+              f"faster, the same improvements: {one['reward_improvement'] == exact['reward_improvement']}")
         moved = max(abs(x[c] - y[c]) for x, y in zip(exact["reward_improvement"], fast["reward_improvement"])
                     for c in ("weighted", "unweighted", "rule"))
-        print(f"float32 against float64: {totals['float64'] / totals['float32']:.2f}x faster; largest move of a "
+        print(f"float32 against float64 (--jobs {args.jobs}): "
+              f"{totals['float64', args.jobs] / totals['float32', args.jobs]:.2f}x faster; largest move of a "
               f"participant's improvement {moved:.2g}")
         for variant in exact["reward"]:
             a, b = exact["reward"][variant].get("anova", {}), fast["reward"][variant].get("anova", {})
             if a and b:
-                print(f"  {variant:10s} F {a['F']:8.3f} -> {b['F']:8.3f}, p {a['p']:.3g} -> {b['p']:.3g}; "
+                print(f"  {variant:14s} F {a['F']:8.3f} -> {b['F']:8.3f}, p {a['p']:.3g} -> {b['p']:.3g}; "
                       f"verdict at 0.05 {'unchanged' if (a['p'] < 0.05) == (b['p'] < 0.05) else 'CHANGED'}")
 
         calls = []
