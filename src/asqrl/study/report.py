@@ -87,29 +87,54 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     fig.savefig(out / "features.png", dpi=130)
     plt.close(fig)
     written.append("features.png")
-    # 4. every demonstration's end-effector path, a panel per participant × condition × task (top view)
+    # 4. every demonstration's end-effector path, a panel per participant × condition × task (top view). One
+    # axes holds every panel (each a cell of the grid, the panels sharing their scale): a grid of a hundred
+    # matplotlib axes took seconds to draw.
     arm = env.arm
     participants = sorted({int(d["participant"]) for d in data.demonstrations})
     tasks = [t.name for t in data.protocol.tasks]
     columns = [(c, t) for c in levels for t in tasks]
-    fig, axes = plt.subplots(len(participants), len(columns), figsize=(1.6 * len(columns), 1.6 * len(participants)),
-                             squeeze=False, sharex=True, sharey=True)
-    index = {p: i for i, p in enumerate(participants)}
+    paths, cells = [], []
     for d in data.demonstrations:
-        ax = axes[index[int(d["participant"])]][columns.index((d["condition"], d["task"]))]
         with open(data.folder / d["trajectory"], newline="") as handle:
             q = np.array([row[1:] for row in list(csv.reader(handle))[1:]], dtype=float)
-        tool = arm.tool_frames(q)[2]
-        ax.plot(tool[:, 1], tool[:, 0], lw=0.8)
-    for ax in axes.ravel():
-        for name, obj in arm.scene.objects.items():
-            ax.plot(obj.position[1], obj.position[0], "s", color="grey", ms=3)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        paths.append(arm.tool_frames(q)[2][:, [1, 0]])  # (y, x): the table seen from above
+        cells.append((participants.index(int(d["participant"])), columns.index((d["condition"], d["task"]))))
+    objects = np.array([np.asarray(obj.position, dtype=float)[[1, 0]]
+                        for obj in arm.scene.objects.values()]).reshape(-1, 2)
+    seen = np.vstack([*paths, objects]) if paths else objects
+    low, high = seen.min(axis=0), seen.max(axis=0)
+    span = np.where(high > low, high - low, 1.0)
+
+    def place(points, row, column):  # into the cell's square, 8% margins, the first row at the top
+        unit = 0.08 + 0.84 * (points - low) / span
+        return np.column_stack([column + unit[:, 0], -row - 1 + unit[:, 1]])
+
+    rows_, cols_ = len(participants), len(columns)
+    fig, ax = plt.subplots(figsize=(1.6 * cols_ + 0.6, 1.6 * rows_ + 0.6))
+    from matplotlib.collections import LineCollection
+
+    drawn: dict = {}
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    segments, segment_colours = [], []
+    for path, (row, column) in zip(paths, cells):
+        k = drawn.get((row, column), 0)
+        drawn[(row, column)] = k + 1
+        segments.append(place(path, row, column))
+        segment_colours.append(colours[k % len(colours)])  # each panel's demonstrations in the colour cycle
+    ax.add_collection(LineCollection(segments, colors=segment_colours, linewidths=0.8))
+    marks = np.vstack([place(objects, r, c) for r in range(rows_) for c in range(cols_)]) if len(objects) else None
+    if marks is not None:
+        ax.plot(marks[:, 0], marks[:, 1], "s", color="grey", ms=3, ls="none")
+    ax.hlines(-np.arange(rows_ + 1), 0, cols_, color="black", lw=0.6)
+    ax.vlines(np.arange(cols_ + 1), -rows_, 0, color="black", lw=0.6)
     for j, (c, t) in enumerate(columns):
-        axes[0][j].set_title(f"{c}\n{t}", fontsize=7)
+        ax.text(j + 0.5, 0.05, f"{c}\n{t}", ha="center", va="bottom", fontsize=7)
     for i, p in enumerate(participants):
-        axes[i][0].set_ylabel(f"P{p}", fontsize=7)
+        ax.text(-0.05, -i - 0.5, f"P{p}", ha="right", va="center", fontsize=7, rotation=90)
+    ax.set_xlim(-0.3, cols_ + 0.02)
+    ax.set_ylim(-rows_ - 0.02, 0.45)
+    ax.set_axis_off()
     fig.tight_layout()
     fig.savefig(out / "paths.png", dpi=110)
     plt.close(fig)
