@@ -7,7 +7,8 @@ size part by part: simulating the participants' demonstrations, learning
 (`study_improvements`, which also simulates), and the mixed model. Learning
 alone is the second figure minus the first.
 
-Run: `.venv/bin/python benchmarks/study_power.py [--simulations 200] [--repeats 1] [--jobs 2] [--split 5]`.
+Run: `.venv/bin/python benchmarks/study_power.py [--simulations 200] [--repeats 1] [--jobs 2] [--precision float64]
+[--split 5]`.
 """
 
 from __future__ import annotations
@@ -59,20 +60,21 @@ def main() -> None:
     parser.add_argument("--simulations", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--precision", default="float64", choices=("float64", "float32"))
     parser.add_argument("--split", type=int, default=5, help="studies of each size timed part by part (0: none)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as out:
         command = [sys.executable, "-m", "asqrl.cli", "study", "power", "--participants", args.participants,
                    "--simulations", str(args.simulations), "--repeats", str(args.repeats), "--jobs", str(args.jobs),
-                   "--quiet", "--out", out]
+                   "--precision", args.precision, "--quiet", "--out", out]
         start = time.perf_counter()
         result = subprocess.run(command, check=True, capture_output=True, text=True,
                                 env={**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")})
         total = time.perf_counter() - start
     print(result.stdout.strip())
     print(f"asq study power --participants {args.participants} --simulations {args.simulations} --repeats "
-          f"{args.repeats} --jobs {args.jobs}: {total:.1f} s ({total / 60:.1f} min; target {TARGET_S:.0f} s at one "
-          f"repeat, ratio {total / TARGET_S:.2f})")
+          f"{args.repeats} --jobs {args.jobs} --precision {args.precision}: {total:.1f} s ({total / 60:.1f} min; "
+          f"target {TARGET_S:.0f} s at one repeat, ratio {total / TARGET_S:.2f})")
     if args.split:
         split([int(n) for n in args.participants.split(",")], args.split, args.repeats)
 
