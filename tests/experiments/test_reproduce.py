@@ -25,7 +25,7 @@ def test_quick_reproduction_writes_every_output(tmp_path, capsys, monkeypatch):
     assert {r["relevance_source"] for r in rows if r["setting"] != "jaco-8"} == {"none"}
     assert len(rows) == len(conditions) * 2 * 5 * 6  # seeds x methods x (0..5 extra)
     assert "beta_high" in report and "## jaco-8" in report and "## jaco-plain" in report
-    assert "Detector: the paper's" in report
+    assert "Detector: the paper's" in report and "Learning engine: float32" in report  # the command's default
     asked = {(r["setting"], r["method"]): r for r in rows if r["n_extra"] == "5"}
     assert all(asked["jaco-4", m]["detected"] == "" for m in ("Oracle", "Random-Demo", "Random-Feat"))
     assert asked["jaco-4", "ASQ"]["detected"] != ""
@@ -69,3 +69,21 @@ def test_the_report_says_how_many_seeds_ran_and_bad_seeds_are_refused(tmp_path, 
         reproduce(tmp_path / "r", seeds=0, progress=False)
     assert main(["reproduce", "--seeds", "0", "--out", str(tmp_path / "r")]) != 0
     assert "--seeds: must be at least 1" in capsys.readouterr().err
+
+
+def test_the_experiments_learn_in_float32_unless_asked_for_float64(tmp_path, monkeypatch):
+    """float32 is the command line's default (a full-scale reproduction gave the same bytes); --precision float64
+    runs the exact engine, which on the grid gives the same rows."""
+    from asqrl.experiments import runner
+
+    asked, original = [], runner.learner
+    monkeypatch.setattr(runner, "learner", lambda *a: asked.append(a[-1]) or original(*a))
+    outs = {}
+    for name, extra in (("default", []), ("float64", ["--precision", "float64"])):
+        out = tmp_path / name
+        assert main(["experiment", "--env", "grid", "--seeds", "1", "--quiet", "--jobs", "1", "--out", str(out),
+                     *extra]) == 0
+        outs[name] = (out / "results.csv").read_bytes()
+        assert set(asked) == {"float32" if name == "default" else "float64"}, asked
+        asked.clear()
+    assert outs["default"] == outs["float64"]

@@ -161,11 +161,13 @@ def add_run_arguments(parser: argparse.ArgumentParser, detector: bool = True) ->
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def add_precision_argument(parser: argparse.ArgumentParser) -> None:
-    """``--precision``: the IRL engine's floating type (float64, the default, or the faster float32)."""
-    parser.add_argument("--precision", choices=("float64", "float32"), default="float64",
-                        help="the IRL engine's floating type: float64 (default, exact) or float32 (faster, "
-                             "normalised rewards may move slightly)")
+def add_precision_argument(parser: argparse.ArgumentParser, default: str = "float64") -> None:
+    """``--precision``: the IRL engine's floating type, float64 (exact) or float32 (faster). The experiments'
+    default is float32: a full-scale `asq reproduce` wrote the same results.csv bytes with either
+    (docs/reproduce.md#speed); the study's analysis keeps float64."""
+    parser.add_argument("--precision", choices=("float64", "float32"), default=default,
+                        help="the IRL engine's floating type: float64 (exact) or float32 (faster; normalised rewards "
+                             f"may move slightly, and did not in a full-scale reproduction) (default: {default})")
 
 
 def run_resources(args: argparse.Namespace) -> tuple[int, str | None]:

@@ -209,7 +209,7 @@ def add_experiment(sub) -> None:
     add_method_arguments(experiment)
     add_features_argument(experiment)
     add_run_arguments(experiment)
-    add_precision_argument(experiment)
+    add_precision_argument(experiment, default="float32")
     experiment.set_defaults(func=cmd_experiment)
 
 
@@ -223,7 +223,7 @@ def add_reproduce(sub) -> None:
                            help="seeds per condition (default: 5, the paper's; 2 with --quick)")
     add_method_arguments(reproduce)
     add_run_arguments(reproduce)
-    add_precision_argument(reproduce)
+    add_precision_argument(reproduce, default="float32")
     reproduce.set_defaults(func=cmd_reproduce)
 
 

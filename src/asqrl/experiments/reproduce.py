@@ -160,12 +160,13 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
     atomic_write(out / "detection.md", lambda f: f.write("\n".join(det_md) + "\n"))
     total = time.perf_counter() - started
     atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds, detector,
-                                                              tuple(methods), answer_error)))
+                                                              tuple(methods), answer_error, precision)))
     return {"settings": info, "seconds": total, "detector": detector}
 
 
 def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int,
-            detector: str = "independent", methods: tuple[str, ...] = METHODS, answer_error: float = 0.0) -> str:
+            detector: str = "independent", methods: tuple[str, ...] = METHODS, answer_error: float = 0.0,
+            precision: str = "float64") -> str:
     which = ("the paper's (independent per-feature likelihoods)" if detector == "independent"
              else "the joint one (a Gaussian of the log-variance vector per hypothesis), not the paper's")
     named = "five methods" if methods == METHODS else f"methods {', '.join(methods)}"
@@ -173,7 +174,8 @@ def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int
         named += f" ({ASK_FIRST}'s simulated person answers wrongly with probability {answer_error:g})"
     lines = ["# ASQ: the paper's simulated experiments", "",
              f"{'Quick (reduced) run' if quick else 'Full-scale run'}: {seeds} seeds, 10 initial and 0-5 extra "
-             f"demonstrations, {named}. Detector: {which}. Total time {total:.0f} s.", "",
+             f"demonstrations, {named}. Detector: {which}. Learning engine: {precision}. Total time {total:.0f} s.",
+             "",
              "| setting | trajectories | relevance | analysed features | beta_high | beta_low | time (s) |",
              "|---|---|---|---|---|---|---|"]
     for name, s in info.items():
