@@ -394,3 +394,33 @@ def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
     copy = sqlite3.connect(tmp_path / "copy.sqlite")
     assert copy.execute("SELECT COUNT(*) FROM answers").fetchone()[0] == 1
     copy.close()
+
+
+def test_the_same_seed_simulates_the_same_study(tmp_path):
+    """Simulated people run concurrently, and the server gives the k-th to consent the k-th condition order;
+    they consent in participant order, so the same seed gives the same orders and the same demonstrations."""
+    from asqrl.study.export import export
+    from asqrl.study.protocol import load_protocol
+    from asqrl.study.server import running
+    from asqrl.study.simulate import simulate
+
+    env = get_environment("franka", pairs=60)
+    studies = []
+    for run in ("a", "b"):
+        folder = tmp_path / run
+        folder.mkdir()
+        (folder / "study.toml").write_text(default_protocol())
+        store = Store(folder / "study.sqlite")
+        app = create_app(load_protocol(folder / "study.toml"), store, env.arm, "admin-secret", default_protocol(), env)
+        with running(app) as url:
+            simulate(url, "admin-secret", 6, 3, 60, concurrent=6)
+        export(store, folder / "export")
+        store.close()
+        with open(folder / "export" / "demonstrations.csv") as f:
+            studies.append([{k: v for k, v in d.items() if k not in ("trajectory", "duration_s")}
+                            for d in csv.DictReader(f)])
+        with open(folder / "export" / "participants.csv") as f:
+            studies[-1].append(sorted((p["participant"], p["order"]) for p in csv.DictReader(f)))
+    assert studies[0] == studies[1]
+    orders = [order for _, order in studies[0][-1]]
+    assert len(set(orders)) == 6  # the six orders of three conditions, one each, in participant order

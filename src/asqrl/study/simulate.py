@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, replace
@@ -193,6 +194,7 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
     from concurrent.futures import ThreadPoolExecutor
 
     todo = [p for p in people[:participants] if not p["done"]]
+    turns = _ConsentTurns([p["participant"] for p in todo])
     started = time.perf_counter()
 
     scenes: list[float] = []
@@ -203,8 +205,10 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
         token = {"X-Token": person["token"]}
         tab = _ArmTab(http, token) if arm and protocol.arm == "simulated" else None
         try:
-            _take_part(http, token, admin, protocol, me, env, pool, names, targets, train, rng, think)
+            _take_part(http, token, admin, protocol, me, env, pool, names, targets, train, rng, think,
+                       (turns, person["participant"]))
         finally:
+            turns.done(person["participant"])
             if tab is not None:
                 scenes.append(tab.close())
 
@@ -311,11 +315,38 @@ def choose_demonstration(env, pool, names: list[str], targets: np.ndarray, train
     return int(rng.choice(rows, p=p))
 
 
-def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think: float = 0.0) -> None:
+class _ConsentTurns:
+    """Simulated people consent in participant order, then go on at once. The server gives the k-th person to
+    consent the k-th condition order, so with people running concurrently the orders, and so the whole
+    simulated study, would otherwise depend on thread timing; in turn, the same seed gives the same study.
+
+    Each person waits only for those before them, who were started first, so no one waits for ever; a person
+    passes (:meth:`done`) on consenting, or on ending for any reason."""
+
+    def __init__(self, participants: list[int]):
+        self._waiting = list(participants)
+        self._changed = threading.Condition()
+
+    def wait(self, participant: int) -> None:
+        with self._changed:
+            self._changed.wait_for(lambda: not self._waiting or self._waiting[0] == participant
+                                   or participant not in self._waiting)
+
+    def done(self, participant: int) -> None:
+        with self._changed:
+            if participant in self._waiting:
+                self._waiting.remove(participant)
+                self._changed.notify_all()
+
+
+def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think: float = 0.0,
+               turn: tuple[_ConsentTurns, int] | None = None) -> None:
     attended: dict[tuple[int, str], tuple[str, ...]] = {}
     chosen: dict[tuple[int, str], str] = {}
     given: list[int] = []
     view = http.call("GET", "/api/session", token).json()
+    if turn is not None and view["kind"] != "consent":  # resumed past the consent: nothing to wait for
+        turn[0].done(turn[1])
     while view["kind"] != "done":
         kind = view["kind"]
         if kind == "consent":
@@ -349,6 +380,11 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
         if kind == "demonstration":
             reply = http.call("POST", f"/api/admin/participants/{view['participant']}/demonstration", admin,
                               {"step": view["key"], **answer})
+        elif kind == "consent" and turn is not None:
+            turns, me = turn
+            turns.wait(me)
+            reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
+            turns.done(me)
         else:
             reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
         view = reply.json() if reply.status_code == 200 else http.call("GET", "/api/session", token).json()
