@@ -224,6 +224,9 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     (:mod:`asqrl.experiments.executors`) learns the repeats in parallel: every repeat's draws are made here
     first, in order, so the result does not depend on it.
     """
+    from tqdm.auto import tqdm
+
+    from ..experiments.executors import Serial
     from .baseline import initial_demonstrations
 
     if repeats < 1:
@@ -272,10 +275,6 @@ def reward_improvement(data: StudyData, env, pool, repeats: int = 100, seed: int
     chunks = [draws[a:a + REPEATS_PER_TASK] for a in range(0, repeats, REPEATS_PER_TASK)]
     context = (Learner.of(env), pool, cells, fixed, precision)
     learned: list = [None] * len(chunks)
-    from tqdm.auto import tqdm
-
-    from ..experiments.executors import Serial
-
     with tqdm(total=repeats, desc="learning", unit="repeat", disable=not progress) as bar:
         for index, chunk in (executor or Serial()).map(_learn_repeats, context, chunks):
             learned[index] = chunk
@@ -378,7 +377,8 @@ def analyze(data: StudyData, env, pool, out: str | os.PathLike[str], repeats: in
     used = min(sample_set, len(pool.indices("train")))  # the sample set's size: at most the training split
     result: dict = {"participants": len(data.participants), "repeats": repeats, "sample_set": used,
                     "sample_set_whole_split": used < sample_set or used == len(pool.indices("train")),
-                    "engine": engine, "precision": precision, "conditions": list(levels), "naming_conditions": list(data.naming),
+                    "engine": engine, "precision": precision, "conditions": list(levels),
+                    "naming_conditions": list(data.naming),
                     "position": position, "model": MODELS[position], "baseline": baseline, "tasks": list(tasks),
                     "practice_included": include_practice, "environment": env.name, "pool": pool_identity(pool),
                     "seed": seed, "study_seed": p.seed, "reward": {}}

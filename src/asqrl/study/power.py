@@ -160,8 +160,8 @@ def study_improvements(protocol, model: Model, learner, pool, plan: Plan, n: int
             part = {k: v for k, v in cells.items() if (k[3] in naming) == (weights == "asq")}
             if part:
                 inits = {v[1]: initial[v[1]] for v in part.values()}
-                for (k, _), v in improvements(learner, pool, part, inits, (weights,), samples, fixed,
-                                                      plan.precision).items():
+                learned = improvements(learner, pool, part, inits, (weights,), samples, fixed, plan.precision)
+                for (k, _), v in learned.items():
                     values.setdefault((k[0], *k[2:]), []).append(v)
     return {k: float(np.median(v)) for k, v in values.items()}
 

@@ -24,7 +24,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
+    from matplotlib.collections import LineCollection
 
     levels = list(data.protocol.condition_names)
     written = []
@@ -112,8 +112,6 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
 
     rows_, cols_ = len(participants), len(columns)
     fig, ax = plt.subplots(figsize=(1.6 * cols_ + 0.6, 1.6 * rows_ + 0.6))
-    from matplotlib.collections import LineCollection
-
     drawn: dict = {}
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     segments, segment_colours = [], []
@@ -123,8 +121,8 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
         segments.append(place(path, row, column))
         segment_colours.append(colours[k % len(colours)])  # each panel's demonstrations in the colour cycle
     ax.add_collection(LineCollection(segments, colors=segment_colours, linewidths=0.8))
-    marks = np.vstack([place(objects, r, c) for r in range(rows_) for c in range(cols_)]) if len(objects) else None
-    if marks is not None:
+    if len(objects):
+        marks = np.vstack([place(objects, r, c) for r in range(rows_) for c in range(cols_)])
         ax.plot(marks[:, 0], marks[:, 1], "s", color="grey", ms=3, ls="none")
     ax.hlines(-np.arange(rows_ + 1), 0, cols_, color="black", lw=0.6)
     ax.vlines(np.arange(cols_ + 1), -rows_, 0, color="black", lw=0.6)

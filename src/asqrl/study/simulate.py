@@ -329,8 +329,7 @@ class _ConsentTurns:
 
     def wait(self, participant: int) -> None:
         with self._changed:
-            self._changed.wait_for(lambda: not self._waiting or self._waiting[0] == participant
-                                   or participant not in self._waiting)
+            self._changed.wait_for(lambda: participant not in self._waiting or self._waiting[0] == participant)
 
     def done(self, participant: int) -> None:
         with self._changed:
@@ -380,13 +379,12 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
         if kind == "demonstration":
             reply = http.call("POST", f"/api/admin/participants/{view['participant']}/demonstration", admin,
                               {"step": view["key"], **answer})
-        elif kind == "consent" and turn is not None:
-            turns, me = turn
-            turns.wait(me)
-            reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
-            turns.done(me)
         else:
+            if kind == "consent" and turn is not None:
+                turn[0].wait(turn[1])  # the k-th to consent gets the k-th order: in participant order
             reply = http.call("POST", "/api/session", token, {"step": view["key"], "answer": answer})
+            if kind == "consent" and turn is not None:
+                turn[0].done(turn[1])
         view = reply.json() if reply.status_code == 200 else http.call("GET", "/api/session", token).json()
 
 
