@@ -33,7 +33,7 @@ from .joint import JointReferences
 from .demonstrators import SimulatedHuman
 from .errors import AsqError
 from .detection import Detection, Prior, detect
-from .evaluation import TOP_K, normalized_reward
+from .evaluation import TOP_K, normalized_reward, normalized_rewards
 from .features import join_names
 from .irl import WeightedMaxEntIRL
 from .methods import ASK_FIRST, METHODS, Plan, make_plan
@@ -192,7 +192,7 @@ class Episodes:
         episode = self.plan(condition, seed)
         theta = self.irl.fit_many(episode.problems, self.pool.phi("train")).theta
         phi = self.pool.phi(self.config.split)
-        reward = np.array([normalized_reward(t, phi, self.theta_star, self.config.top_k) for t in theta])
+        reward = normalized_rewards(theta, phi, self.theta_star, self.config.top_k)
         return EpisodeResult(episode, theta, reward)
 
 
@@ -214,7 +214,7 @@ def run_together(episodes: Sequence[tuple[Episodes, Sequence[str], int]]) -> lis
     for (e, _, _), plan in zip(episodes, plans):
         mine, start = theta[start:start + len(plan.problems)], start + len(plan.problems)
         phi = e.pool.phi(e.config.split)
-        reward = np.array([normalized_reward(t, phi, e.theta_star, e.config.top_k) for t in mine])
+        reward = normalized_rewards(mine, phi, e.theta_star, e.config.top_k)
         results.append(EpisodeResult(plan, mine, reward))
     return results
 

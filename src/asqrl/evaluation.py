@@ -23,13 +23,39 @@ def normalized_reward(theta: np.ndarray, phi: np.ndarray, theta_star: np.ndarray
     >>> normalized_reward(np.array([1.0]), phi, np.array([1.0]), top_k=1)
     1.0
     """
+    return float(normalized_rewards(np.asarray(theta, float)[None], phi, theta_star, top_k)[0])
+
+
+def normalized_rewards(thetas: np.ndarray, phi: np.ndarray, theta_star: np.ndarray, top_k: int = TOP_K) -> np.ndarray:
+    """:func:`normalized_reward` of every row of ``thetas`` (R, k), in one pass over ``phi``.
+
+    The top k are found by a partition, not a sort: the same rows, in the same order, as a stable descending
+    sort would give (ties by row order), so the numbers are those of the sort (the tests hold it to one).
+    """
     phi = np.asarray(phi, dtype=float)
     if not 1 <= top_k <= len(phi):
         raise AsqError(f"top_k must be between 1 and {len(phi)}, got {top_k}")
     true = phi @ np.asarray(theta_star, float)
-    learned = phi @ np.asarray(theta, float)
-    top = np.argsort(-learned, kind="stable")[:top_k]
     span = true.max() - true.min()
     if span <= 0:
         raise AsqError("the true reward is constant over the evaluation split")
-    return float((true[top].mean() - true.min()) / span)
+    # one matrix-vector product per θ, not one matrix product: BLAS rounds the two differently in the last bit,
+    # and a ranking read off these values should not depend on how many θ were scored together
+    learned = np.stack([phi @ theta for theta in np.asarray(thetas, float)])  # (R, n)
+    top = top_rows(learned, top_k)
+    return (true[top].mean(axis=1) - true.min()) / span
+
+
+def top_rows(values: np.ndarray, k: int) -> np.ndarray:
+    """(R, k): the indices of each row's k largest ``values`` (R, n), largest first, ties by lower index first,
+    exactly as ``np.argsort(-row, kind="stable")[:k]``, in O(n) a row."""
+    r, n = values.shape
+    if k >= n or not np.isfinite(values).all():  # NaN orders differently in a partition: take the sort
+        return np.argsort(-values, axis=1, kind="stable")[:, :k]
+    kth = np.partition(values, n - k, axis=1)[:, n - k, None]  # each row's k-th largest value
+    above, at = values > kth, values == kth
+    needed = k - above.sum(axis=1, keepdims=True)  # how many of the ties at the k-th value make the cut
+    chosen = above | (at & (np.cumsum(at, axis=1) <= needed))
+    rows = np.nonzero(chosen)[1].reshape(r, k)  # row order
+    order = np.argsort(-np.take_along_axis(values, rows, axis=1), axis=1, kind="stable")
+    return np.take_along_axis(rows, order, axis=1)

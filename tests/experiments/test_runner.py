@@ -96,14 +96,14 @@ def test_tuning_scores_on_validation_never_on_test(episodes, grid_pool, monkeypa
     from asqrl import episode as episode_module
 
     seen = []
-    real = episode_module.normalized_reward
+    real = episode_module.normalized_rewards
 
-    def spy(theta, phi, theta_star, top_k):
+    def spy(thetas, phi, theta_star, top_k):
         seen.append(phi.shape[0])
         assert np.array_equal(phi, grid_pool.phi("val"))
-        return real(theta, phi, theta_star, top_k)
+        return real(thetas, phi, theta_star, top_k)
 
-    monkeypatch.setattr(episode_module, "normalized_reward", spy)
+    monkeypatch.setattr(episode_module, "normalized_rewards", spy)
     grid = rationality_grid(highs=(1.0,), fractions=(0.0, 0.5))
     best, table = tune_rationality(episodes, [("goal",)], seeds=(1000,), grid=grid)
     assert seen and best in grid

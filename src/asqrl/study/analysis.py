@@ -150,7 +150,7 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
     ``baseline[initial key]`` it is that (the served reward's, which Rollout showed); otherwise the reward is
     learned here from the initial demonstrations alone, unweighted, on ``samples``. ``precision``: the engine's
     floating type (:func:`asqrl.irl.learner`)."""
-    from ..evaluation import normalized_reward
+    from ..evaluation import normalized_rewards
     from ..irl import learner
     from ..weighting import Rationality, demonstration_rationalities
 
@@ -173,7 +173,7 @@ def improvements(env, pool, cells: dict, initial: dict, weightings: tuple[str, .
                                                                                      (feature,), levels, weights)))
     thetas = learner(env.n_iter, env.lr, precision).fit_many(problems, samples).theta
     test = pool.phi("test")
-    score = {i: normalized_reward(theta, test, env.theta_star) for i, theta in zip(index, thetas)}
+    score = dict(zip(index, normalized_rewards(thetas, test, env.theta_star).tolist()))
     if baseline is not None:
         score.update({("baseline", k): v for k, v in baseline.items()})
     return {(key, weights): score[(key, weights)] - score[("baseline", init_key)]
