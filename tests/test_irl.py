@@ -184,6 +184,28 @@ def test_precision_names_the_engine_and_keys_it_apart():
         learner(10, 0.1, "float16")
 
 
+def test_samples_learns_on_a_fixed_subset_of_the_sample_set(rng):
+    """samples=N: log Z on N rows of the sample set, the same N every call, as if that subset had been given."""
+    from asqrl.artefacts import artefact_key
+    from asqrl.irl import learner
+
+    sample = rng.random((1000, 3))
+    problems = _problems(rng, sample, 3, count=4)
+    few = learner(60, 0.05, samples=200)
+    subset = few.importance_set(sample)
+    assert subset.shape == (200, 3) and np.array_equal(subset, few.importance_set(sample))
+    assert len({tuple(r) for r in subset}) == 200 and {tuple(r) for r in subset} <= {tuple(r) for r in sample}
+    assert np.array_equal(few.fit_many(problems, sample).theta,
+                          WeightedMaxEntIRL(n_iter=60, lr=0.05).fit_many(problems, subset).theta)
+    assert not np.array_equal(few.fit_many(problems, sample).theta,
+                              WeightedMaxEntIRL(n_iter=60, lr=0.05).fit_many(problems, sample).theta)
+    assert learner(60, 0.05, samples=1000).importance_set(sample) is sample  # all of it: the set itself
+    assert artefact_key(few) != artefact_key(learner(60, 0.05))
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(AsqError, match="at least one sample"):
+            learner(60, 0.05, samples=bad)
+
+
 @pytest.mark.slow
 def test_batched_engine_matches_the_reference_at_jaco_scale(rng):
     """The paper's Jaco learner: 30,000 sample trajectories, 1000 Adam steps at lr 0.001, β up to 50."""

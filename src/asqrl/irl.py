@@ -41,6 +41,8 @@ BLOCK_ELEMENTS = 1 << 16
 MIN_BLOCK_WIDTH = 512
 #: Largest gap allowed between the bound used as the log-sum-exp shift and the true maximum (nats).
 MAX_SHIFT_GAP = 600.0
+#: Seed of the subset a learner with ``samples`` estimates log Z on.
+SUBSET_SEED = 0
 
 
 def _check(demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -221,6 +223,22 @@ class WeightedMaxEntIRL:
     dtype: ClassVar[type] = np.float64
     #: Largest gap between the log-sum-exp shift bound and the true maximum before the exact maxima are taken.
     max_shift_gap: ClassVar[float] = MAX_SHIFT_GAP
+    #: Estimate log Z on at most this many of the sample set (a fixed random subset, the same for every call
+    #: with a sample set of that size); None, the default, uses all of it. Fewer is proportionally faster and
+    #: moves θ (docs/reproduce.md#speed has what it did to the results).
+    samples: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.samples is not None and (isinstance(self.samples, bool) or int(self.samples) != self.samples
+                                         or self.samples < 1):
+            raise AsqError(f"the importance-sampling set needs at least one sample, got {self.samples!r}")
+
+    def importance_set(self, sample_phi: np.ndarray) -> np.ndarray:
+        """The rows of ``sample_phi`` that log Z is estimated on: all, or a fixed random ``samples`` of them."""
+        n = len(sample_phi)
+        if self.samples is None or self.samples >= n:
+            return sample_phi
+        return sample_phi[np.sort(np.random.default_rng(SUBSET_SEED).choice(n, int(self.samples), replace=False))]
 
     def fit(self, demo_phi: np.ndarray, demo_beta: np.ndarray, sample_phi: np.ndarray) -> "WeightedMaxEntIRL":
         """Learn θ; sets ``theta_`` and ``loss_`` (the loss at every iteration)."""
@@ -239,6 +257,7 @@ class WeightedMaxEntIRL:
         sample_phi = np.asarray(sample_phi, dtype=float)
         if sample_phi.ndim != 2 or not np.all(np.isfinite(sample_phi)):
             raise AsqError("the sample set must be a 2-D array of finite numbers")
+        sample_phi = self.importance_set(sample_phi)
         batch = _reduce(problems, sample_phi)
         samples = _SampleSet(sample_phi, len(batch.beta), self.dtype, self.max_shift_gap)
         runs, k = batch.data.shape
@@ -275,8 +294,9 @@ class WeightedMaxEntIRL32(WeightedMaxEntIRL):
 PRECISIONS = {"float64": WeightedMaxEntIRL, "float32": WeightedMaxEntIRL32}
 
 
-def learner(n_iter: int, lr: float, precision: str = "float64") -> WeightedMaxEntIRL:
-    """The engine at ``precision`` ("float64", the default and the reference's, or "float32")."""
+def learner(n_iter: int, lr: float, precision: str = "float64", samples: int | None = None) -> WeightedMaxEntIRL:
+    """The engine at ``precision`` ("float64", the default and the reference's, or "float32"), estimating log Z
+    on all of the sample set or, given ``samples``, on a fixed random subset of that many."""
     if precision not in PRECISIONS:
         raise AsqError(f"unknown precision {precision!r}; choose {' or '.join(PRECISIONS)}")
-    return PRECISIONS[precision](n_iter=n_iter, lr=lr)
+    return PRECISIONS[precision](n_iter=n_iter, lr=lr, samples=samples)

@@ -3,6 +3,7 @@ import csv
 import pytest
 
 from asqrl.cli import main
+from asqrl.weighting import Rationality
 
 
 @pytest.mark.slow
@@ -77,7 +78,7 @@ def test_the_experiments_learn_in_float32_unless_asked_for_float64(tmp_path, mon
     from asqrl.experiments import runner
 
     asked, original = [], runner.learner
-    monkeypatch.setattr(runner, "learner", lambda *a: asked.append(a[-1]) or original(*a))
+    monkeypatch.setattr(runner, "learner", lambda *a: asked.append(a[2]) or original(*a))
     outs = {}
     for name, extra in (("default", []), ("float64", ["--precision", "float64"])):
         out = tmp_path / name
@@ -87,3 +88,22 @@ def test_the_experiments_learn_in_float32_unless_asked_for_float64(tmp_path, mon
         assert set(asked) == {"float32" if name == "default" else "float64"}, asked
         asked.clear()
     assert outs["default"] == outs["float64"]
+
+
+def test_samples_reach_the_learner_and_the_report(tmp_path, monkeypatch):
+    """--samples N learns on N of the training split (a different learner, so nothing cached is reused) and the
+    report says so; without it the report says log Z is on the whole training split."""
+    from asqrl.experiments import runner
+    from asqrl.experiments.reproduce import _report
+
+    seen, original = [], runner.learner
+    monkeypatch.setattr(runner, "learner", lambda *a: seen.append(original(*a)) or seen[-1])
+    out = tmp_path / "few"
+    assert main(["experiment", "--env", "grid", "--seeds", "1", "--quiet", "--jobs", "1", "--out", str(out),
+                 "--samples", "40"]) == 0
+    assert {irl.samples for irl in seen} == {40} and (out / "results.csv").exists()
+    info = {"grid": {"pool": 10, "relevance": "none", "analysed": ("goal",), "levels": Rationality(), "seconds": 1.0,
+                     "figure": "f.png", "caption": "c", "table": {"ASQ": {0: (0.5, 0.1)}}}}
+    assert "log Z on at most 40 training trajectories" in _report(info, [], 1.0, True, 1, samples=40)
+    assert "log Z on all of the training split" in _report(info, [], 1.0, True, 1)
+    assert main(["reproduce", "--samples", "0", "--out", str(tmp_path / "r")]) != 0

@@ -170,6 +170,15 @@ def add_precision_argument(parser: argparse.ArgumentParser, default: str = "floa
                              f"may move slightly, and did not in a full-scale reproduction) (default: {default})")
 
 
+def add_samples_argument(parser: argparse.ArgumentParser) -> None:
+    """``--samples``: the experiments' importance-sampling set for log Z, all of the training split unless
+    given."""
+    parser.add_argument("--samples", type=int_at_least(1), metavar="N",
+                        help="estimate log Z on a fixed random N of the training split instead of all of it: "
+                             "faster in proportion, but it moves the results (docs/reproduce.md#speed) "
+                             "(default: all)")
+
+
 def run_resources(args: argparse.Namespace) -> tuple[int, str | None]:
     """--jobs and the Ray cluster's address, checked together; a note when --jobs cannot apply."""
     from ..experiments.executors import ray_address

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from ..errors import AsqError
 from .arguments import (add_detector_argument, add_env_argument, add_features_argument, add_method_arguments,
-                        add_precision_argument, add_run_arguments, chosen_methods, int_at_least, is_arm,
-                        run_resources)
+                        add_precision_argument, add_run_arguments, add_samples_argument, chosen_methods, int_at_least,
+                        is_arm, run_resources)
 from .output import detection_json, print_posterior, print_variances, warn_floored
 
 
@@ -151,7 +151,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     result = run_experiment(args.env, out, seeds=args.seeds, progress=not args.quiet, jobs=jobs,
                             executor=args.executor, detector=args.detector, ray_address=address,
                             methods=methods, answer_error=args.answer_error, relevance=args.relevance,
-                            precision=args.precision)
+                            precision=args.precision, samples=args.samples)
     print((result.out / "summary.md").read_text())
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
@@ -164,7 +164,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     jobs, address = run_resources(args)
     result = reproduce(args.out, quick=args.quick, jobs=jobs, progress=not args.quiet, executor=args.executor,
                        detector=args.detector, seeds=args.seeds, ray_address=address, methods=methods,
-                       answer_error=args.answer_error, precision=args.precision)
+                       answer_error=args.answer_error, precision=args.precision, samples=args.samples)
     print((Path(args.out) / "report.md").read_text())
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
@@ -210,6 +210,7 @@ def add_experiment(sub) -> None:
     add_features_argument(experiment)
     add_run_arguments(experiment)
     add_precision_argument(experiment, default="float32")
+    add_samples_argument(experiment)
     experiment.set_defaults(func=cmd_experiment)
 
 
@@ -224,6 +225,7 @@ def add_reproduce(sub) -> None:
     add_method_arguments(reproduce)
     add_run_arguments(reproduce)
     add_precision_argument(reproduce, default="float32")
+    add_samples_argument(reproduce)
     reproduce.set_defaults(func=cmd_reproduce)
 
 

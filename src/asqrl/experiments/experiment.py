@@ -154,17 +154,19 @@ def sweep_setting(
     label: str = "",
     answer_error: float = 0.0,
     precision: str = "float64",
+    samples: int | None = None,
 ) -> tuple[list[dict], Rationality, list[dict]]:
     """Tune β on the single-feature conditions (validation split), then run every episode (test split).
 
     The tuning (ASQ alone, whatever ``config.methods``) is recorded in ``out/tuning.json`` and finished
     episodes under ``out/episodes``; both are reused on a rerun with the same inputs. ``answer_error``
-    is the simulated person's error rate on ASQ-AskFirst's yes/no questions.
+    is the simulated person's error rate on ASQ-AskFirst's yes/no questions; ``precision`` and ``samples`` pick
+    the learner (:func:`asqrl.irl.learner`).
     """
     s = setting
     labels = RowLabels(s.env.name, label or f"{s.pool.k}-feature", s.relevance_source)
     template = replace(environment_episodes(s.env, s.pool, s.references, Rationality(), config, s.prior, s.joint,
-                                            precision), answer_error=answer_error)
+                                            precision, samples), answer_error=answer_error)
     levels, table = tuned_rationality(template, s.env.conditions(), out / "tuning.json", labels, progress=progress,
                                       quick=quick_tuning, executor=executor)
     episodes = replace(template, levels=levels)
@@ -193,6 +195,7 @@ def run_experiment(
     answer_error: float = 0.0,
     relevance: str = "auto",
     precision: str = "float64",
+    samples: int | None = None,
 ) -> ExperimentResult:
     """Run the single-feature experiment for ``env_name`` and write its outputs to ``out``.
 
@@ -202,7 +205,8 @@ def run_experiment(
     static labels; the source is recorded in ``results.csv`` and ``summary.md``.
     ``relevance="none"`` analyses every feature instead. ``methods`` (default the
     five) may add ASQ-AskFirst, whose person answers wrongly with probability ``answer_error``.
-    ``precision`` "float32" learns with the float32 engine (an option; float64 is the default).
+    ``precision`` "float32" learns with the float32 engine (an option; float64 is the default); ``samples``
+    estimates log Z on that many of the training split instead of all of it (faster; it moves the results).
     """
     out = Path(out)
     env = get_environment(env_name, **(options or {}))
@@ -210,7 +214,7 @@ def run_experiment(
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra, methods=tuple(methods))
     rows, levels, table = sweep_setting(setting, env.conditions(), range(seeds), config, out,
                                         make_executor(executor, jobs, ray_address), progress,
-                                        answer_error=answer_error, precision=precision)
+                                        answer_error=answer_error, precision=precision, samples=samples)
     write_results(out / "results.csv", rows)
     title = f"{env.name} ({setting.pool.k} features): one feature underspecified"
     plot_results(rows, out / "figure.png", title=title)

@@ -111,20 +111,21 @@ def _markdown_summary(summary: list[dict]) -> str:
 def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int = 1,
               progress: bool = True, executor: str = "local", detector: str = "independent",
               seeds: int | None = None, ray_address: str | None = None, methods: tuple[str, ...] = METHODS,
-              answer_error: float = 0.0, precision: str = "float64") -> dict:
+              answer_error: float = 0.0, precision: str = "float64", samples: int | None = None) -> dict:
     """Run every setting and write all outputs to ``out``; returns what ``report.md`` describes.
 
     ``seeds`` defaults to the paper's 5 (2 when ``quick``); the summaries' standard
     errors and the figures use however many were run. ``methods`` defaults to the
     five; ``answer_error`` is ASQ-AskFirst's person's error rate on its questions.
     ``precision`` "float32" learns with the float32 engine (:class:`asqrl.irl.WeightedMaxEntIRL32`); the default
-    float64 is the paper's reproduction.
+    float64 is the paper's reproduction. ``samples`` estimates log Z on at most that many training trajectories
+    (a fixed random subset) instead of all of them: faster, and it moves the results (docs/reproduce.md#speed).
     """
     out = Path(out)
     if seeds is not None and seeds < 1:
         raise AsqError(f"seeds must be at least 1, got {seeds}")
     seeds = seeds if seeds is not None else (2 if quick else 5)
-    learner(1, 0.1, precision)  # an unknown precision fails here, before any work
+    learner(1, 0.1, precision, samples)  # an unknown precision or a bad sample count fails here, before any work
     config = EpisodeConfig(n_init=10, n_extra=5, methods=tuple(methods))
     all_rows: list[dict] = []
     info = {}
@@ -138,7 +139,7 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
         conditions = [c for size in spec.sizes for c in env.conditions(size)]
         rows, levels, _ = sweep_setting(setting, conditions, range(seeds), config, folder, make_executor(executor, jobs, ray_address),
                                         progress, quick_tuning=quick, label=spec.name, answer_error=answer_error,
-                                        precision=precision)
+                                        precision=precision, samples=samples)
         for r in rows:
             r.setdefault("relevance_source", "none")
         all_rows += rows
@@ -160,13 +161,13 @@ def reproduce(out: str | Path = "runs/reproduce", quick: bool = False, jobs: int
     atomic_write(out / "detection.md", lambda f: f.write("\n".join(det_md) + "\n"))
     total = time.perf_counter() - started
     atomic_write(out / "report.md", lambda f: f.write(_report(info, det_md, total, quick, seeds, detector,
-                                                              tuple(methods), answer_error, precision)))
+                                                              tuple(methods), answer_error, precision, samples)))
     return {"settings": info, "seconds": total, "detector": detector}
 
 
 def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int,
             detector: str = "independent", methods: tuple[str, ...] = METHODS, answer_error: float = 0.0,
-            precision: str = "float64") -> str:
+            precision: str = "float64", samples: int | None = None) -> str:
     which = ("the paper's (independent per-feature likelihoods)" if detector == "independent"
              else "the joint one (a Gaussian of the log-variance vector per hypothesis), not the paper's")
     named = "five methods" if methods == METHODS else f"methods {', '.join(methods)}"
@@ -174,7 +175,9 @@ def _report(info: dict, det_md: list[str], total: float, quick: bool, seeds: int
         named += f" ({ASK_FIRST}'s simulated person answers wrongly with probability {answer_error:g})"
     lines = ["# ASQ: the paper's simulated experiments", "",
              f"{'Quick (reduced) run' if quick else 'Full-scale run'}: {seeds} seeds, 10 initial and 0-5 extra "
-             f"demonstrations, {named}. Detector: {which}. Learning engine: {precision}. Total time {total:.0f} s.",
+             f"demonstrations, {named}. Detector: {which}. Learning engine: {precision}, log Z on "
+             f"{'all of the training split' if samples is None else f'at most {samples} training trajectories'}. "
+             f"Total time {total:.0f} s.",
              "",
              "| setting | trajectories | relevance | analysed features | beta_high | beta_low | time (s) |",
              "|---|---|---|---|---|---|---|"]

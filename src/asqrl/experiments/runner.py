@@ -36,12 +36,14 @@ def environment_episodes(
     prior: Prior | None = None,
     joint=None,
     precision: str = "float64",
+    samples: int | None = None,
 ) -> Episodes:
     """The episodes of an environment: its simulated person (θ*, β_ref) and its learner settings; with
     ``joint`` (:class:`asqrl.joint.JointReferences`) they detect with the joint detector; ``precision``
-    "float32" learns with :class:`asqrl.irl.WeightedMaxEntIRL32`."""
+    "float32" learns with :class:`asqrl.irl.WeightedMaxEntIRL32`; ``samples`` estimates log Z on that many of the
+    training split (a fixed random subset) instead of all of it."""
     return Episodes(pool, references, env.theta_star, env.beta_ref, levels,
-                    learner(env.n_iter, env.lr, precision), config, prior, joint)
+                    learner(env.n_iter, env.lr, precision, samples), config, prior, joint)
 
 
 def run_episode(episodes: Episodes, condition: Sequence[str], seed: int, labels: RowLabels) -> list[dict]:
