@@ -24,7 +24,7 @@ from pathlib import Path
 TARGET_S = 30.0  # issue 25: 12 participants x 100 repeats
 
 
-def simulated_export(folder: Path, participants: int) -> Path:
+def simulated_export(folder: Path, participants: int, seed: int = 0) -> Path:
     from asqrl.envs import get_environment
     from asqrl.study.export import export
     from asqrl.study.protocol import default_protocol, load_protocol
@@ -38,7 +38,7 @@ def simulated_export(folder: Path, participants: int) -> Path:
     store = Store(folder / "study.sqlite")
     app = create_app(protocol, store, env.arm, "bench", default_protocol(), env)
     with running(app) as url:
-        simulate(url, "bench", participants, 0)
+        simulate(url, "bench", participants, seed)
     export(store, folder / "export")
     store.close()
     return folder / "export"

@@ -195,8 +195,9 @@ def test_repeats_learned_in_parallel_are_the_same(export, tmp_path, capsys):
 
 
 def test_float32_learns_the_same_improvements_to_rounding(export, tmp_path, capsys):
-    """--precision float32 runs the same analysis on the float32 engine: every cell's improvement stays within
-    a thousandth of float64's (on this small pool a top-20 set rarely changes), and analysis.json says which."""
+    """--precision float32 (the command line's default) runs the same analysis on the float32 engine: every
+    cell's improvement stays within a thousandth of float64's (on this small pool a top-20 set rarely changes),
+    and analysis.json says which."""
     data = StudyData.load(export)
     env = get_environment("franka", pairs=60)
     pool = env.make_pool()
@@ -207,9 +208,10 @@ def test_float32_learns_the_same_improvements_to_rounding(export, tmp_path, caps
     assert max(moved) < 1e-3, max(moved)
     with pytest.raises(AsqError, match="precision must be float64 or float32"):
         reward_improvement(data, env, pool, repeats=1, precision="float16")
-    assert main(["study", "analyze", "--data", str(export), "--out", str(tmp_path / "f"), "--repeats", "1",
-                 "--pairs", "60", "--precision", "float32", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["precision"] == "float32"
+    for option, precision in (([], "float32"), (["--precision", "float64"], "float64")):  # float32 by default
+        assert main(["study", "analyze", "--data", str(export), "--out", str(tmp_path / precision), "--repeats", "1",
+                     "--pairs", "60", "--json", *option]) == 0
+        assert json.loads(capsys.readouterr().out)["precision"] == precision
 
 
 @pytest.mark.parametrize("baseline", ["served", "resampled"])

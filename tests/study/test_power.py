@@ -169,7 +169,7 @@ def test_power_does_not_depend_on_the_executor(tmp_path, capsys):
                      str(tmp_path / jobs), "--json", "--jobs", jobs, "--samples", "200", "--repeats", "2"]) == 0
         tables.append(json.loads(capsys.readouterr().out))
     assert tables[0] == tables[1]
-    assert all(r["precision"] == "float64" for r in tables[0])
+    assert all(r["precision"] == "float32" for r in tables[0])  # the command line's default
 
 
 @pytest.mark.slow

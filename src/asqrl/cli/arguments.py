@@ -162,12 +162,13 @@ def add_run_arguments(parser: argparse.ArgumentParser, detector: bool = True) ->
 
 
 def add_precision_argument(parser: argparse.ArgumentParser, default: str = "float64") -> None:
-    """``--precision``: the IRL engine's floating type, float64 (exact) or float32 (faster). The experiments'
+    """``--precision``: the IRL engine's floating type, float64 (exact) or float32 (faster). The command line's
     default is float32: a full-scale `asq reproduce` wrote the same results.csv bytes with either
-    (docs/reproduce.md#speed); the study's analysis keeps float64."""
+    (docs/reproduce.md#speed), and float32 moved no participant's improvement in three simulated 12-person
+    studies (docs/analysis.md#speed); the library's functions keep float64."""
     parser.add_argument("--precision", choices=("float64", "float32"), default=default,
                         help="the IRL engine's floating type: float64 (exact) or float32 (faster; normalised rewards "
-                             f"may move slightly, and did not in a full-scale reproduction) (default: {default})")
+                             f"may move slightly, and did not in a full-scale reproduction or in simulated studies) (default: {default})")
 
 
 def add_samples_argument(parser: argparse.ArgumentParser) -> None:

@@ -126,7 +126,7 @@ def add_analyze(study_sub) -> None:
                           "freshly drawn initial demonstrations")
     ana.add_argument("--include-practice", action="store_true",
                      help="analyse the practice task with the others (default: every outcome without it)")
-    add_precision_argument(ana)
+    add_precision_argument(ana, default="float32")
     ana.add_argument("--json", action="store_true", help="print the results as JSON")
     add_run_arguments(ana, detector=False)
     ana.set_defaults(func=cmd_study_analyze)
@@ -162,7 +162,7 @@ def add_power(study_sub) -> None:
     pw.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     pw.add_argument("--pairs", type=int_at_least(1), help="start-goal pairs of the environment's pool")
     pw.add_argument("--out", default="study-power", help="folder for power.csv and power.png (default: study-power)")
-    add_precision_argument(pw)
+    add_precision_argument(pw, default="float32")
     pw.add_argument("--json", action="store_true", help="print the table as JSON")
     add_run_arguments(pw, detector=False)
     pw.set_defaults(func=cmd_study_power)
