@@ -7,7 +7,7 @@ size part by part: simulating the participants' demonstrations, learning
 (`study_improvements`, which also simulates), and the mixed model. Learning
 alone is the second figure minus the first.
 
-Run: `.venv/bin/python benchmarks/study_power.py [--simulations 200] [--repeats 1] [--jobs 2] [--precision float64]
+Run: `.venv/bin/python benchmarks/study_power.py [--simulations 200] [--repeats 1] [--jobs 2] [--precision float32]
 [--split 5]`.
 """
 
@@ -60,7 +60,8 @@ def main() -> None:
     parser.add_argument("--simulations", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--precision", default="float64", choices=("float64", "float32"))
+    parser.add_argument("--precision", default="float32", choices=("float64", "float32"),
+                        help="the engine (default: float32, the command's)")
     parser.add_argument("--split", type=int, default=5, help="studies of each size timed part by part (0: none)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as out:

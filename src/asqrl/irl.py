@@ -41,6 +41,8 @@ BLOCK_ELEMENTS = 1 << 16
 MIN_BLOCK_WIDTH = 512
 #: Largest gap allowed between the bound used as the log-sum-exp shift and the true maximum (nats).
 MAX_SHIFT_GAP = 600.0
+#: Columns of the second product of a step (E[φ] and Z), at least: padded with zeros up to this many.
+PRODUCT_COLUMNS = 8
 #: Seed of the subset a learner with ``samples`` estimates log Z on.
 SUBSET_SEED = 0
 
@@ -163,7 +165,12 @@ class _SampleSet:
         ones = np.ones((n, 1))
         self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T, dtype=dtype)
                        for a in range(0, n, width)]  # (k + 1, c)
-        self.blocks_t = [np.ascontiguousarray(b.T) for b in self.blocks]  # (c, k + 1)
+        # the second product's operand, zero-padded to PRODUCT_COLUMNS columns: BLAS's kernels for 8 output
+        # columns are faster than those for 3-7 (zeros add nothing to the sums)
+        self.k, columns = sample_phi.shape[1], max(sample_phi.shape[1] + 1, PRODUCT_COLUMNS)
+        self.blocks_t = [np.zeros((b.shape[1], columns), dtype=dtype) for b in self.blocks]  # (c, columns)
+        for b, b_t in zip(self.blocks, self.blocks_t):
+            b_t[:, : self.k + 1] = b.T
         low, high = sample_phi.min(axis=0), sample_phi.max(axis=0)
         self.middle, self.half_span = (low + high) / 2, (high - low) / 2
         self.buffer = np.empty((rows, width), dtype=dtype)
@@ -182,14 +189,14 @@ class _SampleSet:
         w_shifted = self.w_shifted
         w_shifted[:, :-1] = w
         w_shifted[:, -1] = -shift
-        sums = np.zeros((len(w), w.shape[1] + 1))  # Σ_j e_j φ_j and, last, Σ_j e_j
+        sums = np.zeros((len(w), self.blocks_t[0].shape[1]))  # Σ_j e_j φ_j, then Σ_j e_j, then padding
         for b, b_t in zip(self.blocks, self.blocks_t):
             e = self.buffer[:, : b.shape[1]]
             np.matmul(w_shifted, b, out=e)  # logits − shift
             np.exp(e, out=e)
             sums += e @ b_t
-        total = sums[:, -1]
-        return np.log(total) + shift - np.log(self.n), sums[:, :-1] / total[:, None]
+        total = sums[:, self.k]
+        return np.log(total) + shift - np.log(self.n), sums[:, : self.k] / total[:, None]
 
 
 @dataclass
