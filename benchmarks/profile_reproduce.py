@@ -159,7 +159,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="the CI sizes (asq reproduce --quick)")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--seeds", type=int)
-    parser.add_argument("--precision", default="float64", help="the IRL engine's precision (float64 or float32)")
+    parser.add_argument("--precision", default="float32", choices=("float32", "float64"),
+                        help="the IRL engine's precision (default: float32, the command's)")
+    parser.add_argument("--samples", type=int, help="log Z on N training trajectories (default: all, the command's)")
     parser.add_argument("--cache", help="cache folder to use (default: a fresh one, so everything is computed)")
     parser.add_argument("--out", help="write the outputs here instead of a temporary folder")
     args = parser.parse_args()
@@ -174,13 +176,14 @@ def main() -> None:
         out = Path(args.out) if args.out else Path(scratch) / "out"
         start = time.perf_counter()
         info = reproduce(out, quick=args.quick, jobs=args.jobs, progress=False, seeds=args.seeds,
-                         precision=args.precision)
+                         precision=args.precision, samples=args.samples)
         total = time.perf_counter() - start
         usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
         cpu = sum(u.ru_utime + u.ru_stime for u in usage)
+        samples = f", log Z on {args.samples} samples" if args.samples else ""
         print(f"asq reproduce{' --quick' if args.quick else ''}, --jobs {args.jobs}, "
-              f"{'cache ' + args.cache if args.cache else 'fresh cache'}, {args.precision}: {total:.1f} s wall, {cpu:.1f} s CPU "
-              f"(this process and its workers)")
+              f"{'cache ' + args.cache if args.cache else 'fresh cache'}, {args.precision}{samples}: {total:.1f} s wall, "
+              f"{cpu:.1f} s CPU (this process and its workers)")
         print(table(profile, total, {name: s["seconds"] for name, s in info["settings"].items()}))
         if args.out:
             (out / "profile.txt").write_text(table(profile, total, {n: s["seconds"]

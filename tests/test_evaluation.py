@@ -39,7 +39,7 @@ def test_the_partition_gives_the_sorts_numbers_bit_for_bit(seed):
     thetas = rng.normal(size=(12, k))
     thetas[0] = 0.0  # every trajectory tied
     theta_star = rng.normal(size=k)
-    for top_k in (1, 7, 20, n):
+    for top_k in (1, 7, 20, n - 1, n):  # n itself takes the sort; n - 1 is the partition's last cut
         fast = normalized_rewards(thetas, phi, theta_star, top_k)
         plain = [plain_normalized_reward(t, phi, theta_star, top_k) for t in thetas]
         assert fast.tolist() == plain
@@ -50,5 +50,9 @@ def test_top_rows_is_a_stable_descending_sort():
     values = np.array([[3.0, 1.0, 3.0, 2.0, 3.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])
     assert top_rows(values, 2).tolist() == [[0, 2], [5, 0]]
     assert top_rows(values, 4).tolist() == [[0, 2, 4, 3], [5, 0, 1, 2]]
-    with_nan = np.array([[1.0, np.nan, 2.0]])
-    assert top_rows(with_nan, 2).tolist() == np.argsort(-with_nan, axis=1, kind="stable")[:, :2].tolist()
+    assert top_rows(np.array([[1.0, np.nan, 2.0]]), 2).tolist() == [[2, 0]]  # NaN last, as the sort puts it
+    signed = np.array([[0.0, -0.0, np.inf, -np.inf, 0.0, np.inf]])  # −0.0 ties with 0.0; infinities take the sort
+    assert top_rows(signed, 3).tolist() == [[2, 5, 0]]
+    zeros = np.array([[0.0, -0.0, 1.0, -0.0, 0.0]])
+    assert top_rows(zeros, 3).tolist() == [[2, 0, 1]] == np.argsort(-zeros, kind="stable")[:, :3].tolist()
+    assert normalized_rewards(np.empty((0, 2)), np.eye(3, 2), np.ones(2), top_k=1).shape == (0,)

@@ -110,7 +110,7 @@ def _problems(rng, sample, k, count=8):
     return out
 
 
-@pytest.mark.parametrize("k", [2, 4])
+@pytest.mark.parametrize("k", [2, 4, 7, 8, 9])  # 7 and more: as many product columns as float32's padding, or more
 def test_batched_engine_gives_the_references_theta(rng, k):
     sample = rng.random((2000, k))
     problems = _problems(rng, sample, k)
@@ -204,6 +204,27 @@ def test_samples_learns_on_a_fixed_subset_of_the_sample_set(rng):
     for bad in (0, -3, 2.5, True):
         with pytest.raises(AsqError, match="at least one sample"):
             learner(60, 0.05, samples=bad)
+
+
+@pytest.mark.parametrize("k", [2, 4, 9])
+def test_float32_padding_changes_the_sums_only_by_rounding_and_float64_not_at_all(rng, k, monkeypatch):
+    """float32 pads the second product to 8 columns; the padding is zeros (E[φ] and log Z within float32 rounding
+    of the unpadded product) and float64 does not pad (the same bits)."""
+    from asqrl import irl
+
+    sample = rng.random((3000, k))
+    w = rng.normal(size=(6, k))
+    for dtype, padded in ((np.float32, max(k + 1, 8)), (np.float64, k + 1)):
+        with_padding = irl._SampleSet(sample, len(w), dtype)
+        assert with_padding.blocks_t[0].shape[1] == padded
+        monkeypatch.setattr(irl, "PRODUCT_COLUMNS", 1)
+        without = irl._SampleSet(sample, len(w), dtype)
+        monkeypatch.undo()
+        (z1, e1), (z0, e0) = with_padding.log_z_and_expectation(w), without.log_z_and_expectation(w)
+        if dtype is np.float64:
+            assert np.array_equal(z1, z0) and np.array_equal(e1, e0)
+        else:
+            assert np.allclose(z1, z0, rtol=1e-5) and np.allclose(e1, e0, rtol=1e-5)
 
 
 @pytest.mark.slow

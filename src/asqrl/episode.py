@@ -46,7 +46,7 @@ from .weighting import Rationality
 USES_DETECTOR = ("ASQ", "ASQ-Unweighted", ASK_FIRST)
 #: Part of every episode's key: bump it when the episode code changes what an episode gives, so that
 #: stored episodes and tunings made by older code are not reused.
-EPISODE_VERSION = 1
+EPISODE_VERSION = 2  # 2: the float32 engine's padded product (θ moves by about 1e-7) and the learner's samples
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,10 @@ def normalized_rewards(thetas: np.ndarray, phi: np.ndarray, theta_star: np.ndarr
         raise AsqError("the true reward is constant over the evaluation split")
     # one matrix-vector product per θ, not one matrix product: BLAS rounds the two differently in the last bit,
     # and a ranking read off these values should not depend on how many θ were scored together
-    learned = np.stack([phi @ theta for theta in np.asarray(thetas, float)])  # (R, n)
+    thetas = np.asarray(thetas, float)
+    if len(thetas) == 0:
+        return np.empty(0)
+    learned = np.stack([phi @ theta for theta in thetas])  # (R, n)
     top = top_rows(learned, top_k)
     return (true[top].mean(axis=1) - true.min()) / span
 

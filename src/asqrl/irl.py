@@ -41,7 +41,7 @@ BLOCK_ELEMENTS = 1 << 16
 MIN_BLOCK_WIDTH = 512
 #: Largest gap allowed between the bound used as the log-sum-exp shift and the true maximum (nats).
 MAX_SHIFT_GAP = 600.0
-#: Columns of the second product of a step (E[φ] and Z), at least: padded with zeros up to this many.
+#: Columns of the second product of a step (E[φ] and Z) in float32, at least: padded with zeros up to this many.
 PRODUCT_COLUMNS = 8
 #: Seed of the subset a learner with ``samples`` estimates log Z on.
 SUBSET_SEED = 0
@@ -165,9 +165,11 @@ class _SampleSet:
         ones = np.ones((n, 1))
         self.blocks = [np.ascontiguousarray(np.hstack([sample_phi[a:a + width], ones[a:a + width]]).T, dtype=dtype)
                        for a in range(0, n, width)]  # (k + 1, c)
-        # the second product's operand, zero-padded to PRODUCT_COLUMNS columns: BLAS's kernels for 8 output
-        # columns are faster than those for 3-7 (zeros add nothing to the sums)
-        self.k, columns = sample_phi.shape[1], max(sample_phi.shape[1] + 1, PRODUCT_COLUMNS)
+        # in float32 the second product's operand is zero-padded to PRODUCT_COLUMNS columns: BLAS's float32 kernels
+        # for 8 output columns are faster than those for 3-7 (the zeros add nothing to the sums). float64 gains
+        # nothing from it and keeps its unpadded operand, so its θ keeps every bit.
+        self.k = sample_phi.shape[1]
+        columns = max(self.k + 1, PRODUCT_COLUMNS) if np.dtype(dtype) == np.float32 else self.k + 1
         self.blocks_t = [np.zeros((b.shape[1], columns), dtype=dtype) for b in self.blocks]  # (c, columns)
         for b, b_t in zip(self.blocks, self.blocks_t):
             b_t[:, : self.k + 1] = b.T
@@ -231,8 +233,8 @@ class WeightedMaxEntIRL:
     #: Largest gap between the log-sum-exp shift bound and the true maximum before the exact maxima are taken.
     max_shift_gap: ClassVar[float] = MAX_SHIFT_GAP
     #: Estimate log Z on at most this many of the sample set (a fixed random subset, the same for every call
-    #: with a sample set of that size); None, the default, uses all of it. Fewer is proportionally faster and
-    #: moves θ (docs/reproduce.md#speed has what it did to the results).
+    #: with a sample set of that size); None, the default, uses all of it. Fewer is faster (about 2x at a third
+    #: of Jaco's 30,000) and moves θ (docs/reproduce.md#speed has what it did to the results).
     samples: int | None = None
 
     def __post_init__(self) -> None:

@@ -175,9 +175,10 @@ def add_samples_argument(parser: argparse.ArgumentParser) -> None:
     """``--samples``: the experiments' importance-sampling set for log Z, all of the training split unless
     given."""
     parser.add_argument("--samples", type=int_at_least(1), metavar="N",
-                        help="estimate log Z on a fixed random N of the training split instead of all of it: "
-                             "faster in proportion, but it moves the results (docs/reproduce.md#speed) "
-                             "(default: all)")
+                        help="the importance-sampling set for log Z: a fixed random N of the training split "
+                             "instead of all of it (30,000 for Jaco); faster (about 2x at 10,000), but it moves "
+                             "the results (docs/reproduce.md#speed); `asq study analyze --samples` is the same set, "
+                             "drawn afresh each repeat (default: all)")
 
 
 def run_resources(args: argparse.Namespace) -> tuple[int, str | None]:
