@@ -233,7 +233,7 @@ class WeightedMaxEntIRL:
     #: Largest gap between the log-sum-exp shift bound and the true maximum before the exact maxima are taken.
     max_shift_gap: ClassVar[float] = MAX_SHIFT_GAP
     #: Estimate log Z on at most this many of the sample set (a fixed random subset, the same for every call
-    #: with a sample set of that size); None, the default, uses all of it. Fewer is faster (about 2x at a third
+    #: with a sample set of that size); None, the default, uses all of it. Fewer is faster (about 2.7x at a third
     #: of Jaco's 30,000) and moves θ (docs/reproduce.md#speed has what it did to the results).
     samples: int | None = None
 

@@ -176,7 +176,7 @@ def add_samples_argument(parser: argparse.ArgumentParser) -> None:
     given."""
     parser.add_argument("--samples", type=int_at_least(1), metavar="N",
                         help="the importance-sampling set for log Z: a fixed random N of the training split "
-                             "instead of all of it (30,000 for Jaco); faster (about 2x at 10,000), but it moves "
+                             "instead of all of it (30,000 for Jaco); faster (about 2.7x at 10,000), but it moves "
                              "the results (docs/reproduce.md#speed); `asq study analyze --samples` is the same set, "
                              "drawn afresh each repeat (default: all)")
 
