@@ -182,8 +182,8 @@ def main() -> None:
         cpu = sum(u.ru_utime + u.ru_stime for u in usage)
         samples = f", log Z on {args.samples} samples" if args.samples else ""
         print(f"asq reproduce{' --quick' if args.quick else ''}, --jobs {args.jobs}, "
-              f"{'cache ' + args.cache if args.cache else 'fresh cache'}, {args.precision}{samples}: {total:.1f} s wall, "
-              f"{cpu:.1f} s CPU (this process and its workers)")
+              f"{'cache ' + args.cache if args.cache else 'fresh cache'}, {args.precision}{samples}: "
+              f"{total:.1f} s wall, {cpu:.1f} s CPU (this process and its workers)")
         print(table(profile, total, {name: s["seconds"] for name, s in info["settings"].items()}))
         if args.out:
             (out / "profile.txt").write_text(table(profile, total, {n: s["seconds"]

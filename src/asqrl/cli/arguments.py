@@ -168,7 +168,8 @@ def add_precision_argument(parser: argparse.ArgumentParser, default: str = "floa
     studies (docs/analysis.md#speed); the library's functions keep float64."""
     parser.add_argument("--precision", choices=("float64", "float32"), default=default,
                         help="the IRL engine's floating type: float64 (exact) or float32 (faster; normalised rewards "
-                             f"may move slightly, and did not in a full-scale reproduction or in simulated studies) (default: {default})")
+                             "may move slightly, and did not in a full-scale reproduction or in simulated studies) "
+                             f"(default: {default})")
 
 
 def add_samples_argument(parser: argparse.ArgumentParser) -> None:
