@@ -56,6 +56,7 @@ nav:
       - "A worked example: a KUKA iiwa": own-robot.md
       - Run a study with people: study.md
       - Serving behind nginx: deploy/README.md
+      - The study under a crowd: crowd.md
       - Analyse a study, and its power: analysis.md
   - Commands: commands.md
   - Results: results.md
