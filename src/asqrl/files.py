@@ -48,15 +48,18 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None]) -> None:
-    """Write a text file atomically: ``write`` gets the open temporary file."""
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[str]], None], errors: str = "strict") -> None:
+    """Write a UTF-8 text file atomically: ``write`` gets the open temporary file. UTF-8 whatever the locale (a
+    server under ``LANG=C`` writes the same bytes as a laptop); ``errors`` as for :func:`open` (``strict``: a
+    text UTF-8 cannot encode is an error, and the old file stays)."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8", errors=errors) as handle:
         write(handle)
 
 
-def write_rows(path: str | os.PathLike[str], rows: list[dict], columns: list[str] | None = None) -> None:
+def write_rows(path: str | os.PathLike[str], rows: list[dict], columns: list[str] | None = None,
+               errors: str = "strict") -> None:
     """A CSV of dict rows (columns: the first row's keys unless given; a missing key is an empty cell),
-    written atomically.
+    written atomically in UTF-8 (``errors`` as for :func:`atomic_write`).
 
     A row with a carriage return in a cell has every cell quoted: Python's csv writer quotes only the
     characters of its line terminator (``\\n`` here), and an unquoted ``\\r`` would end the line for
@@ -72,7 +75,7 @@ def write_rows(path: str | os.PathLike[str], rows: list[dict], columns: list[str
             cells = [row.get(name, "") for name in names]
             (quoted if any(isinstance(c, str) and "\r" in c for c in cells) else plain).writerow(cells)
 
-    atomic_write(path, write)
+    atomic_write(path, write, errors)
 
 
 def read_mapping(path: str | os.PathLike[str], label: str) -> object:
@@ -81,7 +84,7 @@ def read_mapping(path: str | os.PathLike[str], label: str) -> object:
     if not path.is_file():
         raise AsqError(f"{label} does not exist")
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
         return tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise AsqError(f"cannot read {label}: {exc}") from None

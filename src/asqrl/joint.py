@@ -194,7 +194,7 @@ class JointReferences:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "JointReferences":
         try:
-            data = json.loads(Path(path).read_text())
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
             if data.get("format") != FORMAT_VERSION:
                 raise AsqError(f"joint reference file {str(path)!r} has an unknown format")
             return cls(tuple(data["names"]), np.asarray(data["masks"], dtype=bool), np.asarray(data["mean"], float),

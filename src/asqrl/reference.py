@@ -187,7 +187,7 @@ class ReferenceDistributions:
     def load(cls, path: str | os.PathLike[str]) -> "ReferenceDistributions":
         """Read references written by :meth:`save`."""
         try:
-            data = json.loads(Path(path).read_text())
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
             if data.get("format") != FORMAT_VERSION:
                 raise AsqError(f"reference file {str(path)!r} has an unknown format")
             return cls(tuple(data["names"]), np.asarray(data["df"], float), np.asarray(data["scale"], float),

@@ -210,7 +210,7 @@ class Chain:
         if not path.is_file():
             raise AsqError(f"{label} does not exist")
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise AsqError(f"cannot read {label}: {exc}") from None
         return cls.from_string(text, tip, root, label, name=path.stem)

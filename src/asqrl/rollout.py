@@ -247,12 +247,12 @@ def read_trajectory(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarra
     """Read back what :func:`write_trajectory` wrote: times, positions and joint names."""
     path = Path(path)
     if path.suffix == ".csv":
-        with open(path, newline="") as handle:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
             rows = list(csv.reader(handle))
         data = np.array(rows[1:], dtype=float)
         return data[:, 0], data[:, 1:], tuple(rows[0][1:])
     if path.suffix == ".json":
-        msg = json.loads(path.read_text())
+        msg = json.loads(path.read_text(encoding="utf-8"))
         t = np.array([p["time_from_start"]["sec"] + p["time_from_start"]["nanosec"] * 1e-9 for p in msg["points"]])
         return t, np.array([p["positions"] for p in msg["points"]]), tuple(msg["joint_names"])
     from rosbags.rosbag2 import Reader

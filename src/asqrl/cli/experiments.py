@@ -152,7 +152,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                             executor=args.executor, detector=args.detector, ray_address=address,
                             methods=methods, answer_error=args.answer_error, relevance=args.relevance,
                             precision=args.precision, samples=args.samples)
-    print((result.out / "summary.md").read_text())
+    print((result.out / "summary.md").read_text(encoding="utf-8"))
     print(f"Wrote {result.out / 'results.csv'}, {result.out / 'figure.png'} and {result.out / 'summary.md'}")
     return 0
 
@@ -165,7 +165,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     result = reproduce(args.out, quick=args.quick, jobs=jobs, progress=not args.quiet, executor=args.executor,
                        detector=args.detector, seeds=args.seeds, ray_address=address, methods=methods,
                        answer_error=args.answer_error, precision=args.precision, samples=args.samples)
-    print((Path(args.out) / "report.md").read_text())
+    print((Path(args.out) / "report.md").read_text(encoding="utf-8"))
     print(f"Wrote results.csv, summary.csv/.md, detection.csv/.md, the figures and report.md to {args.out} "
           f"in {result['seconds']:.0f} s")
     return 0

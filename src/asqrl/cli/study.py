@@ -78,7 +78,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     else:
         bag_folder = Path(args.study).parent / protocol.bag_folder
     store = Store(args.db)
-    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env, view, bag_folder)
+    app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(encoding="utf-8"), env, view, bag_folder)
     app.state.study.prepare(progress=True)  # the rollouts are learned before anyone can connect
     url = f"http://{args.host}:{args.port}"
     if root_path:

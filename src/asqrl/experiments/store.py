@@ -29,7 +29,7 @@ class EpisodeStore:
     def load(self, name: str) -> list[dict] | None:
         """The rows of a finished episode, or ``None`` (also for an unreadable record)."""
         try:
-            return json.loads(self._path(name).read_text())
+            return json.loads(self._path(name).read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
 

@@ -88,7 +88,7 @@ def save_tuning(path: str | Path, best: Rationality, table: list[dict], key: str
 def load_tuning(path: str | Path, key: str) -> tuple[Rationality, list[dict]] | None:
     """The tuned pair recorded at ``path`` for ``key``, or ``None`` if absent or stale."""
     try:
-        data = json.loads(Path(path).read_text())
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
         if data.get("key") != key:
             return None
         return Rationality(float(data["beta_high"]), float(data["beta_low"])), list(data["table"])

@@ -18,7 +18,7 @@ from ..errors import AsqError
 SCRIPT = r"""
 suppressPackageStartupMessages({library(lme4); library(lmerTest); library(emmeans)})
 args <- commandArgs(trailingOnly = TRUE)
-d <- read.csv(args[1], stringsAsFactors = FALSE, check.names = FALSE)
+d <- read.csv(args[1], stringsAsFactors = FALSE, check.names = FALSE, encoding = "UTF-8")
 outcome <- args[2]; group <- args[3]; factor_name <- args[4]
 levels <- strsplit(args[5], "\x1f", fixed = TRUE)[[1]]
 split_arg <- function(x) if (nchar(x) > 0) strsplit(x, "\x1f", fixed = TRUE)[[1]] else character(0)
@@ -71,15 +71,15 @@ def fit_lmm_r(table: dict[str, list], outcome: str, group: str, factor: str, cov
     columns = [outcome, group, factor, *covariates, *factor_covariates]
     with tempfile.TemporaryDirectory() as scratch:
         path = Path(scratch) / "table.csv"
-        with open(path, "w", newline="") as handle:
+        with open(path, "w", newline="", encoding="utf-8") as handle:
             out = csv.writer(handle)
             out.writerow(columns)
             out.writerows(zip(*(table[c] for c in columns)))
         script = Path(scratch) / "model.R"
-        script.write_text(SCRIPT)
+        script.write_text(SCRIPT, encoding="utf-8")
         result = subprocess.run(["Rscript", "--vanilla", str(script), str(path), outcome, group, factor,
                                  "\x1f".join(levels), "\x1f".join(covariates), "\x1f".join(factor_covariates)],
-                                capture_output=True, text=True, timeout=300)
+                                capture_output=True, encoding="utf-8", errors="replace", timeout=300)
     if result.returncode != 0:
         last = (result.stderr.strip().splitlines() or ["R failed"])[-1]
         raise AsqError(f"R could not fit the model: {last}")

@@ -87,7 +87,7 @@ class StudyData:
         if not study.is_file():
             raise AsqError(f"{study} does not exist; export the study again with this asqrl")
         try:
-            protocol = parse_protocol(tomllib.loads(study.read_text()), f"study file {str(study)!r}")
+            protocol = parse_protocol(tomllib.loads(study.read_text(encoding="utf-8")), f"study file {str(study)!r}")
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise AsqError(f"cannot read {study}: {exc}") from None
         # who took part: those who consented (an export from before recruitment has no consent column)
@@ -95,7 +95,7 @@ class StudyData:
         served = None
         if (folder / "served.json").is_file():
             try:
-                served = json.loads((folder / "served.json").read_text())
+                served = json.loads((folder / "served.json").read_text(encoding="utf-8"))
             except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
                 raise AsqError(f"cannot read {folder / 'served.json'}: {exc}") from None
         answers = _read(folder / "answers.csv") if (folder / "answers.csv").is_file() else []

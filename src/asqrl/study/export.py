@@ -40,20 +40,33 @@ rows of the steps they answered; participants and answers are read in one
 transaction, so a server writing meanwhile cannot make them disagree. Every file is
 written atomically.
 
-What participants typed (:data:`FREE_TEXT`: ``gender`` and ``preference_reason``) is
-written safe to open in a spreadsheet (OWASP's CSV-injection guidance): a cell that
-starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return, or with a single
-quote, gets a single quote in front and is otherwise unchanged, so a spreadsheet shows
-it as text and never runs it as a formula. The original is the cell without its first
-character wherever that is a single quote. Every other column is written by this code
-from checked numbers and names, and is left as it is.
+What participants typed (:data:`FREE_TEXT`: ``gender`` and ``preference_reason``) and
+the events' details are written safe to open in a spreadsheet (OWASP's CSV-injection
+guidance): a cell that starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage
+return, or with a single quote, or that starts with one of ``=+-@`` after leading
+whitespace and invisible characters (a space, a NUL, a byte-order mark, a zero-width
+space, …: :func:`neutralised`), gets a single quote in front and is otherwise
+unchanged, so a spreadsheet shows it as text and never runs it as a formula. The
+original is the cell without its first character wherever that is a single quote.
+Every other column is written by this code from checked numbers and names, and is left
+as it is.
+
+The files are UTF-8. The server refuses any text UTF-8 cannot encode (a lone UTF-16
+surrogate), but a database written before it did may hold one: such a character is
+written as its escape (``\\ud83d``), so one old answer never stops the export. A
+trajectory's file name is built from the condition's and the task's names made safe
+(:func:`file_names`).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import os
+import re
 import tomllib
+import unicodedata
+from collections.abc import Iterable
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -69,20 +82,62 @@ FREE_TEXT = ("gender", "preference_reason")
 #: a cell starting with one of these is a formula (or may become one) in a spreadsheet; the quote, so that
 #: taking off one leading quote always gives back what the participant typed
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "'")
+#: what a spreadsheet may skip before a formula, or what a person cannot see there: whitespace and
+#: controls (NUL, tab, line breaks), format characters (U+FEFF, U+200B..U+200D, U+2060, U+00AD, the
+#: direction marks), and the blank letters that are neither (the Hangul fillers, the braille blank)
+_SKIPPED_CATEGORIES = frozenset({"Cc", "Cf", "Zs", "Zl", "Zp"})
+_BLANK_LETTERS = frozenset("\u115f\u1160\u3164\uffa0\u2800")
+
+
+def _invisible(char: str) -> bool:
+    return char.isspace() or unicodedata.category(char) in _SKIPPED_CATEGORIES or char in _BLANK_LETTERS
 
 
 def neutralised(text: str) -> str:
     """``text`` as a spreadsheet shows it and never evaluates it: a single quote in front of a cell that
-    starts like a formula (OWASP's CSV injection guidance), otherwise unchanged.
+    starts like a formula (OWASP's CSV injection guidance), or that does after leading whitespace and
+    invisible characters (a spreadsheet may trim them, a reader cannot see them); otherwise unchanged.
 
     >>> print(neutralised('=HYPERLINK("http://x","y")'), neutralised("-2+3"), neutralised("female"))
     '=HYPERLINK("http://x","y") '-2+3 female
+    >>> neutralised(" =1+1"), neutralised("\\ufeff@SUM(A1)") == "'\\ufeff@SUM(A1)", neutralised(" female ")
+    ("' =1+1", True, ' female ')
     """
-    return "'" + text if text.startswith(FORMULA_STARTS) else text
+    if text.startswith(FORMULA_STARTS):
+        return "'" + text
+    start = next((i for i, char in enumerate(text) if not _invisible(char)), len(text))
+    return "'" + text if start and text[start:].startswith(FORMULA_STARTS[:4]) else text
+
+
+MAX_NAME = 40  # characters of a condition's or a task's name in a file name, before its tag
+
+
+def file_names(names: Iterable[str]) -> dict[str, str]:
+    """Each of ``names`` (the study file's conditions or tasks) as a part of a file name: ASCII letters,
+    digits, ``.``, ``_`` and ``-`` only (accents dropped: ``Ü`` is ``U``), no path separator, no ``..``, no
+    control character, neither starting nor ending with ``.`` or ``-``, at most :data:`MAX_NAME` characters. A name that is already such a part
+    stays as it is; one that had to change, or whose part differs from another's only in letter case (one file on
+    Windows or macOS), gets a tag from its original (``-`` and 10 hex digits of its SHA-256), so different names
+    never share a file.
+
+    >>> file_names(["Unguided", "Visual", "a/../b", "Tässe"])
+    {'Unguided': 'Unguided', 'Visual': 'Visual', 'a/../b': 'a-.-b-900ea8b7e0', 'Tässe': 'Tasse-9db375e954'}
+    """
+    names = list(dict.fromkeys(names))
+    ascii_ = {n: unicodedata.normalize("NFKD", n).encode("ascii", "ignore").decode("ascii") for n in names}
+    cleaned = {n: re.sub(r"\.{2,}", ".", re.sub(r"[^A-Za-z0-9._-]+", "-", ascii_[n])).strip(".-")[:MAX_NAME]
+               for n in names}
+    folded: dict[str, int] = {}
+    for part in cleaned.values():
+        folded[part.casefold()] = folded.get(part.casefold(), 0) + 1
+    return {n: part if part == n and part and folded[part.casefold()] == 1
+            else f"{part}-{hashlib.sha256(n.encode('utf-8', 'surrogatepass')).hexdigest()[:10]}".lstrip("-")
+            for n, part in cleaned.items()}
 
 
 def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
-    write_rows(path, rows, columns)
+    """A table of the export: what UTF-8 cannot encode (only an old database's lone surrogate) is escaped."""
+    write_rows(path, rows, columns, errors="backslashreplace")
 
 
 def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
@@ -100,6 +155,8 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
                                  "session_id": p["session_id"] or "", "consent": p["consent"] or ""}
               for p in participants}
     demos, tlx, emphasis, features, asked = [], [], [], [], []
+    conditions = file_names(row["condition"] for row in answers if row["kind"] == "demonstration")
+    tasks = file_names(row["task"] for row in answers if row["kind"] == "demonstration")
     for row in answers:
         answer, who = row["answer"], row["participant"]
         base = {"participant": who, "condition": row["condition"], "position": row["position"]}
@@ -118,7 +175,7 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
             emphasis.append({**base, "task": row["task"], "emphasised": "+".join(chosen),
                              "category": emphasis_category(chosen, underspecified.get(row["task"], ""))})
         elif row["kind"] == "demonstration":
-            name = f"p{who}_{row['position']}_{row['condition']}_{row['task']}_{row['demo']}.csv"
+            name = f"p{who}_{row['position']}_{conditions[row['condition']]}_{tasks[row['task']]}_{row['demo']}.csv"
             q = answer["q"]
 
             def write_trajectory(handle, t=answer["t"], q=q) -> None:
@@ -147,10 +204,10 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
              for e in events if e["event"].startswith(EXPLANATION_EVENT)]
     _write(out / "explanations.csv", ["participant", "condition", "task", "what", "detail", "time"], shown)
     _write(out / "answers.csv", ["participant", "condition", "task", "feature", "matters", "time"], asked)
-    atomic_write(out / "study.toml", lambda handle: handle.write(text))
+    atomic_write(out / "study.toml", lambda handle: handle.write(text), errors="backslashreplace")
     served = store.meta("served")
     if served:
-        atomic_write(out / "served.json", lambda handle: handle.write(served))
+        atomic_write(out / "served.json", lambda handle: handle.write(served), errors="backslashreplace")
     elif (out / "served.json").exists():  # an earlier export's into the same folder: not this study's
         (out / "served.json").unlink()
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)

@@ -58,7 +58,7 @@ def read_study(path: str | None = None) -> tuple[Protocol, Model]:
     if path is not None:
         if not Path(path).is_file():
             raise AsqError(f"study file {path!r} does not exist")
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
     else:
         text = default_protocol()
     try:

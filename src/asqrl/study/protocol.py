@@ -519,7 +519,7 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
     if not path.is_file():
         raise AsqError(f"{label} does not exist")
     try:
-        protocol = parse_protocol(tomllib.loads(path.read_text()), label)
+        protocol = parse_protocol(tomllib.loads(path.read_text(encoding="utf-8")), label)
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise AsqError(f"cannot read {label}: {exc}") from None
     return _beside(protocol, path.parent)
@@ -617,6 +617,33 @@ def _whole(step: str, name: str, value: object, low: int, high: int, step_by: in
                        + (f" in steps of {step_by}" if step_by > 1 else "") + f", got {value}")
 
 
+def printable(text: str) -> str:
+    """``text`` with whatever UTF-8 cannot encode (a lone UTF-16 surrogate) written as its escape (``\\ud83d``):
+    safe in a message, a file or a reply, and still saying what came."""
+    return text if text.isascii() else text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def unencodable(value: object, at: str = "") -> str | None:
+    """Where in ``value`` (JSON-like: dicts, lists, texts, numbers) a text, or a key, cannot be encoded as UTF-8
+    (``gender``, ``emphasised[1]``; ``at`` is put in front), or None where every text can. JSON's ``\\ud83d``
+    escapes make such a text (a lone surrogate): stored, it would break every file and reply written from it."""
+    stack = [(at, value)]
+    while stack:  # not recursive: a body's depth is the client's choice
+        where, item = stack.pop()
+        if isinstance(item, str):
+            if not item.isascii() and printable(item) != item:
+                return where or "the text"
+        elif isinstance(item, dict):
+            for key, inner in item.items():
+                path = f"{where}.{printable(str(key))[:40]}" if where else printable(str(key))[:40]
+                if isinstance(key, str) and printable(key) != key:
+                    return path
+                stack.append((path, inner))
+        elif isinstance(item, (list, tuple)):
+            stack.extend((f"{where}[{i}]", inner) for i, inner in enumerate(item))
+    return None
+
+
 def _text_field(step: str, name: str, value: object, limit: int) -> None:
     if not isinstance(value, str):
         raise AsqError(f"{step}: {name} must be a text, not {_kind_of(value)}")
@@ -629,13 +656,18 @@ def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[s
 
     Every answer is typed: only the step's declared fields (:data:`ANSWER_FIELDS`),
     each of its declared type (a number is a JSON number, never a text that reads
-    as one), at most :data:`MAX_ANSWER_BYTES` in all. Demonstrations are checked by
-    the layer that receives them (a take, a recording), not here.
+    as one), at most :data:`MAX_ANSWER_BYTES` in all, and no text anywhere in it (a
+    demonstration's too) that UTF-8 cannot encode (:func:`unencodable`). Demonstrations
+    are otherwise checked by the layer that receives them (a take, a recording), not here.
     """
     import json
 
     if not isinstance(answer, dict):
         raise AsqError(f"{step.kind}: the answer must be a JSON object")
+    where = unencodable(answer)
+    if where is not None:
+        raise AsqError(f"{step.kind}: {where} holds a character that cannot be stored (a lone UTF-16 surrogate, "
+                       "not valid Unicode text)")
     if step.kind == "demonstration":
         return
     declared = ANSWER_FIELDS.get(step.kind)

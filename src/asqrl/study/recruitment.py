@@ -33,7 +33,7 @@ import time
 from fastapi import APIRouter, Depends, Header, HTTPException, Request
 
 from .routes.guards import admin
-from .routes.models import JoinInfo, Joined, Joining, JoiningState, NewLink, Problem, Recruitment
+from .routes.models import JoinInfo, Joined, Joining, JoiningState, NewLink, ParticipantNumber, Problem, Recruitment
 from .routes.public import page
 from .store import JoinRefused
 
@@ -148,7 +148,7 @@ def set_joining(request: Request, body: Joining) -> dict:
 
 @router.post("/api/admin/participants/{number}/link", dependencies=[Depends(admin)], response_model=NewLink,
              responses={**ADMIN, 404: {"model": Problem, "description": "no such participant"}})
-def reissue(request: Request, number: int) -> dict:
+def reissue(request: Request, number: ParticipantNumber) -> dict:
     """A fresh private link for participant ``number``; the old one stops working."""
     token = request.app.state.study.store.rotate_token(number)
     if token is None:

@@ -96,7 +96,7 @@ def figures(data, improvement: list[dict], result: dict, env, out: Path) -> list
     columns = [(c, t) for c in levels for t in tasks]
     paths, cells = [], []
     for d in data.demonstrations:
-        with open(data.folder / d["trajectory"], newline="") as handle:
+        with open(data.folder / d["trajectory"], newline="", encoding="utf-8") as handle:
             q = np.array([row[1:] for row in list(csv.reader(handle))[1:]], dtype=float)
         paths.append(arm.tool_frames(q)[2][:, [1, 0]])  # (y, x): the table seen from above
         cells.append((participants.index(int(d["participant"])), columns.index((d["condition"], d["task"]))))

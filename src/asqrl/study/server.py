@@ -60,11 +60,14 @@ from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
 
 from ..errors import AsqError
 from . import recruitment
-from .protocol import Protocol
+from .protocol import Protocol, printable
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
 from .routes.guards import MAX_ANSWER_BODY, MAX_BODY, MAX_UPLOAD, LimitBody, Preparation
@@ -217,6 +220,8 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app.state.preparation = Preparation(study)
     app.state.shown = {}  # each participant's screen last shown, so that a screen is logged once
     app.add_middleware(LimitBody)
+    app.add_exception_handler(RequestValidationError, _invalid)
+    app.add_exception_handler(HTTPException, _http)
     app.add_exception_handler(AsqError, _unprocessable)
     app.add_exception_handler(Conflict, _conflict)
     for router in ROUTERS:
@@ -236,11 +241,55 @@ async def _lifespan(app: FastAPI):
         watcher.stop()
 
 
+MAX_DETAIL = 1000  # characters of a refusal's message
+
+
+def one_line(text: str) -> str:
+    """A refusal's message as a reply can carry it: one line, at most :data:`MAX_DETAIL` characters, and what
+    UTF-8 cannot encode escaped (:func:`asqrl.study.protocol.printable`), so no message can turn a 4xx into a
+    500 however odd the input it names."""
+    text = " ".join(printable(text).split())
+    return text if len(text) <= MAX_DETAIL else text[:MAX_DETAIL - 1] + "…"
+
+
+def _where(loc: tuple) -> str:
+    """Where a request's validation error is: ``answer.gender`` in the body, ``query kind``, ``path number``."""
+    parts = [printable(str(p))[:40] for p in loc]
+    if parts[:1] == ["body"]:
+        return ".".join(parts[1:])
+    return " ".join([parts[0], ".".join(parts[1:])]) if len(parts) > 1 else "".join(parts)
+
+
+async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """A body, query, header or path that fails its model is a 422 whose ``detail`` is one line naming each
+    field and what it must be. FastAPI's own handler echoes the input, which for a text UTF-8 cannot encode is
+    a 500, and is a list where every other refusal here gives a text (:class:`asqrl.study.routes.models.Problem`)."""
+    said = []
+    for error in exc.errors()[:3]:
+        if error.get("type") == "json_invalid":
+            said.append(f"the body is not valid JSON ({(error.get('ctx') or {}).get('error', 'a decode error')})")
+            continue
+        message = str(error.get("msg", "is not valid")).removeprefix("Value error, ")
+        where = _where(tuple(error.get("loc", ())))
+        said.append(f"{where}: {message}" if where else message)
+    more = len(exc.errors()) - len(said)
+    return JSONResponse({"detail": one_line("; ".join(said) + (f" (and {more} more)" if more > 0 else ""))},
+                        status_code=422)
+
+
+async def _http(request: Request, exc: HTTPException) -> JSONResponse:
+    """FastAPI's own reply to an HTTPException (its status and headers), its message made safe by
+    :func:`one_line`."""
+    if isinstance(exc.detail, str):
+        exc = HTTPException(exc.status_code, one_line(exc.detail), exc.headers)
+    return await http_exception_handler(request, exc)
+
+
 async def _unprocessable(request: Request, exc: AsqError) -> JSONResponse:
     """A library error (a bad answer, a bad upload) is a 422 naming it."""
-    return JSONResponse({"detail": str(exc)}, status_code=422)
+    return JSONResponse({"detail": one_line(str(exc))}, status_code=422)
 
 
 async def _conflict(request: Request, exc: Conflict) -> JSONResponse:
     """Not now (another step is current, another tab drives the arm): a 409."""
-    return JSONResponse({"detail": str(exc)}, status_code=409)
+    return JSONResponse({"detail": one_line(str(exc))}, status_code=409)

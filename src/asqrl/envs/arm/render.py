@@ -107,7 +107,7 @@ def _drawable_urdf(urdf: Path, folder: Path) -> Path:
     meshes = Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes" / "visual"
     if not meshes.is_dir():
         return urdf
-    text = urdf.read_text()
+    text = urdf.read_text(encoding="utf-8")
 
     def with_mesh(match: re.Match) -> str:
         index, body = match.group(1), match.group(2)
@@ -121,7 +121,7 @@ def _drawable_urdf(urdf: Path, folder: Path) -> Path:
 
     text = re.sub(r'<link name="fr3_link(\d)">(.*?)</link>', with_mesh, text, flags=re.S)
     out = folder / "fr3_meshes.urdf"
-    out.write_text(text)
+    out.write_text(text, encoding="utf-8")
     return out
 
 

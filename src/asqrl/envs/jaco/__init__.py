@@ -83,7 +83,7 @@ def plain_distance_environment(pairs: int = 5000, progress: bool = False) -> Env
     paper's detector, which takes them as independent, fails and the joint one is
     needed (:mod:`asqrl.joint`).
     """
-    data = json.loads(default_scene_path().read_text())
+    data = json.loads(default_scene_path().read_text(encoding="utf-8"))
     for spec in data["features"]:
         if spec.get("kind") == "distance":
             spec["cap"] = 0  # the plain distance

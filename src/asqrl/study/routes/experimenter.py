@@ -20,8 +20,9 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response
 
 from ...errors import AsqError
+from ..export import file_names
 from .guards import MAX_UPLOAD, admin
-from .models import NewParticipant, Problem, Progress, Screen, StudyInfo, Trajectory
+from .models import NewParticipant, ParticipantNumber, Problem, Progress, Screen, StudyInfo, Trajectory
 
 ROLLOUT_FORMATS = {"csv": "text/csv", "json": "application/json", "mcap": "application/octet-stream"}
 
@@ -63,7 +64,7 @@ def list_participants(request: Request) -> list[dict]:
 @router.post("/api/admin/participants/{number}/recording", response_model=Screen, responses={
     **UNKNOWN, 413: {"model": Problem, "description": "the upload is too large"}},
     openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {}}}})
-async def upload_recording(request: Request, number: int,
+async def upload_recording(request: Request, number: ParticipantNumber,
                            kind: str = Query(pattern="^(mcap|db3|zip)$",
                                              description="the upload: one .mcap or .db3 file, or a zipped "
                                                          "bag folder")) -> dict:
@@ -93,7 +94,7 @@ async def upload_recording(request: Request, number: int,
 
 
 @router.post("/api/admin/participants/{number}/demonstration", response_model=Screen, responses=UNKNOWN)
-def post_demonstration(request: Request, number: int, body: Trajectory) -> dict:
+def post_demonstration(request: Request, number: ParticipantNumber, body: Trajectory) -> dict:
     """A simulated participant's demonstration as raw samples (recorded with ``source`` = simulated); their next
     screen."""
     order = known(request, number)
@@ -122,7 +123,7 @@ def rollout_file(request: Request, task: str, format: str = Query("csv", pattern
                                 np.asarray(trajectory["q"]), trajectory["joint_names"])
         data = path.read_bytes()
     return Response(data, media_type=ROLLOUT_FORMATS[format],
-                    headers={"Content-Disposition": f'attachment; filename="rollout-{task}.{format}"'})
+                    headers={"Content-Disposition": f'attachment; filename="rollout-{file_names([task])[task]}.{format}"'})
 
 
 @router.get("/api/admin/export", response_class=Response, responses={

@@ -8,7 +8,19 @@ fields out (``response_model_exclude_unset``), so a reply is what the route retu
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
+from typing import Annotated
+
+from fastapi import Path
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, model_validator
+from pydantic_core import PydanticCustomError
+
+from ..protocol import unencodable
+
+#: the largest number a path may carry (``/api/admin/participants/{number}/…``): SQLite's largest integer, so
+#: a larger one is a 422 that says so, never an OverflowError (a 500) when the store is asked for it
+MAX_NUMBER = 2 ** 63 - 1
+#: a participant's number in a path, as every route that takes one declares it
+ParticipantNumber = Annotated[int, Path(ge=1, le=MAX_NUMBER, description="the participant's number")]
 
 
 class Problem(BaseModel):
@@ -18,37 +30,52 @@ class Problem(BaseModel):
 
 # what clients send
 
-class Submission(BaseModel):
+class Incoming(BaseModel):
+    """Every JSON body a client sends: besides its own fields' checks, no text in it (a key, a value, however
+    deep) that UTF-8 cannot encode, so that nothing stored from it breaks a file or a reply later; the 422
+    names where it is (``answer.gender``) and never echoes it."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _utf8(cls, data: object) -> object:
+        where = unencodable(data)
+        if where is not None:
+            raise PydanticCustomError("unencodable", "{where}: a character that cannot be stored (a lone UTF-16 "
+                                      "surrogate, not valid Unicode text)", {"where": where})
+        return data
+
+
+class Submission(Incoming):
     model_config = ConfigDict(extra="forbid")
     step: str = Field(max_length=200, description="the key of the step answered, as the screen gave it")
     answer: dict = Field(description="the answer; its fields depend on the step's kind")
 
 
-class Trajectory(BaseModel):
+class Trajectory(Incoming):
     model_config = ConfigDict(extra="forbid")
     step: str = Field(max_length=200, description="the key of the demonstration step answered")
     t: list[StrictFloat | StrictInt] = Field(description="seconds since the start, increasing")
     q: list[list[StrictFloat | StrictInt]] = Field(description="joint positions per sample (radians)")
 
 
-class Record(BaseModel):
+class Record(Incoming):
     model_config = ConfigDict(extra="forbid")
     action: str = Field(pattern="^(start|stop|redo)$", description="start, stop or redo the take")
     discard: StrictBool = Field(False, description="start: throw away the take held (the page asked first)")
 
 
-class Played(BaseModel):
+class Played(Incoming):
     model_config = ConfigDict(extra="forbid")
     step: str = Field(max_length=200, description="the key of the screen whose explanation is played (the "
                                                   "current one)")
 
 
-class TargetChoice(BaseModel):
+class TargetChoice(Incoming):
     model_config = ConfigDict(extra="forbid")
     target: str = Field(max_length=40, description="another of the study's targets, for this task's demonstrations")
 
 
-class Joining(BaseModel):
+class Joining(Incoming):
     open: bool = Field(description="true: new participants may join by the entry link; false: only those who "
                                    "joined resume")
 
