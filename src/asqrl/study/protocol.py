@@ -623,6 +623,9 @@ def printable(text: str) -> str:
     return text if text.isascii() else text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
+_SCALARS = frozenset({int, float, bool, type(None)})
+
+
 def unencodable(value: object, at: str = "") -> str | None:
     """Where in ``value`` (JSON-like: dicts, lists, texts, numbers) a text, or a key, cannot be encoded as UTF-8
     (``gender``, ``emphasised[1]``; ``at`` is put in front), or None where every text can. JSON's ``\\ud83d``
@@ -638,9 +641,13 @@ def unencodable(value: object, at: str = "") -> str | None:
                 path = f"{where}.{printable(str(key))[:40]}" if where else printable(str(key))[:40]
                 if isinstance(key, str) and printable(key) != key:
                     return path
-                stack.append((path, inner))
-        elif isinstance(item, (list, tuple)):
-            stack.extend((f"{where}[{i}]", inner) for i, inner in enumerate(item))
+                if type(inner) not in _SCALARS:
+                    stack.append((path, inner))
+        elif isinstance(item, (list, tuple)) and not set(map(type, item)) <= _SCALARS:
+            # a list of numbers (a demonstration's samples, a sample's joints) is passed over at C speed
+            stack.extend((f"{where}[{i}]", inner) for i, inner in enumerate(item)
+                         if not (type(inner) is list and set(map(type, inner)) <= _SCALARS)
+                         and type(inner) not in _SCALARS)
     return None
 
 
