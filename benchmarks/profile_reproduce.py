@@ -85,7 +85,7 @@ class Profile:
         line = json.dumps({"setting": self.setting, "part": self.stack[-1] if self.stack else "other",
                            "problems": len(problems), "unique": unique, "keys": keys, "seconds": seconds,
                            "cpu": cpu})
-        with open(self.log, "a") as f:  # one short append per call: whole lines even from several processes
+        with open(self.log, "a", encoding="utf-8") as f:  # one short append per call: whole lines even from several processes
             f.write(line + "\n")
         self.overhead += time.perf_counter() - start
 
@@ -125,7 +125,7 @@ def install(profile: Profile) -> None:
 
 
 def table(profile: Profile, total: float, seconds_per_setting: dict[str, float]) -> str:
-    calls = [json.loads(line) for line in profile.log.read_text().splitlines()] if profile.log.exists() else []
+    calls = [json.loads(line) for line in profile.log.read_text(encoding="utf-8").splitlines()] if profile.log.exists() else []
     lines = [f"{'setting':10s} {'part':10s} {'seconds':>8s} {'share':>6s} {'batches':>7s} {'problems':>8s} "
              f"{'solved':>7s} {'distinct':>8s} {'IRL s':>7s} {'IRL cpu':>7s}"]
     seen_anywhere: dict[str, set[str]] = defaultdict(set)  # setting -> keys solved so far (tuning first, then sweep)
@@ -187,7 +187,8 @@ def main() -> None:
         print(table(profile, total, {name: s["seconds"] for name, s in info["settings"].items()}))
         if args.out:
             (out / "profile.txt").write_text(table(profile, total, {n: s["seconds"]
-                                                                    for n, s in info["settings"].items()}) + "\n")
+                                                                    for n, s in info["settings"].items()}) + "\n",
+                                           encoding="utf-8")
     sys.stdout.flush()
 
 

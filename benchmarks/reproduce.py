@@ -38,7 +38,7 @@ def main() -> None:
         start = time.perf_counter()
         subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL)
         total = time.perf_counter() - start
-        report = (out / "report.md").read_text()
+        report = (out / "report.md").read_text(encoding="utf-8")
     options = "".join(f" --{name} {value}" for name, value in (("precision", args.precision),
                                                                 ("samples", args.samples)) if value)
     print(f"asq reproduce, full scale, --jobs {args.jobs}{options}, fresh cache: {total:7.1f} s "

@@ -32,7 +32,7 @@ def simulated_export(folder: Path, participants: int, seed: int = 0) -> Path:
     from asqrl.study.simulate import simulate
     from asqrl.study.store import Store
 
-    (folder / "study.toml").write_text(default_protocol())
+    (folder / "study.toml").write_text(default_protocol(), encoding="utf-8")
     protocol = load_protocol(folder / "study.toml")
     env = get_environment("franka")
     store = Store(folder / "study.sqlite")

@@ -105,7 +105,7 @@ def main() -> None:
     parser.add_argument("output", nargs="?", type=Path, default=OUTPUT, help=f"where to write (default {OUTPUT})")
     path = parser.parse_args().output
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(urdf())
+    path.write_text(urdf(), encoding="utf-8")
     print(f"wrote {path}")
 
 

@@ -115,10 +115,10 @@ MAX_NAME = 40  # characters of a condition's or a task's name in a file name, be
 def file_names(names: Iterable[str]) -> dict[str, str]:
     """Each of ``names`` (the study file's conditions or tasks) as a part of a file name: ASCII letters,
     digits, ``.``, ``_`` and ``-`` only (accents dropped: ``Ü`` is ``U``), no path separator, no ``..``, no
-    control character, neither starting nor ending with ``.`` or ``-``, at most :data:`MAX_NAME` characters. A name that is already such a part
-    stays as it is; one that had to change, or whose part differs from another's only in letter case (one file on
-    Windows or macOS), gets a tag from its original (``-`` and 10 hex digits of its SHA-256), so different names
-    never share a file.
+    control character, neither starting nor ending with ``.`` or ``-``, at most :data:`MAX_NAME` characters.
+    A name that is already such a part stays as it is; one that had to change, or whose part differs from
+    another's only in letter case (one file on Windows or macOS), gets a tag from its original (``-`` and 10 hex
+    digits of its SHA-256), so different names never share a file.
 
     >>> file_names(["Unguided", "Visual", "a/../b", "Tässe"])
     {'Unguided': 'Unguided', 'Visual': 'Visual', 'a/../b': 'a-.-b-900ea8b7e0', 'Tässe': 'Tasse-9db375e954'}
@@ -131,7 +131,7 @@ def file_names(names: Iterable[str]) -> dict[str, str]:
     for part in cleaned.values():
         folded[part.casefold()] = folded.get(part.casefold(), 0) + 1
     return {n: part if part == n and part and folded[part.casefold()] == 1
-            else f"{part}-{hashlib.sha256(n.encode('utf-8', 'surrogatepass')).hexdigest()[:10]}".lstrip("-")
+            else f"{part}-{hashlib.sha256(n.encode('utf-8')).hexdigest()[:10]}".lstrip("-")
             for n, part in cleaned.items()}
 
 
@@ -204,10 +204,10 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
              for e in events if e["event"].startswith(EXPLANATION_EVENT)]
     _write(out / "explanations.csv", ["participant", "condition", "task", "what", "detail", "time"], shown)
     _write(out / "answers.csv", ["participant", "condition", "task", "feature", "matters", "time"], asked)
-    atomic_write(out / "study.toml", lambda handle: handle.write(text), errors="backslashreplace")
+    atomic_write(out / "study.toml", lambda handle: handle.write(text))
     served = store.meta("served")
     if served:
-        atomic_write(out / "served.json", lambda handle: handle.write(served), errors="backslashreplace")
+        atomic_write(out / "served.json", lambda handle: handle.write(served))
     elif (out / "served.json").exists():  # an earlier export's into the same folder: not this study's
         (out / "served.json").unlink()
     _write(out / "emphasis.csv", ["participant", "condition", "position", "task", "emphasised", "category"], emphasis)

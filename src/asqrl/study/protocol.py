@@ -626,11 +626,11 @@ def printable(text: str) -> str:
 _SCALARS = frozenset({int, float, bool, type(None)})
 
 
-def unencodable(value: object, at: str = "") -> str | None:
+def unencodable(value: object) -> str | None:
     """Where in ``value`` (JSON-like: dicts, lists, texts, numbers) a text, or a key, cannot be encoded as UTF-8
-    (``gender``, ``emphasised[1]``; ``at`` is put in front), or None where every text can. JSON's ``\\ud83d``
-    escapes make such a text (a lone surrogate): stored, it would break every file and reply written from it."""
-    stack = [(at, value)]
+    (``gender``, ``emphasised[1]``), or None where every text can. JSON's ``\\ud83d`` escapes make such a text
+    (a lone surrogate): stored, it would break every file and reply written from it."""
+    stack: list[tuple[str, object]] = [("", value)]
     while stack:  # not recursive: a body's depth is the client's choice
         where, item = stack.pop()
         if isinstance(item, str):
@@ -638,8 +638,9 @@ def unencodable(value: object, at: str = "") -> str | None:
                 return where or "the text"
         elif isinstance(item, dict):
             for key, inner in item.items():
-                path = f"{where}.{printable(str(key))[:40]}" if where else printable(str(key))[:40]
-                if isinstance(key, str) and printable(key) != key:
+                name = str(key)
+                path = f"{where}.{printable(name)[:40]}" if where else printable(name)[:40]
+                if printable(name) != name:
                     return path
                 if type(inner) not in _SCALARS:
                     stack.append((path, inner))
