@@ -57,3 +57,36 @@ def test_outputs_get_the_usual_file_mode(tmp_path):
 
     atomic_write(tmp_path / "out.json", lambda f: f.write("{}"))
     assert stat.S_IMODE(os.stat(tmp_path / "out.json").st_mode) == 0o666 & ~UMASK
+
+
+def text_opened_without_an_encoding(root):
+    """Every call in ``root``'s Python files that opens a file as text without ``encoding=`` (builtin ``open``
+    without a ``b`` mode, ``Path.read_text``/``write_text``, a ``subprocess`` run with ``text=True``): each
+    one would read or write in the locale's encoding, ASCII under ``LC_ALL=C``."""
+    import ast
+    from pathlib import Path
+
+    found = []
+    for path in sorted(Path(root).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.Call) or any(k.arg == "encoding" for k in node.keywords):
+                continue
+            func = node.func
+            name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else ""
+            mode = node.args[1] if len(node.args) > 1 else next((k.value for k in node.keywords if k.arg == "mode"),
+                                                                None)
+            binary = isinstance(mode, ast.Constant) and "b" in str(mode.value)
+            text_run = any(k.arg in ("text", "universal_newlines") for k in node.keywords)
+            if (name == "open" and isinstance(func, ast.Name) and not binary) or name in ("read_text", "write_text") \
+                    or (name in ("run", "Popen", "check_output") and text_run):
+                found.append(f"{path.relative_to(root)}:{node.lineno}")
+    return found
+
+
+def test_every_text_file_in_the_package_is_opened_as_utf_8():
+    """The source itself says ``encoding="utf-8"`` wherever it opens a file as text (the locale test in
+    tests/study/test_text.py runs the main paths under ``LC_ALL=C``; this one covers every call)."""
+    import asqrl
+    from pathlib import Path
+
+    assert text_opened_without_an_encoding(Path(asqrl.__file__).parent) == []
