@@ -216,23 +216,26 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def shipped_site(https_port: int, http_port: int, upstream_port: int, folder: Path) -> str:
-    """docs/deploy/nginx.conf with only what a test must change: its ports, certificate and upstream."""
+def shipped_site(https_port: int, http_port: int, upstream_port: int, folder: Path,
+                 replace: tuple[tuple[str, str], ...] = ()) -> str:
+    """docs/deploy/nginx.conf with only what a test must change: its ports, certificate and upstream (and
+    ``replace``: more (old, new) pairs, each found once)."""
     text = SHIPPED.read_text()
     for old, new in [("listen 443 ssl;", f"listen 127.0.0.1:{https_port} ssl;"), ("listen [::]:443 ssl;", ""),
                      ("listen 80;", f"listen 127.0.0.1:{http_port};"), ("listen [::]:80;", ""),
                      ("/etc/letsencrypt/live/lab.example.org/fullchain.pem", str(folder / "cert.pem")),
                      ("/etc/letsencrypt/live/lab.example.org/privkey.pem", str(folder / "key.pem")),
-                     ("proxy_pass http://127.0.0.1:8000/;", f"proxy_pass http://127.0.0.1:{upstream_port}/;")]:
+                     ("server 127.0.0.1:8000;", f"server 127.0.0.1:{upstream_port};"), *replace]:
         assert text.count(old) == 1, f"docs/deploy/nginx.conf should have {old!r} once (this test replaces it)"
         text = text.replace(old, new)
     return text
 
 
 @contextmanager
-def nginx(folder: Path, upstream: str):
-    """Debian's nginx in the foreground, its own configuration (the shipped site inside), pid, logs and temporary
-    files in ``folder``, in front of ``upstream``; yields (https URL, http URL, the access log)."""
+def nginx(folder: Path, upstream: str, replace: tuple[tuple[str, str], ...] = ()):
+    """Debian's nginx in the foreground, its own configuration (the shipped site inside, ``replace`` as for
+    :func:`shipped_site`), pid, logs and temporary files in ``folder``, in front of ``upstream``; yields (https
+    URL, http URL, the access log)."""
     folder.mkdir(parents=True, exist_ok=True)
     subprocess.run([OPENSSL, "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
                     "-keyout", str(folder / "key.pem"), "-out", str(folder / "cert.pem"), "-days", "1",
@@ -243,7 +246,7 @@ def nginx(folder: Path, upstream: str):
     user = f"user {pwd.getpwuid(os.geteuid()).pw_name};" if os.geteuid() == 0 else ""
     for attempt in range(3):  # a free port can be taken between asking and binding: try others
         https_port, http_port = free_port(), free_port()
-        (folder / "asq-site.conf").write_text(shipped_site(https_port, http_port, upstream_port, folder))
+        (folder / "asq-site.conf").write_text(shipped_site(https_port, http_port, upstream_port, folder, replace))
         temp = "\n".join(f"    {kind}_temp_path {folder / ('temp-' + kind)};"
                          for kind in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"))
         (folder / "nginx.conf").write_text(f"""{user}
@@ -309,6 +312,27 @@ def test_the_shipped_nginx_config_forwards_the_prefix_redirects_and_takes_a_bag_
         assert reply.status_code == 409 and "not at a demonstration" in reply.json()["detail"], reply.text
         assert httpx.get(f"{https}/api/session", verify=False).status_code == 404  # outside /asq/: not the study's
     assert ("POST", "/asq/api/admin/participants/1/recording?kind=mcap", 409) in requested(access_log)
+
+
+@needs_nginx
+def test_the_shipped_nginx_site_closes_slow_heads_and_bounds_bodies_and_rates(tmp_path, env, view):
+    """The site's own limits, each found once and tightened for the test: a connection that sends no request
+    head is closed after client_header_timeout (1 s here; 10 s shipped); a participant's body over 64 KB is
+    nginx's 413 (the experimenter's location takes a bag, above); over the request rate, a 429."""
+    tight = (("client_header_timeout 10s;", "client_header_timeout 1s;"), ("rate=30r/s;", "rate=1r/m;"),
+             ("burst=300 nodelay;", "burst=3 nodelay;"))
+    with study_server(tmp_path, env, view, forwarded_allow_ips="127.0.0.1") as upstream, \
+            nginx(tmp_path / "nginx", upstream, tight) as (https, http, access_log):
+        host, port = https.removeprefix("https://").split(":")
+        with socket.create_connection((host, int(port)), timeout=10) as idle:
+            started = time.monotonic()
+            assert idle.recv(100) == b""  # closed by nginx, nothing sent
+            assert 0.5 < time.monotonic() - started < 5
+        big = httpx.post(f"{https}/asq/api/session", content=b"{" + b" " * 100_000 + b"}", verify=False,
+                         headers={"X-Token": "t", "Content-Type": "application/json"})
+        assert big.status_code == 413 and "nginx" in big.text  # nginx's own answer: the server never saw it
+        statuses = [httpx.get(f"{https}/asq/api/ready", verify=False).status_code for _ in range(6)]
+        assert statuses[0] == 200 and statuses[-1] == 429, statuses
 
 
 @pytest.mark.slow

@@ -33,7 +33,8 @@ def study_text(loopback: str = LOOPBACK, short: bool = False, **replace: str) ->
     text = default_protocol("prolific").replace("REPLACE-WITH-COMPLETION-CODE", "C0MPLETE1") \
         .replace("REPLACE-WITH-NO-CONSENT-CODE", "N0CONSENT2") \
         .replace("https://app.prolific.com/submissions/complete", f"{loopback}/complete") \
-        .replace("redirect_after_seconds = 5", "redirect_after_seconds = 1")
+        .replace("redirect_after_seconds = 5", "redirect_after_seconds = 1") \
+        .replace('id_format = "prolific"', 'id_format = ""')  # the tests' IDs are names, not Prolific's
     if short:
         text = text.replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
         text = text.replace('[[tasks]]\nname = "familiarisation"\nunderspecified = "coffee"\npractice = true\n\n', "")
@@ -229,7 +230,9 @@ def test_two_tabs_joining_with_the_same_id_at_once_make_one_participant(tmp_path
             reply = c.post(f"/api/join?PROLIFIC_PID={pid}&STUDY_ID=s&SESSION_ID=t")
             results.append((pid, reply.status_code, reply.json()))
 
-    with running(make_app(store, arm, study_text())) as url:
+    # twelve joins at once from one address: over the 10 a minute an address may make (the tabs race here, not that)
+    text = study_text(**{"joins_per_minute_per_address = 10": "joins_per_minute_per_address = 20"})
+    with running(make_app(store, arm, text)) as url:
         threads = [threading.Thread(target=tab, args=(pid,)) for pid in ids for _ in range(2)]
         for thread in threads:
             thread.start()

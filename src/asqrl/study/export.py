@@ -20,6 +20,10 @@
   pass, with the reason), ``submitted``, ``take interrupted`` (the page was closed or
   reloaded while recording, or another tab took over), ``target changed``, ``grab`` and
   ``release`` of the cup, ``camera reset``, ``explanation text|trace|counterfactual``;
+  count and last: an event repeated at once (the same event, detail and screen as the
+  participant's event before, within a minute) is one row, ``count`` times, from
+  ``time`` to ``last``; so is any event past 30 rows of it a minute (then its detail is
+  the first's): a flood of requests cannot write a flood of rows;
 * ``explanations.csv``: every explanation shown (:meth:`asqrl.study.session.Study.shown`):
   participant, condition, task, what (``text``: the robot's sentence naming the feature;
   ``trace``: the 3D view's trace coloured by it; ``counterfactual``: the "Show me" pair
@@ -140,8 +144,10 @@ def export(store: Store, out: str | os.PathLike[str]) -> dict[str, int]:
     _write(out / "demonstrations.csv", ["participant", "condition", "position", "task", "demo", "target",
                                         "duration_s", "source", *features, "trajectory"], demos)
     _write(out / "tlx.csv", ["participant", "condition", "position", *TLX_SCALES, "raw_tlx"], tlx)
-    events = [{**e, "time": _iso(e["time"]), "detail": neutralised(e["detail"])} for e in store.events()]
-    _write(out / "events.csv", ["participant", "condition", "task", "demo", "time", "event", "detail"], events)
+    events = [{**e, "time": _iso(e["time"]), "last": _iso(e["last"]), "detail": neutralised(e["detail"])}
+              for e in store.events()]
+    _write(out / "events.csv", ["participant", "condition", "task", "demo", "time", "event", "detail", "count",
+                                "last"], events)
     shown = [{"participant": e["participant"], "condition": e["condition"], "task": e["task"],
               "what": e["event"][len(EXPLANATION_EVENT):], "detail": e["detail"], "time": e["time"]}
              for e in events if e["event"].startswith(EXPLANATION_EVENT)]

@@ -28,7 +28,7 @@ link, and names the codes and addresses they are sent back to at the end.
 from __future__ import annotations
 
 import dataclasses
-
+import functools
 import itertools
 import os
 import re
@@ -192,6 +192,9 @@ no_consent_code = "REPLACE-WITH-NO-CONSENT-CODE"
 no_consent_url = "https://app.prolific.com/submissions/complete?cc={code}"
 redirect_after_seconds = 5
 dropout_after_minutes = 30  # the experimenter's page marks a consented participant idle this long as dropped out
+joins_per_minute_per_address = 10  # new participants a minute from one address (then a 429 with Retry-After)
+joins_per_minute = 300  # new participants a minute from everyone together
+id_format = "prolific"  # refuse an ID that is not Prolific's 24 hexadecimal digits ("" takes any)
 '''}
 PLACEHOLDER = "REPLACE-WITH-"  # the templates' codes start with this: the experimenter's page warns while they do
 _PARAMETER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
@@ -214,6 +217,12 @@ class Recruitment:
     no_consent_url: str = ""
     redirect_after_seconds: float = 5.0
     dropout_after_minutes: float = 30.0
+    #: new participants a minute by link from one client address (a burst of this many, then one every
+    #: 60/N s; a lab or campus behind one address gets its first N at once), and from everyone together (a
+    #: platform's launch is tens within seconds); a join over either is a 429 with Retry-After
+    joins_per_minute_per_address: int = 10
+    joins_per_minute: int = 300
+    id_format: str = ""  # "" any ID; "prolific": 24 hexadecimal digits (Prolific's IDs); else a regular expression
 
     def ending(self, finished: bool) -> dict:
         """What a joined participant is given at the end (``finished``) or on declining consent: the code, the
@@ -224,10 +233,24 @@ class Recruitment:
                 "after_seconds": self.redirect_after_seconds, "platform": self.platform}
 
     @property
+    def id_pattern(self) -> re.Pattern | None:
+        """What an external ID must match in whole (:attr:`id_format`), or None for any."""
+        return _id_pattern(self.id_format) if self.id_format else None
+
+    @property
     def placeholders(self) -> list[str]:
         """The codes still holding the template's placeholder."""
         return [name for name in ("completion_code", "no_consent_code")
                 if getattr(self, name).startswith(PLACEHOLDER)]
+
+
+#: the named ID formats of ``id_format``
+ID_FORMATS = {"prolific": r"[0-9a-fA-F]{24}"}
+
+
+@functools.lru_cache(maxsize=16)
+def _id_pattern(id_format: str) -> re.Pattern:
+    return re.compile(ID_FORMATS.get(id_format, id_format))
 
 
 def _url(value: object, where: str) -> str:
@@ -274,6 +297,19 @@ def parse_recruitment(spec: object, label: str) -> Recruitment:
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 <= value <= high:
             raise AsqError(f"{where}.{name} must be a number from 0 to {high}")
         values[name] = float(value)
+    for name in ("joins_per_minute_per_address", "joins_per_minute"):
+        value = values[name]
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1_000_000:
+            raise AsqError(f"{where}.{name} must be a whole number from 1 to 1000000, not {value!r}")
+    id_format = values["id_format"]
+    if not isinstance(id_format, str) or len(id_format) > 200:
+        raise AsqError(f"{where}.id_format must be \"prolific\" or a regular expression of at most 200 characters")
+    if id_format:
+        try:
+            _id_pattern(id_format)
+        except re.error as exc:
+            raise AsqError(f"{where}.id_format is not a regular expression ({exc}); give \"prolific\" or e.g. "
+                           f"\"[0-9a-f]{{24}}\"") from None
     return Recruitment(**values)
 
 

@@ -14,7 +14,12 @@ as a query string again, to ``POST /api/join``, which
 * refuses the same ID without the token, or with another (409): from another
   browser the participant opens the private link the experimenter sends them, so
   knowing someone's ID is not enough to take over their session;
-* refuses new participants while joining is closed (403); those who joined resume.
+* refuses new participants while joining is closed (403); those who joined resume;
+* bounds how fast participants are made: at most ``joins_per_minute_per_address``
+  new participants a minute from one client address (behind a trusted proxy, its
+  ``X-Forwarded-For``) and ``joins_per_minute`` from everyone (:class:`JoinRate`; a
+  429 with ``Retry-After`` over either; resuming is not counted), and, with
+  ``id_format``, refuses an ID of another format (422).
 
 The experimenter (admin token) reads the recruitment's state, the entry link to
 paste into the platform and the drop-outs (consented, not finished, no answer for
@@ -27,11 +32,14 @@ link, and the token the joining browser kept, stop working).
 
 from __future__ import annotations
 
+import math
 import re
+import threading
 import time
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Request
 
+from .connections import client_key
 from .routes.guards import admin
 from .routes.models import JoinInfo, Joined, Joining, JoiningState, NewLink, Problem, Recruitment
 from .routes.public import page
@@ -46,6 +54,45 @@ MAX_QUERY = 1000  # characters of the entry link's query string
 router = APIRouter()
 ADMIN = {401: {"model": Problem, "description": "unknown or missing admin token (X-Admin-Token)"}}
 NOT_CONFIGURED = {404: {"model": Problem, "description": "the study file has no [recruitment] section"}}
+
+
+class JoinRate:
+    """Token buckets for new participants: one per client address (``per_address`` a minute, a burst of as many)
+    and one for the study (``overall`` a minute). :meth:`take` takes a join from both or says in how many
+    seconds to try again; :meth:`give_back` returns it (the request made nobody). Thread-safe; full buckets of
+    addresses are forgotten, so memory stays bounded by the addresses seen within the last minute or so."""
+
+    def __init__(self, per_address: int, overall: int) -> None:
+        self.per_address, self.overall = per_address, overall
+        self._lock = threading.Lock()
+        self._study = (float(overall), time.monotonic())
+        self._addresses: dict[str, tuple[float, float]] = {}
+
+    @staticmethod
+    def _level(bucket: tuple[float, float], size: int, now: float) -> float:
+        return min(float(size), bucket[0] + (now - bucket[1]) * size / 60)
+
+    def take(self, address: str) -> float:
+        """0 if a join was taken for ``address``; else the seconds until one will be there (nothing taken)."""
+        with self._lock:
+            now = time.monotonic()
+            if len(self._addresses) > 10_000:
+                self._addresses = {k: b for k, b in self._addresses.items()
+                                   if self._level(b, self.per_address, now) < self.per_address}
+            mine = self._level(self._addresses.get(address, (self.per_address, now)), self.per_address, now)
+            everyone = self._level(self._study, self.overall, now)
+            if mine < 1 or everyone < 1:
+                return max((1 - mine) * 60 / self.per_address, (1 - everyone) * 60 / self.overall)
+            self._addresses[address] = (mine - 1, now)
+            self._study = (everyone - 1, now)
+            return 0.0
+
+    def give_back(self, address: str) -> None:
+        with self._lock:
+            now = time.monotonic()
+            mine = self._level(self._addresses.get(address, (self.per_address, now)), self.per_address, now)
+            self._addresses[address] = (min(float(self.per_address), mine + 1), now)
+            self._study = (min(float(self.overall), self._level(self._study, self.overall, now) + 1), now)
 
 
 def _parameter(request: Request, name: str, required: bool) -> str:
@@ -95,6 +142,7 @@ def join_info(request: Request) -> dict:
 
 @router.post("/api/join", response_model=Joined, responses={
     **NOT_CONFIGURED, 403: {"model": Problem, "description": "joining is closed"},
+    429: {"model": Problem, "description": "too many new participants this minute, from this address or in all"},
     409: {"model": Problem, "description": "this external ID joined already, from another browser"}})
 def join(request: Request, x_token: str = Header(default="", max_length=200)) -> dict:
     """Join with the entry link's parameters (this request's query string): a new participant bound to the
@@ -103,12 +151,25 @@ def join(request: Request, x_token: str = Header(default="", max_length=200)) ->
     if len(request.url.query) > MAX_QUERY:
         raise HTTPException(status_code=422, detail=f"the entry link's query is over {MAX_QUERY} characters")
     external = _parameter(request, r.id_parameter, True)
+    if r.id_pattern is not None and not r.id_pattern.fullmatch(external):
+        raise HTTPException(status_code=422, detail=f"{r.id_parameter} is not an ID of this study's platform "
+                                                    "(open the link the study's platform gave you)")
     study_id = _parameter(request, r.study_parameter, False)
     session_id = _parameter(request, r.session_parameter, False)
+    rate, address = request.app.state.join_rate, client_key(request.client.host if request.client else "")
+    wait = math.ceil(rate.take(address))
+    over = f"too many people are joining at once; try again in {wait} s" if wait else ""
+    if over and not x_token:  # over the rate, and no token that could resume someone: refused before any SQL
+        raise HTTPException(status_code=429, headers={"Retry-After": str(wait)}, detail=over)
+    joined = None
     try:
-        joined = request.app.state.study.store.join(external, study_id, session_id, x_token, r.open)
+        joined = request.app.state.study.store.join(external, study_id, session_id, x_token, r.open, over)
     except JoinRefused as exc:
-        raise HTTPException(status_code=exc.status, detail=str(exc)) from None
+        raise HTTPException(status_code=exc.status, detail=str(exc),
+                            headers={"Retry-After": str(wait)} if exc.status == 429 else None) from None
+    finally:
+        if not wait and (joined is None or joined["resumed"]):  # only a new participant is counted
+            rate.give_back(address)
     return {**joined, "external_id": external}
 
 

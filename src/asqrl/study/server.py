@@ -64,10 +64,11 @@ from fastapi.responses import JSONResponse
 
 from ..errors import AsqError
 from . import recruitment
+from .connections import HEAD_TIMEOUT, PER_ADDRESS, RETRY_AFTER, InFlight, client_key, guarded_protocol
 from .protocol import Protocol
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
-from .routes.guards import MAX_ANSWER_BODY, MAX_BODY, MAX_UPLOAD, LimitBody, Preparation
+from .routes.guards import MAX_ANSWER_BODY, MAX_BODY, MAX_UPLOAD, AdminFirst, LimitBody, Preparation
 from .session import Conflict, Study
 from .store import Store
 
@@ -110,13 +111,31 @@ class BehindProxy:
     """ASGI middleware: a reverse proxy's ``X-Forwarded-Proto``, ``X-Forwarded-For`` (uvicorn's
     ``ProxyHeadersMiddleware``) and ``X-Forwarded-Prefix`` (the ``root_path``) applied to requests whose direct peer
     is in ``trusted`` (see :func:`trusted_proxies`); from anyone else they are ignored, so nobody can change the
-    URLs the server hands out by sending the headers themselves."""
+    URLs the server hands out by sending the headers themselves. Through the proxy, each client address (the
+    forwarded one) has at most ``per_address`` requests and websockets in flight; one more is a 429 (a websocket:
+    closed with 1013, try again later), and nobody else is affected (the proxy's own connections are not capped
+    by address, :mod:`asqrl.study.connections`)."""
 
-    def __init__(self, app, trusted: str) -> None:
+    def __init__(self, app, trusted: str, per_address: int = PER_ADDRESS) -> None:
         from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
         self.app = app
-        self.forwarded = ProxyHeadersMiddleware(app, trusted_hosts=trusted)
+        self.forwarded = ProxyHeadersMiddleware(self._counted, trusted_hosts=trusted)
+        self.in_flight = InFlight(per_address)
+
+    async def _counted(self, scope, receive, send) -> None:
+        """The request, counted against its (forwarded) client address's cap."""
+        key = client_key((scope.get("client") or ("",))[0])
+        if not self.in_flight.admit(key):
+            if scope["type"] == "websocket":
+                return await send({"type": "websocket.close", "code": 1013})
+            detail = f"too many requests at once from your address (at most {self.in_flight.cap}); try again later"
+            return await JSONResponse({"detail": detail}, status_code=429,
+                                      headers={"Retry-After": str(RETRY_AFTER)})(scope, receive, send)
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.in_flight.release(key)
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] not in ("http", "websocket"):
@@ -141,26 +160,31 @@ class BehindProxy:
         await self.forwarded(scope, receive, send)
 
 
-def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str = "") -> tuple[object, dict]:
+def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str = "",
+                     head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS) -> tuple[object, dict]:
     """The app and uvicorn's options for :func:`running` and :func:`serve`: forwarded headers are trusted from
-    ``forwarded_allow_ips`` only (by default from nobody, not even 127.0.0.1), the access log is off."""
-    if forwarded_allow_ips:
-        app = BehindProxy(app, trusted_proxies(forwarded_allow_ips))
+    ``forwarded_allow_ips`` only (by default from nobody, not even 127.0.0.1), the access log is off, and the
+    connections are bounded (:func:`asqrl.study.connections.guarded_protocol`: a request head within
+    ``head_timeout`` seconds, at most ``per_address`` connections per client address)."""
+    trusted = trusted_proxies(forwarded_allow_ips) if forwarded_allow_ips else ""
+    if trusted:
+        app = BehindProxy(app, trusted, per_address)
     return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
-                 "access_log": False}
+                 "access_log": False, "http": guarded_protocol(head_timeout, per_address, trusted)}
 
 
 @contextmanager
 def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0, root_path: str = "",
-            forwarded_allow_ips: str = "") -> Iterator[str]:
+            forwarded_allow_ips: str = "", head_timeout: float = HEAD_TIMEOUT,
+            per_address: int = PER_ADDRESS) -> Iterator[str]:
     """Serve ``app`` with uvicorn in a background thread while the block runs (tests, benchmarks, notebooks);
-    yields its URL. ``port`` 0 takes a free one; ``root_path`` and ``forwarded_allow_ips`` as for :func:`serve`."""
+    yields its URL. ``port`` 0 takes a free one; the rest as for :func:`serve`."""
     import threading
     import time
 
     import uvicorn
 
-    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips)
+    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips, head_timeout, per_address)
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, **options))
     thread = threading.Thread(target=server.run, name="asq-study-server", daemon=True)
     thread.start()
@@ -177,13 +201,16 @@ def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0, root_path: str
         thread.join(timeout=10)
 
 
-def serve(app: FastAPI, host: str, port: int, root_path: str = "", forwarded_allow_ips: str = "") -> None:
+def serve(app: FastAPI, host: str, port: int, root_path: str = "", forwarded_allow_ips: str = "",
+          head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS) -> None:
     """Serve ``app`` with uvicorn until interrupted (``asq study serve``). ``root_path``: the prefix a reverse proxy
     serves the study under, stripped by the proxy before forwarding (``/asq``); ``forwarded_allow_ips``: the proxy's
-    addresses, whose ``X-Forwarded-*`` headers count."""
+    addresses, whose ``X-Forwarded-*`` headers count; ``head_timeout``: seconds a connection has to send each
+    request head; ``per_address``: connections per client address (behind the proxy: requests in flight per
+    forwarded address)."""
     import uvicorn
 
-    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips)
+    app, options = _uvicorn_options(app, root_path, forwarded_allow_ips, head_timeout, per_address)
     uvicorn.run(app, host=host, port=port, **options)
 
 
@@ -216,7 +243,11 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app.state.watcher = watcher
     app.state.preparation = Preparation(study)
     app.state.shown = {}  # each participant's screen last shown, so that a screen is logged once
+    joining = protocol.recruitment
+    app.state.join_rate = recruitment.JoinRate(joining.joins_per_minute_per_address, joining.joins_per_minute) \
+        if joining is not None else None
     app.add_middleware(LimitBody)
+    app.add_middleware(AdminFirst)  # added last, so it runs first: no admin token, no body read, no limit checked
     app.add_exception_handler(AsqError, _unprocessable)
     app.add_exception_handler(Conflict, _conflict)
     for router in ROUTERS:

@@ -9,6 +9,8 @@ Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
   version 2 also the external IDs of a participant who joined by link
   (``external_id``, unique, and ``study_id``, ``session_id``; NULL for one added by
   the experimenter), and their consent (``agreed`` | ``declined`` | NULL, and when);
+  since version 5 the token's SHA-256 (``token_sha256``, unique), by which a
+  request's token is found with one index lookup;
 * ``answers``: one row per answered step (participant, step key, its kind,
   condition, position, task and demonstration number, the answer as JSON, when);
 * ``events`` (version 4): what happened on the way (participant, when, the
@@ -16,7 +18,8 @@ Tables (the schema's version is kept in the database, ``PRAGMA user_version``):
   detail): takes recorded, stopped, refused and submitted, grabs of the cup, camera
   resets, screens shown, a target changed, and every explanation shown
   (``explanation text``, ``explanation trace``, ``explanation counterfactual``: see
-  :meth:`asqrl.study.session.Study.shown`).
+  :meth:`asqrl.study.session.Study.shown`); since version 5 each row's ``count`` (a
+  repeated event kept once, :meth:`Store.log`) and the ``last`` time it happened.
 
 A step is answered at most once (the primary key), so a retried submission can
 never duplicate a record; a submission and everything derived from it go in in
@@ -28,6 +31,7 @@ at most once (:meth:`Store.join`), and consent assigns the next order
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import secrets
@@ -95,11 +99,29 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
             detail TEXT NOT NULL
         )""",
     ),
+    5: (  # a participant found by an index on their token's SHA-256 (not a scan of every token); an event repeated
+        # in a flood kept as one row with a count (see Store.log); sha256() is the store's own SQL function
+        "ALTER TABLE participants ADD COLUMN token_sha256 TEXT",
+        "UPDATE participants SET token_sha256 = sha256(token)",
+        "CREATE UNIQUE INDEX IF NOT EXISTS participants_token_sha256 ON participants (token_sha256)",
+        "ALTER TABLE events ADD COLUMN count INTEGER NOT NULL DEFAULT 1",
+        "ALTER TABLE events ADD COLUMN last REAL",
+        "UPDATE events SET last = created",
+        "CREATE INDEX IF NOT EXISTS events_by_participant ON events (participant, event, id)",
+    ),
 }
 SCHEMA_VERSION = max(MIGRATIONS)
 NO_ORDER = "[]"  # a participant's conditions until they consent
+REPEAT_WINDOW = 60.0  # s: the participant's last event again (same screen, detail) within it adds to its count
+EVENTS_PER_MINUTE = 30  # rows of one event per participant a minute; beyond it, more add to the latest row's count
 _PERSON = ("number", "token", "conditions", "created", "external_id", "study_id", "session_id", "consent",
            "consent_time")
+
+
+def token_sha256(token: str) -> str:
+    """The key a token is found by (``participants.token_sha256``): its SHA-256 in hex. The token itself stays in
+    ``participants.token``, for the experimenter's page to show the private link again."""
+    return hashlib.sha256(token.encode()).hexdigest()
 
 
 class JoinRefused(Exception):
@@ -133,6 +155,7 @@ class Store:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")
             self.db.execute("PRAGMA foreign_keys=ON")
+            self.db.create_function("sha256", 1, token_sha256, deterministic=True)  # version 5's backfill
             if version < SCHEMA_VERSION:
                 self._migrate(version)
         except sqlite3.DatabaseError as exc:
@@ -193,18 +216,19 @@ class Store:
         token = secrets.token_urlsafe(24)
         order = json.dumps(list(conditions)) if conditions is not None else NO_ORDER
         with self.transaction() as db:
-            cursor = db.execute("INSERT INTO participants (token, conditions, created) VALUES (?, ?, ?)",
-                                (token, order, time.time()))
+            cursor = db.execute("INSERT INTO participants (token, token_sha256, conditions, created) "
+                                "VALUES (?, ?, ?, ?)", (token, token_sha256(token), order, time.time()))
         return int(cursor.lastrowid), token
 
-    def join(self, external_id: str, study_id: str, session_id: str, token: str, default_open: bool) -> dict:
+    def join(self, external_id: str, study_id: str, session_id: str, token: str, default_open: bool,
+             new: str = "") -> dict:
         """The participant bound to ``external_id``, created if there is none (and joining is open).
 
         In one transaction, so two requests with the same ID at once make one participant (the UNIQUE index
         is the last word). An ID that has joined is resumed only with its token (the one the joining browser
         keeps); anything else is :class:`JoinRefused`, so knowing someone's ID is not enough to take over their
         session. Returns ``{"participant", "token", "resumed"}``; a resumed participant keeps the IDs of their
-        first visit.
+        first visit. ``new``: why no participant may be created now ("" for none: one may), the message of a 429.
         """
         with self.transaction() as db:
             row = db.execute("SELECT number, token FROM participants WHERE external_id = ?",
@@ -214,13 +238,16 @@ class Store:
                     raise JoinRefused(409, "this ID has already joined the study in another browser: to go on, "
                                            "open the private link your experimenter sends you")
                 return {"participant": int(row[0]), "token": row[1], "resumed": True}
+            if new:
+                raise JoinRefused(429, new)
             state = db.execute("SELECT value FROM meta WHERE key = 'joining'").fetchone()
             if not (state[0] == "open" if state else default_open):
                 raise JoinRefused(403, "joining this study is closed")
             fresh = secrets.token_urlsafe(24)
-            cursor = db.execute("INSERT INTO participants (token, conditions, created, external_id, study_id, "
-                                "session_id) VALUES (?, ?, ?, ?, ?, ?)",
-                                (fresh, NO_ORDER, time.time(), external_id, study_id or None, session_id or None))
+            cursor = db.execute("INSERT INTO participants (token, token_sha256, conditions, created, external_id, "
+                                "study_id, session_id) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                (fresh, token_sha256(fresh), NO_ORDER, time.time(), external_id, study_id or None,
+                                 session_id or None))
         return {"participant": int(cursor.lastrowid), "token": fresh, "resumed": False}
 
     def rotate_token(self, participant: int) -> str | None:
@@ -228,7 +255,8 @@ class Store:
         stop working); None if there is no such participant."""
         token = secrets.token_urlsafe(24)
         with self.transaction() as db:
-            changed = db.execute("UPDATE participants SET token = ? WHERE number = ?", (token, participant)).rowcount
+            changed = db.execute("UPDATE participants SET token = ?, token_sha256 = ? WHERE number = ?",
+                                 (token, token_sha256(token), participant)).rowcount
         return token if changed else None
 
     def consent(self, participant: int, step: Step, answer: dict, order_for) -> tuple[str, ...] | None:
@@ -277,13 +305,14 @@ class Store:
         return {**dict(zip(_PERSON, rows[0])), "conditions": tuple(json.loads(rows[0][2]))}
 
     def participant_by_token(self, token: str) -> tuple[int, tuple[str, ...]] | None:
-        """The participant whose token this is, compared in constant time (their order is () until consent)."""
-        rows = self._read("SELECT number, token, conditions FROM participants")
-        found = None
-        for number, stored, conditions in rows:  # compare with every row: the time does not depend on the match
-            if secrets.compare_digest(stored.encode(), token.encode()):
-                found = (int(number), tuple(json.loads(conditions)))
-        return found
+        """The participant whose token this is (their order is () until consent): one row found by the index on
+        the token's SHA-256, whatever the number of participants, then the token itself compared in constant time
+        (with a stand-in where no row matched, so a miss costs what a hit does)."""
+        rows = self._read("SELECT number, token, conditions FROM participants WHERE token_sha256 = ?",
+                          (token_sha256(token),))
+        number, stored, conditions = rows[0] if rows else (0, token, NO_ORDER)
+        same = secrets.compare_digest(stored.encode(), token.encode())
+        return (int(number), tuple(json.loads(conditions))) if rows and same else None
 
     def participants(self) -> list[dict]:
         """Everyone, in order: number, token, conditions ([] before consent), answers recorded, the time of the
@@ -318,17 +347,37 @@ class Store:
         return True
 
     def log(self, participant: int, step: Step | None, event: str, detail: str = "") -> None:
-        """Keep one event of the participant's, on the screen of ``step`` (None: no step, e.g. finished)."""
+        """Keep one event of the participant's, on the screen of ``step`` (None: no step, e.g. finished), bounded
+        so that a flood of requests cannot write a flood of rows: the same event with the same detail on the same
+        screen as the participant's last event, within :data:`REPEAT_WINDOW` seconds of its last time, adds one
+        to that row's ``count`` (and moves its ``last``); and past :data:`EVENTS_PER_MINUTE` rows of one event in
+        the last minute, any more of it add to the latest such row, whatever their detail."""
+        event, detail, now = event[:80], detail[:500], time.time()
+        where = (step.condition, step.task, step.demo) if step else ("", "", 0)
         with self.transaction() as db:
-            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail) "
-                       "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                       (participant, time.time(), step.condition if step else "", step.task if step else "",
-                        step.demo if step else 0, event[:80], detail[:500]))
+            previous = db.execute("SELECT id, condition, task, demo, event, detail, COALESCE(last, created) "
+                                  "FROM events "
+                                  "WHERE participant = ? ORDER BY id DESC LIMIT 1", (participant,)).fetchone()
+            into = previous[0] if previous is not None and tuple(previous[1:6]) == (*where, event, detail) \
+                and now - previous[6] < REPEAT_WINDOW else None
+            if into is None:
+                recent = db.execute("SELECT id, created FROM events WHERE participant = ? AND event = ? "
+                                    "ORDER BY id DESC LIMIT ?", (participant, event, EVENTS_PER_MINUTE)).fetchall()
+                if len(recent) == EVENTS_PER_MINUTE and now - recent[-1][1] < 60:
+                    into = recent[0][0]
+            if into is not None:
+                db.execute("UPDATE events SET count = count + 1, last = ? WHERE id = ?", (now, into))
+            else:
+                db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
+                           "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
 
     def events(self) -> list[dict]:
-        """Every event, in the order they were kept."""
-        rows = self._read("SELECT participant, created, condition, task, demo, event, detail FROM events ORDER BY id")
-        return [dict(zip(("participant", "time", "condition", "task", "demo", "event", "detail"), r)) for r in rows]
+        """Every event, in the order they were kept; ``count`` is how many times it happened (1, or repeats that
+        :meth:`log` added to the row) and ``last`` the time of the last of them."""
+        keys = ("participant", "time", "condition", "task", "demo", "event", "detail", "count", "last")
+        rows = self._read("SELECT participant, created, condition, task, demo, event, detail, count, "
+                          "COALESCE(last, created) FROM events ORDER BY id")
+        return [dict(zip(keys, r)) for r in rows]
 
     def change_target(self, participant: int, step: Step, target: str) -> dict | None:
         """Replace the participant's answer to a ``target`` step (a participant who could not reach the first
@@ -342,10 +391,11 @@ class Store:
                 return None
             db.execute("UPDATE answers SET answer = ? WHERE participant = ? AND step = ?",
                        (json.dumps({"target": target}), participant, step.key))
-            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail) "
-                       "VALUES (?, ?, ?, ?, ?, ?, ?)", (participant, time.time(), step.condition, step.task, 0,
-                                                        "target changed", f"{json.loads(row[0]).get('target')} -> "
-                                                                          f"{target}"))
+            now = time.time()
+            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, last) "
+                       "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (participant, now, step.condition, step.task, 0,
+                                                           "target changed", f"{json.loads(row[0]).get('target')} -> "
+                                                                             f"{target}", now))
         return json.loads(row[0])
 
     def rows(self) -> list[dict]:

@@ -4,6 +4,10 @@ The dependencies read the app's state (``request.app.state``), never a closure:
 :func:`participant` (``X-Token``; a 503 until the study is prepared), :func:`browser_tab`
 (``X-Tab``, the page's id for its browser tab) and :func:`admin`
 (``X-Admin-Token``, compared in constant time). Tokens are never logged.
+
+Two ASGI middlewares answer before any body is read: :class:`AdminFirst` (every
+``/api/admin/`` request without the admin token is a 401, so an unauthenticated body
+costs nothing) and :class:`LimitBody` (a body over its limit is a 413).
 """
 
 from __future__ import annotations
@@ -86,6 +90,40 @@ def arm_view_of(request: Request):
     return arm_view
 
 
+ADMIN_PREFIX = "/api/admin/"
+_CLOSE = {"Connection": "close"}  # an answer before the body: the connection closes instead of reading it
+
+
+def _has_body(scope) -> bool:
+    return any(k == b"transfer-encoding" or (k == b"content-length" and v.strip() not in (b"", b"0"))
+               for k, v in scope.get("headers", ()))
+
+
+class AdminFirst:
+    """ASGI middleware: a request under ``/api/admin/`` (below the ``root_path``) without the app's admin token in
+    ``X-Admin-Token`` is a 401 before anything else runs and before its body is received; with a body, the
+    connection is closed rather than read to its end. The token is compared in constant time (as :func:`admin`
+    does again per route, which also documents it in the schema)."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        path, root = scope.get("path", ""), scope.get("root_path", "")
+        if root and path.startswith(root):
+            path = path[len(root):]
+        if path.startswith(ADMIN_PREFIX):
+            given = next((v for k, v in scope.get("headers", ()) if k == b"x-admin-token"), b"")
+            token = scope["app"].state.admin_token.encode() if "app" in scope else b""
+            if not token or not secrets.compare_digest(given, token):
+                return await JSONResponse({"detail": "unknown or missing admin token (X-Admin-Token)"},
+                                          status_code=401, headers=_CLOSE if _has_body(scope) else None
+                                          )(scope, receive, send)
+        return await self.app(scope, receive, send)
+
+
 class LimitBody:
     """ASGI middleware: a request body over its limit (by ``Content-Length``) is a 413 before it is read, and a
     body without a declared length (chunked) is a 411 (pure ASGI: no per-request task or stream, unlike ``@app.middleware``)."""
@@ -102,7 +140,7 @@ class LimitBody:
         declared = next((v.decode("latin-1") for k, v in scope.get("headers", ()) if k == b"content-length"), None)
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await JSONResponse({"detail": f"the request body is over {limit} bytes"},
-                                      status_code=413)(scope, receive, send)
+                                      status_code=413, headers=_CLOSE)(scope, receive, send)
         chunked = any(k == b"transfer-encoding" for k, _ in scope.get("headers", ()))
         if declared is None and chunked:  # a body of unknown length; no header at all is no body (curl -X POST)
             return await JSONResponse({"detail": "a request body needs a Content-Length"},
