@@ -213,6 +213,14 @@ def test_a_connection_that_sends_no_complete_head_is_closed_after_the_timeout(tm
     assert protocol.head_timeout == 10 and protocol.per_address == 200
 
 
+def refused(url: str) -> bool:
+    """Whether a request from 127.0.0.1 gets no answer at all: the connection reset or closed at once."""
+    try:
+        return ask(url) == b""
+    except ConnectionError:
+        return True
+
+
 def wait_for(check, seconds: float = 5.0) -> bool:
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
@@ -223,8 +231,9 @@ def wait_for(check, seconds: float = 5.0) -> bool:
 
 
 def test_connections_are_capped_per_address_and_another_address_is_still_served(tmp_path, arm):
-    """Cap 3: three idle connections from 127.0.0.1 hold its slots, a fourth is refused with a 429 while
-    127.0.0.2 is answered; a websocket's slot is given back when it closes, and so is an idle one's."""
+    """Cap 3: three idle connections from 127.0.0.1 hold its slots, a fourth is refused (closed at once, no
+    answer) while 127.0.0.2 is answered; a websocket's slot is given back when it closes, and so is an idle
+    one's."""
     app, store = make_app(tmp_path, arm)
     try:
         with running(app, per_address=3, head_timeout=30) as url:
@@ -239,9 +248,7 @@ def test_connections_are_capped_per_address_and_another_address_is_still_served(
             held = [connect(url) for _ in range(3)]
             try:
                 assert wait_for(lambda: ask(url, source="127.0.0.2").startswith(b"HTTP/1.1 200"))
-                refused = ask(url)
-                assert refused.startswith(b"HTTP/1.1 429") and b"retry-after: 10" in refused.lower(), refused
-                assert b"at most 3" in refused
+                assert refused(url)
                 held.pop().close()
                 assert wait_for(lambda: ask(url).startswith(b"HTTP/1.1 200"))
             finally:

@@ -8,10 +8,13 @@ that uvicorn's ``auto`` cannot pick httptools, which these hooks are not written
 
 * closes any connection that has not sent a complete request head within ``head_timeout`` seconds (10) of
   opening, or of its previous response: what slow clients (and slowloris) cannot stretch;
-* refuses, with a 429 and ``Retry-After``, a connection from an address that holds ``per_address`` (200)
-  open ones already, websockets included; an IPv6 address counts as its /64 (:func:`client_key`). A trusted
-  proxy's own address is not capped (it carries everyone); :class:`InFlight` caps its clients instead, by
-  their ``X-Forwarded-For`` (:class:`asqrl.study.server.BehindProxy`).
+* refuses a connection from an address that holds ``per_address`` (200) open ones already, websockets
+  included, by closing it at once with a reset: nothing is read or written for it and no timer is set, so a
+  flood of connections costs an accept each (a 429 would need the request read first, and a closed socket
+  with the request unread resets anyway; measured, writing one and waiting for the request let a bystander's
+  connection time out during a flood of 19,000). An IPv6 address counts as its /64 (:func:`client_key`). A
+  trusted proxy's own address is not capped (it carries everyone); :class:`InFlight` caps its clients
+  instead, by their ``X-Forwarded-For``, with a 429 (:class:`asqrl.study.server.BehindProxy`).
 
 Why 200: one participant's browser holds up to 6 connections to the server (its limit per host) and one
 websocket; a lab, a school or a mobile carrier's NAT puts tens of participants behind one address. 200 lets 28
@@ -24,14 +27,13 @@ from __future__ import annotations
 
 import asyncio
 import ipaddress
-import json
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 HEAD_TIMEOUT = 10.0  # seconds for a request head, from the connection's start or its previous response
 PER_ADDRESS = 200  # open connections (or, behind a proxy, requests in flight) per client address
-RETRY_AFTER = 10  # seconds, in the answer to a connection over the cap
+RETRY_AFTER = 10  # seconds, in the 429 to a request over the cap behind the proxy
 
 
 def client_key(address: str) -> str:
@@ -42,12 +44,6 @@ def client_key(address: str) -> str:
     except ValueError:
         return address
     return str(ipaddress.ip_network(f"{ip}/64", strict=False)) if ip.version == 6 else str(ip)
-
-
-def _too_many(cap: int) -> bytes:
-    body = json.dumps({"detail": f"too many connections from your address (at most {cap}); try again later"})
-    return (f"HTTP/1.1 429 Too Many Requests\r\ncontent-type: application/json\r\nretry-after: {RETRY_AFTER}\r\n"
-            f"connection: close\r\ncontent-length: {len(body)}\r\n\r\n{body}").encode()
 
 
 class InFlight:
@@ -81,7 +77,6 @@ def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_
     connections are not capped."""
     networks = [ipaddress.ip_network(item, strict=False) for item in uncapped.split(",") if item]
     counts = InFlight(per_address)
-    refusal = _too_many(per_address)
 
     def capped(host: str) -> bool:
         try:
@@ -96,7 +91,6 @@ def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_
         head_timeout: float
         per_address: int
         _key: str | None = None  # the address counted for this connection (None: not counted)
-        _refused = False  # over the cap: answered with a 429, closing
         _head_timer: asyncio.TimerHandle | None = None
 
         def connection_made(self, transport) -> None:  # type: ignore[override]
@@ -104,10 +98,8 @@ def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_
             host = self.client[0] if self.client else ""
             if capped(host):
                 key = client_key(host)
-                if not counts.admit(key):  # the 429, then closed once the request is read (or in 1 s): a close
-                    self._refused = True  # with the request unread would be a reset, and the 429 lost
-                    transport.write(refusal)
-                    self._head_timer = self.loop.call_later(1.0, transport.close)
+                if not counts.admit(key):  # refused at once, with a reset: nothing read, nothing written, no timer
+                    transport.abort()
                     return
                 self._key = key
             self._watch_head()
@@ -118,9 +110,6 @@ def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_
             super().connection_lost(exc)
 
         def data_received(self, data: bytes) -> None:
-            if self._refused:
-                self.transport.close()
-                return
             super().data_received(data)
             self._watch_head()
 

@@ -23,6 +23,7 @@ async function call(method, path, headers, body) {
     const text = Array.isArray(detail) ? detail.map(d => d.msg).join("; ") : (detail || reply.statusText);
     const error = new Error(text);
     error.status = reply.status;
+    error.retryAfter = Number(reply.headers.get("Retry-After")) || 0;  // seconds, where the server says (429, 503)
     throw error;
   }
   return data;

@@ -22,7 +22,18 @@ function say(title, text) {
 }
 
 async function post(token) {
-  return call("POST", `api/join${location.search}`, token ? { "X-Token": token } : {});
+  // over the study's joining rate (a platform's launch, a lab behind one address) the server says when to try
+  // again: wait and retry, for up to about ten minutes
+  for (let attempt = 0; ; attempt++) {
+    try {
+      return await call("POST", `api/join${location.search}`, token ? { "X-Token": token } : {});
+    } catch (e) {
+      if (e.status !== 429 || attempt >= 20) throw e;
+      const wait = Math.min(60, Math.max(1, e.retryAfter || 5));
+      say("Many people are joining at once", `Trying again in ${wait} s: please keep this page open.`);
+      await new Promise(done => setTimeout(done, wait * 1000));
+    }
+  }
 }
 
 async function join() {
