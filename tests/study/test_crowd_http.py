@@ -145,7 +145,7 @@ def test_a_participant_costs_as_much_to_find_among_100000_as_among_10(tmp_path):
         finally:
             store.close()
     (hit10, miss10), (hit100k, miss100k) = costs[10], costs[100_000]
-    assert hit100k <= 2 * hit10 + 50 and miss100k <= 2 * miss10 + 50, costs
+    assert hit100k <= 2 * hit10 + 50 and miss100k <= 2 * miss10 + 50, costs  # base: 500,083 steps at 100,000
 
 
 def test_a_version_4_database_migrates_and_its_tokens_and_events_still_work(tmp_path):

@@ -44,7 +44,11 @@ participant, 3D view, experimenter) and :mod:`asqrl.study.recruitment`; each rea
 the app from ``request.app.state``, and what it returns is a response model, so
 ``/openapi.json`` documents it. Authentication is one dependency per role
 (:mod:`asqrl.study.routes.guards`); tokens are compared in constant time and
-never logged. A bad body is a 4xx naming the problem and changes nothing; bodies
+never logged, and a request under ``/api/admin/`` without the admin token is a 401
+before its body is read (:class:`asqrl.study.routes.guards.AdminFirst`). uvicorn
+runs with :func:`asqrl.study.connections.guarded_protocol`: a request head within
+10 s, at most 200 connections per client address (behind the proxy,
+:class:`BehindProxy` caps requests in flight per forwarded address). A bad body is a 4xx naming the problem and changes nothing; bodies
 over :data:`MAX_ANSWER_BODY` bytes (raw demonstrations: :data:`MAX_BODY`, uploads:
 :data:`MAX_UPLOAD`) are refused before they are read whole; no path comes from a
 request. The app is built by
