@@ -221,14 +221,14 @@ class Store:
         return int(cursor.lastrowid), token
 
     def join(self, external_id: str, study_id: str, session_id: str, token: str, default_open: bool,
-             new: str = "") -> dict:
+             refuse_new: str = "") -> dict:
         """The participant bound to ``external_id``, created if there is none (and joining is open).
 
         In one transaction, so two requests with the same ID at once make one participant (the UNIQUE index
         is the last word). An ID that has joined is resumed only with its token (the one the joining browser
         keeps); anything else is :class:`JoinRefused`, so knowing someone's ID is not enough to take over their
         session. Returns ``{"participant", "token", "resumed"}``; a resumed participant keeps the IDs of their
-        first visit. ``new``: why no participant may be created now ("" for none: one may), the message of a 429.
+        first visit. ``refuse_new``: why no participant may be created now, the message of a 429 ("" for none).
         """
         with self.transaction() as db:
             row = db.execute("SELECT number, token FROM participants WHERE external_id = ?",
@@ -238,8 +238,8 @@ class Store:
                     raise JoinRefused(409, "this ID has already joined the study in another browser: to go on, "
                                            "open the private link your experimenter sends you")
                 return {"participant": int(row[0]), "token": row[1], "resumed": True}
-            if new:
-                raise JoinRefused(429, new)
+            if refuse_new:
+                raise JoinRefused(429, refuse_new)
             state = db.execute("SELECT value FROM meta WHERE key = 'joining'").fetchone()
             if not (state[0] == "open" if state else default_open):
                 raise JoinRefused(403, "joining this study is closed")
