@@ -104,11 +104,11 @@ def record_and_drag(page, view, participant, goal, box, timings=None, replace=Fa
     page.click("#record")
     if replace:
         page.click("#confirm-record")
-    page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+    page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
     gap = drag_to(page, view, participant, goal, box=box)
     page.click("#record")  # Stop
-    page.wait_for_function("document.querySelector('#record').textContent.includes('Record')")
-    page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+    page.wait_for_function("() => document.querySelector('#record').textContent.includes('Record')")
+    page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
     if timings is not None:
         timings.append(time.monotonic() - begun)
     return gap
@@ -159,7 +159,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             if condition == "Rollout":
                 assert said.inner_text() == "This is how I think I should do it"
                 page.click("#play")
-                page.wait_for_function("!document.querySelector('#next').disabled", timeout=60_000)
+                page.wait_for_function("() => !document.querySelector('#next').disabled", timeout=60_000)
                 asked = "Show me how best to move to the edge of the table."
             elif condition == "Explanation":
                 asked = ("I am uncertain how to handle distance to the laptop. Show me how best to move to the edge of "
@@ -188,19 +188,19 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             if position == 1:
                 # a take in which the cup never moves: refused, with its reason, and Submit stays off
                 page.click("#record")
-                page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+                page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
                 page.click("#record")
-                page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+                page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
                 assert "The cup did not move" in take_state(page)[1]
                 assert page.locator("#submit").is_disabled()
                 # a new take asks first; one that moves in a blink is too short (the cup moved as a drag moves it)
                 page.click("#record")
                 page.click("#confirm-record")
-                page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+                page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
                 start = view._tool(view.session(participant).q)
                 view.move(participant, start + [0.0, 0.15, 0.0])  # 15 cm at once, stopped at once: the Stop is
                 page.evaluate("document.querySelector('#record').click()")  # the page's, without waiting for a frame
-                page.wait_for_function("document.querySelector('#take-check').textContent.length > 0")
+                page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
                 assert "lasted only" in take_state(page)[1], take_state(page)
                 assert page.locator("#submit").is_disabled()
                 # one that ends at the wrong target, with the mouse
@@ -218,7 +218,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 }""")
                 assert reply[0] == 422 and f"at target {other}, not" in reply[1], reply
                 page.click("#redo")  # Submit was off already: wait for what the redo changes (no take held)
-                page.wait_for_function("document.querySelector('#redo').disabled && "
+                page.wait_for_function("() => document.querySelector('#redo').disabled && "
                                        "document.querySelector('#take-check').textContent === ''")
                 assert page.locator("#submit").is_disabled()
                 assert np.allclose(view.session(participant).q, view.start_q)
@@ -394,17 +394,17 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                 assert page.locator("#view-box").is_hidden()
                 shot(page, "8-ask-first")
                 page.click("#no")  # the person's task ends here: the laptop's question follows
-                page.wait_for_function("document.body.dataset.step.endsWith('/laptop/ask')")
+                page.wait_for_function("() => document.body.dataset.step.endsWith('/laptop/ask')")
                 assert page.inner_text("#robot-says") == "Does distance to the laptop matter for this task?"
                 page.click("#yes")  # the Explanation request follows
-                page.wait_for_function("document.body.dataset.step.endsWith('/laptop/request')")
+                page.wait_for_function("() => document.body.dataset.step.endsWith('/laptop/request')")
                 assert "I am uncertain how to handle distance to the laptop" in page.inner_text("#robot-says")
                 assert in_view(page)
                 page.click("#next")
                 demonstrate("D")
             else:
                 for task in ("human", "laptop"):
-                    page.wait_for_function(f"document.body.dataset.step.endsWith('/{task}/request')")
+                    page.wait_for_function(f"() => document.body.dataset.step.endsWith('/{task}/request')")
                     said = page.inner_text("#robot-says")
                     assert said.startswith(f"I am uncertain how to handle {words[task]}: my path is coloured by it")
                     thing = words[task].removeprefix("distance to ")
@@ -444,7 +444,7 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                         if SHOTS:
                             page.wait_for_timeout(1_500)  # the second path most of the way along
                         shot(page, "10-show-me")
-                        page.wait_for_function("!document.querySelector('#show-pair').disabled")
+                        page.wait_for_function("() => !document.querySelector('#show-pair').disabled")
                         assert page.inner_text("#show-pair") == "Show me again"
                         said = page.evaluate("window.said")
                         the = f"the {words[task]}"

@@ -179,7 +179,7 @@ def serve_until_started(tmp_path, monkeypatch, capsys, *flags):
     served = []
     monkeypatch.setattr(server, "serve", lambda app, *args: served.append(args))
     code = main(["study", "serve", "--study", str(study), "--db", str(tmp_path / "s.sqlite"), "--pairs", "60",
-                 "--admin-token", "admin-secret", *flags])
+                 "--admin-token", "admin-secret-for-serve", *flags])
     out = capsys.readouterr()
     return code, out.err, served
 
@@ -226,7 +226,9 @@ def shipped_site(https_port: int, http_port: int, upstream_port: int, folder: Pa
                      ("proxy_pass http://127.0.0.1:8000/;", f"proxy_pass http://127.0.0.1:{upstream_port}/;")]:
         assert text.count(old) == 1, f"docs/deploy/nginx.conf should have {old!r} once (this test replaces it)"
         text = text.replace(old, new)
-    return text
+    logged = "access_log /var/log/nginx/access.log asq_no_keys;"  # both servers' log, in the key-less format
+    assert text.count(logged) == 2, f"docs/deploy/nginx.conf should have {logged!r} twice (this test moves it)"
+    return text.replace(logged, f"access_log {folder / 'access.log'} asq_no_keys;")
 
 
 @contextmanager
@@ -311,6 +313,32 @@ def test_the_shipped_nginx_config_forwards_the_prefix_redirects_and_takes_a_bag_
     assert ("POST", "/asq/api/admin/participants/1/recording?kind=mcap", 409) in requested(access_log)
 
 
+@needs_nginx
+def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_access_log(tmp_path, env, view):
+    import ssl
+
+    from websockets.sync.client import connect
+
+    with study_server(tmp_path, env, view, root_path="/asq", forwarded_allow_ips="127.0.0.1") as upstream, \
+            nginx(tmp_path / "nginx", upstream) as (https, http, access_log):
+        handed = arm_url(f"{https}/asq")
+        key = re.fullmatch(r"/asq/arm/([A-Za-z0-9_-]+)/", handed).group(1)
+        assert httpx.get(f"{https}{handed}?from=a-test", verify=False).status_code == 200
+        assert httpx.get(f"{http}{handed}", verify=False).status_code == 301  # port 80's redirect logs it too
+        unverified = ssl.create_default_context()
+        unverified.check_hostname, unverified.verify_mode = False, ssl.CERT_NONE
+        with connect(f"wss://{https.removeprefix('https://')}{handed.rstrip('/')}", ssl=unverified,
+                     subprotocols=["viser-v1.1.1"], open_timeout=30) as socket:
+            socket.recv(timeout=30)  # the scene's first frame: the relay and viser behind nginx answered
+        assert httpx.get(f"{https}/asq/arm/{key}x/", verify=False).status_code == 404  # a guessed key: not logged
+    text = access_log.read_text()
+    assert key not in text and "?from=a-test" not in text
+    log = requested(access_log)
+    assert ("GET", "/asq/arm/<key>/", 200) in log and ("GET", "/asq/arm/<key>/", 301) in log
+    assert ("GET", "/asq/arm/<key>", 101) in log and ("GET", "/asq/arm/<key>/", 404) in log
+    assert ("POST", "/asq/api/arm", 200) in log  # the rest is logged as it was asked for
+
+
 @pytest.mark.slow
 @needs_nginx
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")
@@ -362,7 +390,7 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
             page.locator("#robot-says").wait_for()
             if condition == "Rollout":  # the robot's rollout plays on the arm first
                 page.click("#play")
-                page.wait_for_function("!document.querySelector('#next').disabled", timeout=60_000)
+                page.wait_for_function("() => !document.querySelector('#next').disabled", timeout=60_000)
             page.click("#next")
             page.click("[data-target=E]")
             session = view.session(participant["participant"])
@@ -373,13 +401,13 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
             page.click("#next")
             page.wait_for_selector("#record")
             page.click("#record")
-            page.wait_for_function("document.querySelector('#record').classList.contains('on')")
+            page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
             goal = env.arm.scene.endpoints.targets["E"]
             before = view._tool(session.q)
             drag_cup(page, view, participant["participant"], goal)
             assert ((view._tool(session.q) - before)[:2] ** 2).sum() ** 0.5 > 0.1
             page.click("#record")  # stop
-            page.wait_for_function("!document.querySelector('#submit').disabled")
+            page.wait_for_function("() => !document.querySelector('#submit').disabled")
             page.click("#submit")
             page.wait_for_selector("input[name=emphasised]")
             page.check("input[name=emphasised][value=laptop]")
@@ -405,5 +433,6 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
     assert f"wss://127.0.0.1:{https.rsplit(':', 1)[1]}/asq/arm/{key}" in sockets
     log = requested(access_log)
     assert log and [r for r in log if not r[1].startswith("/asq/")] == []
-    assert ("GET", f"/asq/arm/{key}", 101) in log  # the websocket's upgrade, through nginx
+    assert ("GET", "/asq/arm/<key>", 101) in log  # the websocket's upgrade, through nginx, its key not logged
+    assert key not in access_log.read_text()
     assert not [r for r in log if r[2] >= 500]

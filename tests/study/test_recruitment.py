@@ -423,8 +423,10 @@ def test_in_chromium_joining_declining_finishing_and_the_experimenters_page(tmp_
             link = f"{url}/join?PROLIFIC_PID=5f0c3a9e1b2d4c6e8f0a1b2c&STUDY_ID=study1&SESSION_ID=session1"
             page.goto(link)
             page.wait_for_selector("#agree")
-            assert "/#token=" in page.url and "5f0c3a9e1b2d4c6e8f0a1b2c" in page.evaluate(
-                "localStorage.getItem('asq-joined')")
+            kept = page.evaluate("JSON.parse(localStorage.getItem('asq-joined'))")
+            assert list(kept) == ["5f0c3a9e1b2d4c6e8f0a1b2c"]  # the participant page, its token read and kept:
+            assert page.url == f"{url}/"  # out of the address bar
+            assert page.evaluate("sessionStorage.getItem('asq-participant')") == kept["5f0c3a9e1b2d4c6e8f0a1b2c"]
             again = mine.new_page()  # the entry link again in this browser: the same participant
             again.goto(link)
             again.wait_for_selector("#agree")

@@ -53,7 +53,7 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                 view = httpx.get(f"{url}/api/session", headers=h).json()
                 if view["kind"] == "done":
                     break
-                page.wait_for_function(f"document.body.dataset.step === {view['key']!r}")
+                page.wait_for_function(f"() => document.body.dataset.step === {view['key']!r}")
                 page.locator(MAIN.get(view["kind"], "#next")).first.wait_for()
                 selectors = MAIN.get(view["kind"], "#next").split(", ")
                 if view["kind"] == "request" and view.get("visual"):

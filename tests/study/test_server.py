@@ -174,6 +174,9 @@ def test_a_demonstration_is_checked_and_featurised(app):
     assert set(stored["features"]) == {"laptop", "table", "human", "coffee"} and len(stored["waypoints"]) == 21
 
 
+SERVE_TOKEN = "admin-secret-for-serve"  # `asq study serve` takes no admin token under 16 characters
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -181,7 +184,7 @@ def free_port() -> int:
 
 
 def serve(folder, port):
-    env = {**os.environ, "ASQ_STUDY_ADMIN_TOKEN": "admin-secret"}
+    env = {**os.environ, "ASQ_STUDY_ADMIN_TOKEN": SERVE_TOKEN}
     return subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "serve", "--study", str(folder / "study.toml"),
                              "--db", str(folder / "study.sqlite"), "--port", str(port), "--pairs", "60"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
@@ -210,7 +213,7 @@ def test_twelve_simulated_participants_survive_a_sigkill_and_the_export_has_ever
     try:
         wait_up(port, server)
         sim = subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "simulate", "--url", url,
-                                "--admin-token", "admin-secret", "--participants", "12", "--pairs", "60"],
+                                "--admin-token", SERVE_TOKEN, "--participants", "12", "--pairs", "60"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         db = tmp_path / "study.sqlite"
         deadline = time.time() + 120
@@ -228,7 +231,7 @@ def test_twelve_simulated_participants_survive_a_sigkill_and_the_export_has_ever
         assert sim.returncode == 0, err
         # run again: nobody is duplicated, nobody finishes twice
         again = subprocess.run([sys.executable, "-m", "asqrl.cli", "study", "simulate", "--url", url,
-                                "--admin-token", "admin-secret", "--participants", "12", "--pairs", "60"],
+                                "--admin-token", SERVE_TOKEN, "--participants", "12", "--pairs", "60"],
                                capture_output=True, text=True, timeout=300)
         assert again.returncode == 0 and "(0 took part now)" in again.stdout
     finally:

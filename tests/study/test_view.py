@@ -126,8 +126,11 @@ def live(tmp_path_factory, arm_view):
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.set_content(f'<link rel="stylesheet" href="{url}/static/style.css"><main><div id="view-box">'
-                         f'<iframe id="view" src="{url}{arm["view"]}"></iframe></div></main>')
+        # the page is served as from the study's own origin: the 3D view lets only that origin frame it
+        layout = (f'<link rel="stylesheet" href="{url}/static/style.css"><main><div id="view-box">'
+                  f'<iframe id="view" src="{url}{arm["view"]}"></iframe></div></main>')
+        page.route(f"{url}/view-test", lambda route: route.fulfill(body=layout, content_type="text/html"))
+        page.goto(f"{url}/view-test")
         tab(view, person["participant"])
         yield SimpleNamespace(page=page, view=view, participant=person["participant"], token=person["token"],
                               box=page.locator("#view").bounding_box(), url=url)

@@ -12,6 +12,8 @@ from ..errors import AsqError
 from . import study_analysis
 from .arguments import int_at_least
 
+MIN_ADMIN_TOKEN = 16  # characters: `serve` refuses a shorter admin token (the library and its tests take any)
+
 
 def cmd_study_init(args: argparse.Namespace) -> int:
     from ..files import atomic_write
@@ -49,6 +51,10 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     from ..study.store import Store
 
     root_path = proxy_prefix(args.root_path) if args.root_path is not None else ""
+    token = args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN")
+    if token and len(token) < MIN_ADMIN_TOKEN:  # anyone who reaches the server may guess at it
+        raise AsqError(f"the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has {len(token)} characters, "
+                       f"fewer than {MIN_ADMIN_TOKEN}; give a longer one, or none for a random one")
     forwarded = trusted_proxies(args.forwarded_allow_ips) if args.forwarded_allow_ips is not None else ""
     try:
         loopback = args.host == "localhost" or ipaddress.ip_address(args.host).is_loopback
@@ -62,8 +68,8 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     if env.arm is None:
         raise AsqError(f"the study's environment {protocol.environment!r} has no arm to demonstrate with")
-    token = args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN")
-    if not token:
+    generated = not token
+    if generated:
         token = secrets.token_urlsafe(24)
         print(f"admin token (give it to the experimenter's page): {token}", flush=True)
     try:
@@ -81,11 +87,12 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(), env, view, bag_folder)
     app.state.study.prepare(progress=True)  # the rollouts are learned before anyone can connect
     url = f"http://{args.host}:{args.port}"
+    admin = f"/admin#token={token}" if generated else "/admin"  # the page reads its token from the fragment
     if root_path:
         print(f"serving {protocol.title!r} on {url} for a proxy that forwards {root_path}/ here, the prefix "
-              f"stripped (database {args.db}); the experimenter's page: {root_path}/admin on the proxy", flush=True)
+              f"stripped (database {args.db}); the experimenter's page: {root_path}{admin} on the proxy", flush=True)
     else:
-        print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}/admin",
+        print(f"serving {protocol.title!r} on {url} (database {args.db}); the experimenter's page: {url}{admin}",
               flush=True)
     if forwarded:
         print(f"X-Forwarded-Proto, -For and -Prefix are trusted from {forwarded} only", flush=True)
@@ -176,8 +183,9 @@ def add_study(sub) -> None:
     serve.add_argument("--db", required=True, help="the SQLite database (created if missing)")
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1, this machine)")
     serve.add_argument("--port", type=int_at_least(1), default=8000, help="port (default: 8000)")
-    serve.add_argument("--admin-token", help="the experimenter's token (default: $ASQ_STUDY_ADMIN_TOKEN, else a "
-                                             "random one, printed)")
+    serve.add_argument("--admin-token", help="the experimenter's token, at least 16 characters (default: "
+                                             "$ASQ_STUDY_ADMIN_TOKEN, else a random one, printed with the "
+                                             "experimenter's page's URL)")
     serve.add_argument("--pairs", type=int_at_least(1),
                        help="start-goal pairs of the environment's pool, for the Rollout condition (default: 5000)")
     serve.add_argument("--root-path", metavar="PREFIX",

@@ -68,6 +68,7 @@ from .protocol import Protocol
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
 from .routes.guards import MAX_ANSWER_BODY, MAX_BODY, MAX_UPLOAD, LimitBody, Preparation
+from .routes.security import SecurityHeaders
 from .session import Conflict, Study
 from .store import Store
 
@@ -217,6 +218,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app.state.preparation = Preparation(study)
     app.state.shown = {}  # each participant's screen last shown, so that a screen is logged once
     app.add_middleware(LimitBody)
+    app.add_middleware(SecurityHeaders)  # outermost: every response, LimitBody's refusals too, gets its headers
     app.add_exception_handler(AsqError, _unprocessable)
     app.add_exception_handler(Conflict, _conflict)
     for router in ROUTERS:

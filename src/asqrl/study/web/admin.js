@@ -13,6 +13,13 @@ let recruitment = null;
 // The participant's page is this page's folder: `/` here, or `/asq/` behind a proxy at that prefix
 function linkFor(p) { return `${new URL(".", location.href).href}#token=${p.token}`; }
 
+// its width set through the element's style object: the page's policy refuses a style attribute
+function progressBar(p) {
+  const bar = el("div");
+  bar.style.width = `${Math.round(100 * p.step / p.steps)}%`;
+  return bar;
+}
+
 function describe(p, dropout) {
   if (p.done) return el("span", { class: "done" }, "finished");
   if (p.consent === "declined") return el("span", { class: "status" }, "declined consent");
@@ -82,8 +89,7 @@ async function refresh() {
       el("td", { class: "external" }, p.external_id || ""),
       el("td", { class: "consent" }, consentCell(p)),
       el("td", {}, p.conditions.length ? p.conditions.join(" → ") : "at consent"),
-      el("td", {}, el("div", { class: "progress" }, el("div", { style: `width: ${Math.round(100 * p.step / p.steps)}%` })),
-         `${p.step}/${p.steps}`),
+      el("td", {}, el("div", { class: "progress" }, progressBar(p)), `${p.step}/${p.steps}`),
       el("td", {}, describe(p, dropouts[p.participant])),
       el("td", {}, el("code", { class: "link" }, linkFor(p))),
       el("td", {}, reissueButton(p), uploadCell(p))));

@@ -78,16 +78,16 @@ function pairWords(v) {
                       : `That was how I would move if ${the} mattered (purple), then if it did not (teal).` };
 }
 
-function swatch(colour) { return el("span", { class: "swatch", style: `background: ${colour}` }); }
+function swatch(kind) { return el("span", { class: `swatch ${kind}` }); }  // its colour is in the stylesheet
 
 function explanationLegend(v) {
   const words = legendWords(v);
   return el("div", { class: "legend", id: "legend" },
     el("div", {}, "The coloured line is how I would move now:"),
     el("div", { class: "bar", "aria-hidden": "true" }),
-    el("div", {}, swatch("rgb(215,48,39)"), `red: ${words.low}`),
-    el("div", {}, swatch("rgb(69,117,180)"), `blue: ${words.high}`),
-    words.region && v.region ? el("div", {}, swatch("rgba(240,130,40,.55)"), `orange: ${words.region}`) : null);
+    el("div", {}, swatch("low"), `red: ${words.low}`),
+    el("div", {}, swatch("high"), `blue: ${words.high}`),
+    words.region && v.region ? el("div", {}, swatch("region"), `orange: ${words.region}`) : null);
 }
 
 // "Show me": the robot plays the two ways it could move (if the feature mattered, if it did not), one after the

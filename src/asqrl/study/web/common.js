@@ -2,10 +2,17 @@
 // Every URL is relative to the page (`api/…`, `static/…`), so the pages work at `/` and behind a proxy at `/asq/`.
 "use strict";
 
+// The token is kept in this tab's sessionStorage (a reload resumes) and taken out of the address bar and the
+// tab's history at once, so that it is not shown on screen, shared with the page's URL or left for the next user.
 function tokenFromLink(storageKey) {
   const hash = new URLSearchParams(location.hash.slice(1));
   const token = hash.get("token");
-  if (token) sessionStorage.setItem(storageKey, token);
+  if (token) {
+    sessionStorage.setItem(storageKey, token);
+    hash.delete("token");
+    const rest = hash.toString();
+    history.replaceState(history.state, "", location.pathname + location.search + (rest ? `#${rest}` : ""));
+  }
   return token || sessionStorage.getItem(storageKey) || "";
 }
 
