@@ -111,3 +111,18 @@ def drag_to(page, view, participant, goal, box=None, tries=2, steps=6, drags=Non
             if drags is not None:
                 drags.append(("arrow", float(np.linalg.norm(goal - settled(lambda: view._tool(session.q))))))
     return float(np.linalg.norm(goal - settled(lambda: view._tool(session.q))))
+
+
+#: run in every frame of a page, the 3D view's included: a Content-Security-Policy violation said on the console
+WATCH_POLICY = """document.addEventListener("securitypolicyviolation", e => console.error(
+  `CSP violation: ${e.violatedDirective} ${e.blockedURI} at ${e.sourceFile}:${e.lineNumber}`));"""
+
+
+def watch_policy(context) -> list[str]:
+    """Every Content-Security-Policy violation in a browser context's pages and frames from now on, as the pages'
+    ``securitypolicyviolation`` events and Chromium's console report them (a list that fills as they come)."""
+    said: list[str] = []
+    context.add_init_script(WATCH_POLICY)
+    context.on("console", lambda m: said.append(m.text) if m.type == "error" and (
+        "Content Security Policy" in m.text or "CSP violation" in m.text) else None)
+    return said

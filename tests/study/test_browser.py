@@ -22,7 +22,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("viser")
 playwright = pytest.importorskip("playwright.sync_api")
 
-from browser_helpers import drag_to, tab  # noqa: E402
+from browser_helpers import drag_to, tab, watch_policy  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the main screens there (docs/screenshots)
@@ -125,6 +125,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
         context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
         context.set_default_timeout(120_000)  # software WebGL on a busy machine: the 3D view can take a while
+        violations = watch_policy(context)  # the pages' Content-Security-Policy holds, whatever is clicked
         admin = context.new_page()
         admin.goto(f"{url}/admin#token=admin-secret")
         admin.click("#add")
@@ -261,6 +262,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             admin.click("#export")
         archive = zipfile.ZipFile(download.value.path())
         assert not errors, errors
+        assert not violations, violations
         browser.close()
     print(f"one scripted demonstration (Record, mouse drags, Stop): {', '.join(f'{t:.1f}' for t in timings)} s")
 
@@ -342,6 +344,7 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
         context = browser.new_context(viewport=VIEWPORT)
         context.set_default_timeout(120_000)
+        violations = watch_policy(context)  # a Visual explanation's legend and pair included
         number, token = store.add_participant()
         page = context.new_page()
         errors = []
@@ -463,6 +466,7 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
         page.click("#next")
         page.wait_for_selector("text=Thank you")
         assert not errors, errors
+        assert not violations, violations
         browser.close()
     from asqrl.study.export import export
 

@@ -2,8 +2,8 @@
 (the study's pages frame-less and without inline code, the 3D view's only its own code by hash, framed by the
 study's page alone), the private link's token leaves the address bar, and ``serve`` takes no short admin token and
 prints the experimenter's full link when it made the token. In Chromium: the policies hold with everything working
-(the experimenter adds a participant, the participant resumes after a reload and drags the cup in the 3D view) and
-no page can frame the study."""
+(the experimenter adds a participant and sees the progress, the participant resumes after a reload and the 3D view
+draws; test_browser.py drags under the policies) and no page of another origin can frame the study."""
 
 import base64
 import hashlib
@@ -204,14 +204,12 @@ def test_serve_prints_the_experimenters_link_with_the_token_it_made(tmp_path, mo
 
 
 # -- in Chromium ------------------------------------------------------------------------------------------------------
-WATCH = """document.addEventListener("securitypolicyviolation", e => console.error(
-  `CSP violation: ${e.violatedDirective} ${e.blockedURI} at ${e.sourceFile}:${e.lineNumber}`));"""
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")
-def test_in_chromium_the_policies_hold_with_everything_working_and_nobody_frames_the_study(tmp_path):
-    from browser_helpers import drag_to, tab
+def test_in_chromium_the_policies_hold_the_token_leaves_the_address_bar_and_nobody_frames_the_study(tmp_path):
+    """The experimenter's page and the participant's with its 3D view, under their policies; a reload resumes. The
+    drags under the policy are test_browser.py's, which watch for violations too."""
+    from browser_helpers import tab, watch_policy
     from playwright.sync_api import sync_playwright
     from study_helpers import live_study
 
@@ -222,15 +220,9 @@ def test_in_chromium_the_policies_hold_with_everything_working_and_nobody_frames
             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
         context = browser.new_context(viewport={"width": 1280, "height": 800})
         context.set_default_timeout(120_000)  # software WebGL on a busy machine: the 3D view can take a while
-        context.add_init_script(WATCH)  # in every frame, the 3D view's included
-        said, errors = [], []
-
-        def watch(page):
-            page.on("console", lambda m: said.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            return page
-
-        admin = watch(context.new_page())
+        violations, errors = watch_policy(context), []
+        context.on("weberror", lambda e: errors.append(str(e.error)))
+        admin = context.new_page()
         admin.goto(f"{url}/admin#token=admin-secret")
         admin.click("#add")
         link = admin.inner_text("#new-participant-link")
@@ -248,38 +240,28 @@ def test_in_chromium_the_policies_hold_with_everything_working_and_nobody_frames
         bar = "document.querySelector(\"tr[data-participant='1'] .progress > div\").style.width"
         admin.wait_for_function(f"() => {bar} !== '0%'")  # the experimenter's page shows the progress, set as a style
         assert 0 < float(admin.evaluate(bar).removesuffix("%")) < 100
-        page = watch(context.new_page())
+        page = context.new_page()
         page.goto(link)
         page.wait_for_selector("#record")
-        assert page.url == f"{url}/" and token not in page.evaluate("history.state + location.href")
+        assert page.url == f"{url}/" and token not in page.evaluate("String(history.state) + location.href")
         page.reload()  # resumes: the token is kept in the tab
         page.wait_for_selector("#record")
-        participant = store.participants()[0]["participant"]
-        tab(view, participant)  # the scene is built in the 3D view, framed by the participant's page
-        page.click("#record")
-        page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
-        goal = env.arm.scene.endpoints.targets[screen["target"]]
-        session = view.session(participant)
-        before = view._tool(session.q)
-        gap = drag_to(page, view, participant, goal)
-        assert np.linalg.norm((view._tool(session.q) - before)[:2]) > 0.1 and gap < view.tolerance
-        page.click("#record")  # Stop
-        page.wait_for_function("() => !document.querySelector('#submit').disabled")
+        tab(view, store.participants()[0]["participant"])  # the 3D view's scene is built, in the page's frame
+        assert page.frame_locator("#view").locator("canvas").first.is_visible()
         if SHOTS:
             Path(SHOTS).mkdir(parents=True, exist_ok=True)
-            page.wait_for_timeout(5_000)  # software WebGL draws the labels' text late
+            page.wait_for_timeout(15_000)  # software WebGL draws the labels' text late
             page.screenshot(path=str(Path(SHOTS) / "csp-demonstration.png"))
+        assert not violations, violations
         # nobody else frames the study: a page of another origin with the participant's page and the 3D view
-        stranger = watch(context.new_page())
         framed = page.get_attribute("#view", "src")  # the 3D view's URL, as the participant's page frames it
+        stranger = context.new_page()
         stranger.set_content(f'<iframe src="{url}/"></iframe><iframe src="{url}{framed}"></iframe>')
         deadline = time.monotonic() + 30
-        while sum("frame-ancestors" in s for s in said) < 2 and time.monotonic() < deadline:
+        while len(violations) < 2 and time.monotonic() < deadline:
             stranger.wait_for_timeout(200)
         browser.close()
-    refused = [s for s in said if "frame-ancestors" in s]
-    assert len(refused) == 2 and all("has been blocked" in s for s in refused), refused
-    assert any(f"Framing '{url}/' " in s and "\"frame-ancestors 'none'\"" in s for s in refused), refused
-    assert any("\"frame-ancestors 'self'\"" in s for s in refused), refused  # the 3D view
-    assert not [s for s in said if s not in refused and ("Content Security Policy" in s or "CSP violation" in s)], said
+    assert len(violations) == 2 and all("has been blocked" in s for s in violations), violations
+    assert any(f"Framing '{url}/' " in s and "\"frame-ancestors 'none'\"" in s for s in violations), violations
+    assert any("\"frame-ancestors 'self'\"" in s for s in violations), violations  # the 3D view
     assert not errors, errors

@@ -380,7 +380,7 @@ def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
     try:
         wait_up(port, server)
         with httpx.Client(base_url=f"http://127.0.0.1:{port}") as http:
-            token = http.post("/api/admin/participants", headers=ADMIN).json()["token"]
+            token = http.post("/api/admin/participants", headers={"X-Admin-Token": SERVE_TOKEN}).json()["token"]
             assert http.post("/api/session", headers={"X-Token": token},
                              json={"step": "consent", "answer": {"agree": True}}).status_code == 200
         server.send_signal(signal.SIGTERM)
