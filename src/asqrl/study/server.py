@@ -76,6 +76,7 @@ from .protocol import Protocol, printable
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
 from .routes.guards import MAX_ANSWER_BODY, MAX_BODY, MAX_UPLOAD, AdminFirst, LimitBody, Preparation
+from .routes.security import SecurityHeaders
 from .session import Conflict, Study
 from .store import Store
 
@@ -254,7 +255,8 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app.state.join_rate = recruitment.JoinRate(joining.joins_per_minute_per_address, joining.joins_per_minute) \
         if joining is not None else None
     app.add_middleware(LimitBody)
-    app.add_middleware(AdminFirst)  # added last, so it runs first: no admin token, no body read, no limit checked
+    app.add_middleware(AdminFirst)  # runs before LimitBody: no admin token, no body read, no limit checked
+    app.add_middleware(SecurityHeaders)  # outermost: every response, the refusals of both above too, gets its headers
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(HTTPException, _http)
     app.add_exception_handler(AsqError, _unprocessable)
