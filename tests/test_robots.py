@@ -177,3 +177,186 @@ def test_ik_reaches_targets_on_a_chain_with_tilted_axes(odd_urdf):
                     np.where(np.isfinite(chain.lower), chain.lower, -9), np.where(np.isfinite(chain.upper), chain.upper, 9))
     q, err = chain.inverse_kinematics(targets, start, iterations=200)
     assert np.median(err) < 1e-5 and chain.within_limits(q).all()
+
+
+# -- tracking a dragged point (Chain.track) against inverse_kinematics as the plain reference ------------------
+FR3 = package_asset("franka", "fr3.urdf")
+
+
+@pytest.fixture(scope="module")
+def fr3():
+    return Chain.from_urdf(FR3, "cup")
+
+
+def inside(chain, n, seed, margin=0.4):
+    """Configurations at least ``margin`` rad inside every limit (where inverse_kinematics wraps no joint)."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(chain.lower + margin, chain.upper - margin, size=(n, chain.dof))
+
+
+def nearby_targets(chain, q, scale, seed):
+    """The cup's position and up axis at configurations a random ``scale`` rad away from ``q``."""
+    goal = np.clip(q + np.random.default_rng(seed).normal(scale=scale, size=q.shape), chain.lower, chain.upper)
+    pos, rot = chain.forward_kinematics(goal)
+    return pos[:, -1], rot[:, -1, :, 2]
+
+
+def reference_converged(chain, q, targets, aim, iterations, tolerance=1e-3, alignment=np.radians(0.5)):
+    """inverse_kinematics run for ``iterations``: is each row within both tolerances?"""
+    out, err = chain.inverse_kinematics(targets, q, axis=2, direction=aim, iterations=iterations)
+    up = chain.forward_kinematics(out)[1][:, -1, :, 2]
+    angle = np.arctan2(np.linalg.norm(np.cross(up, aim), axis=1), np.einsum("ij,ij->i", up, aim))
+    return (err <= tolerance) & (angle <= alignment)
+
+
+def test_track_takes_the_same_steps_as_inverse_kinematics(fr3):
+    q = inside(fr3, 30, seed=5)
+    targets, aim = nearby_targets(fr3, q, 0.05, seed=5)
+    for n in (1, 3, 10):
+        reference, _ = fr3.inverse_kinematics(targets, q, axis=2, direction=aim, iterations=n)
+        # no early exit and no bound: the very same damped least squares iterates
+        out = fr3.track(q, targets, aim, tolerance=0.0, alignment=0.0, max_iterations=n, max_travel=np.inf,
+                        min_step=0.0)
+        assert np.abs(out.q - reference).max() < 1e-9 and np.all(out.iterations == n)
+
+
+def test_track_stops_at_the_first_iterate_within_tolerance_and_agrees_with_the_converged_reference(fr3):
+    q = inside(fr3, 40, seed=6)
+    targets, aim = nearby_targets(fr3, q, 0.03, seed=6)
+    out = fr3.track(q, targets, aim)
+    assert out.converged.all() and np.all(out.error <= 1e-3) and np.all(out.tilt <= np.radians(0.5))
+    assert out.iterations.max() <= 3  # a small move converges in a step or two
+    for n in np.unique(out.iterations):  # never more iterations than needed: one fewer was not yet there
+        rows = out.iterations == n
+        assert reference_converged(fr3, q[rows], targets[rows], aim[rows], n).all()
+        if n > 0:
+            assert not reference_converged(fr3, q[rows], targets[rows], aim[rows], n - 1).any()
+    reference, err = fr3.inverse_kinematics(targets, q, axis=2, direction=aim, iterations=100)
+    assert np.all(err < 1e-6)
+    assert np.abs(out.q - reference).max() < 0.05  # the same solution, short of the last millimetre and half degree
+    tight = fr3.track(q, targets, aim, tolerance=1e-7, alignment=1e-7, max_iterations=100, min_step=0.0)
+    assert tight.converged.all() and np.abs(tight.q - reference).max() < 1e-4  # asked for it: the same to 1e-4 rad
+    pos, rot = fr3.forward_kinematics(out.q)
+    assert np.allclose(np.linalg.norm(pos[:, -1] - targets, axis=1), out.error)
+
+
+def test_track_from_the_target_takes_no_step(fr3):
+    q = inside(fr3, 4, seed=7)
+    pos, rot = fr3.forward_kinematics(q)
+    out = fr3.track(q, pos[:, -1], rot[:, -1, :, 2])
+    assert np.all(out.iterations == 0) and np.array_equal(out.q, q) and out.converged.all()
+    one = fr3.track(q[0], pos[0, -1])  # a single pose, no direction
+    assert one.q.shape == (fr3.dof,) and one.error.shape == () and int(one.iterations) == 0
+
+
+def test_track_out_of_reach_is_bounded_never_worse_and_stops_each_row_on_its_own(fr3):
+    q = inside(fr3, 12, seed=8)
+    targets, aim = nearby_targets(fr3, q, 0.02, seed=8)
+    far = np.arange(12) % 3 == 0
+    targets[far] = targets[far] * 4.0  # metres beyond the arm's reach
+    start_pos, start_rot = fr3.forward_kinematics(q)
+
+    def cost(pos, rot):
+        return (np.sum((targets - pos[:, -1]) ** 2, axis=1) + 0.3**2 * np.sum((aim - rot[:, -1, :, 2]) ** 2, axis=1))
+
+    out = fr3.track(q, targets, aim, max_iterations=6, max_travel=0.4)
+    assert not out.converged[far].any() and out.converged[~far].all()
+    assert np.all(out.iterations[far] <= 6) and np.all(out.iterations[~far] <= 2)
+    assert np.all(cost(*fr3.forward_kinematics(out.q)) <= cost(start_pos, start_rot) + 1e-12)
+    assert fr3.within_limits(out.q).all() and np.abs(out.q - q).max() <= 0.4 + 1e-12
+    # the old loop for a target out of reach: 6 rounds of 25 iterations, and it still is not there
+    _, err = fr3.inverse_kinematics(targets[far], q[far], axis=2, direction=aim[far], iterations=150)
+    assert np.all(err > 1e-3)
+
+
+def test_track_clips_at_a_limit_where_inverse_kinematics_wraps_the_joint_across_its_range(fr3):
+    q = inside(fr3, 1, seed=9)[0]
+    q[3] = fr3.lower[3] + 0.01  # the elbow folded to its limit (-3.04 rad, its window starts at -pi)...
+    goal = q.copy()
+    goal[3] -= 0.4  # ...and asked to fold on past it
+    pos, rot = fr3.forward_kinematics(goal)
+    out = fr3.track(q, pos[-1], rot[-1, :, 2], max_iterations=8)
+    assert fr3.within_limits(out.q) and out.q[3] == pytest.approx(fr3.lower[3])  # held at the limit
+    assert np.abs(out.q - q).max() <= 0.5 + 1e-12  # no jump
+    wrapped, _ = fr3.inverse_kinematics(pos[-1][None], q[None], axis=2, direction=rot[-1, :, 2], iterations=8)
+    assert wrapped[0, 3] > -1.0  # the reference wraps the elbow round to the other end of its range
+
+
+def test_track_bad_input_is_one_line_errors(fr3):
+    q = inside(fr3, 2, seed=10)
+    with pytest.raises(AsqError, match="direction must not be zero"):
+        fr3.track(q, [0.4, 0.0, 0.3], [0.0, 0.0, 0.0])
+    with pytest.raises(AsqError, match="position must be"):
+        fr3.track(q, np.zeros((3, 3)))
+    with pytest.raises(AsqError, match="NaN"):
+        fr3.track(q, [np.nan, 0.0, 0.3])
+    with pytest.raises(AsqError, match="axis must be"):
+        fr3.track(q, [0.4, 0.0, 0.3], [0.0, 0.0, 1.0], axis=3)
+
+
+@pytest.mark.parametrize("case", [*CASES, "odd"])
+def test_forward_kinematics_of_a_few_poses_matches_the_batched_path(case, odd_urdf):
+    import asqrl.robots as robots
+
+    path, tip = CASES[case] if case != "odd" else (odd_urdf, None)
+    chain = Chain.from_urdf(path, tip)
+    q = random_q(chain, robots.SMALL_BATCH + 8, seed=11)
+    pos, rot = chain.forward_kinematics(q)  # above SMALL_BATCH: the column blocks
+    for rows in (q[0], q[:1], q[:5].reshape(5, 1, chain.dof)):
+        few_pos, few_rot = chain.forward_kinematics(rows)
+        n = rows.reshape(-1, chain.dof).shape[0]
+        assert few_pos.shape == rows.shape[:-1] + pos.shape[1:] and few_rot.shape == rows.shape[:-1] + rot.shape[1:]
+        assert np.abs(few_pos.reshape(n, *pos.shape[1:]) - pos[:n]).max() < 1e-12
+        assert np.abs(few_rot.reshape(n, *rot.shape[1:]) - rot[:n]).max() < 1e-12
+
+
+@pytest.mark.parametrize("urdf", [FR3, JACO_URDF], ids=["fr3", "jaco (continuous joints)"])
+def test_joint_poses_match_yourdfpy(urdf):
+    yourdfpy = pytest.importorskip("yourdfpy")
+    from asqrl.robots import JointPoses
+
+    model = yourdfpy.URDF.load(urdf, load_meshes=False, build_scene_graph=True)
+    poses = JointPoses.from_urdf(urdf, model.actuated_joint_names)
+    assert poses.names == tuple(model.joint_map)
+    q = random_q(Chain.from_urdf(urdf), 5, seed=12)
+    wxyz, xyz = poses(q)
+    assert wxyz.shape == (5, len(model.joint_map), 4) and np.allclose(np.linalg.norm(wxyz, axis=-1), 1.0)
+    for k in range(len(q)):
+        model.update_cfg(q[k])
+        for j, joint in enumerate(model.joint_map.values()):
+            reference = model.get_transform(joint.child, joint.parent)
+            w, (x, y, z) = wxyz[k, j, 0], wxyz[k, j, 1:]
+            rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                                 [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                                 [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            assert np.abs(rotation - reference[:3, :3]).max() < 1e-9
+            assert np.abs(xyz[k, j] - reference[:3, 3]).max() < 1e-9
+    assert np.abs(wxyz[0] - wxyz[1]).max() > 0.1  # the poses do move with q
+
+
+def test_joint_poses_of_every_joint_kind_and_their_refusals(odd_urdf):
+    from asqrl.robots import JointPoses
+
+    chain = Chain.from_urdf(odd_urdf)
+    poses = JointPoses.from_urdf(odd_urdf, chain.joint_names)
+    q = random_q(chain, 6, seed=13)
+    wxyz, xyz = poses(q)
+    pos, rot = chain.forward_kinematics(q)  # chaining the joints' own transforms gives the chain's FK
+    world_p, world_r = np.zeros((6, 3)), np.broadcast_to(np.eye(3), (6, 3, 3))
+    for j in range(len(chain.joints)):
+        w, x, y, z = np.moveaxis(wxyz[:, j], -1, 0)
+        local = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                          np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                          np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+        world_p = world_p + np.einsum("nij,nj->ni", world_r, xyz[:, j])
+        world_r = world_r @ local
+        assert np.abs(world_p - pos[:, j]).max() < 1e-9 and np.abs(world_r - rot[:, j]).max() < 1e-9
+    kinds = [j.kind for j in chain.joints]
+    assert poses.turning == tuple(k for k, kind in enumerate(kinds) if kind in ("revolute", "continuous"))
+    assert poses.sliding == (kinds.index("prismatic"),)
+    with pytest.raises(AsqError, match="mimic joints"):
+        JointPoses.from_urdf(f"{DATA}/franka_panda/panda.urdf", ["panda_joint1"])
+    with pytest.raises(AsqError, match="no joint named wrong"):
+        JointPoses.from_urdf(odd_urdf, ["wrong"])
+    with pytest.raises(AsqError, match=r"must be \(\.\.\., 4\)"):
+        poses(np.zeros(3))

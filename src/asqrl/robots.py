@@ -39,6 +39,8 @@ from .errors import AsqError
 
 JOINT_KINDS = ("revolute", "continuous", "prismatic", "fixed")
 MOVABLE = ("revolute", "continuous", "prismatic")
+#: up to this many configurations, :meth:`Chain.forward_kinematics` takes plain 3×3 products (measured: the two cost the same near 64 on the FR3)
+SMALL_BATCH = 32
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -62,6 +64,13 @@ def _z_onto(axis: np.ndarray) -> np.ndarray:
     s, c = np.linalg.norm(v), float(z @ axis)
     k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
     return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` over the last axis of length 3, without its axis bookkeeping (a third of its cost on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _combine(columns: list[np.ndarray], weights: np.ndarray) -> np.ndarray | float:
@@ -276,6 +285,9 @@ class Chain:
         flat = q.reshape(-1, self.dof).T  # (dof, n)
         n = flat.shape[1]
         count = len(self.joints)
+        if n <= SMALL_BATCH:
+            pos, rot = self._few_frames(flat.T)
+            return pos.reshape(lead + (count, 3)), rot.reshape(lead + (count, 3, 3))
         pos = np.empty((count, 3, n))
         rot = np.empty((count, 3, 3, n))  # frame, column, row, configuration
         cols = [np.zeros((3, n)) for _ in range(3)]
@@ -301,6 +313,32 @@ class Chain:
         rot = rot.transpose(3, 0, 2, 1)
         if len(lead) != 1:
             return pos.reshape(lead + (count, 3)), rot.reshape(lead + (count, 3, 3))
+        return pos, rot
+
+    def _few_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`forward_kinematics` of a few (n, dof) configurations by plain batched 3×3 products.
+
+        For one pose (the dragged arm) numpy's per-call overhead is what counts, and
+        these few products per joint beat the column blocks by about three times.
+        """
+        n = len(q)
+        c, s = np.cos(q), np.sin(q)
+        turns = np.zeros((n, self.dof, 3, 3))
+        turns[..., 0, 0], turns[..., 0, 1], turns[..., 1, 0], turns[..., 1, 1] = c, -s, s, c
+        turns[..., 2, 2] = 1.0
+        pos = np.empty((n, len(self.joints), 3))
+        rot = np.empty((n, len(self.joints), 3, 3))
+        r, p = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
+        for i, (kind, column, xyz, turn, back, axis) in enumerate(self._steps):
+            p = p + r @ xyz
+            r = r @ turn
+            if kind in ("revolute", "continuous"):
+                r = r @ turns[:, column]
+                if back is not None:
+                    r = r @ back
+            elif kind == "prismatic":
+                p = p + (r @ axis) * q[:, column, None]
+            pos[:, i], rot[:, i] = p, r
         return pos, rot
 
     def link_index(self, link: str | None) -> int:
@@ -432,3 +470,235 @@ class Chain:
         q = self.wrap(q)
         q = np.where(limited, np.clip(q, self.lower, self.upper), q)  # undo a last-bit overshoot of the wrap
         return q, np.linalg.norm(targets - self.forward_kinematics(q)[0][:, target], axis=1)
+
+    def track(
+        self,
+        q: np.ndarray,
+        position: np.ndarray,
+        direction: np.ndarray | None = None,
+        *,
+        link: str | None = None,
+        axis: int = 2,
+        tolerance: float = 1e-3,
+        alignment: float = np.radians(0.5),
+        max_iterations: int = 8,
+        max_travel: float | np.ndarray = 0.5,
+        min_step: float = 1e-4,
+        damping: float = 0.05,
+        axis_weight: float = 0.3,
+        max_step: float = 0.3,
+    ) -> Tracked:
+        """Follow a moving target from the current pose: the IK for a dragged point, cheap and bounded.
+
+        The same damped least squares step as :meth:`inverse_kinematics`, warm-started at
+        ``q`` and stopped, row by row, as soon as ``link`` is within ``tolerance`` of
+        ``position`` and its ``axis`` column within ``alignment`` of ``direction`` (a row
+        already there takes no step: one FK). A target out of reach costs at most
+        ``max_iterations`` steps, and a row stops early once a step would move no joint
+        by ``min_step`` (it stalled: at the edge of the reach or against a limit).
+
+        Unlike :meth:`inverse_kinematics`, joints are clipped to their limits, never
+        wrapped by whole turns (a wrap near a limit would swing the arm across its
+        range), and no joint moves further than ``max_travel`` from ``q`` in one call,
+        so the arm cannot jump. The result is the best configuration met (the cost is
+        the damped least squares one: squared position error plus ``axis_weight``² times
+        the squared axis error), so it is never worse than ``q`` itself.
+
+        Parameters
+        ----------
+        q: (dof,) or (M, dof) current configurations; first clipped into the limits.
+        position: (3,) or (M, 3) targets of ``link`` (default: the tip) in the root frame.
+        direction: optionally, (3,) or (M, 3) world directions for ``link``'s rotation
+            column ``axis`` (0 x, 1 y, 2 z), e.g. the cup's up axis along the gizmo's.
+        tolerance, alignment: converged within this distance (m) and angle (rad).
+        max_travel: the most any joint may move in this call (rad or m; scalar or (dof,)).
+
+        Returns
+        -------
+        A :class:`Tracked`, shaped like the input (no leading axis for a (dof,) ``q``).
+
+        Example
+        -------
+        >>> arm = Chain.from_string('''<robot name="two"><link name="base"/><link name="upper"/><link name="hand"/>
+        ...   <joint name="shoulder" type="revolute"><parent link="base"/><child link="upper"/>
+        ...     <origin xyz="0 0 0.3"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" velocity="1"/></joint>
+        ...   <joint name="wrist" type="fixed"><parent link="upper"/><child link="hand"/><origin xyz="0.4 0 0"/></joint>
+        ... </robot>''')
+        >>> out = arm.track(np.zeros(1), [0.4 * np.cos(0.1), 0.0, 0.3 - 0.4 * np.sin(0.1)])  # 4 cm down the arc
+        >>> bool(out.converged), int(out.iterations), round(float(out.q[0]), 3), bool(out.error < 1e-3)
+        (True, 1, 0.098, True)
+        """
+        q = self.check(q)
+        lead = q.shape[:-1]
+        limited = np.isfinite(self.lower) & ~self.continuous
+        low, high = np.where(limited, self.lower, -np.inf), np.where(limited, self.upper, np.inf)
+        start = np.clip(q.reshape(-1, self.dof), low, high)
+        m = len(start)
+        goal = self._per_row(position, lead, m, "position")
+        constrained = direction is not None
+        if constrained:
+            aim = self._per_row(direction, lead, m, "direction")
+            norm = np.linalg.norm(aim, axis=1, keepdims=True)
+            if np.any(norm == 0):
+                raise AsqError("direction must not be zero")
+            aim = aim / norm
+        if axis not in (0, 1, 2):
+            raise AsqError(f"axis must be 0, 1 or 2 (x, y, z), got {axis!r}")
+        if max_iterations < 0:
+            raise AsqError(f"max_iterations must be at least 0, got {max_iterations}")
+        travel = np.broadcast_to(np.asarray(max_travel, dtype=float), (self.dof,))
+        low, high = np.maximum(start - travel, low), np.minimum(start + travel, high)
+        target = self.link_index(link)
+        upstream = self._upstream(target)[None, :, None]
+        eye = damping**2 * np.eye(6 if constrained else 3)
+
+        best, best_cost = start.copy(), np.full(m, np.inf)
+        error, tilt = np.zeros(m), np.zeros(m)
+        iterations = np.zeros(m, dtype=int)
+        rows, moving = np.arange(m), start
+        for done_steps in range(max_iterations + 1):
+            axes, origins, pos, rot = self._joint_axes(moving)
+            tool = pos[:, target]
+            e = goal[rows] - tool
+            cost = np.einsum("ij,ij->i", e, e)
+            distance = np.sqrt(cost)
+            if constrained:
+                current = rot[:, target, :, axis]
+                e_axis = aim[rows] - current
+                sine = _cross(current, aim[rows])
+                angle = np.arctan2(np.sqrt(np.einsum("ij,ij->i", sine, sine)), np.einsum("ij,ij->i", current, aim[rows]))
+                cost = cost + axis_weight**2 * np.einsum("ij,ij->i", e_axis, e_axis)
+            else:
+                angle = np.zeros(len(rows))
+            done = (distance <= tolerance) & (angle <= alignment)
+            take = done | (cost < best_cost[rows])  # a converged pose is the answer even if another cost less
+            kept = rows[take]
+            best[kept], best_cost[kept], error[kept], tilt[kept] = moving[take], cost[take], distance[take], angle[take]
+            going = ~done
+            if done_steps == max_iterations or not going.any():
+                break
+            rows, moving, e = rows[going], moving[going], e[going]
+            axes, origins, tool = axes[going], origins[going], tool[going]
+            jac = np.where(self.prismatic[None, :, None], axes, _cross(axes, tool[:, None, :] - origins))
+            if constrained:
+                current = current[going]
+                j_axis = np.where(self.prismatic[None, :, None], 0.0, _cross(axes, current[:, None, :]))
+                jac = np.concatenate([jac, axis_weight * j_axis], axis=2)  # (M, dof, 6)
+                e = np.concatenate([e, axis_weight * e_axis[going]], axis=1)
+            jac = jac * upstream  # (M, dof, k): transposed Jacobian
+            step = jac @ np.linalg.solve(jac.transpose(0, 2, 1) @ jac + eye, e[..., None])
+            nxt = np.clip(moving + np.clip(step[..., 0], -max_step, max_step), low[rows], high[rows])
+            moves = np.abs(nxt - moving).max(axis=1) >= min_step
+            if not moves.any():
+                break
+            rows, moving = rows[moves], nxt[moves]
+            iterations[rows] += 1
+        converged = (error <= tolerance) & (tilt <= alignment)
+        return Tracked(best.reshape(lead + (self.dof,)), error.reshape(lead), tilt.reshape(lead),
+                       iterations.reshape(lead), converged.reshape(lead))
+
+    @staticmethod
+    def _per_row(values, lead: tuple[int, ...], m: int, name: str) -> np.ndarray:
+        """(M, 3) rows of a (3,) or (..., 3) argument of :meth:`track`, checked finite and broadcast over q's rows."""
+        values = np.asarray(values, dtype=float)
+        try:
+            rows = np.broadcast_to(values, lead + (3,)).reshape(m, 3)
+        except ValueError:
+            raise AsqError(f"{name} must be (3,) or {lead + (3,)}, got {values.shape}") from None
+        if not np.all(np.isfinite(rows)):
+            raise AsqError(f"{name} contains NaN or infinite numbers")
+        return rows
+
+
+@dataclass(frozen=True)
+class Tracked:
+    """What :meth:`Chain.track` reached, per row (arrays shaped like its ``q`` without the last axis).
+
+    q: the configuration to show (the best met, within the limits and ``max_travel`` of the start).
+    error: the link's remaining distance to the target (m); tilt: its axis' angle to the direction (rad).
+    iterations: damped least squares steps taken; converged: error and tilt within their tolerances.
+    """
+
+    q: np.ndarray
+    error: np.ndarray
+    tilt: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+
+
+def _quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a·b of (..., 4) wxyz quaternions."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def _rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The wxyz quaternion of :func:`rpy_matrix` (Rz(yaw)·Ry(pitch)·Rx(roll))."""
+    def about(k: int, angle: float) -> np.ndarray:
+        out = np.zeros(4)
+        out[0], out[1 + k] = np.cos(angle / 2), np.sin(angle / 2)
+        return out
+
+    return _quaternion_product(_quaternion_product(about(2, yaw), about(1, pitch)), about(0, roll))
+
+
+class JointPoses:
+    """Each URDF joint's child frame in its parent link's frame: what a scene graph of the robot (viser's frames,
+    one per joint) is given to pose it, computed straight from the joints rather than through yourdfpy.
+
+    A joint's transform depends on its own value only: the origin, then a turn about (or a slide along) its axis.
+    Works for any tree of joints; q's columns name the joints that move (any other joint is held at 0). So only
+    the frames of :attr:`turning` joints (their rotation) and :attr:`sliding` ones (their position) ever change:
+    a view need not send the others again.
+
+    Example
+    -------
+    >>> _, joints = parse_urdf('''<robot name="r"><link name="a"/><link name="b"/>
+    ...   <joint name="j" type="continuous"><parent link="a"/><child link="b"/><origin xyz="0 0 1"/>
+    ...   <axis xyz="0 0 1"/></joint></robot>''')
+    >>> wxyz, xyz = JointPoses(joints, ["j"])(np.array([np.pi]))
+    >>> np.round(wxyz, 6).tolist(), xyz.tolist()
+    ([[0.0, 0.0, 0.0, 1.0]], [[0.0, 0.0, 1.0]])
+    """
+
+    def __init__(self, joints: list[Joint], columns: list[str] | tuple[str, ...]) -> None:
+        self.names = tuple(j.name for j in joints)
+        index = {name: k for k, name in enumerate(columns)}
+        unknown = sorted(set(columns) - set(self.names))
+        if unknown:
+            raise AsqError(f"no joint named {', '.join(unknown)}")
+        self.dof = len(columns)
+        self._column = np.array([index.get(j.name, -1) if j.kind in MOVABLE else -1 for j in joints])
+        turns = np.array([j.kind in ("revolute", "continuous") for j in joints]) & (self._column >= 0)
+        slides = np.array([j.kind == "prismatic" for j in joints]) & (self._column >= 0)
+        self._origin_wxyz = np.array([_rpy_quaternion(*j.rpy) for j in joints])
+        self._xyz = np.array([j.xyz for j in joints], dtype=float)
+        axes = np.array([j.axis for j in joints], dtype=float)
+        self._half_turn = 0.5 * turns  # q / 2 is the half-angle of a turn; 0 for the rest
+        self._turn_axis = axes * turns[:, None]
+        self._slide = np.array([rpy_matrix(*j.rpy) @ a for j, a in zip(joints, axes)]) * slides[:, None]
+        self._moving = self._column >= 0
+        #: the joints whose rotation, and those whose position, follow q: the only frames a new q can move
+        self.turning = tuple(int(k) for k in np.flatnonzero(turns))
+        self.sliding = tuple(int(k) for k in np.flatnonzero(slides))
+
+    @classmethod
+    def from_urdf(cls, path: str | os.PathLike[str], columns: list[str] | tuple[str, ...]) -> "JointPoses":
+        """Every joint of the URDF at ``path``, in the document's order (yourdfpy's ``joint_map`` order)."""
+        text = Path(path).read_text()
+        if ET.fromstring(text).find("joint/mimic") is not None:
+            raise AsqError(f"URDF {str(path)!r} has mimic joints, which JointPoses does not follow")
+        return cls(parse_urdf(text, f"URDF {str(path)!r}")[1], columns)
+
+    def __call__(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unit quaternions wxyz (..., J, 4) and positions (..., J, 3) of every joint's child in its parent,
+        at (..., dof) ``q``."""
+        q = np.asarray(q, dtype=float)
+        if q.shape[-1:] != (self.dof,):
+            raise AsqError(f"joint values must be (..., {self.dof}), got shape {q.shape}")
+        value = np.where(self._moving, q[..., self._column], 0.0)  # (..., J)
+        half = value * self._half_turn
+        turn = np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * self._turn_axis], axis=-1)
+        return _quaternion_product(self._origin_wxyz, turn), self._xyz + value[..., None] * self._slide

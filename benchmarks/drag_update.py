@@ -1,0 +1,243 @@
+"""One drag update's cost in the study server, before and after issue 31, per part, on the study's FR3.
+
+A drag update is :meth:`ArmView.move`: the IK to the gizmo's point, the arm's joint
+poses, viser's setters on every tab's joint frames, and the rest (the point kept
+over the table, the gizmo's tilt, the target the cup is at, the take's sample).
+One real viser client (a websocket on the view's own port, admitted with the
+relay's secret, in a process of its own, its messages read and thrown away) holds
+the participant's scene, so the setters do what they do for a browser tab.
+
+- **before**: today's IK, reimplemented here as it was: ``inverse_kinematics`` for
+  25 iterations a round, up to 6 rounds until the tool is within 1 mm (a target
+  out of reach runs all 150); the forward kinematics of the time (column blocks at
+  every batch size); yourdfpy's ``update_cfg`` and ``get_transform`` for the joint
+  poses; one setter call per frame and value.
+- **after**: :meth:`Chain.track` warm from the arm's pose; :class:`JointPoses`;
+  setters only for the frames a new q moves (the 7 joints' rotations of the 11
+  frames' 22 values: viser compares each value with ``np.allclose`` before it
+  sends), inside the tab's ``atomic()`` (one wake-up of viser's event loop for the
+  arm instead of one per message: each wake-up is a write to its self-pipe).
+
+The dragged path: the cup taken from the start around the table on a smooth loop
+(a few mm per update, as at 30 Hz), its tilt swaying by up to 10 degrees, and every
+150 updates a quick pull (2 cm an update) out to the table's far edge, 0.4 m above it and
+out of the arm's reach, held there for 10 updates and brought back. The
+same path runs ``--rounds`` times for each way, the two interleaved; printed: p50
+and p99 over every update of every round, per part, and the IK's iterations.
+
+Run: ``.venv/bin/python benchmarks/drag_update.py [--updates 600] [--rounds 3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+
+import asqrl.robots as robots
+from asqrl.envs import get_environment
+from asqrl.robots import JointPoses
+
+try:  # issue 31 splits the view into a package
+    from asqrl.study.arm import ArmModel, ArmView
+except ImportError:
+    from asqrl.study.arm_view import ArmModel, ArmView
+
+PARTS = ("ik", "poses", "setters")
+TOLERANCE = 1e-3  # metres, as the view's IK_TOLERANCE
+FK_BLOCKS_ONLY = 0  # robots.SMALL_BATCH before issue 31: the column-block FK at every batch size
+
+
+def path(view: ArmView, updates: int) -> tuple[np.ndarray, np.ndarray]:
+    """(updates, 3) gizmo positions and (updates, 4) gizmo orientations along the dragged path."""
+    start_q = view.start_q
+    p0 = view._tool(start_q)
+    t = np.arange(updates) / 30.0
+    loop = np.column_stack([0.12 * np.sin(0.6 * t), 0.18 * np.sin(0.4 * t), 0.05 * (1 - np.cos(0.8 * t))])
+    points = p0 + loop
+    sc = view.scene
+    low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
+    far = np.array([[high[0], low[1], sc.table_top + 0.4], [high[0], p0[1], sc.table_top + 0.4]])
+    for k, begin in enumerate(range(150, updates - 40, 150)):  # out at 2 cm an update, held, and back
+        there = far[k % 2]
+        leave, back = points[begin], points[begin + 40]
+        steps = np.linspace(0, 1, 16)[1:, None]
+        points[begin:begin + 15] = leave + steps * (there - leave)
+        points[begin + 15:begin + 25] = there
+        points[begin + 25:begin + 40] = there + steps * (back - there)
+    sway = np.radians(10.0) * np.sin(0.5 * t)  # the tilt, about the world x axis, after the gizmo's own turn
+    base = view._gizmo_wxyz(start_q)
+    tilt = np.column_stack([np.cos(sway / 2), np.sin(sway / 2), np.zeros_like(t), np.zeros_like(t)])
+    w0, v0, w1, v1 = tilt[:, 0], tilt[:, 1:], base[0], base[1:]
+    wxyz = np.column_stack([w0 * w1 - v0 @ v1, w0[:, None] * v1 + w1 * v0 + np.cross(v0, v1)])
+    return points, wxyz
+
+
+def before_ik(view: ArmView, iterations: list):
+    axis = "xyz".index(view.scene.upright)
+
+    def ik(q, position, up):
+        out = q[None]
+        for rounds in range(1, 7):
+            out, err = view.chain.inverse_kinematics(position[None], out, link=view.scene.tool, axis=axis,
+                                                     direction=up, iterations=25)
+            if err[0] < TOLERANCE:
+                break
+        iterations.append(25 * rounds)
+        return out[0]
+    return ik
+
+
+def after_ik(view: ArmView, iterations: list):
+    axis = "xyz".index(view.scene.upright)
+
+    def ik(q, position, up):
+        out = view.chain.track(q, position, up, link=view.scene.tool, axis=axis, tolerance=TOLERANCE)
+        iterations.append(int(out.iterations))
+        return out.q
+    return ik
+
+
+def after_poses(view: ArmView, clients: dict):
+    """The joint poses from :class:`JointPoses`, and the setters for only the frames that a new q moves, inside
+    the tab's ``atomic()``."""
+    local = JointPoses.from_urdf(view.scene.urdf, view.model.urdf.actuated_joint_names)
+    assert local.names == tuple(j.name for j in view.model.joints)
+
+    def poses(q):
+        wxyz, xyz = local(np.asarray(q, dtype=float))
+        return [(tuple(w), tuple(p)) for w, p in zip(wxyz.tolist(), xyz.tolist())]
+
+    def pose(frames, poses):
+        with clients[id(frames)].atomic():
+            for k in local.turning:
+                frames[k].wxyz = poses[k][0]
+            for k in local.sliding:
+                frames[k].position = poses[k][1]
+    return poses, pose
+
+
+def timed(part: str, function, spent: dict):
+    def wrapper(*args, **kwargs):
+        begin = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            spent[part] += time.perf_counter() - begin
+    return wrapper
+
+
+CLIENT = """
+import asyncio, sys
+import msgspec, viser, websockets
+from viser import _messages
+from asqrl.study.relay import RELAY_HEADER
+
+async def main(port, secret):
+    camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=0.9, near=0.01,
+                                           far=100.0, image_height=600, image_width=800, look_at=(0.4, 0.0, 0.0),
+                                           up_direction=(0.0, 0.0, 1.0))
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                  additional_headers={RELAY_HEADER: secret}, max_size=None) as ws:
+        await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))  # a tab's first word: its camera
+        try:
+            async for _ in ws:
+                pass
+        except websockets.ConnectionClosed:
+            pass
+
+asyncio.run(main(int(sys.argv[1]), sys.argv[2]))
+"""
+
+
+def connect(view: ArmView, participant: int) -> subprocess.Popen:
+    """A viser client in ``participant``'s scene, in a process of its own (as a browser is), reading every frame."""
+    secret = view.admit(participant, view.key_for(participant))
+    client = subprocess.Popen([sys.executable, "-c", CLIENT, str(view.port), secret])
+    session = view.session(participant)
+    deadline = time.monotonic() + 60
+    while not session.clients:
+        if time.monotonic() > deadline or client.poll() is not None:
+            client.kill()
+            raise SystemExit("the viser client got no scene within 60 s")
+        time.sleep(0.05)
+    return client
+
+
+def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np.ndarray) -> tuple[dict, list]:
+    """Every update's seconds per part (and in all) along the path, the IK's iterations, for one way."""
+    session = view.session(participant)
+    clients = {id(frames): client for client, frames, _ in session.clients.values()}
+    spent: dict = defaultdict(float)
+    iterations: list = []
+    plain_pose = ArmModel.__dict__["pose"]
+    poses, pose = (view.model.poses, plain_pose.__func__) if way == "before" else after_poses(view, clients)
+    view._ik = timed("ik", (before_ik if way == "before" else after_ik)(view, iterations), spent)
+    view.model.poses = timed("poses", poses, spent)
+    ArmModel.pose = staticmethod(timed("setters", pose, spent))
+    robots_small = robots.SMALL_BATCH
+    robots.SMALL_BATCH = FK_BLOCKS_ONLY if way == "before" else robots_small
+    out: dict = defaultdict(list)
+    try:
+        with session.lock:
+            session.q = view.start_q.copy()
+        for point, turn in zip(points, wxyz):
+            spent.clear()
+            begin = time.perf_counter()
+            view.move(participant, point, turn)
+            total = time.perf_counter() - begin
+            for part in PARTS:
+                out[part].append(spent[part])
+            out["rest"].append(total - sum(spent[p] for p in PARTS))
+            out["update"].append(total)
+    finally:
+        del view._ik, view.model.poses
+        ArmModel.pose = plain_pose
+        robots.SMALL_BATCH = robots_small
+    return out, iterations
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=600, help="drag updates along the path (30 a second)")
+    parser.add_argument("--rounds", type=int, default=3, help="times the path runs for each way, interleaved")
+    args = parser.parse_args()
+
+    view = ArmView(get_environment("franka", pairs=60).arm)
+    client = None
+    try:
+        client = connect(view, 1)
+        points, wxyz = path(view, args.updates)
+        results = {way: defaultdict(list) for way in ("before", "after")}
+        iterations = {way: [] for way in results}
+        drag(view, 1, "after", points[:30], wxyz[:30])  # warm-up: imports, caches
+        for _ in range(args.rounds):
+            for way in results:
+                out, its = drag(view, 1, way, points, wxyz)
+                for part, values in out.items():
+                    results[way][part].extend(values)
+                iterations[way].extend(its)
+    finally:
+        view.close()
+        if client is not None:
+            client.wait(10)
+
+    print(f"one drag update ({args.updates} along the path x {args.rounds} rounds, each way), "
+          f"{platform.processor() or platform.machine()}, {platform.python_implementation()} "
+          f"{platform.python_version()}, numpy {np.__version__}")
+    print(f"{'part':<10}{'before p50':>12}{'p99':>9}{'after p50':>12}{'p99':>9}   (ms)")
+    for part in (*PARTS, "rest", "update"):
+        row = [np.asarray(results[way][part]) * 1e3 for way in results]
+        print(f"{part:<10}" + "".join(f"{np.median(r):12.2f}{np.percentile(r, 99):9.2f}" for r in row))
+    for way, its in iterations.items():
+        its = np.asarray(its)
+        print(f"IK iterations {way}: median {np.median(its):g}, p99 {np.percentile(its, 99):g}, max {its.max()}")
+
+
+if __name__ == "__main__":
+    main()
