@@ -481,7 +481,7 @@ class Chain:
         axis: int = 2,
         tolerance: float = 1e-3,
         alignment: float = np.radians(0.5),
-        max_iterations: int = 8,
+        max_iterations: int = 6,
         max_travel: float | np.ndarray = 0.5,
         min_step: float = 1e-4,
         damping: float = 0.05,
