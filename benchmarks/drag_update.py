@@ -22,8 +22,12 @@ The dragged path: the cup taken from the start around the table on a smooth loop
 (a few mm per update, as at 30 Hz), its tilt swaying by up to 10 degrees, and every
 150 updates a quick pull (2 cm an update) out to the table's far edge, 0.4 m above it and
 out of the arm's reach, held there for 10 updates and brought back. The
-same path runs ``--rounds`` times for each way, the two interleaved; printed: p50
-and p99 over every update of every round, per part, and the IK's iterations.
+same path runs ``--rounds`` times for each way, the two interleaved; printed: p50,
+p99 and mean over every update of every round, per part, by the wall clock and by
+the updating thread's CPU time (what the update costs with a core to itself: on a
+shared machine the wall clock also counts the time other processes held the core),
+the process's CPU time per update (all its threads: viser's event loop too), and
+the IK's iterations.
 
 Run: ``.venv/bin/python benchmarks/drag_update.py [--updates 600] [--rounds 3]``.
 """
@@ -123,12 +127,13 @@ def after_poses(view: ArmView, clients: dict):
 
 
 def timed(part: str, function, spent: dict):
+    """``function``, adding its wall-clock and its thread's CPU seconds to ``spent[part]`` (a (2,) array)."""
     def wrapper(*args, **kwargs):
-        begin = time.perf_counter()
+        begin = np.array([time.perf_counter(), time.thread_time()])
         try:
             return function(*args, **kwargs)
         finally:
-            spent[part] += time.perf_counter() - begin
+            spent[part] += np.array([time.perf_counter(), time.thread_time()]) - begin
     return wrapper
 
 
@@ -170,10 +175,10 @@ def connect(view: ArmView, participant: int) -> subprocess.Popen:
 
 
 def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np.ndarray) -> tuple[dict, list]:
-    """Every update's seconds per part (and in all) along the path, the IK's iterations, for one way."""
+    """Every update's (wall, CPU) seconds per part (and in all) along the path, the IK's iterations, one way."""
     session = view.session(participant)
     clients = {id(frames): client for client, frames, _ in session.clients.values()}
-    spent: dict = defaultdict(float)
+    spent: dict = defaultdict(lambda: np.zeros(2))
     iterations: list = []
     plain_pose = ArmModel.__dict__["pose"]
     poses, pose = (view.model.poses, plain_pose.__func__) if way == "before" else after_poses(view, clients)
@@ -186,15 +191,18 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
     try:
         with session.lock:
             session.q = view.start_q.copy()
+        process = time.process_time()
         for point, turn in zip(points, wxyz):
             spent.clear()
-            begin = time.perf_counter()
+            begin = np.array([time.perf_counter(), time.thread_time()])
             view.move(participant, point, turn)
-            total = time.perf_counter() - begin
+            total = np.array([time.perf_counter(), time.thread_time()]) - begin
             for part in PARTS:
                 out[part].append(spent[part])
             out["rest"].append(total - sum(spent[p] for p in PARTS))
             out["update"].append(total)
+        time.sleep(0.1)  # viser's event loop sends what the last updates queued
+        out["process"].append((time.process_time() - process) / len(points))
     finally:
         del view._ik, view.model.poses
         ArmModel.pose = plain_pose
@@ -230,10 +238,17 @@ def main() -> None:
     print(f"one drag update ({args.updates} along the path x {args.rounds} rounds, each way), "
           f"{platform.processor() or platform.machine()}, {platform.python_implementation()} "
           f"{platform.python_version()}, numpy {np.__version__}")
-    print(f"{'part':<10}{'before p50':>12}{'p99':>9}{'after p50':>12}{'p99':>9}   (ms)")
-    for part in (*PARTS, "rest", "update"):
-        row = [np.asarray(results[way][part]) * 1e3 for way in results]
-        print(f"{part:<10}" + "".join(f"{np.median(r):12.2f}{np.percentile(r, 99):9.2f}" for r in row))
+    for clock, name in enumerate(("wall clock (perf_counter)", "CPU of the updating thread (thread_time)")):
+        print(f"\n{name}, ms")
+        print(f"{'part':<10}{'before p50':>12}{'p99':>9}{'mean':>9}{'after p50':>12}{'p99':>9}{'mean':>9}")
+        for part in (*PARTS, "rest", "update"):
+            row = [np.asarray(results[way][part])[:, clock] * 1e3 for way in results]
+            print(f"{part:<10}" + "".join(f"{np.median(r):12.2f}{np.percentile(r, 99):9.2f}{r.mean():9.2f}"
+                                          for r in row))
+    print()
+    for way in results:
+        print(f"process CPU per update ({way}; every thread, viser's event loop sending the frames included): "
+              f"{np.mean(results[way]['process']) * 1e3:.2f} ms")
     for way, its in iterations.items():
         its = np.asarray(its)
         print(f"IK iterations {way}: median {np.median(its):g}, p99 {np.percentile(its, 99):g}, max {its.max()}")
