@@ -210,6 +210,11 @@ class Chain:
             self._steps.append((j.kind, column if j.kind in MOVABLE else None, np.asarray(j.xyz, float),
                                 origin @ align, None if aligned else align.T, np.asarray(j.axis, float)))
             column += j.kind in MOVABLE
+        # a joint's axis is fixed by its own motion, so in its child link's frame it is the URDF axis as written
+        # (None: every one is its frame's z, the common case)
+        self._movable_frames = [i for i, step in enumerate(self._steps) if step[1] is not None]
+        local = np.array([self._steps[i][5] for i in self._movable_frames]).reshape(-1, 3)
+        self._local_axes = None if np.all(local == (0.0, 0.0, 1.0)) else local
 
     @classmethod
     def from_urdf(cls, path: str | os.PathLike[str], tip: str | None = None, root: str | None = None) -> "Chain":
@@ -352,10 +357,8 @@ class Chain:
     def _joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """World axes (N, dof, 3) and origins (N, dof, 3) of the movable joints, and the FK of ``q``."""
         pos, rot = self.forward_kinematics(q)
-        frames = [i for i, step in enumerate(self._steps) if step[1] is not None]
-        # a joint's axis is fixed by its own motion, so in its child link's frame it is the URDF axis as written
-        local = np.array([self._steps[i][5] for i in frames])
-        if np.all(local == (0.0, 0.0, 1.0)):
+        frames, local = self._movable_frames, self._local_axes
+        if local is None:
             axes = rot[:, frames][..., 2]  # the common case: every axis is its frame's z
         else:
             axes = np.einsum("nfij,fj->nfi", rot[:, frames], local)
