@@ -360,3 +360,22 @@ def test_joint_poses_of_every_joint_kind_and_their_refusals(odd_urdf):
         JointPoses.from_urdf(odd_urdf, ["wrong"])
     with pytest.raises(AsqError, match=r"must be \(\.\.\., 4\)"):
         poses(np.zeros(3))
+
+
+def test_track_called_again_from_where_it_ended_reuses_those_frames_and_answers_the_same(fr3, monkeypatch):
+    q = inside(fr3, 1, seed=14)[0]
+    targets, aim = nearby_targets(fr3, np.tile(q, (5, 1)), 0.01, seed=14)  # a short drag, five updates
+    fresh = Chain.from_urdf(FR3, "cup")
+    calls = []
+    evaluate = Chain._joint_axes
+    monkeypatch.setattr(Chain, "_joint_axes", lambda self, q: calls.append(len(q)) or evaluate(self, q))
+    fr3._tracked.clear()
+    for k, (target, up) in enumerate(zip(targets, aim)):
+        before = len(calls)
+        out = fr3.track(q, target, up)
+        # from the second update on, the start's frames are known from the last call: one FK a step, no more
+        assert len(calls) - before == int(out.iterations) + (k == 0)
+        again = Chain.track(fresh, q, target, up)
+        fresh._tracked.clear()  # the reference computes every frame
+        assert np.array_equal(out.q, again.q) and out.error == again.error and out.iterations == again.iterations
+        q = out.q

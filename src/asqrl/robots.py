@@ -41,6 +41,8 @@ JOINT_KINDS = ("revolute", "continuous", "prismatic", "fixed")
 MOVABLE = ("revolute", "continuous", "prismatic")
 #: up to this many configurations, :meth:`Chain.forward_kinematics` takes plain 3×3 products (measured: the two cost the same near 64 on the FR3)
 SMALL_BATCH = 32
+#: how many poses :meth:`Chain.track` remembers the frames of (one per dragged arm; forgotten all at once when full)
+TRACKED_POSES = 1024
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -215,6 +217,7 @@ class Chain:
         self._movable_frames = [i for i, step in enumerate(self._steps) if step[1] is not None]
         local = np.array([self._steps[i][5] for i in self._movable_frames]).reshape(-1, 3)
         self._local_axes = None if np.all(local == (0.0, 0.0, 1.0)) else local
+        self._tracked: dict[bytes, tuple] = {}  # track's last poses (q's bytes -> its joint axes and frames)
 
     @classmethod
     def from_urdf(cls, path: str | os.PathLike[str], tip: str | None = None, root: str | None = None) -> "Chain":
@@ -559,8 +562,12 @@ class Chain:
         error, tilt = np.zeros(m), np.zeros(m)
         iterations = np.zeros(m, dtype=int)
         rows, moving = np.arange(m), start
+        # one pose tracked call after call starts where the last call ended: its frames are known already
+        known = self._tracked.get(start.tobytes()) if m == 1 else None
         for done_steps in range(max_iterations + 1):
-            axes, origins, pos, rot = self._joint_axes(moving)
+            axes, origins, pos, rot = known if known is not None and done_steps == 0 else self._joint_axes(moving)
+            if m == 1:
+                last = (moving, axes, origins, pos, rot)
             tool = pos[:, target]
             e = goal[rows] - tool
             cost = np.einsum("ij,ij->i", e, e)
@@ -596,6 +603,10 @@ class Chain:
                 break
             rows, moving = rows[moves], nxt[moves]
             iterations[rows] += 1
+        if m == 1 and np.array_equal(last[0], best):
+            if len(self._tracked) >= TRACKED_POSES:
+                self._tracked.clear()
+            self._tracked[best.tobytes()] = last[1:]
         converged = (error <= tolerance) & (tilt <= alignment)
         return Tracked(best.reshape(lead + (self.dof,)), error.reshape(lead), tilt.reshape(lead),
                        iterations.reshape(lead), converged.reshape(lead))
