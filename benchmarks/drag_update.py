@@ -7,11 +7,12 @@ One real viser client (a websocket on the view's own port, admitted with the
 relay's secret, in a process of its own, its messages read and thrown away) holds
 the participant's scene, so the setters do what they do for a browser tab.
 
-- **before**: today's IK, reimplemented here as it was: ``inverse_kinematics`` for
-  25 iterations a round, up to 6 rounds until the tool is within 1 mm (a target
-  out of reach runs all 150); the forward kinematics of the time (column blocks at
-  every batch size); yourdfpy's ``update_cfg`` and ``get_transform`` for the joint
-  poses; one setter call per frame and value.
+- **before**: the view as it was before issue 31, reimplemented here: the IK as
+  ``inverse_kinematics`` for 25 iterations a round, up to 6 rounds until the tool
+  is within 1 mm (a target out of reach runs all 150); the forward kinematics of
+  the time (column blocks at every batch size); yourdfpy's ``update_cfg`` and
+  ``get_transform`` for the joint poses; one setter call per frame and value. (Once
+  the view's ``_show`` enters the tab's ``atomic()`` itself, both ways get that.)
 - **after**: :meth:`Chain.track` warm from the arm's pose; :class:`JointPoses`;
   setters only for the frames a new q moves (the 7 joints' rotations of the 11
   frames' 22 values: viser compares each value with ``np.allclose`` before it
@@ -38,6 +39,7 @@ import argparse
 import platform
 import subprocess
 import sys
+import threading
 import time
 from collections import defaultdict
 
@@ -105,6 +107,28 @@ def after_ik(view: ArmView, iterations: list):
         iterations.append(int(out.iterations))
         return out.q
     return ik
+
+
+def before_poses(view: ArmView):
+    """The joint poses from yourdfpy (``update_cfg``, then ``get_transform`` per joint, one pose at a time), and one
+    setter call per frame and value, as the view had them."""
+    from viser import transforms
+
+    urdf, lock = view.model.urdf, threading.Lock()
+
+    def poses(q):
+        with lock:
+            urdf.update_cfg(np.asarray(q, dtype=float))
+            out = []
+            for joint in view.model.joints:
+                t = urdf.get_transform(joint.child, joint.parent)
+                out.append((tuple(transforms.SO3.from_matrix(t[:3, :3]).wxyz), tuple(t[:3, 3])))
+        return out
+
+    def pose(frames, poses):
+        for frame, (wxyz, position) in zip(frames, poses):
+            frame.wxyz, frame.position = wxyz, position
+    return poses, pose
 
 
 def after_poses(view: ArmView, clients: dict):
@@ -180,8 +204,8 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
     clients = {id(frames): client for client, frames, _ in session.clients.values()}
     spent: dict = defaultdict(lambda: np.zeros(2))
     iterations: list = []
-    plain_pose = ArmModel.__dict__["pose"]
-    poses, pose = (view.model.poses, plain_pose.__func__) if way == "before" else after_poses(view, clients)
+    own_pose = ArmModel.__dict__["pose"]
+    poses, pose = before_poses(view) if way == "before" else after_poses(view, clients)
     view._ik = timed("ik", (before_ik if way == "before" else after_ik)(view, iterations), spent)
     view.model.poses = timed("poses", poses, spent)
     ArmModel.pose = staticmethod(timed("setters", pose, spent))
@@ -205,7 +229,7 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
         out["process"].append((time.process_time() - process) / len(points))
     finally:
         del view._ik, view.model.poses
-        ArmModel.pose = plain_pose
+        ArmModel.pose = own_pose
         robots.SMALL_BATCH = robots_small
     return out, iterations
 
