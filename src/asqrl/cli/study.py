@@ -137,7 +137,8 @@ def cmd_study_simulate(args: argparse.Namespace) -> int:
     from ..study.simulate import simulate
 
     result = simulate(args.url, args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN", ""), args.participants,
-                      args.seed, args.pairs, concurrent=args.concurrency, arm=args.arm, think=args.think)
+                      args.seed, args.pairs, concurrent=args.concurrency, arm=args.arm, think=args.think,
+                      drag=args.drag)
     lat = np.array(result["latencies"]) * 1e3
     print(f"{result['participants']} participants ({result['took_part_now']} took part now) in "
           f"{result['seconds']:.1f} s; {len(lat)} requests, median {np.median(lat):.1f} ms, "
@@ -146,6 +147,8 @@ def cmd_study_simulate(args: argparse.Namespace) -> int:
         scene = np.array(result["scene_s"])
         print(f"3D views: {len(scene)} opened, first scene frame after median {np.median(scene) * 1e3:.0f} ms, "
               f"at most {scene.max() * 1e3:.0f} ms")
+    if args.drag:
+        print(f"dragged takes: {result['drag_updates']} gizmo updates sent at 30 Hz")
     return 0
 
 
@@ -219,6 +222,9 @@ def add_study(sub) -> None:
                           "its own length (default: 0, as fast as the server answers)")
     sim.add_argument("--arm", action="store_true",
                      help="each also opens the 3D view, as a browser tab would, while taking part")
+    sim.add_argument("--drag", action="store_true",
+                     help="with --arm: each demonstration is a take, the cup dragged at 30 Hz along its path in the "
+                          "3D view as people do (default: raw samples sent with the admin token)")
     sim.set_defaults(func=cmd_study_simulate)
     study_analysis.add_analyze(study_sub)
     study_analysis.add_power(study_sub)

@@ -18,7 +18,9 @@ The model (its parameters in the study file's ``[simulation]`` table, defaults b
   with probability ``ask_error``, when they give the other answer; after a "yes" they
   attend to the named feature as under Explanation, after a "no" the task ends;
 * a demonstration is sent as the chosen trajectory's 21 waypoints played over
-  ``seconds`` s and sampled at ``rate`` Hz (linear in between);
+  ``seconds`` s and sampled at ``rate`` Hz (linear in between); or, dragged (``drag``), the
+  same joint path resampled at :data:`DRAG_RATE` Hz becomes the cup's positions, and the
+  cup is dragged along them in the 3D view as a person does (see :class:`_ArmTab`);
 * they report having emphasised the features they attended to;
 * each NASA-TLX subscale is drawn from a normal distribution with mean ``tlx_mean``
   and standard deviation ``tlx_sd``, rounded to a multiple of 5 and kept in 0–100;
@@ -62,6 +64,9 @@ DEFAULTS = {"beta": 80.0, "relax": 0.1, "identify": 0.6, "seconds": 4.0, "rate":
             "tlx_sd": 15.0, "beta_spread": 0.0, "relax_spread": 0.0, "identify_spread": 0.0,
             "visual_identify": 0.8, "ask_error": 0.1}
 SPREADS = ("beta_spread", "relax_spread", "identify_spread")  # between participants (see the module)
+DRAG_RATE = 30.0  # Hz: how often a browser tab sends the dragged gizmo's pose (viser's client, on a 60 Hz screen)
+#: the server-to-client messages that move a node of a scene (the arm's joint frames are under /arm/)
+POSE_MESSAGES = frozenset({"SetPositionMessage", "SetOrientationMessage", "SceneNodeUpdateMessage"})
 
 
 @dataclass(frozen=True)
@@ -160,18 +165,25 @@ class _Client:
 
 
 def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs: int | None = None,
-             patience: float = 120.0, concurrent: int = 12, arm: bool = False, think: float = 0.0) -> dict:
+             patience: float = 120.0, concurrent: int = 12, arm: bool = False, think: float = 0.0,
+             drag: bool = False) -> dict:
     """Take ``participants`` simulated people through the study at ``url``, up to ``concurrent`` at once;
     returns counts and every request's latency. Their demonstrations go in as raw samples with the admin
     token (the only way the server takes raw samples), recorded with source ``simulated``. With ``arm``
     each also opens their 3D view as a browser tab would (its websocket through the relay, a camera
     message) and holds it open while taking part; ``scene_s`` is each one's time to the first scene frame.
+    With ``drag`` (and ``arm``) each demonstration is a take instead, as the page makes one: Record, the cup
+    dragged along the demonstration's path at :data:`DRAG_RATE` Hz over the websocket, Stop, and the take
+    submitted by its id (source ``browser``); ``drag_updates`` counts the gizmo updates sent.
     ``think`` > 0 paces them as people: a random pause on each screen (``think`` s on average) and a
-    demonstration sent only after it has lasted its ``seconds``; 0 answers as fast as the server does."""
+    demonstration sent only after it has lasted its ``seconds``; 0 answers as fast as the server does (a
+    dragged take always lasts its ``seconds``)."""
     if think < 0:
         raise AsqError("--think must be at least 0 seconds")
     if concurrent < 1:
         raise AsqError("--concurrency must be at least 1")
+    if drag and not arm:
+        raise AsqError("--drag drags the cup in the 3D view: give --arm too")
     from ..envs.base import get_environment
 
     if participants < 1:
@@ -182,6 +194,8 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
     data = tomllib.loads(info["protocol"])
     protocol = parse_protocol(data, "the server's study file")
     model = Model.from_study(data)
+    if drag and protocol.arm != "simulated":
+        raise AsqError("--drag needs a study with the arm in the browser ([demonstrations] arm = \"simulated\")")
     env = get_environment(protocol.environment, **({"pairs": pairs} if pairs else {}))
     pool = env.make_pool()
     names = list(env.names)
@@ -198,6 +212,7 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
     started = time.perf_counter()
 
     scenes: list[float] = []
+    updates: list[int] = []
 
     def one(person: dict) -> None:
         rng = np.random.default_rng([seed, person["participant"], person["step"]])
@@ -206,42 +221,89 @@ def simulate(url: str, admin_token: str, participants: int, seed: int = 0, pairs
         tab = _ArmTab(http, token) if arm and protocol.arm == "simulated" else None
         try:
             _take_part(http, token, admin, protocol, me, env, pool, names, targets, train, rng, think,
-                       (turns, person["participant"]))
+                       (turns, person["participant"]), tab if drag else None)
         finally:
             turns.done(person["participant"])
             if tab is not None:
                 scenes.append(tab.close())
+                updates.append(tab.updates)
 
     with ThreadPoolExecutor(max_workers=max(1, min(len(todo), concurrent))) as workers:
         for done in [workers.submit(one, p) for p in todo]:
             done.result()  # a participant's error stops the run with its message
     finished = len(todo)
     return {"participants": participants, "took_part_now": finished, "seconds": time.perf_counter() - started,
-            "latencies": http.latencies, "endpoints": http.endpoints, "scene_s": scenes}
+            "latencies": http.latencies, "endpoints": http.endpoints, "scene_s": scenes,
+            "drag_updates": sum(updates) if drag else 0}
+
+
+def scene_messages(frame: bytes | str) -> list[dict]:
+    """The messages in one frame that viser sends a tab, or [] for anything else. viser 1.1.1's wire format: the
+    msgpack's size and its compressed size (8 bytes each, little-endian), the zstd-compressed msgpack of
+    ``{"messages": [...]}``, then raw buffers (the meshes' bytes, not needed here)."""
+    import msgspec
+    import zstandard
+
+    if not isinstance(frame, bytes) or len(frame) < 16:
+        return []
+    size, packed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    try:
+        decoded = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16:16 + packed],
+                                                                                 max_output_size=size))
+    except (zstandard.ZstdError, msgspec.DecodeError, ValueError):
+        return []
+    messages = decoded.get("messages") if isinstance(decoded, dict) else None
+    return [m for m in messages or () if isinstance(m, dict)] if isinstance(messages, list) else []
+
+
+def moves_arm(message: dict) -> bool:
+    """Does this message (of :func:`scene_messages`) move one of the arm's joint frames?"""
+    return message.get("type") in POSE_MESSAGES and str(message.get("name", "")).startswith("/arm/")
+
+
+def upright_wxyz(up: np.ndarray) -> np.ndarray:
+    """(T, 4) quaternions (w, x, y, z) that turn the z axis onto each row of ``up`` (T, 3) by the shortest arc: a
+    gizmo's orientation whose z axis is the cup's up axis (what the view's IK keeps the cup upright to)."""
+    up = np.asarray(up, dtype=float)
+    up = up / np.linalg.norm(up, axis=1, keepdims=True)
+    wxyz = np.column_stack([1.0 + up[:, 2], -up[:, 1], up[:, 0], np.zeros(len(up))])  # (1 + z·u, z × u)
+    return wxyz / np.linalg.norm(wxyz, axis=1, keepdims=True)
 
 
 class _ArmTab:
     """A participant's 3D view as a browser tab holds it: the relayed websocket, a camera message, every frame
-    read (and counted) by a thread until closed."""
+    read (and counted) by a thread until closed.
 
-    def __init__(self, http: "_Client", token: dict) -> None:
-        import threading
+    It can drag the cup as viser's client does: a drag start, gizmo updates (``TransformControlsUpdateMessage``
+    for ``/cup``, echoing the owner that the scene's ``/cup`` came with), a drag end. The reader notes when the
+    scene's cup arrives (``ready``) and every frame that moves the arm (``moves``), so :meth:`echo` can time one
+    update to the frame of this tab's own scene that reflects it. ``source`` binds the connection to a local
+    address (another loopback address, for a benchmark's participants "from elsewhere")."""
 
+    def __init__(self, http: "_Client", token: dict, source: str | None = None) -> None:
         import msgspec
         import viser
         from viser import _messages
         from websockets.sync.client import connect
 
+        self._encode, self._messages = msgspec.msgpack.encode, _messages
         path = http.call("POST", "/api/arm", token).json()["view"].rstrip("/")
         url = str(http.client.base_url).replace("http://", "ws://").replace("https://", "wss://") + path
         self.opened = time.perf_counter()
         self.first: float | None = None
+        self.ready: float | None = None  # seconds from opening to the frame that brought the cup's gizmo
+        self.owner: str | None = None  # the owner of /cup in this tab's scene, which its gizmo updates echo
         self.frames = 0
-        self.socket = connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=30)
+        self.moves = 0  # frames that moved the arm
+        self.moved_at = 0.0  # perf_counter of the last of them
+        self.updates = 0  # gizmo updates sent
+        self._changed = threading.Condition()
+        self.socket = connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=30,
+                              **({"source_address": (source, 0)} if source else {}))
         camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, -0.8, 0.8), fov=0.9,
                                                near=0.01, far=100.0, image_height=720, image_width=960,
                                                look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
-        self.socket.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        self.socket.send(self._encode(camera.as_serializable_dict()))
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
 
@@ -249,12 +311,65 @@ class _ArmTab:
         from websockets.exceptions import ConnectionClosed
 
         try:
-            for _ in self.socket:
+            for frame in self.socket:
+                now = time.perf_counter()
                 if self.first is None:
-                    self.first = time.perf_counter() - self.opened
+                    self.first = now - self.opened
                 self.frames += 1
+                messages = scene_messages(frame)
+                owner = next((str(m.get("owner", "")) for m in messages
+                              if m.get("type") == "TransformControlsMessage" and m.get("name") == "/cup"), None)
+                moved = any(moves_arm(m) for m in messages)
+                if owner is not None or moved:
+                    with self._changed:
+                        if owner is not None and self.owner is None:
+                            self.owner, self.ready = owner, now - self.opened
+                        if moved:
+                            self.moves, self.moved_at = self.moves + 1, now
+                        self._changed.notify_all()
         except ConnectionClosed:
             pass
+        with self._changed:  # nothing more will come: wake whoever waits
+            self._changed.notify_all()
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the scene's cup (its owner); whether it came."""
+        with self._changed:
+            return self._changed.wait_for(lambda: self.owner is not None or not self.reader.is_alive(), timeout) \
+                and self.owner is not None
+
+    def _send(self, message) -> None:
+        self.socket.send(self._encode(message.as_serializable_dict()))
+
+    def drag_update(self, position, wxyz) -> None:
+        """One gizmo update: the cup pulled to ``position`` at orientation ``wxyz``."""
+        self._send(self._messages.TransformControlsUpdateMessage(
+            name="/cup", wxyz=tuple(map(float, wxyz)), position=tuple(map(float, position)), owner=self.owner or ""))
+        self.updates += 1
+
+    def drag(self, positions: np.ndarray, wxyz: np.ndarray, rate: float = DRAG_RATE) -> None:
+        """Drag the cup through ``positions`` (T, 3) at orientations ``wxyz`` (T, 4), one update every 1/``rate`` s,
+        between a drag start and a drag end, as viser's client sends a drag."""
+        self._send(self._messages.TransformControlsDragStartMessage(name="/cup", owner=self.owner or ""))
+        tick = time.perf_counter()
+        for position, turn in zip(positions, wxyz):
+            self.drag_update(position, turn)
+            tick += 1.0 / rate
+            time.sleep(max(0.0, tick - time.perf_counter()))
+        self._send(self._messages.TransformControlsDragEndMessage(name="/cup", owner=self.owner or ""))
+
+    def echo(self, position, wxyz, timeout: float) -> float:
+        """Send one gizmo update and wait for the next frame that moves this tab's arm: the seconds between (the
+        drag's echo), or inf if none came within ``timeout``."""
+        with self._changed:
+            seen = self.moves
+        sent = time.perf_counter()
+        self.drag_update(position, wxyz)
+        with self._changed:
+            if not self._changed.wait_for(lambda: self.moves > seen or not self.reader.is_alive(), timeout) \
+                    or self.moves == seen:
+                return float("inf")
+            return self.moved_at - sent
 
     def close(self) -> float:
         """Close the tab; returns the seconds it took the first scene frame to arrive (inf if none did)."""
@@ -339,7 +454,7 @@ class _ConsentTurns:
 
 
 def _take_part(http, token, admin, protocol, model, env, pool, names, targets, train, rng, think: float = 0.0,
-               turn: tuple[_ConsentTurns, int] | None = None) -> None:
+               turn: tuple[_ConsentTurns, int] | None = None, drag: _ArmTab | None = None) -> None:
     attended: dict[tuple[int, str], tuple[str, ...]] = {}
     chosen: dict[tuple[int, str], str] = {}
     given: list[int] = []
@@ -364,7 +479,8 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
             answer = {"target": str(rng.choice(protocol.targets))}
             chosen[view["position"], view["task"]] = answer["target"]
         elif kind == "demonstration":
-            answer = _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng)
+            answer = _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng,
+                                  DRAG_RATE if drag is not None else model.rate)
         elif kind == "emphasis":
             answer = {"emphasised": list(attended.get((view["position"], view["task"]), ()))}
         elif kind == "tlx":
@@ -374,9 +490,13 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
             answer = {"preference": str(rng.choice(protocol.condition_names)), "reason": "simulated participant"}
         else:
             raise AsqError(f"the simulated participant does not know the step kind {kind!r}")
-        if think > 0:  # as a person would: a moment on each screen (uniform up to twice `think`), a demonstration
-            time.sleep(model.seconds if kind == "demonstration" else think * 2 * rng.random())  # as long as it lasts
-        if kind == "demonstration":
+        if think > 0 and not (drag is not None and kind == "demonstration"):  # a dragged take lasts as it is
+            # as a person would: a moment on each screen (uniform up to twice `think`), a demonstration as long as
+            # it lasts
+            time.sleep(model.seconds if kind == "demonstration" else think * 2 * rng.random())
+        if kind == "demonstration" and drag is not None:
+            reply = _drag_take(http, token, drag, env, view["key"], answer, http.patience)
+        elif kind == "demonstration":
             reply = http.call("POST", f"/api/admin/participants/{view['participant']}/demonstration", admin,
                               {"step": view["key"], **answer})
         else:
@@ -388,7 +508,25 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
         view = reply.json() if reply.status_code == 200 else http.call("GET", "/api/session", token).json()
 
 
-def _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng) -> dict:
+def _drag_take(http, token, tab: _ArmTab, env, step: str, samples: dict, patience: float):
+    """The demonstration ``samples`` (its joint path at :data:`DRAG_RATE` Hz) as the page records a take: Record,
+    the cup dragged along the path's tool positions, Stop, and the take submitted by its id."""
+    if not tab.wait_ready(patience):
+        raise AsqError(f"the 3D view sent no scene with the cup within {patience:g} s")
+    q = np.asarray(samples["q"], dtype=float)
+    _, _, positions, turns = env.arm.tool_frames(q)
+    up = turns[:, :, "xyz".index(env.arm.scene.upright)]
+    http.call("POST", "/api/arm/record", token, {"action": "start", "discard": True})  # a resumed run's take goes
+    tab.drag(positions[1:], upright_wxyz(up[1:]))  # the take starts with the cup at the start: drag from there on
+    stopped = http.call("POST", "/api/arm/record", token, {"action": "stop"})
+    take = stopped.json().get("take") if stopped.status_code == 200 else None
+    if take is None:  # not now (409: another tab took the arm over): the screen is read again, and the take redone
+        return stopped
+    return http.call("POST", "/api/session", token, {"step": step, "answer": {"take": take["id"]}})
+
+
+def _demonstrate(view, model, env, pool, names, targets, train, given, attended, chosen, rng,
+                 rate: float | None = None) -> dict:
     focus = attended.get((view["position"], view["task"]))
     if focus is None:  # resumed past the request: the person takes the request again
         focus = tuple(names)
@@ -399,6 +537,7 @@ def _demonstrate(view, model, env, pool, names, targets, train, given, attended,
     given.append(row)
     q = pool.info["q"][row]
     t = np.linspace(0, model.seconds, len(q))
-    fine = np.arange(0, int(model.seconds * model.rate) + 1) / model.rate
+    rate = model.rate if rate is None else rate
+    fine = np.arange(0, int(model.seconds * rate) + 1) / rate
     samples = np.column_stack([np.interp(fine, t, q[:, j]) for j in range(q.shape[1])])
     return {"t": fine.tolist(), "q": samples.tolist()}
