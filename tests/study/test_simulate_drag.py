@@ -59,3 +59,33 @@ def test_the_gizmo_orientation_turns_z_onto_the_cups_up_axis():
     w, u, z = wxyz[:, :1], wxyz[:, 1:], np.array([0.0, 0.0, 1.0])
     turned = z + 2 * w * np.cross(u, z) + 2 * np.cross(u, np.cross(u, z))  # the quaternion applied to z
     assert np.allclose(turned, up / np.linalg.norm(up, axis=1, keepdims=True))
+
+
+# the last update's poses may still be on their way when the tab closes: viser warns that they are not delivered
+@pytest.mark.filterwarnings("ignore:Queued a Set.*on a closed connection")
+def test_a_tab_times_its_drag_echo_from_its_own_scene(tmp_path):
+    """The benchmark's bystander: its tab reads the cup's owner from the scene viser sends, and one gizmo update
+    is answered by a frame that moves its arm (the drag's echo), which the tab times; another participant's
+    scene sees none of it."""
+    import httpx
+
+    from asqrl.study.simulate import _ArmTab, _Client
+
+    with live_study(tmp_path) as (url, view, store, env):
+        tokens = [httpx.post(f"{url}/api/admin/participants", headers={"X-Admin-Token": "admin-secret"}).json()
+                  ["token"] for _ in range(2)]
+        http = _Client(url, patience=30)
+        mine, other = (_ArmTab(http, {"X-Token": t}) for t in tokens)
+        try:
+            assert mine.wait_ready(30) and other.wait_ready(30)
+            assert isinstance(mine.owner, str) and mine.ready is not None and mine.ready > 0
+            start = np.asarray(view._start_position())
+            others_moves = other.moves
+            echoes = [mine.echo(start + [0.03 * np.cos(a), 0.03 * np.sin(a), 0.0], (1.0, 0.0, 0.0, 0.0), 10.0)
+                      for a in np.linspace(0, np.pi, 4)]
+            assert all(0 < e < 10.0 for e in echoes), echoes
+            assert mine.moves >= 4 and mine.updates == 4
+            assert other.moves == others_moves  # only the dragging participant's own scene moved
+        finally:
+            mine.close()
+            other.close()

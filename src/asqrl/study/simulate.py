@@ -298,8 +298,10 @@ class _ArmTab:
         self.moved_at = 0.0  # perf_counter of the last of them
         self.updates = 0  # gizmo updates sent
         self._changed = threading.Condition()
+        # no keepalive pings, as a browser's websocket sends none: a server slow to answer them must not make the
+        # tab close itself
         self.socket = connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=30,
-                              **({"source_address": (source, 0)} if source else {}))
+                              ping_interval=None, **({"source_address": (source, 0)} if source else {}))
         camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, -0.8, 0.8), fov=0.9,
                                                near=0.01, far=100.0, image_height=720, image_width=960,
                                                look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
