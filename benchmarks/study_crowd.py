@@ -885,6 +885,15 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown case {unknown[0]!r}: one of {', '.join(CASES)}")
     began = time.monotonic()
+    # the servers run in their own folders: a relative PYTHONPATH (src) would import another asqrl there
+    os.environ["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve()) for p in
+                                               os.environ.get("PYTHONPATH", "").split(os.pathsep) if p)
+    import asqrl
+
+    where = Path(asqrl.__file__).resolve().parents[1]
+    commit = subprocess.run(["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    print(f"asqrl from {where} (git {commit or 'unknown'}), for the servers and the load generators alike")
     with tempfile.TemporaryDirectory(prefix="asq-crowd-") as tmp:
         folder = Path(tmp)
         os.environ["ASQ_CACHE_DIR"] = str(folder / "cache")  # shared by every server and generator: built once
