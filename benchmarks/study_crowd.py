@@ -343,7 +343,7 @@ def study_worker(inbox, outbox, url: str, participants: int, pairs: int, think: 
     import asqrl.study.simulate as simulated
 
     clients: list = []
-    log = open(acks, "a")  # noqa: SIM115 (kept open for the whole run, lines flushed as they come)
+    log = open(acks, "a")  # kept open for the whole run, each line flushed as it comes
 
     class Counted(simulated._Client):  # the run's HTTP client, read at the end; acknowledged answers logged
         def __init__(self, *args, **kwargs) -> None:

@@ -253,7 +253,7 @@ def scene_messages(frame: bytes | str) -> list[dict]:
     except (zstandard.ZstdError, msgspec.DecodeError, ValueError):
         return []
     messages = decoded.get("messages") if isinstance(decoded, dict) else None
-    return [m for m in messages or () if isinstance(m, dict)] if isinstance(messages, list) else []
+    return [m for m in messages if isinstance(m, dict)] if isinstance(messages, list) else []
 
 
 def moves_arm(message: dict) -> bool:
