@@ -81,7 +81,7 @@ def phase(folder: Path, name: str, participants: int, pairs: int, client_cache: 
     import httpx
 
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, load_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store

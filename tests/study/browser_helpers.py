@@ -9,7 +9,8 @@ import time
 
 import numpy as np
 
-from asqrl.study.arm_view import GIZMO_SCALE, TARGET_TOLERANCE
+from asqrl.study.arm.drag import TARGET_TOLERANCE
+from asqrl.study.arm.scene import GIZMO_SCALE
 
 PLANE_OFFSET = 1.7 / 7  # of the gizmo's scale: the centre of a plane square, along each of its two axes
 ARROW_GRIP = 0.75  # of the gizmo's scale: where along an arrow's shaft to grab it

@@ -24,7 +24,7 @@ def live_study(folder, protocol_text: str | None = None, with_arm: bool = True):
     import tomllib
 
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store

@@ -48,7 +48,7 @@ def study_file(folder: Path) -> Path:
 @pytest.fixture
 def live(tmp_path):
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import load_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
@@ -309,7 +309,7 @@ def two_condition_file(folder: Path) -> Path:
 @pytest.fixture
 def live_two(tmp_path):
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import load_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
@@ -334,7 +334,7 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
     counterfactual pair path by path, named in words, and is recorded. At 1280×800, every answer a click."""
     from playwright.sync_api import sync_playwright
 
-    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 2.5)
+    monkeypatch.setattr("asqrl.study.arm.playback.PAIR_SECONDS", 2.5)
     url, view, store, env = live_two
     words = {f.name: f.description for f in env.arm.features}
     with sync_playwright() as pw:

@@ -49,7 +49,7 @@ def env():
 
 @pytest.fixture(scope="module")
 def view(env):
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
 
     view = ArmView(env.arm)
     yield view
@@ -319,7 +319,7 @@ def test_a_participant_through_one_condition_in_chromium_via_https_at_a_prefix(t
     from playwright.sync_api import sync_playwright
     from test_browser import drag_cup, study_file
 
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import load_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store

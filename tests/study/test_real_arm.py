@@ -190,7 +190,7 @@ def test_pages_are_served_and_no_path_comes_from_a_request(real):
 @pytest.fixture
 def simulated(tmp_path, env):
     pytest.importorskip("viser")
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
 
     protocol = parse_protocol(tomllib.loads(default_protocol()))
     store = Store(tmp_path / "study.sqlite")

@@ -16,7 +16,7 @@ msgspec = pytest.importorskip("msgspec")
 from viser import _messages  # noqa: E402
 from viser.infra._messages import Message  # noqa: E402
 
-from asqrl.study.relay import ALLOWED, RELAY_HEADER, client_page, message_type  # noqa: E402
+from asqrl.study.arm.relay import ALLOWED, RELAY_HEADER, client_page, message_type  # noqa: E402
 
 ADMIN = {"X-Admin-Token": "admin-secret"}
 SUBPROTOCOL = f"viser-v{viser.__version__}"
@@ -25,7 +25,7 @@ SUBPROTOCOL = f"viser-v{viser.__version__}"
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
@@ -222,7 +222,7 @@ def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
 def test_simulated_participants_hold_their_3d_views_open_and_each_gets_their_own(tmp_path):
     """`simulate --arm` at once: every simulated participant's tab gets its scene, and no scene is shared."""
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.simulate import simulate
@@ -278,7 +278,7 @@ def test_the_shared_arm_model_poses_each_configuration_as_its_own_urdf_would(liv
     reference)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from asqrl.study.arm_view import ArmModel
+    from asqrl.study.arm import ArmModel
 
     url, view = live
     reference = ArmModel(view.scene.urdf)

@@ -92,10 +92,10 @@ def test_show_me_plays_the_current_visual_screens_pair_and_refuses_what_does_not
 
     from study_helpers import reaching
 
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import TLX_SCALES
 
-    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 0.5)
+    monkeypatch.setattr("asqrl.study.arm.playback.PAIR_SECONDS", 0.5)
     text = default_protocol(conditions=["unguided", "visual"]).replace("demonstrations_per_task = 3",
                                                                       "demonstrations_per_task = 1")
     env = get_environment("franka", pairs=60)

@@ -18,7 +18,8 @@ pytest.importorskip("viser")
 from browser_helpers import camera_reaches, drag, drag_to, settled, tab  # noqa: E402
 
 from asqrl.errors import AsqError  # noqa: E402
-from asqrl.study.arm_view import CAMERA_FOV, TARGET_TOLERANCE  # noqa: E402
+from asqrl.study.arm.camera import CAMERA_FOV  # noqa: E402
+from asqrl.study.arm.drag import TARGET_TOLERANCE  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
 SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the default view there
@@ -29,7 +30,7 @@ ADMIN = {"X-Admin-Token": "admin-secret"}
 @pytest.fixture(scope="module")
 def arm_view():
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
 
     view = ArmView(get_environment("franka", pairs=60).arm)
     yield view
@@ -236,7 +237,7 @@ def visual_for(view):
 
 
 def test_the_trace_is_red_at_the_features_low_end_and_blue_at_its_high_end():
-    from asqrl.study.arm_view import SCALE, trace_colours
+    from asqrl.study.arm.scene import SCALE, trace_colours
 
     colours = trace_colours([0.0, 0.25, 0.5, 0.9], low=0.0, high=0.5)
     assert np.array_equal(colours[0], SCALE[0]) and np.array_equal(colours[2], SCALE[2])
@@ -245,7 +246,7 @@ def test_the_trace_is_red_at_the_features_low_end_and_blue_at_its_high_end():
 
 
 def test_a_region_is_cut_to_the_table():
-    from asqrl.study.arm_view import _clip_to_box
+    from asqrl.study.arm.scene import _clip_to_box
 
     angle = np.linspace(0, 2 * np.pi, 200)[:-1]
     circle = np.stack([np.cos(angle), np.sin(angle)], axis=1) * 0.5 + [0.9, 0.0]  # half off the box's right edge
@@ -260,7 +261,7 @@ def test_a_region_is_cut_to_the_table():
 
 def test_the_explanation_is_drawn_in_every_tab_and_show_me_plays_the_pair_one_path_after_the_other(arm_view,
                                                                                                   monkeypatch):
-    monkeypatch.setattr("asqrl.study.arm_view.PAIR_SECONDS", 1.5)
+    monkeypatch.setattr("asqrl.study.arm.playback.PAIR_SECONDS", 1.5)
     visual = visual_for(arm_view)
     participant = 998
     tabs = [SimpleNamespace(client_id=9981, scene=Drawn()), SimpleNamespace(client_id=9982, scene=Drawn())]

@@ -72,7 +72,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
     view, bag_folder = None, None
     if protocol.arm == "simulated":
-        from ..study.arm_view import ArmView
+        from ..study.arm import ArmView
 
         view = ArmView(env.arm)
     else:

@@ -12,7 +12,7 @@ Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
   a real-arm study, where the experimenter records it);
 * ``POST /api/arm``, ``POST /api/arm/record``, ``POST /api/arm/target``,
   ``GET /api/arm/take``, ``POST /api/arm/play``, ``POST /api/arm/view`` (participant
-  token; the tab in ``X-Tab``): the 3D arm of :mod:`asqrl.study.arm_view`, its take,
+  token; the tab in ``X-Tab``): the 3D arm of :mod:`asqrl.study.arm`, its take,
   the target, the robot's rollout and the camera; the view itself is viser's client
   at ``/arm/{key}/`` with its websocket relayed at ``/arm/{key}``, ``key`` a random
   capability of one participant;
@@ -192,7 +192,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     """The study app over an open store; ``admin_token`` guards the experimenter's endpoints.
 
     With ``env`` (the study's environment) the Rollout condition's requests carry the
-    robot's current best trajectory; with ``arm_view`` (an :class:`asqrl.study.arm_view.ArmView`)
+    robot's current best trajectory; with ``arm_view`` (an :class:`asqrl.study.arm.ArmView`)
     participants demonstrate on the arm in the browser; with ``bag_folder`` a real arm's
     bags dropped into ``bag_folder/participant-N/`` become participant N's demonstrations.
     """

@@ -1,12 +1,12 @@
 """The 3D view (``/arm/{key}/``, ``key`` a random capability of one participant): viser's client page, and the
-websocket at ``/arm/{key}`` that :func:`asqrl.study.relay.relay` relays to the study's viser server."""
+websocket at ``/arm/{key}`` that :func:`asqrl.study.arm.relay.relay` relays to the study's viser server."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import Response
 
-from ..relay import client_page, relay
+from ..arm.relay import client_page, relay
 from .guards import arm_view_of
 
 router = APIRouter()
@@ -22,7 +22,7 @@ def arm_client(request: Request, key: str) -> Response:
 
 @router.websocket("/arm/{key}")
 async def arm_socket(socket: WebSocket, key: str) -> None:
-    """Relay one browser tab's viser connection to the internal viser server (:mod:`asqrl.study.relay`); an
+    """Relay one browser tab's viser connection to the internal viser server (:mod:`asqrl.study.arm.relay`); an
     unknown key is closed with 1008 (policy violation)."""
     arm_view = socket.app.state.arm_view
     who = arm_view.participant_for(key) if arm_view is not None else None

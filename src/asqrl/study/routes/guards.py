@@ -78,7 +78,7 @@ async def admin(request: Request, x_admin_token: str = Header(default="", max_le
 
 
 def arm_view_of(request: Request):
-    """The app's :class:`asqrl.study.arm_view.ArmView`; a 404 in a study without an arm in the browser."""
+    """The app's :class:`asqrl.study.arm.ArmView`; a 404 in a study without an arm in the browser."""
     arm_view = request.app.state.arm_view
     if arm_view is None:
         raise HTTPException(status_code=404, detail="this study has no arm in the browser "

@@ -1,6 +1,6 @@
 """The 3D view's websocket relay: one browser tab to the study's viser server, and only the page's own messages.
 
-viser runs on 127.0.0.1 only (:class:`asqrl.study.arm_view.ArmView`); a participant's
+viser runs on 127.0.0.1 only (:class:`asqrl.study.arm.ArmView`); a participant's
 tab reaches it through the study server at ``/arm/{key}``, ``key`` a random
 capability of that participant. Two rules make the relay safe to put in front of
 people:
@@ -26,7 +26,7 @@ import functools
 import logging
 from pathlib import Path
 
-from ..errors import AsqError
+from ...errors import AsqError
 
 log = logging.getLogger("asqrl.study")
 

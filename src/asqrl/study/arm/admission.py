@@ -1,0 +1,132 @@
+"""Admitting the 3D view's connections and tabs: the participant's view key, the relay's one-time secrets, the
+tab that drives the arm, and viser's connect and disconnect callbacks."""
+
+from __future__ import annotations
+
+import secrets
+import time
+
+from .model import ArmSession
+from .relay import RELAY_HEADER
+
+
+class Admission:
+    """Admitting connections and tabs: a part of :class:`~asqrl.study.arm.view.ArmView`."""
+
+    def key_for(self, participant: int) -> str:
+        """The random key of this participant's 3D view (one per participant while the server runs)."""
+        with self._lock:
+            for key, who in self._keys.items():
+                if who == participant:
+                    return key
+            key = secrets.token_urlsafe(24)
+            self._keys[key] = participant
+            return key
+
+    def participant_for(self, key: str) -> int | None:
+        """The participant of a key, compared in constant time."""
+        found = None
+        with self._lock:
+            for stored, who in self._keys.items():
+                if secrets.compare_digest(stored.encode(), key.encode()):
+                    found = who
+        return found
+
+    def holds(self, key: str) -> bool:
+        """Is ``key`` (already checked by :meth:`participant_for`) still valid? False once revoked."""
+        with self._lock:
+            return key in self._keys
+
+    def revoke(self, participant: int) -> None:
+        """The participant's link was re-issued: their view's key stops working and every tab on it is closed
+        by the relay at its next frame; the next :meth:`key_for` is a fresh one."""
+        with self._lock:
+            for key in [k for k, who in self._keys.items() if who == participant]:
+                del self._keys[key]
+            for secret in [s for s, who in self._admitted.items() if who == participant]:
+                del self._admitted[secret]
+
+    def session(self, participant: int) -> ArmSession:
+        with self._lock:
+            if participant not in self._sessions:
+                self._sessions[participant] = ArmSession(participant, self.start_q.copy())
+            return self._sessions[participant]
+
+    def admit(self, participant: int, key: str = "") -> str:
+        """A fresh secret the relay presents on its connection to viser, so that viser's next client with it is
+        ``participant``'s, on view ``key`` (see :mod:`asqrl.study.arm.relay`)."""
+        secret = secrets.token_urlsafe(32)
+        with self._lock:
+            self._admitted[secret] = (participant, key)
+        return secret
+
+    def claim(self, participant: int, tab: str | None) -> str:
+        """Browser tab ``tab`` drives the participant's arm from now on; returns the view key for it.
+
+        A different tab than the driving one takes over: the other's view key is revoked (the relay closes
+        that tab's 3D view at its next frame) and a take being recorded there ends, kept but not submitted
+        (``interrupted``). The same tab again (a reload keeps its id) keeps its key. ``None``: no tab named
+        (scripts), nothing changes hands."""
+        session = self.session(participant)
+        with session.lock:
+            if tab is not None and session.tab not in (None, tab):
+                self.revoke(participant)
+                if session.recording:
+                    self._stop(session, interrupted="the study was opened in another tab")
+            if tab is not None:
+                session.tab = tab
+        return self.key_for(participant)
+
+    def drives(self, participant: int, tab: str | None) -> bool:
+        """May tab ``tab`` (None: unnamed) record on the participant's arm? Only the driving one may."""
+        session = self.session(participant)
+        with session.lock:
+            return tab is None or session.tab in (None, tab)
+
+    def forget(self, secret: str) -> None:
+        """The relay's connection has ended: its secret admits nobody any more."""
+        with self._lock:
+            self._admitted.pop(secret, None)
+
+    def _participant_of(self, client) -> int | None:
+        """Whose connection this viser client is: the participant of the secret in its handshake, if issued.
+
+        viser 1.1.1 exposes no public way to read a connection's request; its websocket server keeps the
+        connection by client id (``_live_connections``), whose handshake carries the relay's header. The
+        version is pinned and a test fails if this ever stops finding the secret.
+        """
+        connection = getattr(self.server._websock_server, "_live_connections", {}).get(client.client_id)
+        request = getattr(connection, "request", None)
+        secret = request.headers.get(RELAY_HEADER) if request is not None else None
+        if not secret:
+            return None
+        with self._lock:
+            for issued in list(self._admitted):
+                if secrets.compare_digest(issued.encode(), secret.encode()):
+                    participant, key = self._admitted.pop(issued)
+                    self._client_keys[client.client_id] = key
+                    return participant
+        return None
+
+    def _on_connect(self, client) -> None:
+        participant = self._participant_of(client)
+        if participant is None:  # not through the relay, or a secret already used: nothing to show
+            return
+        asked = time.monotonic()
+        with self._building:  # one scene at a time: many tabs opening at once must not starve the API's threads
+            self._build(participant, client)
+        self.scene_seconds.append(time.monotonic() - asked)  # from the tab's first camera message to its scene
+
+    def _on_disconnect(self, client) -> None:
+        """A tab went away (closed, reloaded, back/forward, its network lost): if it was the driving tab's view
+        and a take was being recorded, the take ends there, kept but not submitted (``interrupted``)."""
+        with self._lock:
+            key = self._client_keys.pop(client.client_id, None)
+            current = key is not None and key in self._keys
+            sessions = list(self._sessions.values())
+        for session in sessions:
+            with session.lock:
+                session.marks.pop(client.client_id, None)
+                session.drawn.pop(client.client_id, None)
+                if session.clients.pop(client.client_id, None) is not None and current and session.recording:
+                    self._stop(session, interrupted="the page was closed or reloaded")

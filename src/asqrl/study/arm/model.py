@@ -1,0 +1,96 @@
+"""The arm's model, shared by every tab, and one participant's arm: where it is, what is being recorded, which
+tabs show it."""
+
+from __future__ import annotations
+
+import io
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+class ArmModel:
+    """The arm's URDF, loaded once, with its meshes exported once (binary glTF): every tab's scene reuses them.
+
+    Loading the URDF and exporting its meshes is most of the cost of a scene (about 0.4 s of Python a
+    tab with viser's ``ViserUrdf``); done once here, a tab's arm is a few frames and the same GLB bytes.
+    The frame tree is viser's own for URDFs (``viser.extras``), so the arm looks as ``ViserUrdf`` draws it.
+    """
+
+    def __init__(self, urdf_path: str | Path, root: str = "/arm") -> None:
+        import functools
+
+        import yourdfpy
+        from viser.extras._urdf import _viser_name_from_frame  # viser's naming of a URDF's frames (pinned 1.1.1)
+
+        path = Path(urdf_path)
+        self.urdf = yourdfpy.URDF.load(path, build_scene_graph=True, load_meshes=True,
+                                       build_collision_scene_graph=False, load_collision_meshes=False,
+                                       filename_handler=functools.partial(yourdfpy.filename_handler_magic,
+                                                                          dir=path.parent))
+        scene = self.urdf.scene
+        self.root = f"{root}/visual"
+        self.joints = list(self.urdf.joint_map.values())
+        self.frames = [_viser_name_from_frame(scene, j.child, self.root) for j in self.joints]
+        self.meshes: list[tuple[str, bytes]] = []
+        for link, mesh in scene.geometry.items():
+            placed = mesh.copy()  # the geometry's fixed offset from its link, applied once
+            placed.apply_transform(self.urdf.get_transform(link, scene.graph.transforms.parents[link]))
+            buffer = io.BytesIO()
+            placed.export(buffer, file_type="glb")
+            self.meshes.append((_viser_name_from_frame(scene, link, self.root), buffer.getvalue()))
+        self._lock = threading.Lock()  # yourdfpy keeps one configuration: one pose at a time
+
+    def poses(self, q: np.ndarray) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """Each joint frame's (wxyz, position) relative to its parent at configuration ``q``."""
+        from viser import transforms
+
+        with self._lock:
+            self.urdf.update_cfg(np.asarray(q, dtype=float))
+            out = []
+            for joint in self.joints:
+                t = self.urdf.get_transform(joint.child, joint.parent)
+                out.append((tuple(transforms.SO3.from_matrix(t[:3, :3]).wxyz), tuple(t[:3, 3])))
+        return out
+
+    def add_to(self, scene, q: np.ndarray) -> list:
+        """The arm in one tab's scene at ``q``; returns its joint frames (for :meth:`pose`)."""
+        scene.add_frame(self.root, show_axes=False)
+        frames = [scene.add_frame(name, show_axes=False, wxyz=wxyz, position=position)
+                  for name, (wxyz, position) in zip(self.frames, self.poses(q))]
+        for name, glb in self.meshes:
+            scene.add_glb(name, glb)
+        return frames
+
+    @staticmethod
+    def pose(frames: list, poses: list) -> None:
+        """Move one tab's joint frames to ``poses`` (from :meth:`poses`)."""
+        for frame, (wxyz, position) in zip(frames, poses):
+            frame.wxyz, frame.position = wxyz, position
+
+
+@dataclass
+class ArmSession:
+    """One participant's arm: where it is, what is being recorded, which browser tabs show it."""
+
+    participant: int
+    q: np.ndarray
+    clients: dict = field(default_factory=dict)  # viser client id -> (client, the arm's joint frames, gizmo)
+    recording: bool = False
+    t0: float = 0.0
+    t: list = field(default_factory=list)
+    samples: list = field(default_factory=list)
+    take: dict | None = None
+    playing: bool = False
+    tab: str | None = None  # the browser tab that drives this arm (the page's own id for itself); None: any
+    lock: threading.RLock = field(default_factory=threading.RLock)
+    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label)}, start's label)
+    shown: tuple = (None, False)  # what the tabs' markers show: the target the cup is at, the start's label
+    visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
+    drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
+    showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
+    grab: bool = True  # the cup's handles are shown (the screen has something to drag)

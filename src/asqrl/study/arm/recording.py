@@ -1,0 +1,79 @@
+"""Recording takes: start, stop and redo, and the take held until the page submits it by its id (the server
+records the take it holds, never samples the page sends)."""
+
+from __future__ import annotations
+
+import secrets
+import time
+
+from ...errors import AsqError
+from .model import ArmSession
+
+MAX_TAKE_S = 120.0
+
+
+class Recording:
+    """Recording takes: a part of :class:`~asqrl.study.arm.view.ArmView`."""
+
+    def record(self, participant: int, action: str, discard: bool = False) -> dict:
+        """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take.
+
+        A take always starts with the cup at the start (the arm is put back there). Starting while a take is
+        held throws that take away, so it needs ``discard`` (the page asks the participant first).
+        """
+        session = self.session(participant)
+        with session.lock:
+            if action == "start":
+                if session.playing:
+                    raise AsqError("wait until the robot has finished showing its trajectory")
+                if session.recording:
+                    raise AsqError("a take is being recorded already: press Stop first")
+                if session.take is not None and not discard:
+                    raise AsqError("a recorded take is held: submit it, or confirm that it is to be thrown away")
+                session.q = self.start_q.copy()
+                self._show(session, session.q, move_gizmo=True)
+                session.recording, session.t0, session.take = True, time.monotonic(), None
+                session.t, session.samples = [0.0], [session.q.tolist()]
+            elif action == "stop":
+                if not session.recording:
+                    raise AsqError("nothing is being recorded")
+                self._stop(session)
+            elif action == "redo":
+                session.recording, session.take, session.t, session.samples = False, None, [], []
+                session.q = self.start_q.copy()
+                self._show(session, session.q, move_gizmo=True)
+            else:
+                raise AsqError("action must be start, stop or redo")
+            return self.state(participant)
+
+    def _stop(self, session: ArmSession, interrupted: str | None = None) -> None:
+        """End the take being recorded; ``interrupted`` says why, when the participant did not press Stop."""
+        session.t.append(time.monotonic() - session.t0)
+        session.samples.append(session.q.tolist())
+        session.recording = False
+        session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples,
+                        "interrupted": interrupted}
+        session.t, session.samples = [], []
+        if interrupted and self.on_event is not None:
+            self.on_event(session.participant, "take interrupted", interrupted)
+
+    def state(self, participant: int) -> dict:
+        """What the page shows of the take: recording or not, and the take's length."""
+        session = self.session(participant)
+        with session.lock:
+            take = session.take
+            return {"recording": session.recording, "playing": session.playing, "showing": session.showing,
+                    "views": len(session.clients),
+                    "take": None if take is None else {"id": take["id"], "samples": len(take["t"]),
+                                                       "duration_s": take["t"][-1] - take["t"][0],
+                                                       "interrupted": take.get("interrupted")}}
+
+    def take(self, participant: int) -> dict | None:
+        """The recorded take (its id, t and q), if any."""
+        session = self.session(participant)
+        with session.lock:
+            return None if session.take is None else dict(session.take)
+
+    def submitted(self, participant: int) -> None:
+        """The take is a demonstration now: forget it and put the arm back at the start."""
+        self.record(participant, "redo")

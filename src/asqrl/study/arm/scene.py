@@ -1,0 +1,269 @@
+"""Drawing a tab's scene: the table, the labelled objects, the targets and the start, the arm and the cup's
+gizmo; the markers that say where the cup is; and in a Visual condition the robot's explanation (its trace,
+coloured by the uncertain feature, and the region where the feature counts)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from .drag import MAX_LIFT
+from .model import ArmModel, ArmSession
+
+GIZMO_SCALE = 0.26
+BLUE, GREEN = (40, 110, 220), (30, 170, 70)
+#: the explanation's colour scale from the feature's low end to its high end (ColorBrewer's RdYlBu: red, pale
+#: yellow, blue, which stay apart for the common colour blindnesses); the page's legend draws the same three
+SCALE = np.array([(215, 48, 39), (254, 224, 144), (69, 117, 180)], dtype=float)
+REGION = (240, 130, 40)  # the region where the feature counts: translucent orange, unlike the targets' blue
+TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twice as wide
+
+
+def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
+    """(n, 3) RGB colours (0-255) of a feature's values on :data:`SCALE`: ``low`` red, ``high`` blue, between
+    them through pale yellow (by default the values' own range; a flat trace is all yellow)."""
+    v = np.asarray(values, dtype=float)
+    low = float(np.min(v)) if low is None else float(low)
+    high = float(np.max(v)) if high is None else float(high)
+    x = np.clip((v - low) / (high - low), 0.0, 1.0) if high > low else np.full(v.shape, 0.5)
+    return np.stack([np.interp(x, [0.0, 0.5, 1.0], SCALE[:, c]) for c in range(3)], axis=-1).round()
+
+
+def path_segments(points: np.ndarray) -> np.ndarray:
+    """(n, k) points as the (n - 1, 2, k) segments of the path through them."""
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def _clip_to_box(polygon: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The part of a convex (n, 2) polygon inside the box ``low``-``high`` (Sutherland-Hodgman, one edge of
+    the box at a time); fewer than 3 points when they do not overlap."""
+    for axis, bound, sign in ((0, low[0], 1), (0, high[0], -1), (1, low[1], 1), (1, high[1], -1)):
+        if len(polygon) == 0:
+            break
+        nxt = np.roll(polygon, -1, axis=0)
+        a, b = sign * (polygon[:, axis] - bound), sign * (nxt[:, axis] - bound)
+        out = []
+        for p, q, da, db in zip(polygon, nxt, a, b):
+            if da >= 0:
+                out.append(p)
+            if (da >= 0) != (db >= 0):
+                out.append(p + (q - p) * da / (da - db))
+        polygon = np.array(out).reshape(-1, 2)
+    return polygon
+
+
+class Scene:
+    """Drawing the scene: a part of :class:`~asqrl.study.arm.view.ArmView`."""
+
+    def _build(self, participant: int, client) -> None:
+        """The scene of one browser tab: the table, the labelled objects, the targets and the start on the table,
+        the arm and the cup's gizmo, seen from :meth:`default_camera`.
+
+        The gizmo has its arrows (one axis each), its plane squares (the one between the red and green arrows
+        moves the cup over the table, height kept) and its rings (tilt), turned to face the default camera
+        (:meth:`_gizmo_wxyz`); it is drawn over the arm
+        (``depth_test=False``), so the gripper, which sits right above the cup, hides none of it, and at the end
+        of every drag it goes back onto the cup, wherever the arm could take the cup.
+        """
+        session = self.session(participant)
+        client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
+                                   show_share_button=False)
+        self._aim(client)
+        scene, sc = client.scene, self.scene
+        scene.add_box("/table", color=(200, 180, 150), dimensions=(*sc.table_size, sc.table_thickness),
+                      position=(*sc.table_center, sc.table_top - sc.table_thickness / 2))
+        for name, obj in sc.objects.items():
+            self._add_object(scene, name, obj)
+        with session.lock:
+            q = session.q.copy()
+        shown = (None, self._shows(q)[1])
+        marks = {}
+        for name, xyz in sc.endpoints.targets.items():
+            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
+        start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN, shown[1])[2]
+        frames = self.model.add_to(scene, q)
+        with session.lock:
+            grab = session.grab and not session.playing
+        gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
+                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)),
+                                             visible=grab)
+        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase))
+        with session.lock:
+            session.clients[client.client_id] = (client, frames, gizmo)
+            session.marks[client.client_id] = (marks, start)
+            self._mark((marks, start), shown, self._shows(session.q))
+            self._draw_explanation(client, session)
+        if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
+            with session.lock:
+                session.clients.pop(client.client_id, None)
+                session.marks.pop(client.client_id, None)
+                session.drawn.pop(client.client_id, None)
+
+    def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
+        poses = self.model.poses(q) if session.clients else []
+        for _, frames, gizmo in list(session.clients.values()):
+            ArmModel.pose(frames, poses)
+            if move_gizmo:
+                gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+        shows = self._shows(q)
+        if shows != session.shown:  # the cup arrived at a target or left one, or left the start or came back
+            for tab in list(session.marks.values()):
+                self._mark(tab, session.shown, shows)
+            session.shown = shows
+
+    def explain(self, participant: int, visual: dict | None) -> bool:
+        """Show ``visual`` (the view's ``"visual"`` payload; None: nothing) in every tab of the participant's
+        scene, and in those opened later; returns whether it changed what the scene shows."""
+        session = self.session(participant)
+        with session.lock:
+            if visual == session.visual:
+                return False
+            session.visual = visual
+            for client, _, _ in list(session.clients.values()):
+                self._draw_explanation(client, session)
+            return True
+
+    def grabbable(self, participant: int, on: bool) -> None:
+        """Show the cup's handles in every tab (``on``: a screen where the cup is dragged) or hide them (the
+        robot's request: nothing to drag there, and the handles would hide the start of its trace)."""
+        session = self.session(participant)
+        with session.lock:
+            session.grab = on
+            for _, _, gizmo in list(session.clients.values()):
+                gizmo.visible = on and not session.playing
+
+    def _draw_explanation(self, client, session: ArmSession) -> None:
+        """Draw the session's explanation in one tab's scene, replacing what was drawn there before (the caller
+        holds the session's lock): the trace, coloured point by point (:func:`trace_colours`), and the region."""
+        for handle in session.drawn.pop(client.client_id, {}).values():
+            handle.remove()
+        visual = session.visual
+        if not visual:
+            return
+        scene, drawn = client.scene, {}
+        trace = visual.get("trace") or {}
+        points = np.asarray(trace.get("points") or [], dtype=float).reshape(-1, 3)
+        if len(points) >= 2:
+            values = np.asarray(trace.get("values") or [], dtype=float)
+            colours = (trace_colours(values, trace.get("low"), trace.get("high")) if len(values) == len(points)
+                       else np.tile(SCALE[1], (len(points), 1))).astype(np.uint8)
+            drawn["trace"] = scene.add_line_segments("/explanation/trace", path_segments(points), path_segments(colours),
+                                                     thickness=TRACE_WIDTH)
+            drawn["dots"] = scene.add_point_cloud("/explanation/trace-dots", points, colours,
+                                                  point_size=2.5 * TRACE_WIDTH, point_shape="circle")
+        drawn.update(self._draw_region(scene, visual.get("region") or {}))
+        session.drawn[client.client_id] = drawn
+
+    def _draw_region(self, scene, region: dict) -> dict:
+        """The region where the feature counts (:func:`asqrl.explanation.visual_payload`'s ``region``), translucent:
+        a distance's cap around its object as the part of the table within it (in the table's plane; a ball for
+        a distance in 3D; nothing when uncapped), a height's band as a slab over the table; nothing for a tilt
+        (the trace's colours show it)."""
+        sc, kind = self.scene, region.get("kind")
+        top = sc.table_top + 0.003
+        if kind == "distance" and region.get("centre") is not None and region.get("radius"):
+            centre, radius = np.asarray(region["centre"], dtype=float), float(region["radius"])
+            if not np.isfinite(radius):
+                return {}
+            if region.get("plane", "xy") != "xy":
+                return {"region": scene.add_icosphere("/explanation/region", radius=radius, color=REGION,
+                                                      opacity=0.18, position=tuple(centre))}
+            angle = np.linspace(0.0, 2 * np.pi, 97)[:-1]
+            circle = centre[:2] + radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            polygon = _clip_to_box(circle, sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2)
+            if len(polygon) < 3:
+                return {}
+            flat = np.column_stack([polygon, np.full(len(polygon), top)])
+            middle = np.array([*polygon.mean(axis=0), top])
+            n = len(flat)
+            faces = np.column_stack([np.full(n, n), np.arange(n), (np.arange(n) + 1) % n])
+            ring = np.stack([flat, np.roll(flat, -1, axis=0)], axis=1)
+            return {"region": scene.add_mesh_simple("/explanation/region", np.vstack([flat, middle]), faces,
+                                                    color=REGION, opacity=0.28, side="double"),
+                    "edge": scene.add_line_segments("/explanation/region-edge", ring,
+                                                    np.full(ring.shape, REGION, dtype=np.uint8), thickness=0.004)}
+        if kind == "height" and region.get("band"):  # the band above the table top ("top") where paths start and end
+            low = float(region.get("top", sc.table_top))
+            high = min(low + float(region["band"]), sc.table_top + MAX_LIFT)
+            return {"region": scene.add_box("/explanation/region", color=REGION, opacity=0.15,
+                                            dimensions=(*sc.table_size, high - low),
+                                            position=(*sc.table_center, (low + high) / 2))}
+        return {}
+
+    def _label(self, name: str) -> str:
+        """What the robot calls an object: the end of the first feature's description that names it, from its
+        last "the" ("distance to the person": "the person"), else the object's name."""
+        for feature in self.scene.features:
+            if feature.get("object") == name:
+                found = re.search(r"\bthe\s+(?!.*\bthe\s).+$", str(feature.get("description", "")))
+                if found:
+                    return found.group(0).strip()
+        return name
+
+    def _add_object(self, scene, name: str, obj) -> None:
+        """One object of the scene, labelled with the robot's words for it; a person is a body and a head."""
+        size = np.asarray(obj.size, dtype=float)
+        base = np.asarray(obj.position, dtype=float)
+        color = tuple(int(255 * c) for c in obj.color)
+        if obj.shape == "person":  # legs, a shirt with arms, a head: someone standing, shoulders along the wider side
+            h, wide = size[2], int(size[1] > size[0])
+            across = np.eye(3)[wide]
+            legs, torso, head = 0.47 * h, 0.32 * h, 0.065 * h
+            shirt = (70, 120, 180)
+            scene.add_box(f"/objects/{name}/legs", color=(60, 65, 80), dimensions=tuple(size * [0.55, 0.55, 0.0]
+                                                                                        + [0.0, 0.0, legs]),
+                          position=tuple(base + [0.0, 0.0, legs / 2]))
+            scene.add_box(f"/objects/{name}/torso", color=shirt, dimensions=tuple(size * [0.7, 0.7, 0.0]
+                                                                                  + [0.0, 0.0, torso]),
+                          position=tuple(base + [0.0, 0.0, legs + torso / 2]))
+            arm = np.array([0.07, 0.07, 0.85 * torso])
+            for sign in (-1, 1):
+                scene.add_box(f"/objects/{name}/arm{sign + 1}", color=shirt, dimensions=tuple(arm),
+                              position=tuple(base + sign * (0.35 * size[wide] + 0.045) * across
+                                             + [0.0, 0.0, legs + torso - arm[2] / 2]))
+            top = legs + torso
+            scene.add_icosphere(f"/objects/{name}/head", radius=head, color=color,
+                                position=tuple(base + [0.0, 0.0, top + 1.1 * head]))
+            label, anchor = base + [0.0, 0.0, top + 2.3 * head], "bottom-center"
+        else:
+            scene.add_box(f"/objects/{name}", color=color, dimensions=tuple(size),
+                          position=tuple(base + [0.0, 0.0, size[2] / 2]))
+            label, anchor = base + [0.0, 0.0, size[2] + 0.005], "center-center"  # on it: clear of the targets' letters
+        scene.add_label(f"/objects/{name}-label", self._label(name), position=tuple(label), font_screen_scale=1.3,
+                        anchor=anchor)
+
+    def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color, labelled: bool = True) -> tuple:
+        """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
+        the table under it (seen from any view, never hidden under the arm), a stem between them, and a label on
+        the table in front of the disc (above the sphere, it would cover the objects' labels)."""
+        floor = np.array([xyz[0], xyz[1], 0.002])
+        sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
+        disc = scene.add_cylinder(f"{path}-disc", radius=self.tolerance, height=0.004, color=color, opacity=0.55,
+                                  position=tuple(floor))
+        scene.add_cylinder(f"{path}-stem", radius=0.002, height=max(xyz[2], 1e-3), color=color,
+                           position=tuple((floor + xyz) / 2))
+        back = self._view_axes()[0]
+        toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
+        label = scene.add_label(f"{path}-label", text, position=tuple(floor + (self.tolerance + 0.005) * toward),
+                                font_screen_scale=1.3, anchor="top-center", visible=labelled)
+        return sphere, disc, label
+
+    def _shows(self, q: np.ndarray) -> tuple[str | None, bool]:
+        """What the markers show with the arm at ``q``: the target the cup is at, and the start's label, shown
+        only once the cup's gizmo has left it (until then the gizmo marks the start, and the label would hide it)."""
+        return self._at(q), bool(np.linalg.norm((self._tool(q) - self._start_position())[:2]) > GIZMO_SCALE)
+
+    @staticmethod
+    def _mark(tab: tuple, was: tuple, now: tuple) -> None:
+        """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows`): the target the cup is
+        at is green, larger and labelled "At C"."""
+        marks, start = tab
+        if was[0] in marks and was[0] != now[0]:
+            sphere, disc, label = marks[was[0]]
+            sphere.color, sphere.scale, disc.color, label.text = BLUE, 1.0, BLUE, was[0]
+        if now[0] in marks and was[0] != now[0]:
+            sphere, disc, label = marks[now[0]]
+            sphere.color, sphere.scale, disc.color, label.text = GREEN, 1.6, GREEN, f"At {now[0]}"
+        if was[1] != now[1]:
+            start.visible = now[1]

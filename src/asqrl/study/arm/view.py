@@ -1,0 +1,81 @@
+"""The study's arm in the browser: a 3D scene per participant (viser), dragged by its cup, recorded on buttons.
+
+An :class:`ArmView` runs a viser server on 127.0.0.1 only; the study server
+reaches it for the participant's page through :mod:`asqrl.study.server` (which
+serves viser's client and relays its websocket behind a per-participant key,
+:mod:`asqrl.study.arm.relay`), so the 3D view needs no second open port and no
+unauthenticated connection.
+
+Every participant has one :class:`~asqrl.study.arm.model.ArmSession`: the arm's
+configuration, the take being recorded and the viser clients (browser tabs) that
+show it. Dragging the cup's gizmo (position and tilt) moves the arm through the
+chain's damped least squares IK (:meth:`asqrl.robots.Chain.inverse_kinematics`,
+the cup's up axis towards the gizmo's); while recording, every configuration
+reached is a sample (time since the start, joint angles). A take is kept until it
+is submitted or redone; the page submits it by its id, and the server records the
+take it holds (never samples the page sends) through the same checks and
+featurisation as any other recording.
+
+In a Visual condition the scene also shows the robot's explanation
+(:meth:`ArmView.explain`, the view's ``"visual"`` payload from
+:func:`asqrl.explanation.visual_payload`): its current best trajectory as a trace
+coloured by the uncertain feature's value (:func:`~asqrl.study.arm.scene.trace_colours`:
+red at the feature's low end, blue at its high end), the region where the feature
+counts drawn translucent, and on "Show me" (:meth:`ArmView.show_pair`) the
+counterfactual pair, one path after the other, the arm moving along each as it is drawn.
+
+:class:`ArmView` is its jobs put together, one module each: admitting connections
+and tabs (:mod:`~asqrl.study.arm.admission`), drawing the scene
+(:mod:`~asqrl.study.arm.scene`), the camera (:mod:`~asqrl.study.arm.camera`),
+dragging the cup and the IK (:mod:`~asqrl.study.arm.drag`), recording takes
+(:mod:`~asqrl.study.arm.recording`) and playback (:mod:`~asqrl.study.arm.playback`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import threading
+
+from ...errors import AsqError
+from .admission import Admission
+from .camera import Camera
+from .drag import TARGET_TOLERANCE, Drag
+from .model import ArmModel, ArmSession
+from .playback import Playback
+from .recording import Recording
+from .scene import Scene
+
+
+class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
+    """A viser server with one arm scene per participant; see the module's docstring."""
+
+    def __init__(self, arm, tolerance: float = TARGET_TOLERANCE) -> None:
+        try:
+            import viser
+            import yourdfpy  # noqa: F401
+        except ImportError:
+            raise AsqError("the arm in the browser needs viser and yourdfpy: pip install 'asqrl[study]'") from None
+        self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
+        self.tolerance = tolerance  # metres: how near a target the cup shows "At C" (the study's target tolerance)
+        self.start_q = self._start_configuration()
+        self.model = ArmModel(self.scene.urdf)  # loaded once, shared by every tab
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.port = self.server.get_port()
+        self._keys: dict[str, int] = {}
+        self._sessions: dict[int, ArmSession] = {}
+        self._lock = threading.RLock()
+        self._admitted: dict[str, tuple[int, str]] = {}  # relay secret -> (participant, view key), used once
+        self._client_keys: dict[int, str] = {}  # viser client id -> the view key its tab came with
+        #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
+        self.on_event = None
+        self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
+        self.scene_seconds: list[float] = []  # how long each tab waited for its scene (benchmarks read it)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    def close(self) -> None:
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()
+
