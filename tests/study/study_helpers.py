@@ -53,3 +53,66 @@ def camera_message(x: float = 0.0) -> bytes:
                                             near=0.01, far=100.0, image_height=600, image_width=800,
                                             look_at=(0.4, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
     return msgspec.msgpack.encode(message.as_serializable_dict())
+
+
+def scene_messages(frame: bytes) -> list[dict]:
+    """The messages in one frame viser sends a tab (zstd-compressed msgpack after two sizes, binary after)."""
+    import msgspec
+    import zstandard
+
+    size, packed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + packed], max_output_size=size)
+    return msgspec.msgpack.decode(inner).get("messages", [])
+
+
+def gizmo_message(owner: str, position=None, phase: str = "update") -> bytes:
+    """A frame a tab sends while dragging the cup's gizmo (``phase`` start, update or end) in the scene ``owner``."""
+    import msgspec
+
+    kind = {"start": "TransformControlsDragStartMessage", "update": "TransformControlsUpdateMessage",
+            "end": "TransformControlsDragEndMessage"}[phase]
+    message = {"type": kind, "name": "/cup", "owner": owner}
+    if phase == "update":
+        message.update(wxyz=[1.0, 0.0, 0.0, 0.0], position=[float(x) for x in position])
+    return msgspec.msgpack.encode(message)
+
+
+async def open_view(url: str, path: str, seconds: float = 15.0):
+    """A tab's websocket through the relay (``path``: the view's ``/arm/KEY/``), once its scene has come: (the
+    websocket, the owner id of its scene, which a gizmo message must echo)."""
+    import time
+
+    import viser
+    import websockets
+
+    ws = await websockets.connect(url.replace("http://", "ws://") + path.rstrip("/"),
+                                  subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+    await ws.send(camera_message())
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        for message in scene_messages(await ws.recv()):
+            if message.get("type") == "TransformControlsMessage" and message.get("name") == "/cup":
+                return ws, message["owner"]
+    raise AssertionError("the tab's scene never came")
+
+
+async def echo(ws, frame: bytes, seconds: float) -> float | None:
+    """Send a gizmo update and wait for the tab's arm to move in its own scene: the seconds it took, or None."""
+    import asyncio
+    import time
+
+    while True:  # what the tab was sent before this update is not its echo
+        try:
+            await asyncio.wait_for(ws.recv(), 0.05)
+        except asyncio.TimeoutError:
+            break
+    start = time.monotonic()
+    await ws.send(frame)
+    while (left := start + seconds - time.monotonic()) > 0:
+        try:
+            messages = scene_messages(await asyncio.wait_for(ws.recv(), left))
+        except asyncio.TimeoutError:
+            break
+        if any(str(m.get("name", "")).startswith("/arm/") for m in messages):
+            return time.monotonic() - start
+    return None

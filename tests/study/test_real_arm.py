@@ -17,6 +17,7 @@ from test_recordings import motion, write_bag  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
 from asqrl.rollout import read_trajectory  # noqa: E402
+from asqrl.study.arm.recording import SAMPLE_RATE  # noqa: E402
 from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import MAX_UPLOAD, create_app  # noqa: E402
 from asqrl.study.store import Store  # noqa: E402
@@ -226,10 +227,10 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     for s in np.linspace(0, 1, 12)[1:]:  # what the gizmo's updates do: IK towards each pose
         view.move(number, start + s * (goal - start), np.array([1.0, 0, 0, 0]))
     state = client.post("/api/arm/record", headers=h, json={"action": "stop"}).json()
-    assert not state["recording"] and state["take"]["samples"] == 13
     take = client.get("/api/arm/take", headers=h).json()
-    q = np.array(take["q"])
-    assert q.shape == (13, 7) and np.all(np.diff(take["t"]) >= 0)
+    q, t = np.array(take["q"]), np.array(take["t"])
+    assert not state["recording"] and state["take"]["samples"] == len(t) == len(q) and q.shape[1] == 7
+    assert np.allclose(t[:-1], np.arange(len(t) - 1) / SAMPLE_RATE) and t[-1] >= t[-2]  # its grid, then the end
     tool, rot = env.arm.tool_frames(q)[2:]
     assert np.linalg.norm(tool[-1] - goal) < 0.01 and np.all(rot[:, 2, 2] > 0.99)  # reached, upright
     assert client.get("/api/arm/take", headers=other).status_code == 404  # one participant's take is theirs

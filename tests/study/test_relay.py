@@ -109,7 +109,7 @@ def test_the_relay_passes_only_the_pages_messages(live, monkeypatch, share_tunne
     assert message_type(encode(_messages.ShareUrlRequest())) == "ShareUrlRequest"
 
 
-def test_a_direct_connection_to_viser_gets_no_ones_scene(live):
+def test_a_direct_connection_to_viser_is_closed_right_after_its_handshake_and_gets_no_ones_scene(live):
     url, view = live
     participant, path = open_arm(url)
 
@@ -124,14 +124,16 @@ def test_a_direct_connection_to_viser_gets_no_ones_scene(live):
                 known = set(view.server.get_clients())
                 async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=[SUBPROTOCOL],
                                               additional_headers=headers) as direct:
-                    await direct.send(camera())
-                    assert await asyncio.to_thread(wait_for, lambda: set(view.server.get_clients()) - known, 5)
-                    direct_ids = set(view.server.get_clients()) - known
-                    await asyncio.sleep(0.5)
+                    with pytest.raises(websockets.exceptions.ConnectionClosed) as closed:
+                        async with asyncio.timeout(3):
+                            await direct.send(camera())
+                            while True:  # whatever viser sent before the close, then the close itself
+                                await direct.recv()
+                    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
+                    assert await asyncio.to_thread(wait_for, lambda: set(view.server.get_clients()) <= known, 3)
                     assert scenes() == before  # nobody's scene was built for it
             await tab.send(camera())
             assert await asyncio.to_thread(wait_for, lambda: view.session(participant).clients, 5)
-            assert not set(view.session(participant).clients) & direct_ids  # the tab got the scene
 
     asyncio.run(run())
 

@@ -7,7 +7,7 @@ import secrets
 import time
 
 from .model import ArmSession
-from .relay import RELAY_HEADER
+from .relay import MAX_SOCKETS, RELAY_HEADER
 
 
 class Admission:
@@ -83,6 +83,22 @@ class Admission:
         with session.lock:
             return tab is None or session.tab in (None, tab)
 
+    def enter(self, key: str) -> bool:
+        """A tab's websocket on view ``key`` is to be relayed: True if fewer than
+        :data:`~asqrl.study.arm.relay.MAX_SOCKETS` are already (it is counted until :meth:`leave`), else False."""
+        with self._lock:
+            if self._sockets.get(key, 0) >= MAX_SOCKETS:
+                return False
+            self._sockets[key] = self._sockets.get(key, 0) + 1
+            return True
+
+    def leave(self, key: str) -> None:
+        """A websocket counted by :meth:`enter` has ended."""
+        with self._lock:
+            left = self._sockets.pop(key, 1) - 1
+            if left > 0:
+                self._sockets[key] = left
+
     def forget(self, secret: str) -> None:
         """The relay's connection has ended: its secret admits nobody any more."""
         with self._lock:
@@ -108,9 +124,30 @@ class Admission:
                     return participant
         return None
 
+    async def _on_handshake(self, connection) -> None:
+        """Right after the handshake on viser's port, on its loop (``connection``: viser's websocket connection,
+        before any message): one that carries no secret the relay issued (a local process on viser's port, a
+        secret guessed or used already) is closed; one that does is its participant's, for :meth:`_on_connect`
+        to build the scene of once its tab reports its camera. viser 1.1.1 has no hook before the handshake,
+        so this is the earliest it can be refused."""
+        participant = self._participant_of(connection)
+        if participant is not None:
+            with self._lock:
+                self._connecting[connection.client_id] = participant
+            return
+        socket = self.server._websock_server._live_connections.get(connection.client_id)
+        if socket is not None:
+            await socket.close(code=1008, reason="not through the study's relay")
+
+    async def _on_hangup(self, connection) -> None:
+        """A connection on viser's port ended, whether its tab ever reported a camera or not."""
+        with self._lock:
+            self._connecting.pop(connection.client_id, None)
+
     def _on_connect(self, client) -> None:
-        participant = self._participant_of(client)
-        if participant is None:  # not through the relay, or a secret already used: nothing to show
+        with self._lock:
+            participant = self._connecting.pop(client.client_id, None)
+        if participant is None:  # not through the relay, or a secret already used: closed, nothing to show
             return
         asked = time.monotonic()
         with self._building:  # one scene at a time: many tabs opening at once must not starve the API's threads

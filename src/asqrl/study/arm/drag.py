@@ -3,7 +3,12 @@ arm's start pose; where the cup is (at a target or not)."""
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,6 +24,9 @@ IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
 IK_ROUNDS = 6
 IK_TOLERANCE = 1e-3  # metres
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
+DRAG_THREADS = 2  # our own threads that solve the drags (the IK is numpy: two keep the GIL busy without a queue)
+
+log = logging.getLogger("asqrl.study")
 
 
 def _rotation(wxyz: np.ndarray) -> np.ndarray:
@@ -110,14 +118,12 @@ class Drag:
             axis = "xyz".index(self.scene.upright)
             up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
             q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
+            now = time.monotonic() - session.t0
+            if session.recording:  # the take's samples until now are the pose held until now
+                self._hold(session, min(now, MAX_TAKE_S))
             session.q = q
-            if session.recording:
-                now = time.monotonic() - session.t0
-                if now > MAX_TAKE_S:
-                    self._stop(session)
-                else:
-                    session.t.append(now)
-                    session.samples.append(q.tolist())
+            if session.recording and now > MAX_TAKE_S:
+                self._stop(session)
             self._show(session, q)
             return q
 
@@ -130,14 +136,111 @@ class Drag:
                          np.clip(position[2], sc.table_top, sc.table_top + MAX_LIFT)])
 
     def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
-        """A drag of the cup's gizmo (``phase``: viser's start, update or end); grabs and releases are events."""
-        if phase == "start" and self.on_event is not None:
+        """A drag of the cup's gizmo (``phase``: viser's start, update or end), on viser's event loop: cheap, it
+        only hands the gizmo's latest pose to :attr:`drags`, which moves the arm when the participant's turn
+        comes (:meth:`_drag_turn`)."""
+        self.drags.submit(session, gizmo, np.array(gizmo.position, dtype=float), np.array(gizmo.wxyz, dtype=float),
+                          phase)
+
+    def _drag_turn(self, turn: Turn) -> None:
+        """One participant's turn on :attr:`drags`: the arm to the latest target; a drag's grab and release are
+        events, once per drag however many starts and ends came."""
+        session = turn.session
+        if turn.began and not session.dragging and self.on_event is not None:
             self.on_event(session.participant, "grab", "recording" if session.recording else "")
-        self.move(session.participant, np.asarray(gizmo.position), np.asarray(gizmo.wxyz))
-        if phase == "end":  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
+        session.dragging = session.dragging or turn.began
+        self.move(session.participant, turn.position, turn.wxyz)
+        if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
-                gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+                turn.gizmo.position, turn.gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
                 at = self._at(q)
-            if self.on_event is not None:
+            if session.dragging and self.on_event is not None:
                 self.on_event(session.participant, "release", f"at {at}" if at else "")
+            session.dragging = False
+
+
+@dataclass
+class Turn:
+    """What one participant's next turn on a :class:`DragQueue` does: the gizmo's latest pose, and whether a drag
+    began or ended since the last turn."""
+
+    session: ArmSession
+    gizmo: object
+    position: np.ndarray
+    wxyz: np.ndarray
+    began: bool = False
+    ended: bool = False
+
+
+class DragQueue:
+    """The cup's drags, solved by a few threads of our own rather than viser's pool.
+
+    Per participant only the latest gizmo pose is kept (an update replaces the one not yet solved, so a flood
+    of updates costs one IK, not one each), at most one turn per participant runs at a time, and participants
+    wait in one round-robin line, each in it once, so nobody's backlog delays anyone else's drag. :meth:`close`
+    drops what is waiting (never solved) and lets the threads end; they are daemons, so no exit waits on them.
+    """
+
+    def __init__(self, work: Callable[[Turn], None], threads: int = DRAG_THREADS) -> None:
+        self._work = work
+        self._waiting: dict[int, Turn] = {}  # participant -> their next turn
+        self._line: deque[int] = deque()  # participants with a turn waiting and none running, in order
+        self._running: set[int] = set()
+        self._ready = threading.Condition()
+        self._closed = False
+        self.turns = 0  # turns taken (tests and benchmarks read it)
+        self._threads = [threading.Thread(target=self._serve, name=f"asq-drag-{i}", daemon=True)
+                         for i in range(threads)]
+        for thread in self._threads:
+            thread.start()
+
+    def submit(self, session: ArmSession, gizmo, position: np.ndarray, wxyz: np.ndarray, phase: str) -> None:
+        """The gizmo's pose now, in a drag's ``phase`` (start, update or end): the participant's next turn."""
+        who = session.participant
+        with self._ready:
+            if self._closed:
+                return
+            turn = self._waiting.get(who)
+            if turn is None:
+                turn = self._waiting[who] = Turn(session, gizmo, position, wxyz)
+                if who not in self._running:
+                    self._line.append(who)
+                    self._ready.notify()
+            turn.gizmo, turn.position, turn.wxyz = gizmo, position, wxyz
+            if phase == "start":  # a new drag: a release still waiting belongs to the one before, already over
+                turn.began, turn.ended = True, False
+            elif phase == "end":
+                turn.ended = True
+
+    def _serve(self) -> None:
+        while True:
+            with self._ready:
+                while not self._line and not self._closed:
+                    self._ready.wait()
+                if self._closed:
+                    return
+                who = self._line.popleft()
+                turn = self._waiting.pop(who)
+                self._running.add(who)
+            try:
+                self._work(turn)
+            except Exception:  # one participant's failed turn must not stop the drags of everyone else
+                log.exception("3D view: a drag of participant %s", who)
+            finally:
+                with self._ready:
+                    self.turns += 1
+                    self._running.discard(who)
+                    if who in self._waiting and not self._closed:  # more came meanwhile: to the back of the line
+                        self._line.append(who)
+                        self._ready.notify()
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Drop every waiting turn and stop the threads (a turn being solved finishes: one IK, well under 1 s)."""
+        with self._ready:
+            self._closed = True
+            self._waiting.clear()
+            self._line.clear()
+            self._ready.notify_all()
+        for thread in self._threads:
+            thread.join(timeout)

@@ -94,3 +94,4 @@ class ArmSession:
     drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
     grab: bool = True  # the cup's handles are shown (the screen has something to drag)
+    dragging: bool = False  # between a drag's first start and its end (each logged once)

@@ -10,6 +10,9 @@ from ...errors import AsqError
 from .model import ArmSession
 
 MAX_TAKE_S = 120.0
+#: Hz: a take's samples, on a fixed grid from its start, each the latest solved pose at its time, however many or
+#: few IK solutions came between (under load fewer come, and the grid holds the pose reached)
+SAMPLE_RATE = 30.0
 
 
 class Recording:
@@ -46,10 +49,22 @@ class Recording:
                 raise AsqError("action must be start, stop or redo")
             return self.state(participant)
 
+    def _hold(self, session: ArmSession, now: float) -> None:
+        """Fill the take's grid (every 1/:data:`SAMPLE_RATE` s from its start) up to ``now`` (seconds into the
+        take) with the pose held until then, the latest solved one (the caller holds the session's lock)."""
+        first, last = len(session.t), int(now * SAMPLE_RATE)
+        if last >= first:
+            q = session.q.tolist()
+            session.t.extend(k / SAMPLE_RATE for k in range(first, last + 1))
+            session.samples.extend(list(q) for _ in range(first, last + 1))
+
     def _stop(self, session: ArmSession, interrupted: str | None = None) -> None:
         """End the take being recorded; ``interrupted`` says why, when the participant did not press Stop."""
-        session.t.append(time.monotonic() - session.t0)
-        session.samples.append(session.q.tolist())
+        now = time.monotonic() - session.t0
+        self._hold(session, min(now, MAX_TAKE_S))
+        if now > session.t[-1]:  # the pose at the end, off the grid
+            session.t.append(now)
+            session.samples.append(session.q.tolist())
         session.recording = False
         session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples,
                         "interrupted": interrupted}

@@ -17,6 +17,15 @@ people:
   tunnel from viser's public share service to its 127.0.0.1 port. The relay reads
   each message's type and forwards only :data:`ALLOWED` (the camera and the cup's
   gizmo); everything else is dropped and logged once per type.
+* **Only well-formed messages, and only so many.** An allowed message must match
+  its schema (:data:`SCHEMAS`: viser 1.1.1's fields and types, finite numbers),
+  or it is dropped before viser, whose decoder would log a traceback for it. A tab
+  may send :data:`RATE` frames a second (with a burst of as many), and
+  :data:`DRAG_RATE` drag starts and ends; the excess is dropped, so a flood never
+  becomes a task per frame in viser. The latest gizmo update dropped is sent just
+  before the drag's end, so the cup ends where it was let go.
+* **A few sockets per view.** At most :data:`MAX_SOCKETS` tabs of one view key are
+  relayed at once (the driving tab and a reload or two); one more is refused.
 """
 
 from __future__ import annotations
@@ -24,7 +33,11 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
+import math
+import time
 from pathlib import Path
+
+import msgspec
 
 from ...errors import AsqError
 
@@ -40,7 +53,51 @@ ALLOWED = frozenset({
 #: the header in which the relay presents a connection's secret to viser
 RELAY_HEADER = "X-Asq-Relay"
 MAX_FRAME = 64 * 1024  # bytes: the largest allowed message (a camera update) is about 300
+#: frames a second one tab may send of the camera and gizmo updates (and a burst of as many): a hand dragging the
+#: cup on a 120 Hz display sends about 120 updates a second, and viser's client throttles its camera
+RATE = 240.0
+DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
+MAX_SOCKETS = 3  # relayed at once per view key: the driving tab and a reload or two whose old socket lingers
 _logged: set[str] = set()
+
+Float3 = tuple[float, float, float]
+Float4 = tuple[float, float, float, float]
+
+
+class _Camera(msgspec.Struct, tag_field="type", tag="ViewerCameraMessage", forbid_unknown_fields=True):
+    wxyz: Float4
+    position: Float3
+    fov: float
+    near: float
+    far: float
+    image_height: int
+    image_width: int
+    look_at: Float3
+    up_direction: Float3
+
+
+class _GizmoUpdate(msgspec.Struct, tag_field="type", tag="TransformControlsUpdateMessage",
+                   forbid_unknown_fields=True):
+    name: str
+    wxyz: Float4
+    position: Float3
+    owner: str = ""
+
+
+class _DragStart(msgspec.Struct, tag_field="type", tag="TransformControlsDragStartMessage",
+                 forbid_unknown_fields=True):
+    name: str
+    owner: str = ""
+
+
+class _DragEnd(msgspec.Struct, tag_field="type", tag="TransformControlsDragEndMessage", forbid_unknown_fields=True):
+    name: str
+    owner: str = ""
+
+
+#: the schema of each allowed message, as viser 1.1.1 declares it (``viser._messages``); a test compares them
+SCHEMAS = {cls.__struct_config__.tag: cls for cls in (_Camera, _GizmoUpdate, _DragStart, _DragEnd)}
+_DECODER = msgspec.msgpack.Decoder(_Camera | _GizmoUpdate | _DragStart | _DragEnd)
 
 
 def message_type(frame: bytes | str | None) -> str | None:
@@ -57,11 +114,38 @@ def message_type(frame: bytes | str | None) -> str | None:
     return kind if isinstance(kind, str) else None
 
 
-def _drop(kind: str | None) -> None:
-    name = kind or "(not a viser message)"
-    if name not in _logged:  # once per type: a misbehaving client cannot flood the log
+def well_formed(frame: bytes) -> bool:
+    """Does an allowed message match its schema (:data:`SCHEMAS`), its numbers all finite?"""
+    try:
+        message = _DECODER.decode(frame)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+        return False
+    values = [getattr(message, name) for name in message.__struct_fields__]
+    numbers = [x for v in values for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, (int, float))]
+    return all(math.isfinite(x) for x in numbers)
+
+
+def _drop(kind: str | None, why: str = "not on the allow-list") -> None:
+    name = f"{kind or '(not a viser message)'} ({why})"
+    if name not in _logged:  # once per type and reason: a misbehaving client cannot flood the log
         _logged.add(name)
-        log.warning("3D view relay: dropped a client message of type %s (not on the allow-list)", name[:80])
+        log.warning("3D view relay: dropped a client message of type %s", name[:120])
+
+
+class _Bucket:
+    """A token bucket: :meth:`take` is True for at most ``rate`` a second, after a burst of ``burst``."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst, self.tokens, self.stamp = rate, burst, burst, time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
 
 
 async def relay(socket, view, participant: int, key: str) -> None:
@@ -71,6 +155,10 @@ async def relay(socket, view, participant: int, key: str) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
+    if not view.enter(key):  # as many tabs of this view as may be relayed at once are already
+        _drop("a websocket", f"more than {MAX_SOCKETS} at once on one view")
+        await socket.close(code=1008)
+        return
     secret = view.admit(participant, key)
     upstream = None
     tasks: list[asyncio.Task] = []
@@ -85,16 +173,32 @@ async def relay(socket, view, participant: int, key: str) -> None:
                 await socket.send_text(message)
 
     async def to_viser() -> None:
+        frames, drags = _Bucket(RATE, RATE), _Bucket(DRAG_RATE, 2 * DRAG_RATE)
+        held = None  # the latest gizmo update dropped for the rate, sent before its drag's end
         while True:
             message = await socket.receive()
             if message["type"] == "websocket.disconnect" or not view.holds(key):
                 return
             frame = message.get("bytes")
             kind = message_type(frame)
-            if kind in ALLOWED:
-                await upstream.send(frame)
-            else:
+            if kind not in ALLOWED:
                 _drop(kind)
+            elif not well_formed(frame):
+                _drop(kind, "not its schema")
+            elif kind in ("TransformControlsDragStartMessage", "TransformControlsDragEndMessage"):
+                if not drags.take():
+                    _drop(kind, "too many a second")
+                    continue
+                if held is not None and kind == "TransformControlsDragEndMessage":
+                    await upstream.send(held)
+                held = None
+                await upstream.send(frame)
+            elif frames.take():
+                if kind == "TransformControlsUpdateMessage":
+                    held = None
+                await upstream.send(frame)
+            elif kind == "TransformControlsUpdateMessage":
+                held = frame
 
     try:
         upstream = await websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=requested or None,
@@ -106,6 +210,7 @@ async def relay(socket, view, participant: int, key: str) -> None:
     except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException, WebSocketDisconnect):
         pass
     finally:
+        view.leave(key)
         view.forget(secret)
         for task in tasks:
             task.cancel()

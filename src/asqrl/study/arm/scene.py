@@ -88,7 +88,11 @@ class Scene:
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
                                              position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)),
                                              visible=grab)
-        gizmo.on_update(lambda event, s=session: self._dragged(s, event.target, event.phase))
+
+        async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
+            self._dragged(s, event.target, event.phase)
+
+        gizmo.on_update(dragged)
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
             session.marks[client.client_id] = (marks, start)

@@ -40,7 +40,7 @@ import threading
 from ...errors import AsqError
 from .admission import Admission
 from .camera import Camera
-from .drag import TARGET_TOLERANCE, Drag
+from .drag import TARGET_TOLERANCE, Drag, DragQueue
 from .model import ArmModel, ArmSession
 from .playback import Playback
 from .recording import Recording
@@ -68,14 +68,26 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self._lock = threading.RLock()
         self._admitted: dict[str, tuple[int, str]] = {}  # relay secret -> (participant, view key), used once
         self._client_keys: dict[int, str] = {}  # viser client id -> the view key its tab came with
+        self._sockets: dict[str, int] = {}  # view key -> its websockets being relayed now
         #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
         self.on_event = None
         self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
         self.scene_seconds: list[float] = []  # how long each tab waited for its scene (benchmarks read it)
+        #: the cup's drags, solved on threads of our own, latest target only, participants in turn
+        self.drags = DragQueue(self._drag_turn)
+        self._connecting: dict[int, int] = {}  # viser client id -> its participant, until its scene is built
+        # right after the handshake (viser's websocket server, not yet its client, which waits for a camera
+        # message): a connection without a secret is closed
+        self.server._websock_server.on_client_connect(self._on_handshake)
+        self.server._websock_server.on_client_disconnect(self._on_hangup)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
     def close(self) -> None:
+        """Stop the 3D view at once: waiting drags are dropped, and so is work queued on viser's thread pool
+        (viser 1.1.1 shuts its pool down without cancelling it, and Python's exit would then run it all)."""
+        self.drags.close()
+        self.server._thread_executor.shutdown(wait=False, cancel_futures=True)
         with contextlib.redirect_stdout(io.StringIO()):
             self.server.stop()
 

@@ -1,0 +1,154 @@
+"""The relay bounds what one tab can make the 3D view do: a few websockets per view key, only well-formed messages
+of the allowed types, and only so many a second; and a take is sampled at a fixed rate whatever the drags."""
+
+import asyncio
+import time
+
+import msgspec
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("viser")
+
+import httpx  # noqa: E402
+import viser  # noqa: E402
+import websockets  # noqa: E402
+from study_helpers import camera_message, gizmo_message, live_study, open_view  # noqa: E402
+from viser.infra._messages import Message  # noqa: E402
+
+ADMIN = {"X-Admin-Token": "admin-secret"}
+SUBPROTOCOL = f"viser-v{viser.__version__}"
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    with live_study(tmp_path_factory.mktemp("bounds")) as (url, view, store, env):
+        yield url, view, store, env
+
+
+@pytest.fixture
+def reached(monkeypatch):
+    """Every frame that reaches viser's decoder, as it came (before viser tries it)."""
+    frames: list[bytes] = []
+    original = Message.deserialize.__func__
+
+    def spy(cls, raw):
+        frames.append(raw)
+        return original(cls, raw)
+
+    monkeypatch.setattr(Message, "deserialize", classmethod(spy))
+    return frames
+
+
+def join(url: str) -> tuple[int, str]:
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    arm = httpx.post(f"{url}/api/arm", headers={"X-Token": info["token"], "X-Tab": "tab-1"}).json()
+    return info["participant"], arm["view"]
+
+
+def socket_url(url: str, path: str) -> str:
+    return url.replace("http://", "ws://") + path.rstrip("/")
+
+
+def test_a_view_key_takes_three_websockets_at_once_and_refuses_a_fourth(live):
+    url, _, _, _ = live
+    _, path = join(url)
+
+    async def run():
+        tabs = [await websockets.connect(socket_url(url, path), subprotocols=[SUBPROTOCOL]) for _ in range(3)]
+        with pytest.raises(websockets.exceptions.InvalidStatus):  # refused before it is accepted
+            await websockets.connect(socket_url(url, path), subprotocols=[SUBPROTOCOL])
+        await tabs[0].close()
+        await asyncio.sleep(0.3)
+        again = await websockets.connect(socket_url(url, path), subprotocols=[SUBPROTOCOL])  # a place is free
+        for ws in [again, *tabs[1:]]:
+            await ws.close()
+
+    asyncio.run(run())
+
+
+def test_malformed_messages_of_allowed_types_are_dropped_before_viser(live, reached):
+    url, _, _, _ = live
+    _, path = join(url)
+    good = camera_message(0.2)
+    camera = msgspec.msgpack.decode(good)
+    bad = [msgspec.msgpack.encode(m) for m in (
+        {"type": "ViewerCameraMessage"},  # no fields at all
+        {**camera, "fov": "wide"},  # a field of the wrong type
+        {**camera, "position": [0.0, 1.0]},  # a tuple of the wrong length
+        {**camera, "look_at": [float("nan"), 0.0, 0.0]},  # not a finite number
+        {**camera, "extra": 1},  # a field viser does not know
+        {"type": "TransformControlsUpdateMessage", "name": "/cup"},
+        {"type": "TransformControlsUpdateMessage", "name": "/cup", "wxyz": [1, 0, 0, 0], "position": [0, 0, 1e400]},
+        {"type": "TransformControlsDragStartMessage"},
+        {"type": "TransformControlsDragEndMessage", "name": 7},
+    )]
+
+    async def run():
+        ws, _ = await open_view(url, path)
+        before = len(reached)
+        for frame in bad:
+            await ws.send(frame)
+        await ws.send(good)  # frames are relayed in order: once this one is in, all earlier ones are
+        deadline = time.monotonic() + 5
+        while good not in reached[before:] and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        await ws.close()
+        return reached[before:]
+
+    arrived = asyncio.run(run())
+    assert good in arrived  # the connection is still up and relaying
+    assert not set(bad) & set(arrived)
+
+
+def test_a_flood_becomes_only_so_many_frames_in_viser(live, reached):
+    url, _, _, env = live
+    _, path = join(url)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["D"], 3000)
+
+    async def run():
+        ws, owner = await open_view(url, path)
+        before = len(reached)
+        start = time.monotonic()
+        for p in points:
+            await ws.send(gizmo_message(owner, p))
+        await ws.send(gizmo_message(owner, phase="end"))  # the drag's end: its last update is sent first
+        seconds = time.monotonic() - start
+        await asyncio.sleep(0.5)
+        await ws.close()
+        return seconds, reached[before:]
+
+    seconds, arrived = asyncio.run(run())
+    from asqrl.study.arm.relay import RATE
+
+    assert len(arrived) <= RATE * (seconds + 1) + 5, (len(arrived), seconds)  # a bucket of RATE a second
+    last, end = (msgspec.msgpack.decode(f) for f in arrived[-2:])
+    assert end["type"] == "TransformControlsDragEndMessage"  # the latest update, dropped for the rate, still came
+    assert last["type"] == "TransformControlsUpdateMessage" and np.allclose(last["position"], points[-1])
+
+
+def test_a_take_is_sampled_at_a_fixed_rate_from_the_latest_solved_pose(live):
+    from asqrl.study.arm.recording import SAMPLE_RATE
+
+    _, view, _, env = live
+    number = 10_000  # a participant of the view alone: no tab, no server
+    ends = env.arm.scene.endpoints
+    goal = np.asarray(ends.targets["D"], dtype=float)
+    view.record(number, "start")
+    moves = []
+    for s in np.linspace(0.2, 1.0, 4):  # four drags' worth, a quarter of a second apart
+        time.sleep(0.25)
+        view.move(number, ends.start + s * (goal - ends.start))
+        moves.append(view.session(number).q.copy())
+    time.sleep(0.1)
+    view.record(number, "stop")
+    take = view.take(number)
+    t, q = np.array(take["t"]), np.array(take["q"])
+    assert np.allclose(t[:-1], np.arange(len(t) - 1) / SAMPLE_RATE)  # on the grid, then the end
+    assert abs(len(t) - t[-1] * SAMPLE_RATE) <= 2, (len(t), t[-1])  # about 30 a second, not one per move
+    reached = [np.flatnonzero(np.all(np.isclose(q, m), axis=1)) for m in moves]
+    assert all(len(r) >= 2 for r in reached)  # each pose is held until the next one is solved
+    assert np.allclose(q[-1], moves[-1])
+    view.record(number, "redo")
