@@ -5,11 +5,12 @@ FR3); this process is the load generator, every participant a websocket through
 the relay as a browser tab is. The drag echo is the time from one gizmo update a
 bystander sends to the next frame of its own scene that moves its arm. Phases:
 
-1. **idle**: the bystander alone (one update every 0.1 s).
+1. **idle**: the bystander alone (one update every 0.1 s, each once the last was
+   answered).
 2. **12 dragging at 30 Hz**: twelve others drag back and forth, an update every
-   1/30 s each, while the bystander drags and records a take through the API; the
-   take's samples a second (its fixed rate) and its distinct poses a second (how
-   often the IK answered it) are printed.
+   1/30 s each, one of them recording a take through the API, while the bystander
+   drags; the take's samples a second (its fixed rate) and its distinct poses a
+   second (how often the IK answered that dragger) are printed.
 3. **a flood**: one participant sends 30,000 gizmo updates as fast as the socket
    takes them, then disconnects; the bystander's echo during and after.
 4. **SIGTERM** right after another such flood, still connected: seconds to exit.
@@ -61,7 +62,8 @@ def main() -> None:
     asq(["study", "init", "--out", str(folder / "study.toml")])
     ends = get_environment("franka", pairs=60).arm.scene.endpoints
     start, goal = np.asarray(ends.start, dtype=float), np.asarray(ends.targets["D"], dtype=float)
-    path = [start + s * (goal - start) for s in np.abs(np.sin(np.linspace(0, 12, 600)))]
+    # back and forth between the start and target D, never quite at the start, where the cup already is
+    path = [start + s * (goal - start) for s in np.abs(np.sin(np.linspace(0.3, 12.3, 600)))]
     with __import__("socket").socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -87,11 +89,15 @@ def main() -> None:
             bystander, view = join()
             me, mine = await open_view(url, view)
 
+            step = iter(range(1, 10**9))  # the bystander's next point: always a new one, or the arm would not move
+
+            async def probe() -> float | None:
+                return await echo(me, gizmo_message(mine, path[next(step) % len(path)]), 2.0)
+
             async def echoes(seconds: float) -> list[float]:
-                out, end, k = [], time.monotonic() + seconds, 0
+                out, end = [], time.monotonic() + seconds
                 while time.monotonic() < end:
-                    out.append(await echo(me, gizmo_message(mine, path[k % len(path)]), 2.0))
-                    k += 1
+                    out.append(await probe())
                     await asyncio.sleep(0.1)
                 return out
 
@@ -113,8 +119,10 @@ def main() -> None:
                 except Exception:  # closed
                     pass
 
+            recorder, view = join()  # one of the twelve records a take meanwhile
+            headers = {"X-Token": recorder["token"], "X-Tab": "t"}
+            others[0] = await open_view(url, view)
             drains = [asyncio.create_task(drain(ws)) for ws, _ in others]
-            headers = {"X-Token": bystander["token"], "X-Tab": "t"}
             await asyncio.to_thread(http.post, "/api/arm/record", headers=headers, json={"action": "start"})
             draggers = [asyncio.create_task(drag(ws, o, args.seconds, 40 * i)) for i, (ws, o) in enumerate(others)]
             crowd = await echoes(args.seconds)
@@ -124,7 +132,7 @@ def main() -> None:
             t, q = np.array(take["t"]), np.array(take["q"])
             distinct = 1 + int(np.count_nonzero(np.any(np.abs(np.diff(q, axis=0)) > 1e-9, axis=1)))
             print("12 dragging at 30 Hz: bystander's echo", percentiles(crowd), flush=True)
-            print(f"  the bystander's take: {len(t)} samples over {t[-1]:.2f} s = {(len(t) - 1) / t[-1]:.1f} "
+            print(f"  a dragger's take: {len(t)} samples over {t[-1]:.2f} s = {(len(t) - 1) / t[-1]:.1f} "
                   f"samples/s; {distinct / t[-1]:.1f} distinct poses/s", flush=True)
             for ws, _ in others:
                 await ws.close()
@@ -140,7 +148,7 @@ def main() -> None:
             flooding = asyncio.create_task(flood(flooder, owner, 30_000))
             during = []
             while not flooding.done():
-                during.append(await echo(me, gizmo_message(mine, path[len(during) % len(path)]), 2.0))
+                during.append(await probe())
                 await asyncio.sleep(0.1)
             sent = await flooding
             await flooder.close()

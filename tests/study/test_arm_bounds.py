@@ -15,6 +15,7 @@ import httpx  # noqa: E402
 import viser  # noqa: E402
 import websockets  # noqa: E402
 from study_helpers import camera_message, gizmo_message, live_study, open_view  # noqa: E402
+from viser import _messages  # noqa: E402
 from viser.infra._messages import Message  # noqa: E402
 
 ADMIN = {"X-Admin-Token": "admin-secret"}
@@ -152,3 +153,21 @@ def test_a_take_is_sampled_at_a_fixed_rate_from_the_latest_solved_pose(live):
     assert all(len(r) >= 2 for r in reached)  # each pose is held until the next one is solved
     assert np.allclose(q[-1], moves[-1])
     view.record(number, "redo")
+
+
+
+def test_the_relays_schemas_are_viser_1_1_1s_messages():
+    import dataclasses
+    import typing
+
+    from asqrl.study.arm.relay import ALLOWED, SCHEMAS
+
+    def shape(kind):  # typing.Tuple[float, float] and tuple[float, float] alike
+        return (typing.get_origin(kind) or kind, typing.get_args(kind))
+
+    assert set(SCHEMAS) == ALLOWED
+    for name, schema in SCHEMAS.items():
+        declared = getattr(_messages, name)
+        hints = typing.get_type_hints(declared)
+        theirs = {f.name: shape(hints[f.name]) for f in dataclasses.fields(declared) if f.init}
+        assert {k: shape(v) for k, v in typing.get_type_hints(schema).items()} == theirs, name

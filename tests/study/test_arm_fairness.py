@@ -108,13 +108,13 @@ def test_each_participants_drags_take_turns_and_only_the_latest_pose_is_solved(l
     view.drags._work = slow
     try:
         points = targets(env, 200)
+        before = view.drags.turns
         for p in points:  # a backlog of 200 updates from one participant, then one from another
             view.drags.submit(session, _Gizmo(), p, np.array([1.0, 0, 0, 0]), "update")
         view.drags.submit(elsewhere, _Gizmo(), points[50], np.array([1.0, 0, 0, 0]), "update")
         deadline = time.monotonic() + 3.0
-        while (other not in turns or len(turns) < 3) and time.monotonic() < deadline:
-            time.sleep(0.01)
-        time.sleep(0.3)
+        while (other not in turns or view.drags._waiting or view.drags.turns - before < len(turns)) and time.monotonic() < deadline:
+            time.sleep(0.01)  # until the other's turn came and every turn begun has finished
     finally:
         view.drags._work = work
     assert other in turns[:3], turns  # the other participant's drag is not behind the backlog

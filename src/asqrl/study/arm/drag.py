@@ -24,7 +24,7 @@ IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
 IK_ROUNDS = 6
 IK_TOLERANCE = 1e-3  # metres
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
-DRAG_THREADS = 2  # our own threads that solve the drags (the IK is numpy: two keep the GIL busy without a queue)
+DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
 
 log = logging.getLogger("asqrl.study")
 

@@ -2,7 +2,7 @@
 
 viser runs on 127.0.0.1 only (:class:`asqrl.study.arm.ArmView`); a participant's
 tab reaches it through the study server at ``/arm/{key}``, ``key`` a random
-capability of that participant. Two rules make the relay safe to put in front of
+capability of that participant. Four rules make the relay safe to put in front of
 people:
 
 * **A connection belongs to its participant by construction.** For every tab the
@@ -10,8 +10,8 @@ people:
   presents it in the :data:`RELAY_HEADER` of its own connection to viser; the view
   builds a participant's scene only for a connection that carries a secret it
   issued, and each secret is used once. A direct local connection to viser's port
-  has no secret and gets an empty scene; tabs connecting at the same instant each
-  get their own; nothing waits on another tab.
+  has no secret and is closed right after its handshake; tabs connecting at the
+  same instant each get their own; nothing waits on another tab.
 * **Only the page's own messages reach viser.** viser acts on many client
   messages the study never needs, one of them (``ShareUrlRequest``) opening a
   tunnel from viser's public share service to its 127.0.0.1 port. The relay reads
@@ -114,15 +114,18 @@ def message_type(frame: bytes | str | None) -> str | None:
     return kind if isinstance(kind, str) else None
 
 
-def well_formed(frame: bytes) -> bool:
-    """Does an allowed message match its schema (:data:`SCHEMAS`), its numbers all finite?"""
+def allowed(frame: bytes | str | None) -> str | None:
+    """The type of an allowed message that matches its schema (:data:`SCHEMAS`), its numbers all finite; None for
+    any other frame. One typed decode: a flood of well-formed frames costs one decode each."""
+    if not isinstance(frame, bytes) or len(frame) > MAX_FRAME:
+        return None
     try:
         message = _DECODER.decode(frame)
     except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
-        return False
+        return None
     values = [getattr(message, name) for name in message.__struct_fields__]
     numbers = [x for v in values for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, (int, float))]
-    return all(math.isfinite(x) for x in numbers)
+    return message.__struct_config__.tag if all(math.isfinite(x) for x in numbers) else None
 
 
 def _drop(kind: str | None, why: str = "not on the allow-list") -> None:
@@ -180,11 +183,10 @@ async def relay(socket, view, participant: int, key: str) -> None:
             if message["type"] == "websocket.disconnect" or not view.holds(key):
                 return
             frame = message.get("bytes")
-            kind = message_type(frame)
-            if kind not in ALLOWED:
-                _drop(kind)
-            elif not well_formed(frame):
-                _drop(kind, "not its schema")
+            kind = allowed(frame)
+            if kind is None:
+                kind = message_type(frame)  # only to say what was dropped
+                _drop(kind, "not its schema" if kind in ALLOWED else "not on the allow-list")
             elif kind in ("TransformControlsDragStartMessage", "TransformControlsDragEndMessage"):
                 if not drags.take():
                     _drop(kind, "too many a second")
