@@ -49,10 +49,7 @@ import asqrl.robots as robots
 from asqrl.envs import get_environment
 from asqrl.robots import JointPoses
 
-try:  # issue 31 splits the view into a package
-    from asqrl.study.arm import ArmModel, ArmView
-except ImportError:
-    from asqrl.study.arm_view import ArmModel, ArmView
+from asqrl.study.arm import ArmModel, ArmView
 
 PARTS = ("ik", "poses", "setters")
 TOLERANCE = 1e-3  # metres, as the view's IK_TOLERANCE
@@ -165,7 +162,7 @@ CLIENT = """
 import asyncio, sys
 import msgspec, viser, websockets
 from viser import _messages
-from asqrl.study.relay import RELAY_HEADER
+from asqrl.study.arm.relay import RELAY_HEADER
 
 async def main(port, secret):
     camera = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=0.9, near=0.01,

@@ -38,7 +38,7 @@ PID = "5f0c3a9e1b2d4c6e8f0a1b2c"
 @pytest.fixture(scope="module")
 def view():
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
 
     view = ArmView(get_environment("franka", pairs=60).arm)
     yield view

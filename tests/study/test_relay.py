@@ -16,7 +16,7 @@ msgspec = pytest.importorskip("msgspec")
 from viser import _messages  # noqa: E402
 from viser.infra._messages import Message  # noqa: E402
 
-from asqrl.study.relay import ALLOWED, RELAY_HEADER, client_page, message_type  # noqa: E402
+from asqrl.study.arm.relay import ALLOWED, RELAY_HEADER, client_page, message_type  # noqa: E402
 
 ADMIN = {"X-Admin-Token": "admin-secret"}
 SUBPROTOCOL = f"viser-v{viser.__version__}"
@@ -25,7 +25,7 @@ SUBPROTOCOL = f"viser-v{viser.__version__}"
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.store import Store
@@ -109,7 +109,7 @@ def test_the_relay_passes_only_the_pages_messages(live, monkeypatch, share_tunne
     assert message_type(encode(_messages.ShareUrlRequest())) == "ShareUrlRequest"
 
 
-def test_a_direct_connection_to_viser_gets_no_ones_scene(live):
+def test_a_direct_connection_to_viser_is_closed_right_after_its_handshake_and_gets_no_ones_scene(live):
     url, view = live
     participant, path = open_arm(url)
 
@@ -124,14 +124,16 @@ def test_a_direct_connection_to_viser_gets_no_ones_scene(live):
                 known = set(view.server.get_clients())
                 async with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=[SUBPROTOCOL],
                                               additional_headers=headers) as direct:
-                    await direct.send(camera())
-                    assert await asyncio.to_thread(wait_for, lambda: set(view.server.get_clients()) - known, 5)
-                    direct_ids = set(view.server.get_clients()) - known
-                    await asyncio.sleep(0.5)
+                    with pytest.raises(websockets.exceptions.ConnectionClosed) as closed:
+                        async with asyncio.timeout(3):
+                            await direct.send(camera())
+                            while True:  # whatever viser sent before the close, then the close itself
+                                await direct.recv()
+                    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
+                    assert await asyncio.to_thread(wait_for, lambda: set(view.server.get_clients()) <= known, 3)
                     assert scenes() == before  # nobody's scene was built for it
             await tab.send(camera())
             assert await asyncio.to_thread(wait_for, lambda: view.session(participant).clients, 5)
-            assert not set(view.session(participant).clients) & direct_ids  # the tab got the scene
 
     asyncio.run(run())
 
@@ -222,7 +224,7 @@ def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
 def test_simulated_participants_hold_their_3d_views_open_and_each_gets_their_own(tmp_path):
     """`simulate --arm` at once: every simulated participant's tab gets its scene, and no scene is shared."""
     from asqrl.envs import get_environment
-    from asqrl.study.arm_view import ArmView
+    from asqrl.study.arm import ArmView
     from asqrl.study.protocol import default_protocol, parse_protocol
     from asqrl.study.server import create_app, running
     from asqrl.study.simulate import simulate
@@ -278,7 +280,7 @@ def test_the_shared_arm_model_poses_each_configuration_as_its_own_urdf_would(liv
     reference)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from asqrl.study.arm_view import ArmModel
+    from asqrl.study.arm import ArmModel
 
     url, view = live
     reference = ArmModel(view.scene.urdf)

@@ -14,7 +14,7 @@ no-store`` unless it says otherwise (none does). Each also gets
 * :func:`arm_policy` for viser's client page (``/arm/{key}/``, an iframe of the
   participant's page: ``frame-ancestors 'self'``). Its code is inline: a loader
   script that unpacks the bundle with WebAssembly and inserts it as an inline
-  module, and our camera script (:data:`asqrl.study.relay.PARTICIPANT_SCRIPT`).
+  module, and our camera script (:data:`asqrl.study.arm.relay.PARTICIPANT_SCRIPT`).
   Each is allowed by its sha256 (viser 1.1.1's pinned in :data:`VISER_SCRIPTS`; a
   test fails if the page as served has any other inline script). The page also needs
   ``'unsafe-eval'`` (which includes ``'wasm-unsafe-eval'``): the loader compiles
@@ -51,7 +51,7 @@ def source_hash(code: str) -> str:
 @functools.cache
 def arm_policy() -> str:
     """The policy of viser's client page (``/arm/{key}/``): viser's code by its pinned hashes, ours by its own."""
-    from ..relay import PARTICIPANT_SCRIPT
+    from ..arm.relay import PARTICIPANT_SCRIPT
 
     ours = PARTICIPANT_SCRIPT.split(">", 1)[1].rsplit("</script>", 1)[0]  # the script element's text
     scripts = " ".join(f"'{h}'" for h in (*VISER_SCRIPTS, source_hash(ours)))

@@ -1,0 +1,246 @@
+"""Dragging the cup: the gizmo's position and tilt, through the chain's IK, move the participant's arm; the
+arm's start pose; where the cup is (at a target or not)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import AsqError
+from ..takes import TakeRules
+from .model import UP, ArmSession
+from .recording import MAX_TAKE_S
+
+#: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`),
+#: unless the study file says otherwise (``[demonstrations] target_tolerance``, which the server hands the view)
+TARGET_TOLERANCE = TakeRules().target_tolerance
+IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
+IK_ROUNDS = 6
+IK_TOLERANCE = 1e-3  # metres
+MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
+DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
+
+log = logging.getLogger("asqrl.study")
+
+
+def _rotation(wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+class Drag:
+    """Dragging the cup and the IK: a part of :class:`~asqrl.study.arm.view.ArmView`."""
+
+    def at_target(self, participant: int) -> str | None:
+        """The target the participant's cup is at: the nearest within :attr:`tolerance` of the tool's
+        position (straight-line distance, height included), or None."""
+        session = self.session(participant)
+        with session.lock:
+            return self._at(session.q)
+
+    def _at(self, q: np.ndarray) -> str | None:
+        targets = self.scene.endpoints.targets
+        if not targets:
+            return None
+        names = list(targets)
+        gap = np.linalg.norm(np.array([targets[n] for n in names], dtype=float) - self._tool(q), axis=1)
+        nearest = int(np.argmin(gap))
+        return names[nearest] if gap[nearest] <= self.tolerance else None
+
+    def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
+        axis = "xyz".index(self.scene.upright)
+        out = q[None]
+        for _ in range(IK_ROUNDS):  # a few iterations at a time: small moves stop early, big jumps get more
+            out, err = self.chain.inverse_kinematics(position[None], out, link=self.scene.tool, axis=axis,
+                                                     direction=up, iterations=IK_ITERATIONS)
+            if err[0] < IK_TOLERANCE:
+                break
+        return out[0]
+
+    def _start_position(self) -> np.ndarray:
+        ends = self.scene.endpoints
+        return np.asarray(ends.start if ends.start is not None else ends.box.mean(axis=1), dtype=float)
+
+    def _start_configuration(self, candidates: int = 32, steps: int = 20) -> np.ndarray:
+        """The arm's pose at the start: of several IK solutions (tool at the start, upright), the one from which
+        dragging the cup straight to every target keeps up best (joint limits stop some of them halfway)."""
+        from ...envs.arm.pool import reach
+
+        start = self._start_position()
+        q, ok = reach(self.chain, self.scene, start[None].repeat(candidates, axis=0), np.random.default_rng(0))
+        if not ok.any():
+            raise AsqError("the arm cannot reach the scene's start position upright")
+        q = q[ok]
+        goals = np.array(list(self.scene.endpoints.targets.values()) or [start], dtype=float)
+        n, m = len(q), len(goals)
+        path_q = np.repeat(q, m, axis=0)
+        goal = np.tile(goals, (n, 1))
+        axis = "xyz".index(self.scene.upright)
+        for s in np.linspace(0, 1, steps + 1)[1:]:
+            path_q, err = self.chain.inverse_kinematics(start + s * (goal - start), path_q, link=self.scene.tool,
+                                                        axis=axis, direction=UP, iterations=IK_ITERATIONS)
+        worst = err.reshape(n, m).max(axis=1)
+        return q[int(np.argmin(worst))]
+
+    def _tool(self, q: np.ndarray) -> np.ndarray:
+        return self.arm.tool_frames(q)[2]
+
+    def _gizmo_wxyz(self, q: np.ndarray) -> np.ndarray:
+        """The gizmo's orientation: its z axis along the cup's up axis, its red and green arrows level and 45
+        degrees either side of the default camera's line of sight, so that from the default view both of its
+        upright planes, with their squares and tilt rings, are seen half open rather than edge on."""
+        back = self._view_axes()[0]
+        yaw = np.arctan2(back[1], back[0]) - np.pi / 4
+        w1, v1 = np.cos(yaw / 2), np.array([0.0, 0.0, np.sin(yaw / 2)])
+        up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
+        axis = np.cross(UP, up)
+        s, c = np.linalg.norm(axis), float(np.dot(UP, up))
+        if s < 1e-9:
+            return np.array([w1, *v1])
+        angle = np.arctan2(s, c)
+        w0, v0 = np.cos(angle / 2), np.sin(angle / 2) * axis / s  # the tilt, after the yaw
+        return np.array([w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))])
+
+    def move(self, participant: int, position, wxyz=None) -> np.ndarray:
+        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``); returns the arm's q."""
+        session = self.session(participant)
+        with session.lock:
+            if session.playing:
+                return session.q
+            axis = "xyz".index(self.scene.upright)
+            up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
+            q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
+            now = time.monotonic() - session.t0
+            if session.recording:  # the take's samples until now are the pose held until now
+                self._hold(session, min(now, MAX_TAKE_S))
+            session.q = q
+            if session.recording and now > MAX_TAKE_S:
+                self._stop(session)
+            self._show(session, q)
+            return q
+
+    def _on_table(self, position: np.ndarray) -> np.ndarray:
+        """Where the cup is asked to go, kept over the table and at most :data:`MAX_LIFT` above it: a handle dragged
+        at a grazing angle can ask for a point metres away, and the arm would swing off after it."""
+        sc = self.scene
+        low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
+        return np.array([*np.clip(position[:2], low, high),
+                         np.clip(position[2], sc.table_top, sc.table_top + MAX_LIFT)])
+
+    def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
+        """A drag of the cup's gizmo (``phase``: viser's start, update or end), on viser's event loop: cheap, it
+        only hands the gizmo's latest pose to :attr:`drags`, which moves the arm when the participant's turn
+        comes (:meth:`_drag_turn`)."""
+        self.drags.submit(session, gizmo, np.array(gizmo.position, dtype=float), np.array(gizmo.wxyz, dtype=float),
+                          phase)
+
+    def _drag_turn(self, turn: Turn) -> None:
+        """One participant's turn on :attr:`drags`: the arm to the latest target; a drag's grab and release are
+        events, once per drag however many starts and ends came."""
+        session = turn.session
+        if turn.began and not session.dragging and self.on_event is not None:
+            self.on_event(session.participant, "grab", "recording" if session.recording else "")
+        session.dragging = session.dragging or turn.began
+        self.move(session.participant, turn.position, turn.wxyz)
+        if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
+            with session.lock:
+                q = session.q
+                turn.gizmo.position, turn.gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+                at = self._at(q)
+            if session.dragging and self.on_event is not None:
+                self.on_event(session.participant, "release", f"at {at}" if at else "")
+            session.dragging = False
+
+
+@dataclass
+class Turn:
+    """What one participant's next turn on a :class:`DragQueue` does: the gizmo's latest pose, and whether a drag
+    began or ended since the last turn."""
+
+    session: ArmSession
+    gizmo: object
+    position: np.ndarray
+    wxyz: np.ndarray
+    began: bool = False
+    ended: bool = False
+
+
+class DragQueue:
+    """The cup's drags, solved by a few threads of our own rather than viser's pool.
+
+    Per participant only the latest gizmo pose is kept (an update replaces the one not yet solved, so a flood
+    of updates costs one IK, not one each), at most one turn per participant runs at a time, and participants
+    wait in one round-robin line, each in it once, so nobody's backlog delays anyone else's drag. :meth:`close`
+    drops what is waiting (never solved) and lets the threads end; they are daemons, so no exit waits on them.
+    """
+
+    def __init__(self, work: Callable[[Turn], None], threads: int = DRAG_THREADS) -> None:
+        self._work = work
+        self._waiting: dict[int, Turn] = {}  # participant -> their next turn
+        self._line: deque[int] = deque()  # participants with a turn waiting and none running, in order
+        self._running: set[int] = set()
+        self._ready = threading.Condition()
+        self._closed = False
+        self.turns = 0  # turns taken (tests and benchmarks read it)
+        self._threads = [threading.Thread(target=self._serve, name=f"asq-drag-{i}", daemon=True)
+                         for i in range(threads)]
+        for thread in self._threads:
+            thread.start()
+
+    def submit(self, session: ArmSession, gizmo, position: np.ndarray, wxyz: np.ndarray, phase: str) -> None:
+        """The gizmo's pose now, in a drag's ``phase`` (start, update or end): the participant's next turn."""
+        who = session.participant
+        with self._ready:
+            if self._closed:
+                return
+            turn = self._waiting.get(who)
+            if turn is None:
+                turn = self._waiting[who] = Turn(session, gizmo, position, wxyz)
+                if who not in self._running:
+                    self._line.append(who)
+                    self._ready.notify()
+            turn.gizmo, turn.position, turn.wxyz = gizmo, position, wxyz
+            if phase == "start":  # a new drag: a release still waiting belongs to the one before, already over
+                turn.began, turn.ended = True, False
+            elif phase == "end":
+                turn.ended = True
+
+    def _serve(self) -> None:
+        while True:
+            with self._ready:
+                while not self._line and not self._closed:
+                    self._ready.wait()
+                if self._closed:
+                    return
+                who = self._line.popleft()
+                turn = self._waiting.pop(who)
+                self._running.add(who)
+            try:
+                self._work(turn)
+            except Exception:  # one participant's failed turn must not stop the drags of everyone else
+                log.exception("3D view: a drag of participant %s", who)
+            finally:
+                with self._ready:
+                    self.turns += 1
+                    self._running.discard(who)
+                    if who in self._waiting and not self._closed:  # more came meanwhile: to the back of the line
+                        self._line.append(who)
+                        self._ready.notify()
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Drop every waiting turn and stop the threads (a turn being solved finishes: one IK, well under 1 s)."""
+        with self._ready:
+            self._closed = True
+            self._waiting.clear()
+            self._line.clear()
+            self._ready.notify_all()
+        for thread in self._threads:
+            thread.join(timeout)
