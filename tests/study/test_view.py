@@ -3,6 +3,7 @@ words on the objects, the cup at a target within the tolerance; and in a real br
 Playwright, 1280×800), the cup taken to a target from the default camera with one drag of its gizmo's plane square,
 the scene saying so, a camera that cannot be dragged under the table, and Reset view bringing the default back."""
 
+import contextlib
 import dataclasses
 import os
 import time
@@ -267,7 +268,7 @@ def test_the_explanation_is_drawn_in_every_tab_and_show_me_plays_the_pair_one_pa
     monkeypatch.setattr("asqrl.study.arm.playback.PAIR_SECONDS", 1.5)
     visual = visual_for(arm_view)
     participant = 998
-    tabs = [SimpleNamespace(client_id=9981, scene=Drawn()), SimpleNamespace(client_id=9982, scene=Drawn())]
+    tabs = [SimpleNamespace(client_id=9981, scene=Drawn(), atomic=contextlib.nullcontext), SimpleNamespace(client_id=9982, scene=Drawn(), atomic=contextlib.nullcontext)]
     session = arm_view.session(participant)
     session.clients[tabs[0].client_id] = (tabs[0], [], SimpleNamespace(position=None, wxyz=None))
     try:
@@ -319,7 +320,7 @@ def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
     participant = 997
     gizmo = SimpleNamespace(visible=True, position=None, wxyz=None)
     session = arm_view.session(participant)
-    session.clients[1] = (SimpleNamespace(client_id=1, scene=Drawn()), [], gizmo)
+    session.clients[1] = (SimpleNamespace(client_id=1, scene=Drawn(), atomic=contextlib.nullcontext), [], gizmo)
     try:
         arm_view.grabbable(participant, False)
         assert not gizmo.visible and not session.grab

@@ -20,10 +20,11 @@ from .recording import MAX_TAKE_S
 #: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`),
 #: unless the study file says otherwise (``[demonstrations] target_tolerance``, which the server hands the view)
 TARGET_TOLERANCE = TakeRules().target_tolerance
-IK_ITERATIONS = 25  # per round, warm-started from the previous configuration
-IK_ROUNDS = 6
+IK_ITERATIONS = 25  # for the start pose's trial drags (a drag itself: Chain.track, warm and bounded)
 IK_TOLERANCE = 1e-3  # metres
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
+SETTLING = 1e-3  # metres: a turn that brought the cup this much nearer its target is followed by another
+SETTLE_TURNS = 20  # at most, for one target (a bounded IK converges in a few; out of reach, it stalls at once)
 DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
 
 log = logging.getLogger("asqrl.study")
@@ -56,14 +57,10 @@ class Drag:
         return names[nearest] if gap[nearest] <= self.tolerance else None
 
     def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
-        axis = "xyz".index(self.scene.upright)
-        out = q[None]
-        for _ in range(IK_ROUNDS):  # a few iterations at a time: small moves stop early, big jumps get more
-            out, err = self.chain.inverse_kinematics(position[None], out, link=self.scene.tool, axis=axis,
-                                                     direction=up, iterations=IK_ITERATIONS)
-            if err[0] < IK_TOLERANCE:
-                break
-        return out[0]
+        """The arm's pose for the cup at ``position`` with its up axis along ``up``: warm from ``q``, stopped once
+        converged, a few steps at most for a target out of reach (:meth:`asqrl.robots.Chain.track`)."""
+        return self.chain.track(q, position, up, link=self.scene.tool, axis="xyz".index(self.scene.upright),
+                                tolerance=IK_TOLERANCE).q
 
     def _start_position(self) -> np.ndarray:
         ends = self.scene.endpoints
@@ -149,7 +146,15 @@ class Drag:
         if turn.began and not session.dragging and self.on_event is not None:
             self.on_event(session.participant, "grab", "recording" if session.recording else "")
         session.dragging = session.dragging or turn.began
+        target = self._on_table(np.asarray(turn.position, dtype=float))
+        before = float(np.linalg.norm(self._tool(session.q) - target))
         self.move(session.participant, turn.position, turn.wxyz)
+        after = float(np.linalg.norm(self._tool(session.q) - target))
+        # the IK is bounded (a few steps a turn), so a far jump (updates coalesced under load) takes a few turns:
+        # the same target again after everyone else's turn, while each gets the cup nearer
+        if after > IK_TOLERANCE and before - after > SETTLING and turn.tries < SETTLE_TURNS \
+                and self.drags.again(turn):
+            return
         if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
@@ -171,6 +176,7 @@ class Turn:
     wxyz: np.ndarray
     began: bool = False
     ended: bool = False
+    tries: int = 0  # turns already taken towards this same target (see :meth:`DragQueue.again`)
 
 
 class DragQueue:
@@ -212,6 +218,24 @@ class DragQueue:
                 turn.began, turn.ended = True, False
             elif phase == "end":
                 turn.ended = True
+
+    def again(self, turn: Turn) -> bool:
+        """Queue ``turn``'s target once more for its participant (its grab is logged already), behind everyone
+        waiting; False where it cannot be: the queue is closed, or a new drag has begun since (whose own turn
+        comes next). A newer pose of the same drag waiting already supersedes it and takes over its release."""
+        who = turn.session.participant
+        with self._ready:
+            if self._closed:
+                return False
+            waiting = self._waiting.get(who)
+            if waiting is not None:
+                if waiting.began:
+                    return False
+                waiting.ended = waiting.ended or turn.ended
+                return True
+            self._waiting[who] = Turn(turn.session, turn.gizmo, turn.position, turn.wxyz, ended=turn.ended,
+                                      tries=turn.tries + 1)
+            return True  # the participant's turn is running: _serve puts them at the back of the line after it
 
     def _serve(self) -> None:
         while True:

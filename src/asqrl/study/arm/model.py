@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ...robots import JointPoses
+
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -36,6 +38,7 @@ class ArmModel:
         self.root = f"{root}/visual"
         self.joints = list(self.urdf.joint_map.values())
         self.frames = [_viser_name_from_frame(scene, j.child, self.root) for j in self.joints]
+        self.local = JointPoses.from_urdf(path, self.urdf.actuated_joint_names)  # the poses, without yourdfpy's state
         self.meshes: list[tuple[str, bytes]] = []
         for link, mesh in scene.geometry.items():
             placed = mesh.copy()  # the geometry's fixed offset from its link, applied once
@@ -43,19 +46,11 @@ class ArmModel:
             buffer = io.BytesIO()
             placed.export(buffer, file_type="glb")
             self.meshes.append((_viser_name_from_frame(scene, link, self.root), buffer.getvalue()))
-        self._lock = threading.Lock()  # yourdfpy keeps one configuration: one pose at a time
 
     def poses(self, q: np.ndarray) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
         """Each joint frame's (wxyz, position) relative to its parent at configuration ``q``."""
-        from viser import transforms
-
-        with self._lock:
-            self.urdf.update_cfg(np.asarray(q, dtype=float))
-            out = []
-            for joint in self.joints:
-                t = self.urdf.get_transform(joint.child, joint.parent)
-                out.append((tuple(transforms.SO3.from_matrix(t[:3, :3]).wxyz), tuple(t[:3, 3])))
-        return out
+        wxyz, xyz = self.local(np.asarray(q, dtype=float))
+        return [(tuple(w), tuple(p)) for w, p in zip(wxyz.tolist(), xyz.tolist())]
 
     def add_to(self, scene, q: np.ndarray) -> list:
         """The arm in one tab's scene at ``q``; returns its joint frames (for :meth:`pose`)."""
@@ -66,11 +61,15 @@ class ArmModel:
             scene.add_glb(name, glb)
         return frames
 
-    @staticmethod
-    def pose(frames: list, poses: list) -> None:
-        """Move one tab's joint frames to ``poses`` (from :meth:`poses`)."""
-        for frame, (wxyz, position) in zip(frames, poses):
-            frame.wxyz, frame.position = wxyz, position
+    def pose(self, frames: list, poses: list) -> None:
+        """Move one tab's joint frames to ``poses`` (from :meth:`poses`): only the values a new q can change
+        (:attr:`JointPoses.turning` and ``sliding``), each of which viser sends as a message of its own."""
+        turning, sliding = self.local.turning, self.local.sliding
+        for k, (frame, (wxyz, position)) in enumerate(zip(frames, poses)):
+            if k in turning:
+                frame.wxyz = wxyz
+            if k in sliding:
+                frame.position = position
 
 
 @dataclass

@@ -9,7 +9,7 @@ import re
 import numpy as np
 
 from .drag import MAX_LIFT
-from .model import ArmModel, ArmSession
+from .model import ArmSession
 
 GIZMO_SCALE = 0.26
 BLUE, GREEN = (40, 110, 220), (30, 170, 70)
@@ -106,10 +106,11 @@ class Scene:
 
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
         poses = self.model.poses(q) if session.clients else []
-        for _, frames, gizmo in list(session.clients.values()):
-            ArmModel.pose(frames, poses)
-            if move_gizmo:
-                gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+        for client, frames, gizmo in list(session.clients.values()):
+            with client.atomic():  # one wake-up of viser's event loop for the arm, not one per frame
+                self.model.pose(frames, poses)
+                if move_gizmo:
+                    gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
         shows = self._shows(q)
         if shows != session.shown:  # the cup arrived at a target or left one, or left the start or came back
             for tab in list(session.marks.values()):
