@@ -15,11 +15,11 @@ pytest.importorskip("viser")
 
 import httpx  # noqa: E402
 from study_helpers import gizmo_message, open_view  # noqa: E402
-from test_server import free_port, serve, wait_up  # noqa: E402
+from test_server import SERVE_TOKEN, free_port, serve, wait_up  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
 
-ADMIN = {"X-Admin-Token": "admin-secret"}
+ADMIN = {"X-Admin-Token": SERVE_TOKEN}
 
 
 def test_sigterm_after_a_flood_stops_the_server_within_5_s_and_keeps_what_it_acknowledged(tmp_path):

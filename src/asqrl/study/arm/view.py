@@ -87,7 +87,23 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         """Stop the 3D view at once: waiting drags are dropped, and so is work queued on viser's thread pool
         (viser 1.1.1 shuts its pool down without cancelling it, and Python's exit would then run it all)."""
         self.drags.close()
-        self.server._thread_executor.shutdown(wait=False, cancel_futures=True)
+        pool = self.server._thread_executor
+        _cancel_queued(pool)  # before stop(): its teardown still hands the tabs' disconnects to this pool
         with contextlib.redirect_stdout(io.StringIO()):
             self.server.stop()
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _cancel_queued(pool) -> None:
+    """Cancel the work waiting in a ``ThreadPoolExecutor``'s queue (what ``shutdown(cancel_futures=True)`` does)
+    and leave the pool open for what comes next."""
+    import queue
+
+    while True:
+        try:
+            item = pool._work_queue.get_nowait()
+        except queue.Empty:
+            return
+        if item is not None:
+            item.future.cancel()
 
