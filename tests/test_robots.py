@@ -301,13 +301,26 @@ def test_forward_kinematics_of_a_few_poses_matches_the_batched_path(case, odd_ur
     path, tip = CASES[case] if case != "odd" else (odd_urdf, None)
     chain = Chain.from_urdf(path, tip)
     q = random_q(chain, robots.SMALL_BATCH + 8, seed=11)
-    pos, rot = chain.forward_kinematics(q)  # above SMALL_BATCH: the column blocks
-    for rows in (q[0], q[:1], q[:5].reshape(5, 1, chain.dof)):
-        few_pos, few_rot = chain.forward_kinematics(rows)
-        n = rows.reshape(-1, chain.dof).shape[0]
-        assert few_pos.shape == rows.shape[:-1] + pos.shape[1:] and few_rot.shape == rows.shape[:-1] + rot.shape[1:]
-        assert np.abs(few_pos.reshape(n, *pos.shape[1:]) - pos[:n]).max() < 1e-12
-        assert np.abs(few_rot.reshape(n, *rot.shape[1:]) - rot[:n]).max() < 1e-12
+    pos, rot = chain.forward_kinematics(q)  # the column blocks
+    for n in (1, 5, robots.SMALL_BATCH):
+        few_pos, few_rot = chain._few_frames(q[:n])  # what Chain.track takes for a few poses
+        assert few_pos.shape == (n, *pos.shape[1:]) and few_rot.shape == (n, *rot.shape[1:])
+        assert np.abs(few_pos - pos[:n]).max() < 1e-12
+        assert np.abs(few_rot - rot[:n]).max() < 1e-12
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_forward_kinematics_has_the_same_bits_whatever_the_batch(case):
+    """A pool's features, a recording's and a simulated demonstration's come from the same configurations in
+    batches of every size: one row's frames must not depend on the rows beside it (a study's served rewards are
+    checked against the analysis's pool by a hash of its features)."""
+    path, tip = CASES[case]
+    chain = Chain.from_urdf(path, tip)
+    q = random_q(chain, 80, seed=12)
+    pos, rot = chain.forward_kinematics(q)
+    for begin, end in ((0, 1), (3, 8), (0, 40)):
+        part_pos, part_rot = chain.forward_kinematics(q[begin:end])
+        assert np.array_equal(part_pos, pos[begin:end]) and np.array_equal(part_rot, rot[begin:end])
 
 
 @pytest.mark.parametrize("urdf", [FR3, JACO_URDF], ids=["fr3", "jaco (continuous joints)"])
@@ -368,7 +381,7 @@ def test_track_called_again_from_where_it_ended_reuses_those_frames_and_answers_
     fresh = Chain.from_urdf(FR3, "cup")
     calls = []
     evaluate = Chain._joint_axes
-    monkeypatch.setattr(Chain, "_joint_axes", lambda self, q: calls.append(len(q)) or evaluate(self, q))
+    monkeypatch.setattr(Chain, "_joint_axes", lambda self, q, few=False: calls.append(len(q)) or evaluate(self, q, few))
     fr3._tracked.clear()
     for k, (target, up) in enumerate(zip(targets, aim)):
         before = len(calls)

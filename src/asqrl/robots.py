@@ -39,7 +39,8 @@ from .errors import AsqError
 
 JOINT_KINDS = ("revolute", "continuous", "prismatic", "fixed")
 MOVABLE = ("revolute", "continuous", "prismatic")
-#: up to this many configurations, :meth:`Chain.forward_kinematics` takes plain 3×3 products (measured: the two cost the same near 64 on the FR3)
+#: up to this many configurations, :meth:`Chain.track` takes plain 3×3 products for its forward kinematics (measured:
+#: the two cost the same near 64 on the FR3)
 SMALL_BATCH = 32
 #: how many poses :meth:`Chain.track` remembers the frames of (one per dragged arm; forgotten all at once when full)
 TRACKED_POSES = 1024
@@ -293,9 +294,6 @@ class Chain:
         flat = q.reshape(-1, self.dof).T  # (dof, n)
         n = flat.shape[1]
         count = len(self.joints)
-        if n <= SMALL_BATCH:
-            pos, rot = self._few_frames(flat.T)
-            return pos.reshape(lead + (count, 3)), rot.reshape(lead + (count, 3, 3))
         pos = np.empty((count, 3, n))
         rot = np.empty((count, 3, 3, n))  # frame, column, row, configuration
         cols = [np.zeros((3, n)) for _ in range(3)]
@@ -357,9 +355,14 @@ class Chain:
             raise AsqError(f"link {link!r} is not on the chain; its links: {', '.join(self.link_names)}")
         return self.link_names.index(link)
 
-    def _joint_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """World axes (N, dof, 3) and origins (N, dof, 3) of the movable joints, and the FK of ``q``."""
-        pos, rot = self.forward_kinematics(q)
+    def _joint_axes(self, q: np.ndarray, few: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """World axes (N, dof, 3) and origins (N, dof, 3) of the movable joints, and the FK of ``q`` (N, dof).
+
+        ``few``: up to :data:`SMALL_BATCH` rows take plain 3×3 products (:meth:`_few_frames`), faster for a dragged
+        arm's one pose; they agree with :meth:`forward_kinematics` to about 1e-15, not bit for bit, so only
+        :meth:`track` asks for them: pools, features and the IK of recordings keep the one path whatever their
+        batch size, and with it their bits."""
+        pos, rot = self._few_frames(q) if few and len(q) <= SMALL_BATCH else self.forward_kinematics(q)
         frames, local = self._movable_frames, self._local_axes
         if local is None:
             axes = rot[:, frames][..., 2]  # the common case: every axis is its frame's z
@@ -565,7 +568,8 @@ class Chain:
         # one pose tracked call after call starts where the last call ended: its frames are known already
         known = self._tracked.get(start.tobytes()) if m == 1 else None
         for done_steps in range(max_iterations + 1):
-            axes, origins, pos, rot = known if known is not None and done_steps == 0 else self._joint_axes(moving)
+            axes, origins, pos, rot = (known if known is not None and done_steps == 0
+                                       else self._joint_axes(moving, few=True))
             if m == 1:
                 last = (moving, axes, origins, pos, rot)
             tool = pos[:, target]
