@@ -103,18 +103,19 @@ def test_malformed_messages_of_allowed_types_are_dropped_before_viser(live, reac
     assert not set(bad) & set(arrived)
 
 
-def test_a_flood_becomes_only_so_many_frames_in_viser(live, reached):
+def test_a_participants_updates_reach_viser_at_most_so_many_a_second_and_the_last_still_comes(live, reached):
     url, _, _, env = live
     _, path = join(url)
     ends = env.arm.scene.endpoints
-    points = np.linspace(ends.start, ends.targets["D"], 3000)
+    points = np.linspace(ends.start, ends.targets["D"], 600)
 
     async def run():
         ws, owner = await open_view(url, path)
         before = len(reached)
         start = time.monotonic()
-        for p in points:
+        for p in points:  # 300 a second: more than the budget, less than a tab may send before it is closed
             await ws.send(gizmo_message(owner, p))
+            await asyncio.sleep(1 / 300)
         await ws.send(gizmo_message(owner, phase="end"))  # the drag's end: its last update is sent first
         seconds = time.monotonic() - start
         await asyncio.sleep(0.5)
@@ -122,12 +123,96 @@ def test_a_flood_becomes_only_so_many_frames_in_viser(live, reached):
         return seconds, reached[before:]
 
     seconds, arrived = asyncio.run(run())
-    from asqrl.study.arm.relay import RATE
+    from asqrl.study.arm.relay import UPDATE_RATE
 
-    assert len(arrived) <= RATE * (seconds + 1) + 5, (len(arrived), seconds)  # a bucket of RATE a second
+    assert len(arrived) <= UPDATE_RATE * (seconds + 1) + 5, (len(arrived), seconds)  # a bucket of UPDATE_RATE
     last, end = (msgspec.msgpack.decode(f) for f in arrived[-2:])
-    assert end["type"] == "TransformControlsDragEndMessage"  # the latest update, dropped for the rate, still came
+    assert end["type"] == "TransformControlsDragEndMessage"  # the latest update, held back for the rate, still came
     assert last["type"] == "TransformControlsUpdateMessage" and np.allclose(last["position"], points[-1])
+
+
+def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reached):
+    """Three tabs of one participant (the most they may have) share one budget: three times as many tabs is not
+    three times as many updates in viser."""
+    url, _, _, env = live
+    _, path = join(url)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["C"], 200)
+
+    async def run():
+        tabs = [await open_view(url, path) for _ in range(3)]
+        before = len(reached)
+        start = time.monotonic()
+        for p in points:  # each tab 200 a second
+            for ws, owner in tabs:
+                await ws.send(gizmo_message(owner, p))
+            await asyncio.sleep(1 / 200)
+        seconds = time.monotonic() - start
+        await asyncio.sleep(0.3)
+        for ws, _ in tabs:
+            await ws.close()
+        return seconds, reached[before:]
+
+    seconds, arrived = asyncio.run(run())
+    from asqrl.study.arm.relay import UPDATE_RATE
+
+    updates = [f for f in arrived if msgspec.msgpack.decode(f)["type"] == "TransformControlsUpdateMessage"]
+    assert len(updates) <= UPDATE_RATE * (seconds + 1) + 10, (len(updates), seconds)
+
+
+def test_a_tab_that_floods_or_sends_what_no_page_sends_is_closed(live):
+    url, view, _, env = live
+    _, path = join(url)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["D"], 3000)
+    junk = msgspec.msgpack.encode(_messages.ShareUrlRequest().as_serializable_dict())
+
+    async def closed_by(frames) -> int | None:
+        ws, owner = await open_view(url, path)
+        try:
+            for frame in frames(owner):
+                await ws.send(frame)
+            await asyncio.wait_for(ws.wait_closed(), 5)
+        except websockets.exceptions.ConnectionClosed:
+            pass
+        except asyncio.TimeoutError:
+            await ws.close()
+            return None
+        return ws.close_code
+
+    flood = asyncio.run(closed_by(lambda owner: (gizmo_message(owner, p) for p in points)))  # in one burst
+    garbage = asyncio.run(closed_by(lambda owner: [junk] * 200))
+    assert flood == 1008 and garbage == 1008, (flood, garbage)
+
+
+def test_a_revoked_keys_sockets_close_at_once_even_idle(live):
+    """Another tab taking over (a fresh X-Tab) revokes the view's key: the old key's sockets close then, not at
+    their next frame, so rotating tabs cannot pile up open sockets."""
+    url, _, _, _ = live
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+
+    def view_for(tab: str) -> str:
+        return httpx.post(f"{url}/api/arm", headers={"X-Token": info["token"], "X-Tab": tab}).json()["view"]
+
+    async def drained(ws) -> None:  # what the server still sends, until it closes the socket
+        try:
+            while True:
+                await ws.recv()
+        except websockets.exceptions.ConnectionClosed:
+            return
+
+    async def run():
+        old = [(await open_view(url, view_for("tab-a")))[0] for _ in range(3)]
+        fresh = view_for("tab-b")  # takes over: tab-a's key is revoked
+        started = time.monotonic()
+        for ws in old:  # idle (no frame sent), and closed all the same
+            await asyncio.wait_for(drained(ws), 5)
+        waited = time.monotonic() - started
+        ws, _ = await open_view(url, fresh)  # and their places are free again
+        await ws.close()
+        return waited
+
+    assert asyncio.run(run()) < 3.0
 
 
 def test_a_take_is_sampled_at_a_fixed_rate_from_the_latest_solved_pose(live):

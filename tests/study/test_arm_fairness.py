@@ -70,8 +70,9 @@ def test_a_flood_of_drag_starts_writes_one_grab_and_delays_no_new_tab(live):
 
     async def run():
         ws, owner = await open_view(url, path)
-        for _ in range(2000):
+        for _ in range(600):  # 300 a second: under the rate at which the relay closes a tab as no page
             await ws.send(gizmo_message(owner, phase="start"))
+            await asyncio.sleep(1 / 300)
         start = time.monotonic()
         newcomer, _ = await open_view(url, newcomer_path, seconds=10.0)  # a new tab gets its scene meanwhile
         scene_s = time.monotonic() - start

@@ -210,8 +210,8 @@ def test_a_reissued_link_takes_the_arm_from_whoever_held_the_old_one(live):
             reply = await asyncio.to_thread(httpx.post, f"{url}/api/admin/participants/{participant}/link",
                                             headers=ADMIN)
             assert reply.status_code == 200
-            await old_tab.send(camera(0.2))  # the relay checks the key at every frame
-            with pytest.raises(websockets.exceptions.ConnectionClosed):
+            with pytest.raises(websockets.exceptions.ConnectionClosed):  # closed at once, or at its next frame
+                await old_tab.send(camera(0.2))
                 for _ in range(200):
                     await asyncio.wait_for(old_tab.recv(), 5)
         assert await asyncio.to_thread(wait_for, lambda: not view.session(participant).clients, 5)

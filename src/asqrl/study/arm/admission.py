@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import secrets
 import time
+from collections.abc import Callable
 
 from .model import ArmSession
 from .relay import MAX_SOCKETS, RELAY_HEADER
@@ -38,13 +39,17 @@ class Admission:
             return key in self._keys
 
     def revoke(self, participant: int) -> None:
-        """The participant's link was re-issued: their view's key stops working and every tab on it is closed
-        by the relay at its next frame; the next :meth:`key_for` is a fresh one."""
+        """The participant's link was re-issued, or another tab took over: their view's key stops working, every
+        tab relayed on it is closed now (idle or not), and the next :meth:`key_for` is a fresh one."""
         with self._lock:
-            for key in [k for k, who in self._keys.items() if who == participant]:
+            revoked = {k for k, who in self._keys.items() if who == participant}
+            for key in revoked:
                 del self._keys[key]
-            for secret in [s for s, who in self._admitted.items() if who == participant]:
+            for secret in [s for s, (who, _) in self._admitted.items() if who == participant]:
                 del self._admitted[secret]
+            stops = [stop for key, stop in self._sockets.get(participant, {}).values() if key in revoked]
+        for stop in stops:
+            stop()
 
     def session(self, participant: int) -> ArmSession:
         with self._lock:
@@ -83,21 +88,26 @@ class Admission:
         with session.lock:
             return tab is None or session.tab in (None, tab)
 
-    def enter(self, key: str) -> bool:
-        """A tab's websocket on view ``key`` is to be relayed: True if fewer than
-        :data:`~asqrl.study.arm.relay.MAX_SOCKETS` are already (it is counted until :meth:`leave`), else False."""
+    def enter(self, participant: int, key: str, stop: Callable[[], None]) -> object | None:
+        """A tab's websocket on the participant's view ``key`` is to be relayed: a ticket for :meth:`leave` if
+        fewer than :data:`~asqrl.study.arm.relay.MAX_SOCKETS` of the participant's are already, whatever their
+        keys (a fresh key a tab does not make room: the old key's sockets close when it is revoked), else None.
+        ``stop`` is called, from any thread, when ``key`` is revoked."""
         with self._lock:
-            if self._sockets.get(key, 0) >= MAX_SOCKETS:
-                return False
-            self._sockets[key] = self._sockets.get(key, 0) + 1
-            return True
+            open_now = self._sockets.setdefault(participant, {})
+            if len(open_now) >= MAX_SOCKETS:
+                return None
+            ticket = object()
+            open_now[ticket] = (key, stop)
+            return ticket
 
-    def leave(self, key: str) -> None:
+    def leave(self, participant: int, ticket: object) -> None:
         """A websocket counted by :meth:`enter` has ended."""
         with self._lock:
-            left = self._sockets.pop(key, 1) - 1
-            if left > 0:
-                self._sockets[key] = left
+            open_now = self._sockets.get(participant, {})
+            open_now.pop(ticket, None)
+            if not open_now:
+                self._sockets.pop(participant, None)
 
     def forget(self, secret: str) -> None:
         """The relay's connection has ended: its secret admits nobody any more."""

@@ -113,6 +113,8 @@ class Drag:
             if session.playing:
                 return session.q
             axis = "xyz".index(self.scene.upright)
+            if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): keep the cup's tilt
+                wxyz = None
             up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
             q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
             now = time.monotonic() - session.t0

@@ -17,15 +17,22 @@ people:
   tunnel from viser's public share service to its 127.0.0.1 port. The relay reads
   each message's type and forwards only :data:`ALLOWED` (the camera and the cup's
   gizmo); everything else is dropped and logged once per type.
-* **Only well-formed messages, and only so many.** An allowed message must match
-  its schema (:data:`SCHEMAS`: viser 1.1.1's fields and types, finite numbers),
-  or it is dropped before viser, whose decoder would log a traceback for it. A tab
-  may send :data:`RATE` frames a second (with a burst of as many), and
-  :data:`DRAG_RATE` drag starts and ends; the excess is dropped, so a flood never
-  becomes a task per frame in viser. The latest gizmo update dropped is sent just
-  before the drag's end, so the cup ends where it was let go.
-* **A few sockets per view.** At most :data:`MAX_SOCKETS` tabs of one view key are
-  relayed at once (the driving tab and a reload or two); one more is refused.
+* **Only well-formed messages, and only so many, per participant.** An allowed
+  message must match its schema (:data:`SCHEMAS`: viser 1.1.1's fields and types,
+  finite numbers, a quaternion that is not zero), or it is dropped before viser,
+  whose decoder would log a traceback for it. Whatever number of tabs they have
+  open, a participant's gizmo updates reach viser at most :data:`UPDATE_RATE` a
+  second, their camera at most :data:`CAMERA_RATE` and their drag starts and ends
+  :data:`DRAG_RATE`: only the latest pose matters, so one held back is sent when
+  the budget allows, and always before its drag's end (the cup ends where it was let
+  go). A tab that sends more than :data:`FRAME_LIMIT` frames a second of any kind,
+  or more than a few that are dropped as not the page's, is no page: it is closed
+  (1008). The relay yields to the event loop every few frames, so a tab's queue of
+  frames never holds the server.
+* **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
+  tabs are relayed at once, whatever their view keys (the driving tab and a reload
+  or two); one more is refused. When a key is revoked (the link re-issued, or another
+  tab took over), the sockets on it are closed at once.
 """
 
 from __future__ import annotations
@@ -53,11 +60,19 @@ ALLOWED = frozenset({
 #: the header in which the relay presents a connection's secret to viser
 RELAY_HEADER = "X-Asq-Relay"
 MAX_FRAME = 64 * 1024  # bytes: the largest allowed message (a camera update) is about 300
-#: frames a second one tab may send of the camera and gizmo updates (and a burst of as many): a hand dragging the
-#: cup on a 120 Hz display sends about 120 updates a second, and viser's client throttles its camera
-RATE = 240.0
+#: a participant's gizmo updates a second that reach viser (a burst of as many), over all their tabs: the IK takes
+#: the latest pose only, and a take is sampled at 30 Hz, so more than a 60 Hz screen's would change nothing
+UPDATE_RATE = 60.0
+CAMERA_RATE = 30.0  # a participant's camera updates a second that reach viser (only the latest matters)
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
-MAX_SOCKETS = 3  # relayed at once per view key: the driving tab and a reload or two whose old socket lingers
+#: frames a second of any kind (a burst of twice as many) past which a tab is closed: a page on a 120 Hz screen,
+#: dragging and orbiting at once, sends under 250
+FRAME_LIMIT = 400.0
+JUNK_LIMIT = 200  # frames dropped as not the page's (a burst; 5 a second after it) past which a tab is closed
+MAX_SOCKETS = 3  # relayed at once per participant: the driving tab and a reload or two whose old socket lingers
+YIELD_EVERY = 16  # frames taken in before the relay lets the event loop run others
+LANES = {"TransformControlsUpdateMessage": "update", "ViewerCameraMessage": "camera",
+         "TransformControlsDragStartMessage": "drag", "TransformControlsDragEndMessage": "drag"}
 _logged: set[str] = set()
 
 Float3 = tuple[float, float, float]
@@ -125,7 +140,12 @@ def allowed(frame: bytes | str | None) -> str | None:
         return None
     values = [getattr(message, name) for name in message.__struct_fields__]
     numbers = [x for v in values for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, (int, float))]
-    return message.__struct_config__.tag if all(math.isfinite(x) for x in numbers) else None
+    if not all(math.isfinite(x) for x in numbers):
+        return None
+    wxyz = getattr(message, "wxyz", None)
+    if wxyz is not None and sum(x * x for x in wxyz) < 1e-6:  # no rotation: the IK would divide by zero
+        return None
+    return message.__struct_config__.tag
 
 
 def _drop(kind: str | None, why: str = "not on the allow-list") -> None:
@@ -151,20 +171,37 @@ class _Bucket:
         return True
 
 
+def _budget(view, participant: int) -> dict[str, _Bucket]:
+    """The participant's budgets, shared by all their tabs (every relay runs on the server's one event loop)."""
+    session = view.session(participant)
+    if not session.inbound:
+        session.inbound.update(update=_Bucket(UPDATE_RATE, UPDATE_RATE), camera=_Bucket(CAMERA_RATE, CAMERA_RATE),
+                               drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE))
+    return session.inbound
+
+
 async def relay(socket, view, participant: int, key: str) -> None:
     """Relay one browser tab (a Starlette ``WebSocket``, not yet accepted, that came with the participant's view
-    ``key``) to ``view``'s viser server, until either side closes or the key is revoked."""
+    ``key``) to ``view``'s viser server, until either side closes, the key is revoked or the tab sends what no
+    page does."""
     import websockets
     from starlette.websockets import WebSocketDisconnect
 
     requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
-    if not view.enter(key):  # as many tabs of this view as may be relayed at once are already
-        _drop("a websocket", f"more than {MAX_SOCKETS} at once on one view")
+    loop = asyncio.get_running_loop()
+    revoked = asyncio.Event()
+    ticket = view.enter(participant, key, lambda: loop.call_soon_threadsafe(revoked.set))
+    if ticket is None:  # as many of this participant's tabs as may be relayed at once are already
+        _drop("a websocket", f"more than {MAX_SOCKETS} at once for one participant")
         await socket.close(code=1008)
         return
     secret = view.admit(participant, key)
     upstream = None
     tasks: list[asyncio.Task] = []
+    verdict: list[str] = []  # why the relay closes this tab, when it is the tab's doing
+    budget = _budget(view, participant)
+    held: dict[str, bytes] = {}  # lane -> the latest frame held back for its budget, sent when the budget allows
+    waiting = asyncio.Event()
 
     async def to_browser() -> None:
         async for message in upstream:
@@ -176,51 +213,78 @@ async def relay(socket, view, participant: int, key: str) -> None:
                 await socket.send_text(message)
 
     async def to_viser() -> None:
-        frames, drags = _Bucket(RATE, RATE), _Bucket(DRAG_RATE, 2 * DRAG_RATE)
-        held = None  # the latest gizmo update dropped for the rate, sent before its drag's end
+        frames, junk = _Bucket(FRAME_LIMIT, 2 * FRAME_LIMIT), _Bucket(5.0, JUNK_LIMIT)
+        taken = 0
         while True:
             message = await socket.receive()
             if message["type"] == "websocket.disconnect" or not view.holds(key):
+                return
+            taken += 1
+            if taken % YIELD_EVERY == 0:  # frames already queued are taken without a pause: let others run
+                await asyncio.sleep(0)
+            if not frames.take():
+                verdict.append(f"more than {FRAME_LIMIT:.0f} frames a second")
                 return
             frame = message.get("bytes")
             kind = allowed(frame)
             if kind is None:
                 kind = message_type(frame)  # only to say what was dropped
                 _drop(kind, "not its schema" if kind in ALLOWED else "not on the allow-list")
-            elif kind in ("TransformControlsDragStartMessage", "TransformControlsDragEndMessage"):
-                if not drags.take():
+                if not junk.take():
+                    verdict.append("too many messages that are not the page's")
+                    return
+                continue
+            lane = LANES[kind]
+            if lane == "drag":
+                if not budget["drag"].take():
                     _drop(kind, "too many a second")
                     continue
-                if held is not None and kind == "TransformControlsDragEndMessage":
-                    await upstream.send(held)
-                held = None
+                last = held.pop("update", None)  # an update held from before: it belongs before a drag's end
+                if last is not None and kind == "TransformControlsDragEndMessage":
+                    await upstream.send(last)
                 await upstream.send(frame)
-            elif frames.take():
-                if kind == "TransformControlsUpdateMessage":
-                    held = None
+            elif budget[lane].take():
+                held.pop(lane, None)
                 await upstream.send(frame)
-            elif kind == "TransformControlsUpdateMessage":
-                held = frame
+            else:
+                held[lane] = frame
+                waiting.set()
+
+    async def send_held() -> None:
+        """What :func:`to_viser` held back for the budget, the latest of each lane, sent as the budget allows."""
+        while True:
+            await waiting.wait()
+            waiting.clear()
+            while held:
+                await asyncio.sleep(1.0 / UPDATE_RATE)
+                for lane in list(held):
+                    if budget[lane].take():
+                        frame = held.pop(lane, None)
+                        if frame is not None:
+                            await upstream.send(frame)
 
     try:
         upstream = await websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=requested or None,
                                             additional_headers={RELAY_HEADER: secret}, max_size=None,
                                             compression=None, open_timeout=10)
         await socket.accept(subprotocol=upstream.subprotocol)
-        tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
+        tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser()),
+                 asyncio.create_task(send_held()), asyncio.create_task(revoked.wait())]
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException, WebSocketDisconnect):
         pass
     finally:
-        view.leave(key)
+        view.leave(participant, ticket)
         view.forget(secret)
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         if upstream is not None:
             await upstream.close()
+        if verdict:
+            _drop("a websocket", f"closed: {verdict[0]}")
         try:
-            await socket.close()
+            await socket.close(code=1008 if verdict else 1000)
         except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
             pass
 

@@ -68,7 +68,8 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self._lock = threading.RLock()
         self._admitted: dict[str, tuple[int, str]] = {}  # relay secret -> (participant, view key), used once
         self._client_keys: dict[int, str] = {}  # viser client id -> the view key its tab came with
-        self._sockets: dict[str, int] = {}  # view key -> its websockets being relayed now
+        #: participant -> {ticket: (view key, stop)}: their websockets being relayed now (see :meth:`enter`)
+        self._sockets: dict[int, dict] = {}
         #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
         self.on_event = None
         self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
