@@ -213,6 +213,112 @@ def test_a_connection_that_sends_no_complete_head_is_closed_after_the_timeout(tm
     assert protocol.head_timeout == 10 and protocol.per_address == 200
 
 
+def quick_bodies(monkeypatch, body_timeout: float = 0.5, body_idle: float = 0.5) -> None:
+    """Make :func:`running` serve with short body deadlines (its own arguments do not reach them)."""
+    import functools
+
+    from asqrl.study import server
+
+    monkeypatch.setattr(server, "_uvicorn_options", functools.partial(
+        _uvicorn_options, body_timeout=body_timeout, body_idle=body_idle))
+
+
+def closed_within(sock: socket.socket, seconds: float) -> bytes:
+    """What the server sends until it closes ``sock``, which must happen within ``seconds``."""
+    started = time.monotonic()
+    reply = read_all(sock, seconds)
+    assert time.monotonic() - started < seconds
+    return reply
+
+
+def test_a_participant_body_that_trickles_is_closed_after_the_timeout(tmp_path, arm, monkeypatch):
+    """With a 0.5 s body deadline: a participant's 60-byte JSON body sent a byte every 0.1 s gets a 408 and is
+    closed after about 0.5 s (before: open as long as the bytes keep coming), while another connection's request
+    is answered meanwhile; a body sent at once is not affected. The defaults are 10 s, 20 s and 16 KB."""
+    quick_bodies(monkeypatch)
+    app, store = make_app(tmp_path, arm)
+    body = b'{"token": "' + b"x" * 40 + b'", "n": 1}'
+    head = (f"POST /api/session HTTP/1.1\r\nHost: study\r\nConnection: close\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n").encode()
+    try:
+        with running(app, head_timeout=30) as url:
+            with connect(url) as slow:
+                slow.sendall(head)
+                started, reply = time.monotonic(), b""
+                slow.settimeout(0.1)
+                for byte in body:
+                    try:
+                        slow.sendall(bytes([byte]))
+                        if chunk := slow.recv(65536):
+                            reply += chunk
+                            continue
+                        break  # closed
+                    except TimeoutError:
+                        assert ask(url).startswith(b"HTTP/1.1 200")  # another connection is served meanwhile
+                        continue
+                    except OSError:
+                        break
+                reply += read_all(slow, 3.0)
+                took = time.monotonic() - started
+                assert reply.startswith(b"HTTP/1.1 408") and b"connection: close" in reply.lower(), reply[:200]
+                assert 0.4 < took < 3, took
+            with connect(url) as whole:  # the same request sent at once: answered (whatever the app says)
+                whole.sendall(head + body)
+                assert not read_all(whole, 5.0).startswith(b"HTTP/1.1 408")
+    finally:
+        store.close()
+    protocol = _uvicorn_options(app)[1]["http"]
+    assert (protocol.body_timeout, protocol.body_idle, protocol.head_max) == (10, 20, 16 * 1024)
+    from asqrl.study.connections import SMALL_BODY
+    from asqrl.study.routes.guards import MAX_ANSWER_BODY
+
+    assert SMALL_BODY == MAX_ANSWER_BODY
+
+
+def test_an_admin_upload_that_keeps_flowing_is_not_cut(tmp_path, arm, monkeypatch):
+    """Deadlines of 0.5 s: an admin's 1 MB body, 70 KB at once and then 2 KB every 0.1 s, is still open after
+    2 s (four times the deadline); once it stops, it is closed about 0.5 s later."""
+    quick_bodies(monkeypatch)
+    app, store = make_app(tmp_path, arm)
+    head = (b"POST /api/admin/participants/1/demonstration HTTP/1.1\r\nHost: study\r\nX-Admin-Token: "
+            b"admin-secret\r\nContent-Type: application/json\r\nContent-Length: 1000000\r\n\r\n")
+    try:
+        with running(app, head_timeout=30) as url:
+            with connect(url) as upload:
+                upload.sendall(head + b"[" + b" " * 70_000)
+                started = time.monotonic()
+                while time.monotonic() - started < 2.0:
+                    time.sleep(0.1)
+                    upload.sendall(b" " * 2000)  # a reset or a broken pipe here: cut while flowing
+                upload.settimeout(0.05)
+                with pytest.raises(TimeoutError):
+                    upload.recv(100)  # nothing said, nothing closed
+                reply = closed_within(upload, 3.0)  # stopped: no data for 0.5 s
+                assert reply.startswith(b"HTTP/1.1 408"), reply[:200]
+    finally:
+        store.close()
+
+
+def test_a_request_head_over_16_kb_is_refused(tmp_path, arm):
+    """A 100 KB header sent at once is a 431 and the connection closed, before the app sees it (before: it was
+    answered); an incomplete head sent a kilobyte at a time is a 431 once it is over 16 KB; a 15 KB head is
+    still served."""
+    app, store = make_app(tmp_path, arm)
+    big = "X-Big: " + "y" * 100_000 + "\r\n"
+    try:
+        with running(app) as url:
+            assert ask(url, headers=big).startswith(b"HTTP/1.1 431")
+            with connect(url) as sock:  # an incomplete head: refused once over 16 KB, not buffered on
+                data = f"GET /api/ready HTTP/1.1\r\nHost: study\r\n{big}".encode()
+                for i in range(0, 17_000, 1000):
+                    sock.sendall(data[i:i + 1000])
+                    time.sleep(0.01)
+                assert closed_within(sock, 3.0).startswith(b"HTTP/1.1 431")
+            assert ask(url, headers="X-Big: " + "y" * 15_000 + "\r\n").startswith(b"HTTP/1.1 200")
+    finally:
+        store.close()
+
+
 def refused(url: str) -> bool:
     """Whether a request from 127.0.0.1 gets no answer at all: the connection reset or closed at once."""
     try:

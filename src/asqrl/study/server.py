@@ -169,16 +169,25 @@ class BehindProxy:
 
 
 def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str = "",
-                     head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS) -> tuple[object, dict]:
+                     head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS,
+                     body_timeout: float | None = None, body_idle: float | None = None) -> tuple[object, dict]:
     """The app and uvicorn's options for :func:`running` and :func:`serve`: forwarded headers are trusted from
     ``forwarded_allow_ips`` only (by default from nobody, not even 127.0.0.1), the access log is off, and the
     connections are bounded (:func:`asqrl.study.connections.guarded_protocol`: a request head within
-    ``head_timeout`` seconds, at most ``per_address`` connections per client address)."""
+    ``head_timeout`` seconds and of at most 16 KB, a body's first 64 KB within ``body_timeout`` seconds of its
+    head and no ``body_idle`` seconds without data after (None: the defaults, 10 and 20), at most
+    ``per_address`` connections per client address)."""
+    from .connections import BODY_IDLE, BODY_TIMEOUT
+
+    body_timeout = BODY_TIMEOUT if body_timeout is None else body_timeout
+    body_idle = BODY_IDLE if body_idle is None else body_idle
+
     trusted = trusted_proxies(forwarded_allow_ips) if forwarded_allow_ips else ""
     if trusted:
         app = BehindProxy(app, trusted, per_address)
     return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
-                 "access_log": False, "http": guarded_protocol(head_timeout, per_address, trusted)}
+                 "access_log": False,
+                 "http": guarded_protocol(head_timeout, per_address, trusted, body_timeout, body_idle)}
 
 
 @contextmanager
