@@ -189,6 +189,14 @@ def test_serve_refuses_an_admin_token_under_16_characters_in_one_line(tmp_path, 
     assert not served and not (tmp_path / "s.sqlite").exists()
 
 
+@pytest.mark.parametrize("token", ["a" * 32, " " * 32, "abababababababababab"])
+def test_serve_refuses_a_long_admin_token_of_few_different_characters(tmp_path, monkeypatch, capsys, token):
+    code, said, served = serve_until_started(tmp_path, monkeypatch, capsys, "--admin-token", token)
+    assert code == 2 and said.err.startswith("asq: error: the admin token") and said.err.count("\n") == 1
+    assert "different characters, fewer than 8" in said.err and token not in said.err + said.out
+    assert not served and not (tmp_path / "s.sqlite").exists()
+
+
 def test_serve_prints_the_experimenters_link_with_the_token_it_made(tmp_path, monkeypatch, capsys):
     code, said, served = serve_until_started(tmp_path, monkeypatch, capsys)
     assert code == 0 and served

@@ -13,6 +13,7 @@ from . import study_analysis
 from .arguments import int_at_least
 
 MIN_ADMIN_TOKEN = 16  # characters: `serve` refuses a shorter admin token (the library and its tests take any)
+MIN_ADMIN_DISTINCT = 8  # different characters in it: `aaaa…` or a row of spaces is long but guessed at once
 
 
 def cmd_study_init(args: argparse.Namespace) -> int:
@@ -55,6 +56,10 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     if token and len(token) < MIN_ADMIN_TOKEN:  # anyone who reaches the server may guess at it
         raise AsqError(f"the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has {len(token)} characters, "
                        f"fewer than {MIN_ADMIN_TOKEN}; give a longer one, or none for a random one")
+    if token and len(set(token)) < MIN_ADMIN_DISTINCT:
+        raise AsqError(f"the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has only {len(set(token))} "
+                       f"different characters, fewer than {MIN_ADMIN_DISTINCT}: it is guessed at once; give a random "
+                       "one, or none for a random one")
     forwarded = trusted_proxies(args.forwarded_allow_ips) if args.forwarded_allow_ips is not None else ""
     try:
         loopback = args.host == "localhost" or ipaddress.ip_address(args.host).is_loopback
