@@ -705,7 +705,7 @@ class JointPoses:
     @classmethod
     def from_urdf(cls, path: str | os.PathLike[str], columns: list[str] | tuple[str, ...]) -> "JointPoses":
         """Every joint of the URDF at ``path``, in the document's order (yourdfpy's ``joint_map`` order)."""
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
         if ET.fromstring(text).find("joint/mimic") is not None:
             raise AsqError(f"URDF {str(path)!r} has mimic joints, which JointPoses does not follow")
         return cls(parse_urdf(text, f"URDF {str(path)!r}")[1], columns)

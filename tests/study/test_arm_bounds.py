@@ -181,7 +181,7 @@ def test_a_tab_that_floods_or_sends_what_no_page_sends_is_closed(live):
         return ws.close_code
 
     flood = asyncio.run(closed_by(lambda owner: (gizmo_message(owner, p) for p in points)))  # in one burst
-    garbage = asyncio.run(closed_by(lambda owner: [junk] * 200))
+    garbage = asyncio.run(closed_by(lambda owner: [junk] * 400))  # past JUNK_LIMIT's burst
     assert flood == 1008 and garbage == 1008, (flood, garbage)
 
 

@@ -519,3 +519,21 @@ def test_a_thousand_camera_resets_write_a_handful_of_rows(tmp_path):
         rows = list(csv.DictReader(open(tmp_path / "out" / "events.csv", encoding="utf-8")))
         assert len(rows) < 10 and {"count", "last"} <= set(rows[0])
         assert sum(int(r["count"]) for r in rows if r["event"] == "camera reset") == 1000
+
+
+def test_the_screens_and_explanations_a_step_shows_are_never_folded(tmp_path):
+    """A screen shown is logged once per step, and so is what it explains: a fast participant (a simulated one at
+    no pauses) shows 40 screens in a few seconds, and every one of them keeps its row, its trace included, where
+    the flood rule folds an event past 30 rows a minute (a folded screen let the next screen's trace join the
+    last one's: test_visual_askfirst's five conditions lost 3 of 15 traces)."""
+    from asqrl.study.session import EXPLANATION_EVENT
+
+    store = Store(tmp_path / "study.sqlite")
+    number, _ = store.add_participant()
+    for k in range(40):
+        step = Step("demonstration", 1, "Visual", "laptop", 1 + k % 2)
+        store.log(number, step, "screen", "same", coalesce=False)
+        store.log(number, step, EXPLANATION_EVENT + "trace", "laptop", coalesce=False)
+    rows = store.events()
+    assert [r["event"] for r in rows].count("screen") == 40 and all(r["count"] == 1 for r in rows)
+    assert [r["event"] for r in rows].count(EXPLANATION_EVENT + "trace") == 40

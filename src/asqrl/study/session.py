@@ -328,13 +328,15 @@ class Study:
         if person is None:
             return
         step, _, _ = self.current(participant, tuple(person["conditions"]))
-        self.store.log(participant, step, event, detail)
-        if event == "screen" and step is not None and step.kind in TASK_SCREENS:
+        screen = event == "screen"  # once per step (the web layer logs a screen when it is new): never coalesced
+        self.store.log(participant, step, event, detail, coalesce=not screen)
+        if screen and step is not None and step.kind in TASK_SCREENS:
             condition = self.protocol.condition(step.condition)
             if condition.says_feature and step.kind in SAID_SCREENS:
-                self.store.log(participant, step, EXPLANATION_EVENT + "text", self._request_text(step))
+                self.store.log(participant, step, EXPLANATION_EVENT + "text", self._request_text(step), coalesce=False)
             if condition.visual and self.visual(step.task) is not None:
-                self.store.log(participant, step, EXPLANATION_EVENT + "trace", self.visual(step.task)["feature"])
+                self.store.log(participant, step, EXPLANATION_EVENT + "trace", self.visual(step.task)["feature"],
+                               coalesce=False)
 
     def shown(self, participant: int, what: str, detail: str = "") -> None:
         """Record that an explanation was shown to the participant on their current screen: ``what`` one of

@@ -346,15 +346,21 @@ class Store:
             return False
         return True
 
-    def log(self, participant: int, step: Step | None, event: str, detail: str = "") -> None:
+    def log(self, participant: int, step: Step | None, event: str, detail: str = "", coalesce: bool = True) -> None:
         """Keep one event of the participant's, on the screen of ``step`` (None: no step, e.g. finished), bounded
         so that a flood of requests cannot write a flood of rows: the same event with the same detail on the same
         screen as the participant's last event, within :data:`REPEAT_WINDOW` seconds of its last time, adds one
         to that row's ``count`` (and moves its ``last``); and past :data:`EVENTS_PER_MINUTE` rows of one event in
-        the last minute, any more of it add to the latest such row, whatever their detail."""
+        the last minute, any more of it add to the latest such row, whatever their detail. ``coalesce`` False:
+        a row of its own whatever came before, for the events the protocol itself bounds (a screen shown, once
+        per step, and the explanations it shows), which a fast participant may well log 30 of in a minute."""
         event, detail, now = event[:80], detail[:500], time.time()
         where = (step.condition, step.task, step.demo) if step else ("", "", 0)
         with self.transaction() as db:
+            if not coalesce:
+                db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
+                           "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
+                return
             previous = db.execute("SELECT id, condition, task, demo, event, detail, COALESCE(last, created) "
                                   "FROM events "
                                   "WHERE participant = ? ORDER BY id DESC LIMIT 1", (participant,)).fetchone()
