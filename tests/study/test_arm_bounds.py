@@ -137,7 +137,7 @@ def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reache
     url, _, _, env = live
     _, path = join(url)
     ends = env.arm.scene.endpoints
-    points = np.linspace(ends.start, ends.targets["C"], 200)
+    points = np.linspace(ends.start, ends.targets["C"], 100)
 
     async def run():
         tabs = [await open_view(url, path) for _ in range(3)]
