@@ -119,6 +119,7 @@ def test_a_participants_updates_reach_viser_at_most_so_many_a_second_and_the_las
         await ws.send(gizmo_message(owner, phase="end"))  # the drag's end: its last update is sent first
         seconds = time.monotonic() - start
         await asyncio.sleep(0.5)
+        ws.close_timeout = 0.5  # unread scene frames fill the tab's queue: a closing handshake would wait 10 s
         await ws.close()
         return seconds, reached[before:]
 
@@ -150,6 +151,7 @@ def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reache
         seconds = time.monotonic() - start
         await asyncio.sleep(0.3)
         for ws, _ in tabs:
+            ws.close_timeout = 0.5  # unread scene frames fill the tab's queue: a closing handshake would wait 10 s
             await ws.close()
         return seconds, reached[before:]
 
