@@ -77,6 +77,28 @@ def test_the_default_camera_frames_the_table_targets_objects_and_arm_whatever_th
         arm_view.scene = scene
 
 
+def test_a_drag_turn_computes_its_poses_forward_kinematics_once_and_the_same_as_the_features_do(arm_view, monkeypatch):
+    from asqrl.study.arm.drag import Turn
+
+    participant, calls = 998, []
+    real = type(arm_view.arm).tool_frames
+    monkeypatch.setattr(type(arm_view.arm), "tool_frames", lambda arm, q: calls.append(1) or real(arm, q))
+    session = arm_view.session(participant)
+    try:
+        start = arm_view._tool(session.q)
+        for k in range(1, 6):  # five turns along a short drag: a new pose each
+            calls.clear()
+            arm_view._drag_turn(Turn(session, None, start + [0.004 * k, 0.003 * k, 0.0], np.array([1.0, 0, 0, 0])))
+            assert len(calls) == 1  # the new pose; the last turn's pose (where the cup was) is remembered
+        position, rotation = arm_view._tool_pose(session.q)
+        _, _, exact_position, exact_rotation = real(arm_view.arm, session.q)
+        assert np.array_equal(position, exact_position) and np.array_equal(rotation, exact_rotation)
+        with pytest.raises(ValueError):
+            position[0] = 0.0  # shared between turns and threads: read-only
+    finally:
+        session.q = arm_view.start_q.copy()
+
+
 def test_objects_are_labelled_in_the_robots_words(arm_view):
     assert arm_view._label("human") == "the person"  # "distance to the person"
     assert arm_view._label("laptop") == "the laptop"

@@ -26,6 +26,7 @@ MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
 SETTLING = 1e-3  # metres: a turn that brought the cup this much nearer its target is followed by another
 SETTLE_TURNS = 20  # at most, for one target (a bounded IK converges in a few; out of reach, it stalls at once)
 DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
+TOOL_POSES = 256  # the tool poses remembered by the arm's configuration (a turn asks for the same pose 4-5 times)
 
 log = logging.getLogger("asqrl.study")
 
@@ -88,7 +89,24 @@ class Drag:
         return q[int(np.argmin(worst))]
 
     def _tool(self, q: np.ndarray) -> np.ndarray:
-        return self.arm.tool_frames(q)[2]
+        return self._tool_pose(q)[0]
+
+    def _tool_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tool's position (3,) and rotation (3, 3) with the arm at ``q``, read-only.
+
+        A drag's turn needs them for its pose four or five times (how near the target, the markers, the gizmo's
+        tilt, the next turn's start), and one pose's forward kinematics was a quarter of the turn's time in a
+        profile of twelve dragging: each pose is computed once, by the same forward kinematics as the features,
+        and remembered (the last :data:`TOOL_POSES`, cleared when full; dict reads and writes are atomic)."""
+        key = np.asarray(q, dtype=float).tobytes()
+        pose = self._tool_poses.get(key)
+        if pose is None:
+            _, _, position, rotation = self.arm.tool_frames(q)
+            position.flags.writeable = rotation.flags.writeable = False
+            if len(self._tool_poses) >= TOOL_POSES:
+                self._tool_poses.clear()
+            pose = self._tool_poses[key] = (position, rotation)
+        return pose
 
     def _gizmo_wxyz(self, q: np.ndarray) -> np.ndarray:
         """The gizmo's orientation: its z axis along the cup's up axis, its red and green arrows level and 45
@@ -97,7 +115,7 @@ class Drag:
         back = self._view_axes()[0]
         yaw = np.arctan2(back[1], back[0]) - np.pi / 4
         w1, v1 = np.cos(yaw / 2), np.array([0.0, 0.0, np.sin(yaw / 2)])
-        up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
+        up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
         axis = np.cross(UP, up)
         s, c = np.linalg.norm(axis), float(np.dot(UP, up))
         if s < 1e-9:
@@ -115,7 +133,7 @@ class Drag:
             axis = "xyz".index(self.scene.upright)
             if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): keep the cup's tilt
                 wxyz = None
-            up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
+            up = _rotation(wxyz)[:, 2] if wxyz is not None else self._tool_pose(session.q)[1][:, axis]
             q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
             now = time.monotonic() - session.t0
             if session.recording:  # the take's samples until now are the pose held until now

@@ -58,6 +58,7 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
             raise AsqError("the arm in the browser needs viser and yourdfpy: pip install 'asqrl[study]'") from None
         self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
         self.tolerance = tolerance  # metres: how near a target the cup shows "At C" (the study's target tolerance)
+        self._tool_poses: dict[bytes, tuple] = {}  # the tool poses of configurations met: see Drag._tool_pose
         self.start_q = self._start_configuration()
         self.model = ArmModel(self.scene.urdf)  # loaded once, shared by every tab
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
