@@ -111,6 +111,7 @@ class Scene:
                 self.model.pose(frames, poses)
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+            client.flush()  # sent now: viser's window would hold the arm's pose for up to 1/60 s more
         shows = self._shows(q)
         if shows != session.shown:  # the cup arrived at a target or left one, or left the start or came back
             for tab in list(session.marks.values()):
