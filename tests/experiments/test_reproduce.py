@@ -7,10 +7,13 @@ from asqrl.weighting import Rationality
 
 
 @pytest.mark.slow
-def test_quick_reproduction_writes_every_output(tmp_path, capsys, monkeypatch):
+def test_quick_reproduction_writes_every_output_resumes_and_is_the_same_from_scratch_on_every_executor(
+        tmp_path, capsys, monkeypatch):
+    """Computed from nothing (fresh output folders: no references, tuning or episode records) with two processes,
+    with one, and on Ray where it is installed: the same bytes each time, and a rerun resumes to the same bytes."""
     monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
     monkeypatch.delenv("ASQ_LLM_MODEL", raising=False)
-    out = tmp_path / "r"
+    out = tmp_path / "jobs2"
     assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "2"]) == 0
     report = capsys.readouterr().out
     for name in ("results.csv", "summary.csv", "summary.md", "detection.csv", "detection.md", "report.md",
@@ -35,13 +38,7 @@ def test_quick_reproduction_writes_every_output(tmp_path, capsys, monkeypatch):
     assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "1"]) == 0
     assert (out / "results.csv").read_bytes() == first
 
-
-@pytest.mark.slow
-def test_quick_reproduction_is_the_same_from_scratch_on_every_executor(tmp_path, monkeypatch):
-    """Computed from nothing (a fresh output folder: no references, tuning or episode records)."""
-    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
-    monkeypatch.delenv("ASQ_LLM_MODEL", raising=False)
-    runs = {"jobs 2": ["--jobs", "2"], "jobs 1": ["--jobs", "1"]}
+    runs = {"jobs 1": ["--jobs", "1"]}
     try:
         import ray
     except ImportError:
@@ -51,14 +48,14 @@ def test_quick_reproduction_is_the_same_from_scratch_on_every_executor(tmp_path,
     written = {}
     try:
         for name, how in runs.items():
-            out = tmp_path / name.replace(" ", "")
-            assert main(["reproduce", "--quick", "--out", str(out), "--quiet", *how]) == 0
-            written[name] = (out / "results.csv").read_bytes()
+            fresh = tmp_path / name.replace(" ", "")
+            assert main(["reproduce", "--quick", "--out", str(fresh), "--quiet", *how]) == 0
+            written[name] = (fresh / "results.csv").read_bytes()
     finally:
         if ray is not None:
             ray.shutdown()
-    assert len(written) == (3 if ray is not None else 2)
-    assert all(b == written["jobs 2"] for b in written.values())
+    assert len(written) == (2 if ray is not None else 1)
+    assert all(b == first for b in written.values()), [name for name, b in written.items() if b != first]
 
 
 def test_the_report_says_how_many_seeds_ran_and_bad_seeds_are_refused(tmp_path, capsys):
