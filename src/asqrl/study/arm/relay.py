@@ -61,8 +61,9 @@ ALLOWED = frozenset({
 RELAY_HEADER = "X-Asq-Relay"
 MAX_FRAME = 64 * 1024  # bytes: the largest allowed message (a camera update) is about 300
 #: a participant's gizmo updates a second that reach viser (a burst of as many), over all their tabs: the IK takes
-#: the latest pose only, and a take is sampled at 30 Hz, so more than a 60 Hz screen's would change nothing
-UPDATE_RATE = 60.0
+#: the latest pose only and a take is sampled at 30 Hz (the gizmo itself moves in the page at the screen's rate), so
+#: more would record nothing more and only cost the others: each update is decoded and handled by viser first
+UPDATE_RATE = 30.0
 CAMERA_RATE = 30.0  # a participant's camera updates a second that reach viser (only the latest matters)
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
 #: frames a second of any kind (a burst of twice as many) past which a tab is closed: a page on a 120 Hz screen,
