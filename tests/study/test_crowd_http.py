@@ -389,6 +389,44 @@ def test_behind_the_proxy_the_cap_counts_the_forwarded_address(tmp_path, arm):
         store.close()
 
 
+def test_idle_connections_from_many_addresses_close_their_own_oldest_and_a_request_is_still_answered(
+        tmp_path, arm, monkeypatch):
+    """Cap 8 on connections waiting for a head (the default is a quarter of the file limit): 30 idle ones from
+    ten addresses, each under its own cap, leave 8 open, the newest, and a request from yet another address is
+    answered; each closed connection was among the oldest."""
+    import asqrl.study.connections as connections
+
+    monkeypatch.setattr(connections, "waiting_cap", lambda: 8)
+    app, store = make_app(tmp_path, arm)
+    try:
+        with running(app, per_address=5, head_timeout=30) as url:
+            idle = [connect(url, f"127.0.3.{1 + k % 10}") for k in range(30)]
+            try:
+                time.sleep(0.5)
+                for sock in idle:
+                    sock.setblocking(False)
+                closed = []
+                for k, sock in enumerate(idle):
+                    try:
+                        closed.append(sock.recv(1) == b"")
+                    except BlockingIOError:
+                        closed.append(False)  # still open: nothing to read
+                    except ConnectionError:
+                        closed.append(True)
+                assert closed == [True] * 22 + [False] * 8, closed
+                assert ask(url, source="127.0.0.2").startswith(b"HTTP/1.1 200")
+            finally:
+                for sock in idle:
+                    sock.close()
+    finally:
+        store.close()
+    monkeypatch.undo()
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    assert connections.waiting_cap() <= soft / 2  # idle connections alone can never take every file descriptor
+
+
 # -- joining rate-limited, the ID's format -------------------------------------------------------------------------
 
 def recruiting(**settings) -> str:

@@ -26,7 +26,14 @@ that uvicorn's ``auto`` cannot pick httptools, which these hooks are not written
   with the request unread resets anyway; measured, writing one and waiting for the request let a bystander's
   connection time out during a flood of 19,000). An IPv6 address counts as its /64 (:func:`client_key`). A
   trusted proxy's own address is not capped (it carries everyone); :class:`InFlight` caps its clients
-  instead, by their ``X-Forwarded-For``, with a 429 (:class:`asqrl.study.server.BehindProxy`).
+  instead, by their ``X-Forwarded-For``, with a 429 (:class:`asqrl.study.server.BehindProxy`);
+* holds at most ``waiting_max`` connections waiting for a request head, from all addresses together: one
+  more closes the one that has waited longest. Per-address caps alone let many addresses (112 of them, 200
+  idle connections each, reopened as each deadline closed them) take every file descriptor the process had,
+  and then nobody was answered; now such a crowd only closes its own oldest, while a real request, whose
+  head follows its connection within milliseconds, is gone from the waiting ones long before it is oldest
+  (and a keep-alive connection closed so reconnects). The default is a quarter of the process's file limit
+  (:func:`waiting_cap`), so idle connections can never take more than that.
 
 Why 200: one participant's browser holds up to 6 connections to the server (its limit per host) and one
 websocket; a lab, a school or a mobile carrier's NAT puts tens of participants behind one address. 200 lets 28
@@ -50,6 +57,15 @@ SMALL_BODY = 64 * 1024  # bytes: asqrl.study.routes.guards.MAX_ANSWER_BODY, the 
 HEAD_MAX = 16 * 1024  # bytes in a request head (request line and headers)
 PER_ADDRESS = 200  # open connections (or, behind a proxy, requests in flight) per client address
 RETRY_AFTER = 10  # seconds, in the 429 to a request over the cap behind the proxy
+
+
+def waiting_cap() -> int:
+    """Connections that may wait for a request head at once, from all addresses: a quarter of the process's
+    soft limit on open files (5,000 of 20,000), so that whatever waits, three quarters are left for the rest."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    return max(64, (soft if soft != resource.RLIM_INFINITY else 65536) // 4)
 
 
 def client_key(address: str) -> str:
@@ -121,12 +137,15 @@ class HeadCapped(h11.Connection):
 
 def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS,
                      uncapped: str = "", body_timeout: float = BODY_TIMEOUT, body_idle: float = BODY_IDLE,
-                     head_max: int = HEAD_MAX) -> type[H11Protocol]:
-    """uvicorn's h11 protocol with request-head and body deadlines, a head size cap and a per-address cap (see
-    the module), for one server: its counts are its own. ``uncapped``: the trusted proxies
-    (``--forwarded-allow-ips``' form), whose connections are not capped."""
+                     head_max: int = HEAD_MAX, waiting_max: int | None = None) -> type[H11Protocol]:
+    """uvicorn's h11 protocol with request-head and body deadlines, a head size cap, a per-address cap and a
+    cap on the connections waiting for a head (see the module), for one server: its counts are its own.
+    ``uncapped``: the trusted proxies (``--forwarded-allow-ips``' form), whose connections are not capped;
+    ``waiting_max``: None for :func:`waiting_cap`."""
     networks = [ipaddress.ip_network(item, strict=False) for item in uncapped.split(",") if item]
     counts = InFlight(per_address)
+    heads: dict[H11Protocol, None] = {}  # the connections waiting for a head, the longest waiting first
+    most_waiting = waiting_cap() if waiting_max is None else waiting_max
 
     def capped(host: str) -> bool:
         try:
@@ -223,16 +242,23 @@ def guarded_protocol(head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_
                 and self.transport.get_protocol() is self
             if waiting and self._head_timer is None:
                 self._head_timer = self.loop.call_later(head_timeout, self._head_too_slow)
+                heads[self] = None
+                while len(heads) > most_waiting:  # the one that has waited longest makes room
+                    oldest = next(iter(heads))
+                    oldest._stop_head_timer()
+                    oldest.transport.close()
             elif not waiting:
                 self._stop_head_timer()
 
         def _stop_head_timer(self) -> None:
+            heads.pop(self, None)
             if self._head_timer is not None:
                 self._head_timer.cancel()
                 self._head_timer = None
 
         def _head_too_slow(self) -> None:
             self._head_timer = None
+            heads.pop(self, None)
             if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
                 self.transport.close()
 
