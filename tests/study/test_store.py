@@ -236,3 +236,24 @@ def _keys(path):
         return db.execute("SELECT participant, step FROM answers").fetchall()
     finally:
         db.close()
+
+
+def test_a_flood_of_target_changes_is_bounded_as_every_event_is(tmp_path):
+    """2,000 changes of one target choice, A and B in turn (each a real change of the answer): the answer is the
+    last choice, and the events keep a bounded number of rows that count all 2,000 (on the base commit: 2,000
+    rows, one per change, past the flood rule every other event obeys)."""
+    from asqrl.study.store import EVENTS_PER_MINUTE
+
+    store = Store(tmp_path / "study.sqlite")
+    number, _ = store.add_participant(ORDER)
+    step = Step("target", 1, "Unguided", "human")
+    assert store.record(number, step, {"target": "A"})
+    with store.lock:
+        store.db.execute("PRAGMA synchronous=OFF")
+    for k in range(2000):
+        assert store.change_target(number, step, "B" if k % 2 == 0 else "A") is not None
+    assert store.answer(number, step.key) == {"target": "A"}
+    changes = [e for e in store.events() if e["event"] == "target changed"]
+    assert len(changes) <= EVENTS_PER_MINUTE + 1 and sum(e["count"] for e in changes) == 2000
+    assert changes[0]["detail"] == "A -> B" and changes[1]["detail"] == "B -> A"  # the first ones keep their detail
+    store.close()

@@ -354,28 +354,9 @@ class Store:
         the last minute, any more of it add to the latest such row, whatever their detail. ``coalesce`` False:
         a row of its own whatever came before, for the events the protocol itself bounds (a screen shown, once
         per step, and the explanations it shows), which a fast participant may well log 30 of in a minute."""
-        event, detail, now = event[:80], detail[:500], time.time()
         where = (step.condition, step.task, step.demo) if step else ("", "", 0)
         with self.transaction() as db:
-            if not coalesce:
-                db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
-                           "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
-                return
-            previous = db.execute("SELECT id, condition, task, demo, event, detail, COALESCE(last, created) "
-                                  "FROM events "
-                                  "WHERE participant = ? ORDER BY id DESC LIMIT 1", (participant,)).fetchone()
-            into = previous[0] if previous is not None and tuple(previous[1:6]) == (*where, event, detail) \
-                and now - previous[6] < REPEAT_WINDOW else None
-            if into is None:
-                recent = db.execute("SELECT id, created FROM events WHERE participant = ? AND event = ? "
-                                    "ORDER BY id DESC LIMIT ?", (participant, event, EVENTS_PER_MINUTE)).fetchall()
-                if len(recent) == EVENTS_PER_MINUTE and now - recent[-1][1] < 60:
-                    into = recent[0][0]
-            if into is not None:
-                db.execute("UPDATE events SET count = count + 1, last = ? WHERE id = ?", (now, into))
-            else:
-                db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
-                           "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
+            _log(db, participant, where, event, detail, coalesce)
 
     def events(self) -> list[dict]:
         """Every event, in the order they were kept; ``count`` is how many times it happened (1, or repeats that
@@ -397,11 +378,8 @@ class Store:
                 return None
             db.execute("UPDATE answers SET answer = ? WHERE participant = ? AND step = ?",
                        (json.dumps({"target": target}), participant, step.key))
-            now = time.time()
-            db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, last) "
-                       "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (participant, now, step.condition, step.task, 0,
-                                                           "target changed", f"{json.loads(row[0]).get('target')} -> "
-                                                                             f"{target}", now))
+            _log(db, participant, (step.condition, step.task, 0), "target changed",
+                 f"{json.loads(row[0]).get('target')} -> {target}")  # bounded as any event is
         return json.loads(row[0])
 
     def rows(self) -> list[dict]:
@@ -450,6 +428,31 @@ def _participants(db: sqlite3.Connection) -> list[dict]:
     return [{"participant": int(n), "token": t, "conditions": json.loads(c), "answered": int(k), "last_answer": last,
              "external_id": ext, "study_id": sid, "session_id": ses, "consent": consent, "created": created}
             for n, t, c, k, last, ext, sid, ses, consent, created in rows]
+
+
+def _log(db: sqlite3.Connection, participant: int, where: tuple, event: str, detail: str = "",
+         coalesce: bool = True) -> None:
+    """:meth:`Store.log`'s row, within the caller's transaction ``db``: ``where`` is the screen's (condition,
+    task, demo)."""
+    event, detail, now = event[:80], detail[:500], time.time()
+    if not coalesce:
+        db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
+                   "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
+        return
+    previous = db.execute("SELECT id, condition, task, demo, event, detail, COALESCE(last, created) FROM events "
+                          "WHERE participant = ? ORDER BY id DESC LIMIT 1", (participant,)).fetchone()
+    into = previous[0] if previous is not None and tuple(previous[1:6]) == (*where, event, detail) \
+        and now - previous[6] < REPEAT_WINDOW else None
+    if into is None:
+        recent = db.execute("SELECT id, created FROM events WHERE participant = ? AND event = ? "
+                            "ORDER BY id DESC LIMIT ?", (participant, event, EVENTS_PER_MINUTE)).fetchall()
+        if len(recent) == EVENTS_PER_MINUTE and now - recent[-1][1] < 60:
+            into = recent[0][0]
+    if into is not None:
+        db.execute("UPDATE events SET count = count + 1, last = ? WHERE id = ?", (now, into))
+    else:
+        db.execute("INSERT INTO events (participant, created, condition, task, demo, event, detail, count, "
+                   "last) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?)", (participant, now, *where, event, detail, now))
 
 
 def _answers(db: sqlite3.Connection) -> list[dict]:
