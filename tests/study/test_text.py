@@ -290,7 +290,7 @@ def test_every_file_is_utf_8_whatever_the_locale(tmp_path):
 
 
 INVISIBLE = [" ", "\t", "\x00", "\ufeff", "\u200b", "\u200c", "\u200d", "\u2060", "\u00a0", "\u3000", "\u00ad",
-             "\u200e", "\u202e", "\n", "\u3164", "\u2800"]
+             "\u200e", "\u202e", "\n", "\u3164", "\u2800", "\u034f", "\u17b4"]
 
 
 def test_a_formula_behind_whitespace_or_invisible_characters_is_neutralised():
@@ -301,6 +301,9 @@ def test_a_formula_behind_whitespace_or_invisible_characters_is_neutralised():
             assert neutralised(lead * 3 + start + "1") == "'" + lead * 3 + start + "1", repr(lead)
     for text in ("female", " female", "\u200bnon-binary", "a=b", "", " ", "\ufeff", "x-1", "é=1"):
         assert neutralised(text) == text, repr(text)
+    for wide in "\uff1d\uff0b\uff0d\uff20":  # the fullwidth = + - @, which NFKC folds to the formula's own
+        for lead in ("", " ", "\u200b"):
+            assert neutralised(lead + wide + "1+1") == "'" + lead + wide + "1+1", repr(lead + wide)
 
 
 @settings(max_examples=300, deadline=None)

@@ -88,8 +88,9 @@ FREE_TEXT = ("gender", "preference_reason")
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "'")
 #: what a spreadsheet may skip before a formula, or what a person cannot see there: whitespace and
 #: controls (NUL, tab, line breaks), format characters (U+FEFF, U+200B..U+200D, U+2060, U+00AD, the
-#: direction marks), and the blank letters that are neither (the Hangul fillers, the braille blank)
-_SKIPPED_CATEGORIES = frozenset({"Cc", "Cf", "Zs", "Zl", "Zp"})
+#: direction marks), combining marks with nothing to combine with (U+034F, U+17B4), and the blank letters
+#: that are none of these (the Hangul fillers, the braille blank)
+_SKIPPED_CATEGORIES = frozenset({"Cc", "Cf", "Zs", "Zl", "Zp", "Mn", "Me"})
 _BLANK_LETTERS = frozenset("\u115f\u1160\u3164\uffa0\u2800")
 
 
@@ -100,17 +101,21 @@ def _invisible(char: str) -> bool:
 def neutralised(text: str) -> str:
     """``text`` as a spreadsheet shows it and never evaluates it: a single quote in front of a cell that
     starts like a formula (OWASP's CSV injection guidance), or that does after leading whitespace and
-    invisible characters (a spreadsheet may trim them, a reader cannot see them); otherwise unchanged.
+    invisible characters (a spreadsheet may trim them, a reader cannot see them), or whose first visible
+    character is a formula's in another width (``＝``, U+FF1D: NFKC folds it to ``=``); otherwise unchanged.
 
     >>> print(neutralised('=HYPERLINK("http://x","y")'), neutralised("-2+3"), neutralised("female"))
     '=HYPERLINK("http://x","y") '-2+3 female
     >>> neutralised(" =1+1"), neutralised("\\ufeff@SUM(A1)") == "'\\ufeff@SUM(A1)", neutralised(" female ")
     ("' =1+1", True, ' female ')
+    >>> neutralised("\\uff1d1+1") == "'\\uff1d1+1", neutralised("\\u034f=1") == "'\\u034f=1", neutralised("ä")
+    (True, True, 'ä')
     """
     if text.startswith(FORMULA_STARTS):
         return "'" + text
     start = next((i for i, char in enumerate(text) if not _invisible(char)), len(text))
-    return "'" + text if start and text[start:].startswith(FORMULA_STARTS[:4]) else text
+    first = unicodedata.normalize("NFKC", text[start:start + 1])
+    return "'" + text if first.startswith(FORMULA_STARTS[:4]) else text
 
 
 MAX_NAME = 40  # characters of a condition's or a task's name in a file name, before its tag
