@@ -189,11 +189,21 @@ def test_serve_refuses_an_admin_token_under_16_characters_in_one_line(tmp_path, 
     assert not served and not (tmp_path / "s.sqlite").exists()
 
 
-@pytest.mark.parametrize("token", ["a" * 32, " " * 32, "abababababababababab"])
+@pytest.mark.parametrize("token", ["a" * 32, "*" * 32, "abababababababababab"])
 def test_serve_refuses_a_long_admin_token_of_few_different_characters(tmp_path, monkeypatch, capsys, token):
     code, said, served = serve_until_started(tmp_path, monkeypatch, capsys, "--admin-token", token)
     assert code == 2 and said.err.startswith("asq: error: the admin token") and said.err.count("\n") == 1
     assert "different characters, fewer than 8" in said.err and token not in said.err + said.out
+    assert not served and not (tmp_path / "s.sqlite").exists()
+
+
+@pytest.mark.parametrize("token", ["abcdefgh        ", "lab token with spaces", "tab\tseparated-token-x", "ünïcödé-tökén-1234"])
+def test_serve_refuses_an_admin_token_a_browser_cannot_send_as_it_is(tmp_path, monkeypatch, capsys, token):
+    """HTTP strips a header's leading and trailing blanks (and sends ASCII): such a token was accepted, and then
+    every admin request was a 401."""
+    code, said, served = serve_until_started(tmp_path, monkeypatch, capsys, "--admin-token", token)
+    assert code == 2 and said.err.startswith("asq: error: the admin token") and said.err.count("\n") == 1
+    assert "outside printable ASCII" in said.err and token not in said.err + said.out
     assert not served and not (tmp_path / "s.sqlite").exists()
 
 

@@ -56,6 +56,10 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     if token and len(token) < MIN_ADMIN_TOKEN:  # anyone who reaches the server may guess at it
         raise AsqError(f"the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has {len(token)} characters, "
                        f"fewer than {MIN_ADMIN_TOKEN}; give a longer one, or none for a random one")
+    if token and not all("!" <= char <= "~" for char in token):  # HTTP strips a header's blanks, and sends ASCII
+        raise AsqError("the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has a space or a character "
+                       "outside printable ASCII, which a browser cannot send in a header as it is; give one of "
+                       "letters, digits and punctuation, or none for a random one")
     if token and len(set(token)) < MIN_ADMIN_DISTINCT:
         raise AsqError(f"the admin token (--admin-token or $ASQ_STUDY_ADMIN_TOKEN) has only {len(set(token))} "
                        f"different characters, fewer than {MIN_ADMIN_DISTINCT}: it is guessed at once; give a random "
