@@ -187,6 +187,27 @@ def test_the_new_condition_fields_are_checked_by_name():
             parse_protocol(data)
 
 
+def test_a_name_too_long_for_its_step_keys_or_with_a_slash_is_refused_and_the_longest_allowed_fits_the_api():
+    """A 300-character task name was accepted, and then its steps' keys were over the API's 200 characters: no
+    participant could answer them. The longest allowed names make keys the API takes."""
+    from asqrl.study.protocol import MAX_NAME
+    pytest.importorskip("fastapi")
+    from asqrl.study.routes.models import Submission
+
+    for table, bad in (("conditions", "L" * (MAX_NAME + 1)), ("tasks", "T" * 300), ("tasks", "cup/laptop")):
+        data = tomllib.loads(default_protocol())
+        data[table][0]["name"] = bad
+        with pytest.raises(AsqError, match=f"{table}\\[0\\]: name must be at most {MAX_NAME} characters with no '/'"):
+            parse_protocol(data)
+    data = tomllib.loads(default_protocol())
+    data["conditions"][0]["name"], data["tasks"][0]["name"] = "C" * MAX_NAME, "T" * MAX_NAME
+    protocol = parse_protocol(data)
+    keys = [s.key for s in session_steps(protocol, protocol.order_for(0))]
+    assert any("C" * MAX_NAME in k and "T" * MAX_NAME in k for k in keys)
+    longest = max(keys, key=len)
+    Submission(step=longest, answer={})  # the API's model takes it (a key over 200 characters is a 422)
+
+
 def test_an_ask_first_no_ends_that_task_there(five):
     order = five.order_for(0)
     full = session_steps(five, order)

@@ -467,6 +467,21 @@ def default_protocol(recruitment: str | None = None, conditions: tuple[str, ...]
     return text + RECRUITMENT_TEMPLATES[recruitment]
 
 
+#: characters in a condition's or a task's name: the step keys built of them (``3/<condition>/<task>/demonstration/20``)
+#: must fit the API's 200
+MAX_NAME = 64
+
+
+def _name(section: dict, where: str) -> str:
+    """A condition's or a task's ``name``: a part of every step key, so at most :data:`MAX_NAME` characters and
+    no ``/`` (the keys' separator)."""
+    name = _text(section, "name", where)
+    if len(name) > MAX_NAME or "/" in name:
+        raise AsqError(f"{where}: name must be at most {MAX_NAME} characters with no '/' (it is part of every step's "
+                       f"key), got {len(name)} characters")
+    return name
+
+
 def _text(section: dict, key: str, where: str, default: str | None = None) -> str:
     value = section.get(key, default)
     if not isinstance(value, str) or (default is None and not value.strip()):
@@ -506,7 +521,7 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
         if ask and (ask.count("{feature}") < 1 or re.search(r"\{(?!feature\})[^}]*\}", ask)):
             raise AsqError(f"{where}: ask must name the feature as {{feature}} and hold no other {{...}}, e.g. "
                            f"\"Does {{feature}} matter for this task?\", not {ask!r}")
-        conditions.append(Condition(_text(spec, "name", where), _text(spec, "introduction", where),
+        conditions.append(Condition(_name(spec, where), _text(spec, "introduction", where),
                                     _text(spec, "prompt", where), rollout,
                                     _text(spec, "before_rollout", where, ""), visual, ask))
     if len(conditions) < 2:
@@ -521,7 +536,7 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
         practice = spec.get("practice", False)
         if not isinstance(practice, bool):
             raise AsqError(f"{where}: practice must be true or false")
-        tasks.append(Task(_text(spec, "name", where), _text(spec, "underspecified", where), practice))
+        tasks.append(Task(_name(spec, where), _text(spec, "underspecified", where), practice))
     if not tasks:
         raise AsqError(f"{label} needs at least one [[tasks]]")
     if len({t.name for t in tasks}) != len(tasks):
