@@ -163,6 +163,8 @@ def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reache
 
 
 def test_a_tab_that_floods_or_sends_what_no_page_sends_is_closed(live):
+    from asqrl.study.arm.relay import MAX_FRAME
+
     url, view, _, env = live
     _, path = join(url)
     ends = env.arm.scene.endpoints
@@ -184,7 +186,8 @@ def test_a_tab_that_floods_or_sends_what_no_page_sends_is_closed(live):
 
     flood = asyncio.run(closed_by(lambda owner: (gizmo_message(owner, p) for p in points)))  # in one burst
     garbage = asyncio.run(closed_by(lambda owner: [junk] * 400))  # past JUNK_LIMIT's burst
-    assert flood == 1008 and garbage == 1008, (flood, garbage)
+    huge = asyncio.run(closed_by(lambda owner: [b"\x00" * (MAX_FRAME + 1)]))  # one frame over the largest allowed
+    assert flood == 1008 and garbage == 1008 and huge == 1009, (flood, garbage, huge)
 
 
 def test_a_revoked_keys_sockets_close_at_once_even_idle(live):

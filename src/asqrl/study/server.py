@@ -185,8 +185,12 @@ def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str
     trusted = trusted_proxies(forwarded_allow_ips) if forwarded_allow_ips else ""
     if trusted:
         app = BehindProxy(app, trusted, per_address)
+    from .arm.relay import MAX_FRAME
+
+    # the relay is the only websocket: a frame over its largest allowed message is closed (1009) as it comes,
+    # before it is buffered whole (uvicorn's default, 16 MiB, let one tab push 200 such frames before its limit)
     return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
-                 "access_log": False,
+                 "access_log": False, "ws_max_size": MAX_FRAME,
                  "http": guarded_protocol(head_timeout, per_address, trusted, body_timeout, body_idle)}
 
 
