@@ -116,3 +116,29 @@ async def echo(ws, frame: bytes, seconds: float) -> float | None:
         if any(str(m.get("name", "")).startswith("/arm/") for m in messages):
             return time.monotonic() - start
     return None
+
+
+def key_of(alias: str, protocol=None) -> str:
+    """The store's key (:attr:`asqrl.study.protocol.Step.key`) of the step the page calls ``alias`` (its screen's
+    ``key``, :meth:`asqrl.study.protocol.Protocol.alias`), under ``protocol`` (the paper's by default)."""
+    import re
+    import tomllib
+
+    from asqrl.study.protocol import default_protocol, parse_protocol
+
+    protocol = protocol or parse_protocol(tomllib.loads(default_protocol()))
+    task = protocol.task_of(alias)
+    return alias if task is None else re.sub(r"/t[0-9]+(/[a-z]+(?:/[0-9]+)?)$", rf"/{task.name}\1", alias)
+
+
+def task_name(screen: dict, protocol=None) -> str:
+    """The name of the task a screen belongs to ("" outside any): the screen names none (its ``key`` is the step's
+    alias), so this reads it from the alias under ``protocol`` (the paper's by default), as the study file's
+    holder can."""
+    import tomllib
+
+    from asqrl.study.protocol import default_protocol, parse_protocol
+
+    protocol = protocol or parse_protocol(tomllib.loads(default_protocol()))
+    task = protocol.task_of(screen.get("key", ""))
+    return task.name if task is not None else ""

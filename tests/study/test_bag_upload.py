@@ -9,6 +9,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("rosbags")
 from fastapi.testclient import TestClient  # noqa: E402
 from test_real_arm import ADMIN, REAL, to_first_demonstration  # noqa: E402
+from study_helpers import key_of  # noqa: E402
 from test_recordings import motion, write_bag  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
@@ -63,4 +64,4 @@ def test_a_damaged_member_of_a_zipped_bag_is_a_422_naming_it(client, tmp_path, m
     assert store.rows() == before and client.get("/api/session", headers=h).json()["key"] == view["key"]
     reply = client.post(url, content=data, headers=ADMIN)  # the same bag, undamaged
     assert reply.status_code == 200, reply.text
-    assert store.answer(number, view["key"])["source"] == "bag"
+    assert store.answer(number, key_of(view["key"]))["source"] == "bag"

@@ -2,12 +2,15 @@
 task's underspecified feature; under Explanation the robot's sentence names it, on its request and beside the
 arm while demonstrating."""
 
+import json
+import re
+
 import pytest
 
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
-from study_helpers import reaching  # noqa: E402
+from study_helpers import reaching, task_name  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
 from asqrl.study.protocol import TLX_SCALES, default_protocol, parse_protocol  # noqa: E402
@@ -68,7 +71,7 @@ def test_only_explanation_names_the_tasks_feature_on_any_screen(tmp_path):
         protocol.condition_names)
     checked = 0
     for condition in protocol.condition_names:
-        by_task = {task: [s for s in screens if s.get("condition") == condition and s.get("task") == task]
+        by_task = {task: [s for s in screens if s.get("condition") == condition and task_name(s) == task]
                    for task in studied}
         assert len({len(v) for v in by_task.values()}) == 1  # the same screens for every task
         for pair in zip(*by_task.values()):  # the same screen, for each task
@@ -76,7 +79,7 @@ def test_only_explanation_names_the_tasks_feature_on_any_screen(tmp_path):
             assert len(kinds) == 1
             kind = kinds.pop()
             for s in pair:
-                feature = tasks[s["task"]]
+                feature = tasks[task_name(s)]
                 text = shown_text(s)
                 assert feature not in s["task_label"] and words[feature] not in s["task_label"]
                 names_it = words[feature] in text.replace("\n".join(s.get("objectives") or []), "")
@@ -92,3 +95,15 @@ def test_only_explanation_names_the_tasks_feature_on_any_screen(tmp_path):
                 texts = {shown_text({**s, "task_label": "", "target": ""}) for s in pair}
                 assert len(texts) == 1, (condition, kind, texts)
     assert checked == 3 * 2 * (3 + protocol.demonstrations_per_task)  # request, target, demonstrations, emphasis
+    # nor does the session's JSON, field names and step keys included (what developer tools show): a screen of a
+    # task names neither the task nor its feature, under a condition that must not name it
+    hidden = 0
+    for s in screens:
+        if not task_name(s) or protocol.condition(s["condition"]).names_feature:
+            continue
+        feature = tasks[task_name(s)]
+        whole = json.dumps({k: v for k, v in s.items() if k != "features"})  # the emphasis lists every feature
+        for word in {task_name(s), feature, words[feature]}:
+            assert not re.search(rf"\b{re.escape(word)}\b", whole), (word, whole[:300])
+        hidden += 1
+    assert hidden == 2 * 3 * (3 + protocol.demonstrations_per_task)  # Unguided, Rollout; every task, practice too

@@ -13,6 +13,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("rosbags")
 from fastapi.testclient import TestClient  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin  # noqa: E402
+from study_helpers import key_of  # noqa: E402
 from test_recordings import motion, write_bag  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
@@ -86,7 +87,7 @@ def test_an_uploaded_bag_is_the_participants_demonstration(real, tmp_path):
     reply = client.post(url + "?kind=mcap", content=data, headers=ADMIN)
     assert reply.status_code == 200, reply.text
     assert reply.json()["demo"] == 2  # the participant's screen moved on
-    recorded = store.answer(number, view["key"])
+    recorded = store.answer(number, key_of(view["key"]))
     assert recorded["source"] == "bag" and recorded["target"] == "B"
     assert np.array_equal(np.array(recorded["q"]), q) and recorded["t"][0] == 0
     assert recorded["duration_s"] == pytest.approx(2.0)
@@ -99,7 +100,7 @@ def test_an_uploaded_bag_is_the_participants_demonstration(real, tmp_path):
             archive.write(path, f"../../somewhere/{path.name}")
     reply = client.post(url + "?kind=zip", content=buffer.getvalue(), headers=ADMIN)
     assert reply.status_code == 200, reply.text
-    assert store.answer(number, reply.json()["key"].rsplit("/", 1)[0] + "/2")["duration_s"] == pytest.approx(3.0)
+    assert store.answer(number, key_of(reply.json()["key"]).rsplit("/", 1)[0] + "/2")["duration_s"] == pytest.approx(3.0)
     evil = io.BytesIO()
     with zipfile.ZipFile(evil, "w") as archive:
         archive.writestr("metadata.yaml", "x")
@@ -117,7 +118,7 @@ def test_in_a_real_arm_study_a_participant_cannot_post_a_demonstration(real):
     for body in ({"t": t.tolist(), "q": q.tolist()}, {"take": "x"}):
         reply = client.post("/api/session", headers=h, json={"step": view["key"], "answer": body})
         assert reply.status_code == 403 and "experimenter records" in reply.json()["detail"]
-    assert store.answer(number, view["key"]) is None
+    assert store.answer(number, key_of(view["key"])) is None
 
 
 def test_a_bag_dropped_into_the_folder_is_imported_once(real, tmp_path):
@@ -138,7 +139,7 @@ def test_a_bag_dropped_into_the_folder_is_imported_once(real, tmp_path):
     assert watcher.poll() == [(number, "take1", "imported")]
     assert watcher.poll() == []  # moved away: never imported twice
     assert (folder / f"participant-{number}" / "imported" / "take1" / "metadata.yaml").is_file()
-    assert store.answer(number, view["key"])["source"] == "bag"
+    assert store.answer(number, key_of(view["key"]))["source"] == "bag"
     broken = folder / f"participant-{number}" / "broken.mcap"
     broken.write_bytes(b"garbage")
     os.utime(broken, (old, old))
@@ -246,7 +247,7 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     short = client.get("/api/arm/take", headers=h).json()
     reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": short["id"]}})
     assert reply.status_code == 422 and "lasted only" in reply.json()["detail"]
-    assert store.answer(number, screen["key"]) is None  # refused: nothing stored, the take still held
+    assert store.answer(number, key_of(screen["key"])) is None  # refused: nothing stored, the take still held
     reply = client.post("/api/arm/record", headers=h, json={"action": "start"})
     assert reply.status_code == 422 and "throw" in reply.json()["detail"]  # a held take is not lost by accident
     client.post("/api/arm/record", headers=h, json={"action": "start", "discard": True})
@@ -264,12 +265,12 @@ def test_a_take_is_recorded_redone_and_submitted(simulated, env):
     ]:
         reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": forged})
         assert reply.status_code == status and message in reply.json()["detail"], reply.json()
-    assert store.answer(number, screen["key"]) is None
+    assert store.answer(number, key_of(screen["key"])) is None
     reply = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": take["id"]}})
     assert reply.status_code == 200 and reply.json()["demo"] == 2
     again = client.post("/api/session", headers=h, json={"step": screen["key"], "answer": {"take": take["id"]}})
     assert again.status_code == 200 and again.json()["demo"] == 2  # a retry after a lost reply: acknowledged
-    recorded = store.answer(number, screen["key"])
+    recorded = store.answer(number, key_of(screen["key"]))
     assert recorded["source"] == "browser" and recorded["q"] == take["q"] and recorded["target"] == "D"
     assert client.get("/api/arm/take", headers=h).status_code == 404  # submitted: the arm is back at the start
     json.dumps(recorded)

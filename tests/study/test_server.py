@@ -21,7 +21,7 @@ from asqrl.envs import get_environment  # noqa: E402
 from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import MAX_BODY, create_app  # noqa: E402
 from asqrl.study.store import Store  # noqa: E402
-from study_helpers import reaching  # noqa: E402
+from study_helpers import reaching, task_name  # noqa: E402
 
 import tomllib  # noqa: E402
 
@@ -167,7 +167,7 @@ def test_a_demonstration_is_checked_and_featurised(app):
         assert reply.status_code == 422 and message in reply.json()["detail"], reply.json()
     assert store.rows()[-1]["kind"] == "target"  # nothing refused was stored
     refused = [e for e in store.events() if e["event"] == "refused"]
-    assert len(refused) == 3 and "target F" in refused[-1]["detail"] and refused[-1]["task"] == view["task"]
+    assert len(refused) == 3 and "target F" in refused[-1]["detail"] and refused[-1]["task"] == task_name(view)
     assert demonstrate(good_t, good_q).status_code == 200
     stored = store.rows()[-1]["answer"]
     assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "simulated"
@@ -360,7 +360,9 @@ def test_the_page_names_tasks_by_number_never_by_their_feature(app):
     while view["kind"] != "request":
         body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
         view = answer(client, h, view["key"], body.get(view["kind"], {})).json()
-    assert view["task"] == "familiarisation" and view["task_label"] == "Practice"
+    # by its label and an alias of the step, never its name (the practice's, "familiarisation", is the file's first)
+    assert "task" not in view and view["task_label"] == "Practice"
+    assert view["key"] == f"1/{view['order'][0]}/t1/request" and task_name(view) == "familiarisation"
     study = client.app.state.study
     assert [study.task_label(t) for t in ("familiarisation", "human", "laptop")] == ["Practice", "Task 1", "Task 2"]
     app_js = client.get("/static/app.js").text

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from study_helpers import camera_message, live_study
+from study_helpers import camera_message, key_of, live_study, task_name
 
 from asqrl.errors import AsqError
 from asqrl.study.takes import TakeRules, check_take, nearest_target
@@ -121,7 +121,7 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     asyncio.run(tab_records_then_closes())
     state = httpx.post(f"{url}/api/arm", headers=first).json()
     assert not state["recording"] and state["take"]["interrupted"] == "the page was closed or reloaded"
-    assert store.answer(number, screen["key"]) is None  # kept, not submitted
+    assert store.answer(number, key_of(screen["key"])) is None  # kept, not submitted
     # a second tab takes the arm over; the first one may no longer record or submit
     httpx.post(f"{url}/api/arm/record", headers=first, json={"action": "start", "discard": True})
     taken = httpx.post(f"{url}/api/arm", headers=second).json()
@@ -142,7 +142,7 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     assert state["take"]["check"]["ok"], state
     reply = httpx.post(f"{url}/api/session", headers=second,
                        json={"step": screen["key"], "answer": {"take": state["take"]["id"]}})
-    assert reply.status_code == 200 and store.answer(number, screen["key"])["target"] == "E"
+    assert reply.status_code == 200 and store.answer(number, key_of(screen["key"]))["target"] == "E"
 
 
 def wait(condition, seconds):
@@ -185,7 +185,67 @@ def test_the_events_log_has_what_happened_and_the_export_writes_it(served, tmp_p
         assert expected in events, events
     assert events.index("refused") < events.index("submitted")
     stop = next(r for r in rows if r["event"] == "stop")
-    assert "refused: The cup did not move" in stop["detail"] and stop["task"] == screen["task"]
+    assert "refused: The cup did not move" in stop["detail"] and stop["task"] == task_name(screen)
     assert stop["demo"] == "1" and stop["condition"] == screen["condition"]
     assert rows[0]["time"].endswith("Z") and "T" in rows[0]["time"]
     assert {r["participant"] for r in rows} == {str(number)}
+
+
+def test_a_take_refused_at_stop_is_an_event_and_the_practice_says_how_upright_the_cup_stayed(served):
+    """A refusal at Stop is a ``refused`` event of its own (the page never submits such a take), and at the
+    practice (its feature the cup's tilt) the page is told whether the cup stayed upright: a ring's tilt is seen."""
+    import httpx
+
+    url, view, store, env = served
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    number, h = info["participant"], {"X-Token": info["token"], "X-Tab": "t"}
+    screen = to_demonstration(httpx, url, h, "B")
+    assert screen["practice"] and task_name(screen) == "familiarisation"
+    httpx.post(f"{url}/api/arm", headers=h)
+    httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "start"})
+    state = httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "stop"}).json()
+    assert not state["take"]["check"]["ok"] and state["take"]["feedback"] == state["take"]["check"]["problem"]
+    refused = [e for e in store.events() if e["event"] == "refused"]
+    assert len(refused) == 1 and refused[0]["detail"].startswith("The cup did not move"), refused
+    assert refused[0]["task"] == "familiarisation" and refused[0]["demo"] == 1
+    goal = np.asarray(env.arm.scene.endpoints.targets["B"], dtype=float)
+    said = {}
+    for tilt in (0, 30):  # upright, then with the cup turned 30° about x all the way, as a ring turns it
+        httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "start", "discard": True})
+        wxyz = np.array([np.cos(np.radians(tilt) / 2), np.sin(np.radians(tilt) / 2), 0.0, 0.0])
+        start = view._tool(view.session(number).q)
+        for s in np.linspace(0, 1, 7)[1:]:
+            time.sleep(0.2)
+            for _ in range(3):  # a few IK turns each, as the drag queue settles a pose
+                view.move(number, start + s * (goal - start), wxyz)
+        state = httpx.post(f"{url}/api/arm/record", headers=h, json={"action": "stop"}).json()
+        assert state["take"]["check"]["ok"], state
+        said[tilt] = state["take"]["feedback"]
+    assert said[0].startswith("The cup reached target B and stayed upright (it tilted at most 0°)"), said
+    assert "but it tilted up to 30°: a full mug spills beyond 15°" in said[30], said
+    assert [e["event"] for e in store.events()].count("refused") == 1  # the good takes are not refused
+
+
+def test_each_playback_of_the_robots_rollout_is_an_event(served, monkeypatch):
+    import httpx
+
+    url, view, store, env = served
+    number, token = store.add_participant(("Rollout", "Unguided", "Explanation"))
+    h = {"X-Token": token, "X-Tab": "t"}
+    screen = httpx.get(f"{url}/api/session", headers=h).json()
+    bodies = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
+    while screen["kind"] != "request":
+        screen = httpx.post(f"{url}/api/session", headers=h,
+                            json={"step": screen["key"], "answer": bodies.get(screen["kind"], {})}).json()
+    assert screen["rollout"] and "theta" not in screen["trajectory"]  # the reward's weights would name the feature
+    played_at = type(view).play
+    # played ten times as fast (it lasts 6 s at least): what is recorded is the same
+    monkeypatch.setattr(view, "play", lambda who, t, q: played_at(view, who, [ti / 10 for ti in t], q))
+    httpx.post(f"{url}/api/arm", headers=h)
+    for _ in range(2):  # "Show me", then "Show it again" once it has ended
+        assert httpx.post(f"{url}/api/arm/play", headers=h).status_code == 200
+        assert httpx.post(f"{url}/api/arm/play", headers=h).status_code == 409  # not while it plays
+        assert wait(lambda: not httpx.post(f"{url}/api/arm", headers=h).json()["playing"], 30)
+    played = [e for e in store.events() if e["event"] == "rollout played"]
+    assert len(played) == 1 and played[0]["count"] == 2, played  # a repeat adds to its row, as every event's
+    assert played[0]["condition"] == "Rollout" and played[0]["detail"].startswith("target ")

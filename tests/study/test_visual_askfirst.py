@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
-from study_helpers import reaching  # noqa: E402
+from study_helpers import reaching, task_name  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
 from asqrl.errors import AsqError  # noqa: E402
@@ -58,7 +58,7 @@ def study(tmp_path, env, monkeypatch):
 def answer_for(view, no_to=()):
     return {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
             "target": {"target": "C"}, "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in TLX_SCALES},
-            "ask": {"matters": view.get("task") not in no_to},
+            "ask": {"matters": task_name(view) not in no_to},
             "preference": {"preference": "Visual", "reason": ""}}.get(view["kind"], {})
 
 
@@ -95,16 +95,16 @@ def test_five_conditions_end_to_end_without_leaks(study, env, tmp_path):
     assert totals[0] == full and totals[-1] == full - 6 and all(a >= b for a, b in zip(totals, totals[1:]))
     assert len(screens) == full - 6
     asks = [s for s in screens if s["kind"] == "ask"]
-    assert [s["task"] for s in asks] == [t.name for t in protocol.tasks]
+    assert [task_name(s) for s in asks] == [t.name for t in protocol.tasks]
     for s in asks:
-        expected = f"Does {words[tasks[s['task']]]} matter for this task?"
+        expected = f"Does {words[tasks[task_name(s)]]} matter for this task?"
         assert s["question"] == expected and s["said"] == expected and s["condition"] == "Ask-first"
-    laptop = [s["kind"] for s in screens if s["condition"] == "Ask-first" and s["task"] == "laptop"]
+    laptop = [s["kind"] for s in screens if s["condition"] == "Ask-first" and task_name(s) == "laptop"]
     assert laptop == ["ask"]  # "no": the task ends at its question
-    human = [s["kind"] for s in screens if s["condition"] == "Ask-first" and s["task"] == "human"]
+    human = [s["kind"] for s in screens if s["condition"] == "Ask-first" and task_name(s) == "human"]
     assert human == ["ask", "request", "target", "demonstration", "demonstration", "demonstration", "emphasis"]
     for s in screens:
-        feature = tasks.get(s.get("task"), "")
+        feature = tasks.get(task_name(s), "")
         if s.get("condition") in ("Unguided", "Rollout"):
             assert "visual" not in s and "question" not in s
             if s["kind"] != "emphasis":  # the emphasis question lists every feature alike
@@ -145,7 +145,7 @@ def test_a_resumed_session_has_the_steps_its_answers_made(study, env):
     while True:
         view = client.get("/api/session", headers=h).json()
         order = view["order"] or order
-        if view["kind"] == "ask" and view["task"] == "laptop":
+        if view["kind"] == "ask" and task_name(view) == "laptop":
             break
         walk(client, token, env, stop_after=view["key"])
     before = view["steps"]

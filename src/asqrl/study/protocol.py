@@ -391,6 +391,22 @@ class Protocol:
     def task(self, name: str) -> Task:
         return next(t for t in self.tasks if t.name == name)
 
+    def alias(self, step: Step) -> str:
+        """What the participant's page calls a step (its screen's ``key``, the body's ``data-step``): the step's
+        :attr:`Step.key` with the task's name replaced by its place in the study file (``2/Rollout/t3/request``).
+        A task is named for its underspecified feature, which Unguided and Rollout must not give away; the key
+        itself stays the answers' primary key in the store."""
+        if not step.task:
+            return step.key
+        place = f"t{[t.name for t in self.tasks].index(step.task) + 1}"
+        return Step(step.kind, step.position, step.condition, place, step.demo).key
+
+    def task_of(self, alias: str) -> Task | None:
+        """The task of a step's :meth:`alias` (None for a step outside any task): what a simulated participant,
+        who holds the study file, reads from the screen it is given."""
+        found = _ALIAS_TASK.search(alias)
+        return self.tasks[int(found[1]) - 1] if found and int(found[1]) <= len(self.tasks) else None
+
     def orders(self) -> list[tuple[str, ...]]:
         """The counterbalanced condition orders, in a fixed sequence (:func:`balanced_orders`): every order for
         up to :data:`ALL_ORDERS_UP_TO` conditions (6 for three, 24 for four), else a Williams design (10 for
@@ -403,6 +419,9 @@ class Protocol:
         orders = self.orders()
         return orders[index % len(orders)]
 
+
+#: the task's place in a step's alias (:meth:`Protocol.alias`), before the kind of a task's step
+_ALIAS_TASK = re.compile(r"/t([1-9][0-9]*)/(?:ask|request|target|demonstration|emphasis)(?:/[0-9]+)?$")
 
 #: up to this many conditions every order is used (4! = 24); beyond, a balanced Latin square (Williams design)
 ALL_ORDERS_UP_TO = 4

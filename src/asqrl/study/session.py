@@ -194,9 +194,10 @@ class Study:
         t = time_scale(q, self.arm.chain.velocity)
         if t[-1] < MIN_ROLLOUT_S:  # slower than the arm can go, so that a participant sees what it does
             t = t * (MIN_ROLLOUT_S / t[-1])
+        # not the reward's weights: the task's feature is the one the served reward neglects, and this goes to
+        # the page of a condition that must not name it
         return {"target": str(pool.info["target"][best]), "t": t.tolist(), "q": q.tolist(),
-                "joint_names": list(self.arm.chain.joint_names),
-                "theta": dict(zip(pool.names, served.theta.tolist()))}
+                "joint_names": list(self.arm.chain.joint_names)}
 
     def _steps(self, order: tuple[str, ...], declined: frozenset = frozenset()) -> list[Step]:
         """The session's steps, ``declined`` the (condition, task) pairs answered "no" (:meth:`declined`); before
@@ -254,9 +255,9 @@ class Study:
         if step is None:
             out.update(kind="done", text="Thank you: you have finished the study.")
             return {**out, "ending": recruitment.ending(True)} if recruitment else out
-        out.update(kind=step.kind, key=step.key, position=step.position, condition=step.condition, task=step.task,
-                   task_label=self.task_label(step.task),
-                   demo=step.demo)
+        # the step's alias, never its key, and no task name: a task is named for its feature
+        out.update(kind=step.kind, key=self.protocol.alias(step), position=step.position, condition=step.condition,
+                   task_label=self.task_label(step.task), demo=step.demo)
         p = self.protocol
         if step.kind == "consent":
             out["text"] = p.consent
@@ -312,6 +313,34 @@ class Study:
         chosen = self.store.answer(participant, Step("target", step.position, step.condition, step.task).key)
         return (chosen or {}).get("target", "")
 
+    def upright_limit(self, task_name: str) -> float | None:
+        """How far (degrees) the cup may tilt before a full mug spills, where the task's feature is the cup's
+        orientation (an ``alignment`` feature: the paper's practice, "coffee"): the scene's upright tolerance, else
+        the explanation's tilt cone; None for a task whose feature is another."""
+        from ..envs.arm.explain import TILT_DEGREES
+
+        scene = self.arm.scene
+        feature = self.protocol.task(task_name).underspecified
+        if not any(f["name"] == feature and f["kind"] == "alignment" for f in scene.features):
+            return None
+        return float(scene.upright_tolerance) if 0 < scene.upright_tolerance < 180 else TILT_DEGREES
+
+    def feedback(self, participant: int, step: Step, checked: TakeCheck) -> str:
+        """What the page says of a take at ``step``: why it is refused, or that it reached its target, and at a
+        practice task whose feature is the cup's tilt (:meth:`upright_limit`) whether the cup stayed upright:
+        the practice's feature can be got wrong (a ring tilts the cup) and the participant is told so."""
+        if not checked.ok:
+            return checked.problem or ""
+        target = self.chosen_target(participant, step)
+        limit = self.upright_limit(step.task) if self.protocol.task(step.task).practice else None
+        if limit is None:
+            return f"The cup reached target {target}."
+        tilt = round(checked.tilt_deg)
+        if checked.tilt_deg <= limit:
+            return f"The cup reached target {target} and stayed upright (it tilted at most {tilt}°)."
+        return (f"The cup reached target {target}, but it tilted up to {tilt}°: a full mug spills beyond "
+                f"{limit:g}°. Keep the cup upright (a ring tilts it).")
+
     def check(self, participant: int, step: Step, t, q) -> TakeCheck:
         """A take (t seconds, q joint positions) against the study file's rules, for this step's target."""
         cup_up = self.arm.tool_frames(np.asarray(q, dtype=float))
@@ -329,6 +358,8 @@ class Study:
             return
         step, _, _ = self.current(participant, tuple(person["conditions"]))
         screen = event == "screen"  # once per step (the web layer logs a screen when it is new): never coalesced
+        if screen and step is not None:  # the data names the step by its key (the page, by its alias)
+            detail = step.key
         self.store.log(participant, step, event, detail, coalesce=not screen)
         if screen and step is not None and step.kind in TASK_SCREENS:
             condition = self.protocol.condition(step.condition)
@@ -355,7 +386,7 @@ class Study:
         shows = condition is not None and step.task != "" and (
             condition.names_feature if what == "text" else condition.visual and step.kind in TASK_SCREENS)
         if not shows:  # nothing names the feature where the condition must not
-            raise Conflict(f"no {what} is shown on this screen ({step.key if step else 'the study is finished'})")
+            raise Conflict(f"no {what} is shown on this screen ({self._name(step)})")
         self.store.log(participant, step, EXPLANATION_EVENT + what, detail)
 
     def change_target(self, participant: int, order: tuple[str, ...], target: str) -> dict:
@@ -422,12 +453,12 @@ class Study:
 
         step, _, _ = self.current(participant, order)
         if step is None or step.kind != "demonstration":
-            raise Conflict(f"participant {participant} is not at a demonstration "
-                           f"({step.key if step else 'the study is finished'})")
+            raise Conflict(f"participant {participant} is not at a demonstration ({self._name(step)})")
         recording = read_recording(path, self.arm.chain.joint_names, self.protocol.bag_topic, joint_map)
         recording, _ = check_limits(self.arm, recording)  # a few mrad past a limit is clipped, as on import
         t = (recording.t - recording.t[0]).tolist()
-        return self.submit(participant, order, step.key, {"t": t, "q": recording.q.tolist()}, source="bag")
+        return self.submit(participant, order, self.protocol.alias(step), {"t": t, "q": recording.q.tolist()},
+                           source="bag")
 
     @staticmethod
     def _same(step: Step, stored: dict, answer: dict) -> bool:
@@ -438,13 +469,18 @@ class Study:
             return stored.get("take") == answer["take"]
         return stored.get("t") == answer.get("t") and stored.get("q") == answer.get("q")
 
+    def _name(self, step: Step | None) -> str:
+        """A step as a message to the page names it: its alias (never its key, which names the task)."""
+        return self.protocol.alias(step) if step is not None else "the study is finished"
+
     def _lock(self, participant: int) -> threading.Lock:
         with self._locks_lock:
             return self._locks.setdefault(participant, threading.Lock())
 
     def submit(self, participant: int, order: tuple[str, ...], key: str, answer: dict,
                source: str | None = None) -> dict:
-        """Check and record the answer to step ``key``; returns the next view.
+        """Check and record the answer to step ``key`` (its alias, the screen's ``key``:
+        :meth:`asqrl.study.protocol.Protocol.alias`); returns the next view.
 
         A demonstration's ``source`` says how it arrived (:data:`SOURCES`); its caller
         sets it, never the client. The same answer sent again (a retry after a lost
@@ -462,23 +498,23 @@ class Study:
         """Record the answer (see :meth:`submit`); returns the participant's order (consent assigns it)."""
         person = self.store.person(participant) or {}
         order = order or tuple(person.get("conditions", ()))  # consent in another tab may have assigned it since
-        steps = {s.key: s for s in self.steps(participant, order)}
+        steps = {self.protocol.alias(s): s for s in self.steps(participant, order)}
         if key not in steps:
-            raise AsqError(f"no step {key!r} in this session")
+            raise AsqError(f"no step {key[:60]!r} in this session")
         if not isinstance(answer, dict):
             raise AsqError(f"{steps[key].kind}: the answer must be a JSON object")
         if person.get("consent") == "declined":
             if steps[key].kind == "consent" and answer.get("agree") is False:
                 return order  # the refusal, sent again
             raise Conflict("consent was declined: this session has ended")
-        recorded = self.store.answer(participant, key)
+        recorded = self.store.answer(participant, steps[key].key)
         if recorded is not None:
             if self._same(steps[key], recorded, answer):
                 return order
             raise Conflict(f"step {key!r} is already answered")
         step, _, _ = self.current(participant, order)
-        if step is None or step.key != key:
-            raise Conflict(f"step {key!r} is not the current one ({step.key if step else 'the study is finished'})")
+        if step is None or self.protocol.alias(step) != key:
+            raise Conflict(f"step {key!r} is not the current one ({self._name(step)})")
         check_answer(self.protocol, step, answer, self.features)
         if step.kind == "consent":
             if answer["agree"] is False:

@@ -465,6 +465,10 @@ def _take_part(http, token, admin, protocol, model, env, pool, names, targets, t
         turn[0].done(turn[1])
     while view["kind"] != "done":
         kind = view["kind"]
+        # the screen names no task (the page must not learn the feature): the simulated person, who holds the
+        # study file, reads the task from the step's alias
+        task = protocol.task_of(view.get("key", ""))
+        view["task"] = task.name if task is not None else ""
         if kind == "consent":
             answer = {"agree": True}
         elif kind == "demographics":

@@ -112,6 +112,9 @@ class TakeSummary(BaseModel):
     duration_s: float
     interrupted: str | None = Field(description="why the take ended without Stop, if it did")
     check: TakeChecks | None = Field(None, description="present at a demonstration step")
+    feedback: str | None = Field(None, description="what the page says of it at a demonstration step: why it is "
+                                                   "refused, or that it reached its target (at a practice, how "
+                                                   "upright the cup stayed)")
 
 
 class ArmState(BaseModel):

@@ -53,7 +53,8 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     number, order = who
     study = request.app.state.study
     current, _, _ = study.current(number, order)
-    if current is None or current.key != submission.step or current.kind != "demonstration":
+    alias = study.protocol.alias(current) if current is not None else None
+    if current is None or alias != submission.step or current.kind != "demonstration":
         return given(request, number, study.submit(number, order, submission.step, submission.answer))
     if study.protocol.arm == "real":
         raise HTTPException(status_code=403, detail="in this study your experimenter records your "
@@ -67,10 +68,10 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     take = arm_view.take(number)
     if take is None or not secrets.compare_digest(take["id"].encode(), answer["take"].encode()):
         if study.store.answer(number, current.key) is not None:  # already recorded: a retry
-            return given(request, number, study.submit(number, order, current.key, answer, source="browser"))
+            return given(request, number, study.submit(number, order, alias, answer, source="browser"))
         raise Conflict("that take is no longer held (it was redone or replaced): record the demonstration "
                        "again")
-    out = study.submit(number, order, current.key, {"t": take["t"], "q": take["q"], "take": take["id"]},
+    out = study.submit(number, order, alias, {"t": take["t"], "q": take["q"], "take": take["id"]},
                        source="browser")
     arm_view.submitted(number)  # the take is a demonstration now: the arm goes back to the start
     return given(request, number, out)
@@ -83,7 +84,9 @@ def arm_state(request: Request, number: int, order: tuple[str, ...]) -> dict:
     step, _, _ = study.current(number, order)
     held = arm_view.take(number)
     if state["take"] is not None and held is not None and step is not None and step.kind == "demonstration":
-        state["take"]["check"] = study.check(number, step, held["t"], held["q"]).as_dict()
+        checked = study.check(number, step, held["t"], held["q"])
+        state["take"]["check"] = checked.as_dict()
+        state["take"]["feedback"] = study.feedback(number, step, checked)
     return state
 
 
@@ -116,12 +119,15 @@ def record(request: Request, body: Record, who=Depends(participant), tab: str | 
     driving(request, number, tab)
     arm_view_of(request).record(number, body.action, discard=body.discard)
     state = arm_state(request, number, order)
-    detail = ""
+    detail, check = "", {}
     if body.action == "stop" and state["take"] is not None:
         check = state["take"].get("check") or {}
         detail = f"{state['take']['duration_s']:.1f} s" + (
             f", refused: {check['problem']}" if check.get("problem") else ", passes the checks" if check else "")
-    request.app.state.study.log(number, {"start": "record", "stop": "stop", "redo": "redo"}[body.action], detail)
+    study = request.app.state.study
+    study.log(number, {"start": "record", "stop": "stop", "redo": "redo"}[body.action], detail)
+    if check.get("problem"):  # refused at Stop: an event of its own (the page never submits such a take)
+        study.log(number, "refused", check["problem"])
     return state
 
 
@@ -155,7 +161,11 @@ def play(request: Request, who=Depends(participant)) -> dict:
     trajectory = screen.get("trajectory")
     if screen.get("kind") != "request" or not trajectory:
         raise Conflict("the robot shows a trajectory only at a Rollout request")
+    if arm_view.state(number)["playing"]:
+        raise Conflict("the robot is showing it already")
     arm_view.play(number, trajectory["t"], trajectory["q"])
+    # "Show me", "Show it again": each an event (a repeat within a minute adds to its count, as every event's)
+    request.app.state.study.log(number, "rollout played", f"target {trajectory['target']}, {trajectory['t'][-1]:.1f} s")
     return arm_view.state(number)
 
 
