@@ -18,6 +18,7 @@ pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
+from asqrl.errors import AsqError  # noqa: E402
 from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import MAX_BODY, create_app  # noqa: E402
 from asqrl.study.store import Store  # noqa: E402
@@ -429,3 +430,64 @@ def test_the_same_seed_simulates_the_same_study(tmp_path):
     assert studies[0] == studies[1]
     orders = [order for _, order in studies[0][-1]]
     assert len(set(orders)) == 6  # the six orders of three conditions, one each, in participant order
+
+
+def test_the_consent_screen_shows_the_study_files_information_and_its_sheet(tmp_path):
+    from asqrl.study.protocol import load_protocol
+    from asqrl.study.store import TOKEN_ALPHABET
+
+    text = default_protocol()
+    assert parse_protocol(tomllib.loads(text)).placeholders == ["information"]  # `init` writes a placeholder
+    (tmp_path / "sheet.pdf").write_bytes(b"%PDF-1.4 the information sheet")
+    mine = text.replace(text[text.index('information = "REPLACE-WITH-'):text.index('information_sheet = ""')],
+                        'information = """You will teach a robot arm.\n\nIt takes 40 minutes."""\n')
+    (tmp_path / "study.toml").write_text(mine.replace('information_sheet = ""', 'information_sheet = "sheet.pdf"'))
+    protocol = load_protocol(tmp_path / "study.toml")
+    assert protocol.placeholders == [] and protocol.information.startswith("You will teach")
+    store = Store(tmp_path / "study.sqlite")
+    client = TestClient(create_app(protocol, store, get_environment("franka", pairs=60).arm, "admin-secret", mine))
+    _, h = new_participant(client)
+    screen = client.get("/api/session", headers=h).json()
+    assert screen["kind"] == "consent" and screen["information"] == "You will teach a robot arm.\n\nIt takes 40 minutes."
+    assert screen["title"] == protocol.title and screen["information_sheet"] == "information-sheet"
+    sheet = client.get("/information-sheet")  # relative to the page: behind a proxy's prefix too
+    assert sheet.status_code == 200 and sheet.content == b"%PDF-1.4 the information sheet"
+    assert sheet.headers["content-type"] == "application/pdf" and "attachment" in sheet.headers["content-disposition"]
+    assert client.get("/api/admin/study", headers=ADMIN).json()["placeholders"] == []
+    app_js = client.get("/static/app.js").text
+    assert "s.information" in app_js and "information_sheet" in app_js
+    store.close()
+    # an address is linked as it is; a file that is not there, or a bad address, is a one-line error
+    linked = parse_protocol(tomllib.loads(text.replace('information_sheet = ""',
+                                                       'information_sheet = "https://lab.example.org/sheet"')))
+    assert linked.information_sheet == "https://lab.example.org/sheet"
+    (tmp_path / "missing.toml").write_text(text.replace('information_sheet = ""', 'information_sheet = "gone.pdf"'))
+    with pytest.raises(AsqError, match="information_sheet 'gone.pdf' is neither an http"):
+        load_protocol(tmp_path / "missing.toml")
+    with pytest.raises(AsqError, match="information_sheet must be an http"):
+        parse_protocol(tomllib.loads(text.replace('information_sheet = ""', 'information_sheet = "https://"')))
+    # the experimenter's page is told of the placeholder (and warns, as it does for recruitment codes)
+    with TestClient(create_app(parse_protocol(tomllib.loads(text)), Store(tmp_path / "other.sqlite"),
+                               get_environment("franka", pairs=60).arm, "admin-secret", text)) as other:
+        assert other.get("/api/admin/study", headers=ADMIN).json()["placeholders"] == ["information"]
+        assert "study.placeholders" in other.get("/static/admin.js").text
+        assert other.get("/information-sheet").status_code == 404
+        token = other.post("/api/admin/participants", headers=ADMIN).json()["token"]
+    # new tokens have no 0/O/o or 1/l/I/i to misread
+    assert len(token) == 39 and set(token) <= set(TOKEN_ALPHABET) and not set(token) & set("0Oo1lIi")
+
+
+def test_a_token_made_before_the_new_alphabet_still_works(app):
+    import secrets
+    import sqlite3
+
+    from asqrl.study.store import token_sha256
+
+    client, store, _ = app
+    info, _ = new_participant(client)
+    old = "O0l1I-" + secrets.token_urlsafe(24)  # the URL-safe base64 of earlier versions, misreadable letters and all
+    with sqlite3.connect(store.path) as db:
+        db.execute("UPDATE participants SET token = ?, token_sha256 = ? WHERE number = ?",
+                   (old, token_sha256(old), info["participant"]))
+    assert client.get("/api/session", headers={"X-Token": old}).status_code == 200
+    assert client.get("/api/session", headers={"X-Token": info["token"]}).status_code == 401

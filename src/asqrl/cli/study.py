@@ -43,13 +43,13 @@ def cmd_study_init(args: argparse.Namespace) -> int:
 
 def cmd_study_serve(args: argparse.Namespace) -> int:
     import ipaddress
-    import secrets
     import signal
+    import time
 
     from ..envs.base import get_environment
     from ..study.protocol import load_protocol
     from ..study.server import create_app, proxy_prefix, serve, trusted_proxies
-    from ..study.store import Store
+    from ..study.store import Store, new_token
 
     root_path = proxy_prefix(args.root_path) if args.root_path is not None else ""
     token = args.admin_token or os.environ.get("ASQ_STUDY_ADMIN_TOKEN")
@@ -69,13 +69,19 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         print(f"asq: warning: serving on {args.host} without a proxy's settings (--root-path, --forwarded-allow-ips): "
               f"the traffic, participants' tokens included, is unencrypted; put an HTTPS proxy in front "
               f"(docs/deploy/)", file=sys.stderr, flush=True)
+    began = time.monotonic()
+
+    def say(stage: str) -> None:  # start-up progress: a cold first start spends a minute or more before listening
+        print(f"[{time.monotonic() - began:5.1f} s] {stage}…", flush=True)
+
     protocol = load_protocol(args.study)
+    say(f"starting {protocol.title!r}: the environment {protocol.environment!r}")
     env = get_environment(protocol.environment, **({"pairs": args.pairs} if args.pairs else {}))
     if env.arm is None:
         raise AsqError(f"the study's environment {protocol.environment!r} has no arm to demonstrate with")
     generated = not token
     if generated:
-        token = secrets.token_urlsafe(24)
+        token = new_token()  # no O/0 or l/1 to misread where it is typed from the terminal
         print(f"admin token (give it to the experimenter's page): {token}", flush=True)
     try:
         import uvicorn  # noqa: F401
@@ -85,12 +91,13 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     if protocol.arm == "simulated":
         from ..study.arm import ArmView
 
+        say("the 3D arm's start pose")
         view = ArmView(env.arm)
     else:
         bag_folder = Path(args.study).parent / protocol.bag_folder
     store = Store(args.db)
     app = create_app(protocol, store, env.arm, token, Path(args.study).read_text(encoding="utf-8"), env, view, bag_folder)
-    app.state.study.prepare(progress=True)  # the rollouts are learned before anyone can connect
+    app.state.study.prepare(say)  # the rollouts are learned before anyone can connect
     url = f"http://{args.host}:{args.port}"
     admin = f"/admin#token={token}" if generated else "/admin"  # the page reads its token from the fragment
     if root_path:

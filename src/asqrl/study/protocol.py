@@ -78,6 +78,12 @@ instructions = "The robot is learning to carry a mug of coffee across the table,
 You will teach it in three modes. Your job is to provide the most specific demonstration that you possibly can \
 that explicitly focuses on just what the robot doesn't understand."
 consent = "I have read the information about this study and agree to take part. I know that I can stop at any time."
+# what participants read on the consent screen before they agree: replace it with your study's information (the
+# experimenter's page warns while it starts with REPLACE-WITH-); information_sheet, optional, is an http(s) address
+# or a file beside this study file (a PDF, say), linked from the consent screen
+information = "REPLACE-WITH-the information about this study: what participants do and for how long, what is \
+recorded and how it is kept, that taking part is voluntary, and whom to contact."
+information_sheet = ""
 
 '''
 #: the conditions ``asq study init --conditions`` names, each a ``[[conditions]]`` table: the paper's three word for
@@ -370,6 +376,15 @@ class Protocol:
     recruitment: Recruitment | None = None  # online joining ([recruitment]); None: participants are added by hand
     takes: TakeRules = TakeRules()  # what a take must do to become a demonstration ([demonstrations])
     source: str = field(default="", compare=False)
+    information: str = ""  # what the consent screen shows before the consent sentence
+    #: an http(s) address, or a file (relative to the study file: :func:`load_protocol` resolves it), linked from
+    #: the consent screen; "" for none
+    information_sheet: str = ""
+
+    @property
+    def placeholders(self) -> list[str]:
+        """The study file's texts still holding the template's placeholder (the experimenter's page warns)."""
+        return ["information"] if self.information.startswith(PLACEHOLDER) else []
 
     @property
     def condition_names(self) -> tuple[str, ...]:
@@ -560,11 +575,20 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
             raise AsqError(f"{where}: {name} must be a positive number (metres or seconds), got {value!r}")
         rules[name] = float(value)
     recruitment = parse_recruitment(data["recruitment"], label) if "recruitment" in data else None
+    information = _text(study, "information", f"{label}: study", "")
+    if len(information) > 20_000:
+        raise AsqError(f"{label}: study.information must be a text of at most 20000 characters")
+    sheet = _text(study, "information_sheet", f"{label}: study", "")
+    if is_address(sheet):
+        _url(sheet, f"{label}: study.information_sheet")
+    elif sheet and (len(sheet) > 500 or "\0" in sheet):
+        raise AsqError(f"{label}: study.information_sheet must be an http(s) address or a file's path")
     return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
                     n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
                     _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
                     demos.get("arm", "simulated"), _text(demos, "folder", where, "bags"),
-                    _text(demos, "topic", where, "/joint_states"), recruitment, TakeRules(**rules), label)
+                    _text(demos, "topic", where, "/joint_states"), recruitment, TakeRules(**rules), label,
+                    information, sheet)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:
@@ -581,13 +605,26 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
 
 
 def _beside(protocol: Protocol, folder: Path) -> Protocol:
-    """A scene file named as the environment is found relative to the study file (absolute paths stay)."""
+    """A scene file named as the environment is found relative to the study file (absolute paths stay), and so
+    is the information sheet, which must exist."""
     from ..envs.base import is_scene_file
 
     scene = Path(protocol.environment)
     if is_scene_file(protocol.environment) and not scene.is_absolute() and (folder / scene).is_file():
-        return dataclasses.replace(protocol, environment=str(folder / scene))
+        protocol = dataclasses.replace(protocol, environment=str(folder / scene))
+    sheet = protocol.information_sheet
+    if sheet and not is_address(sheet):
+        path = folder / sheet
+        if not path.is_file():
+            raise AsqError(f"{protocol.source}: study.information_sheet {sheet!r} is neither an http(s) address nor "
+                           f"a file beside the study file ({path} does not exist)")
+        protocol = dataclasses.replace(protocol, information_sheet=str(path.resolve()))
     return protocol
+
+
+def is_address(sheet: str) -> bool:
+    """Is an information sheet an http(s) address (else it is a file)?"""
+    return urlsplit(sheet).scheme in ("http", "https")
 
 
 @dataclass(frozen=True)

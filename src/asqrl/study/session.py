@@ -29,12 +29,13 @@ that must not name the feature. Every explanation shown is an event
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
 from ..errors import AsqError
 from ..recordings import Recording, read_recording, resample
-from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, session_steps
+from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, is_address, session_steps
 from .store import Store
 from .takes import TakeCheck, check_take
 
@@ -54,6 +55,7 @@ EXPLANATION_EVENT = "explanation "  # + what
 TASK_SCREENS = ("request", "target", "demonstration")
 EXPLAINED_TASK = "move the mug to the edge of the table"  # the task as the explanation's sentences word it
 SAID_SCREENS = ("request", "demonstration")  # those that show the robot's words (the request, then beside the arm)
+INFORMATION_SHEET = "information-sheet"  # where the page finds a study file's information sheet that is a file
 
 
 class Conflict(Exception):
@@ -84,19 +86,25 @@ class Study:
             return []
         return [t.name for t in self.protocol.tasks]
 
-    def prepare(self, progress: bool = False) -> None:
+    def prepare(self, say: Callable[[str], None] | None = None) -> None:
         """Learn every task's served reward and rollout (and build the pool they need) now, so no request ever
         waits for them, and record the served rewards in the store (``asq study export`` writes them for the
-        analysis); ``progress`` shows a bar on the terminal."""
-        from tqdm.auto import tqdm
-
+        analysis); ``say`` is told each stage as it begins (``asq study serve`` prints them: a cold first start
+        takes a minute or more)."""
         if self.env is None:
             return
-        for task in tqdm(self.protocol.tasks, desc="the robot's current rewards and rollouts", unit="task",
-                         disable=not progress):
+        say = say or (lambda stage: None)
+        say("the trajectory pool (built on a first start, read from the cache after)")
+        self._pool_built()
+        for i, task in enumerate(self.protocol.tasks, start=1):
+            say(f"the robot's current reward for task {i} of {len(self.protocol.tasks)} ({task.name})")
             self.served(task.name)
+        if self.rollout_tasks:
+            say("the robot's rollouts")
         for name in self.rollout_tasks:
             self.rollout(name)
+        if self.visual_tasks:
+            say("the 3D explanations")
         for name in self.visual_tasks:
             self.visual(name)
         self._record_served()
@@ -137,13 +145,18 @@ class Study:
         kept while the server runs."""
         from .baseline import served_reward
 
+        self._pool_built()
         with self._rollout_lock:
             if task_name not in self._served:
-                if self._pool is None:
-                    self._pool = self.env.make_pool()
                 self._served[task_name] = served_reward(self.protocol, self.env, self._pool,
                                                         self.protocol.task(task_name))
             return self._served[task_name]
+
+    def _pool_built(self) -> None:
+        """The environment's pool, built (or read from the cache) on first need."""
+        with self._rollout_lock:
+            if self._pool is None:
+                self._pool = self.env.make_pool()
 
     def _record_served(self) -> None:
         """Write the served rewards into the store's ``served`` record (replacing one from an earlier run only
@@ -245,7 +258,8 @@ class Study:
     def view(self, participant: int, order: tuple[str, ...]) -> dict:
         """What the participant's screen shows now, as plain data."""
         step, index, total = self.current(participant, order)
-        out: dict = {"participant": participant, "step": index, "steps": total, "order": list(order)}
+        out: dict = {"participant": participant, "step": index, "steps": total, "order": list(order),
+                     "title": self.protocol.title}
         person = self.store.person(participant) or {}
         recruitment = self.protocol.recruitment if person.get("external_id") else None
         if person.get("consent") == "declined":
@@ -259,8 +273,11 @@ class Study:
         out.update(kind=step.kind, key=self.protocol.alias(step), position=step.position, condition=step.condition,
                    task_label=self.task_label(step.task), demo=step.demo)
         p = self.protocol
-        if step.kind == "consent":
-            out["text"] = p.consent
+        if step.kind == "consent":  # the information first, then what the participant agrees to
+            out.update(text=p.consent, information=p.information)
+            if p.information_sheet:  # an address, or the file the server hands out
+                out["information_sheet"] = p.information_sheet if is_address(p.information_sheet) \
+                    else INFORMATION_SHEET
         elif step.kind == "introduction":
             out.update(text=p.condition(step.condition).introduction, objectives=list(p.objectives),
                        instructions=p.instructions)

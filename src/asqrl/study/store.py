@@ -118,6 +118,17 @@ _PERSON = ("number", "token", "conditions", "created", "external_id", "study_id"
            "consent_time")
 
 
+#: a new token's characters: digits and lower-case letters without 0/o, 1/l/i, so that a link read off a screen or
+#: a printout is typed right (a token made before, of URL-safe base64, still works: tokens are looked up as given)
+TOKEN_ALPHABET = "23456789abcdefghjkmnpqrstuvwxyz"
+TOKEN_LENGTH = 39  # 39 × log2(31) ≈ 193 bits, as many as the 24 random bytes of the tokens before
+
+
+def new_token() -> str:
+    """A fresh private token (:data:`TOKEN_ALPHABET`, :data:`TOKEN_LENGTH` characters)."""
+    return "".join(secrets.choice(TOKEN_ALPHABET) for _ in range(TOKEN_LENGTH))
+
+
 def token_sha256(token: str) -> str:
     """The key a token is found by (``participants.token_sha256``): its SHA-256 in hex. The token itself stays in
     ``participants.token``, for the experimenter's page to show the private link again."""
@@ -213,7 +224,7 @@ class Store:
     def add_participant(self, conditions: tuple[str, ...] | None = None) -> tuple[int, str]:
         """A new participant with a fresh private token; their condition order is assigned when they consent
         (:meth:`consent`), unless ``conditions`` fixes it now."""
-        token = secrets.token_urlsafe(24)
+        token = new_token()
         order = json.dumps(list(conditions)) if conditions is not None else NO_ORDER
         with self.transaction() as db:
             cursor = db.execute("INSERT INTO participants (token, token_sha256, conditions, created) "
@@ -243,7 +254,7 @@ class Store:
             state = db.execute("SELECT value FROM meta WHERE key = 'joining'").fetchone()
             if not (state[0] == "open" if state else default_open):
                 raise JoinRefused(403, "joining this study is closed")
-            fresh = secrets.token_urlsafe(24)
+            fresh = new_token()
             cursor = db.execute("INSERT INTO participants (token, token_sha256, conditions, created, external_id, "
                                 "study_id, session_id) VALUES (?, ?, ?, ?, ?, ?, ?)",
                                 (fresh, token_sha256(fresh), NO_ORDER, time.time(), external_id, study_id or None,
@@ -253,7 +264,7 @@ class Store:
     def rotate_token(self, participant: int) -> str | None:
         """A fresh private token for the participant (their old link, and the token a joining browser kept,
         stop working); None if there is no such participant."""
-        token = secrets.token_urlsafe(24)
+        token = new_token()
         with self.transaction() as db:
             changed = db.execute("UPDATE participants SET token = ?, token_sha256 = ? WHERE number = ?",
                                  (token, token_sha256(token), participant)).rowcount

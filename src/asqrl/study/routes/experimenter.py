@@ -153,7 +153,7 @@ def get_study(request: Request) -> dict:
             "features": list(study.features), "arm": protocol.arm,
             "tasks": [t.name for t in protocol.tasks],
             "rollout_tasks": [t.name for t in protocol.tasks] if any(c.rollout for c in protocol.conditions)
-            else [], "bag_folder": str(bag_folder) if bag_folder else None}
+            else [], "bag_folder": str(bag_folder) if bag_folder else None, "placeholders": protocol.placeholders}
 
 
 def _unzip_bag(data: bytes, folder: Path) -> Path:

@@ -193,6 +193,8 @@ class StudyInfo(BaseModel):
     tasks: list[str]
     rollout_tasks: list[str]
     bag_folder: str | None = Field(description="where a real arm's bags are watched for, if anywhere")
+    placeholders: list[str] = Field(description="the study file's texts still holding the template's placeholder "
+                                                "(information: what the consent screen shows)")
 
 
 class NewLink(BaseModel):

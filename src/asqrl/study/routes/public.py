@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import mimetypes
+import re
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import Response
 
+from ..protocol import is_address
+from ..session import INFORMATION_SHEET
 from .models import Readiness
 
 WEB = Path(__file__).parents[1] / "web"
@@ -43,6 +47,21 @@ def static(name: str) -> Response:
     if name not in PAGES:  # a fixed set of files: the name is looked up, never used as a path
         raise HTTPException(status_code=404, detail="no such file")
     return page(name)
+
+
+@router.get(f"/{INFORMATION_SHEET}", include_in_schema=False)
+def information_sheet(request: Request) -> Response:
+    """The study file's information sheet, where it is a file (its path comes from the study file only), as a
+    download: a PDF or a document opens in the participant's own viewer, whatever this server's page policy."""
+    sheet = request.app.state.study.protocol.information_sheet
+    if not sheet or is_address(sheet) or not Path(sheet).is_file():
+        raise HTTPException(status_code=404, detail="this study has no information sheet here")
+    path = Path(sheet)
+    kind = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    suffix = re.sub(r"[^A-Za-z0-9.]", "", path.suffix)[:10]  # the header's file name: nothing to escape
+    return Response(path.read_bytes(), media_type=kind, headers={
+        "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+        "Content-Disposition": f'attachment; filename="information-sheet{suffix}"'})
 
 
 @router.get("/api/ready", response_model=Readiness)

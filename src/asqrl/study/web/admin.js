@@ -10,6 +10,36 @@ const errorNode = document.getElementById("error");
 let study = null;
 let recruitment = null;
 
+// "1 participant", "2 participants"
+function plural(n, word) { return `${n} ${word}${n === 1 ? "" : "s"}`; }
+
+// a link and its Copy button: to the clipboard where the browser allows it (HTTPS, or this machine), else the link
+// is selected for Ctrl+C (plain HTTP from another machine has no clipboard API) and the table holds still meanwhile
+function copyable(text, id) {
+  const code = el("code", { class: "link", ...(id ? { id } : {}) }, text);
+  const button = el("button", { class: "copy", type: "button", onclick: async () => {
+    const said = document.getElementById("copied");
+    try {
+      await navigator.clipboard.writeText(text);
+      said.textContent = "Copied the link.";
+    } catch (e) {
+      const range = document.createRange();
+      range.selectNodeContents(code);
+      const selection = window.getSelection();
+      selection.removeAllRanges();
+      selection.addRange(range);
+      said.textContent = "The link is selected: press Ctrl+C (⌘C) to copy it.";
+    }
+  } }, "Copy");
+  return el("span", { class: "copyable" }, code, button);
+}
+
+// is some text on this page selected (a link, for copying)? The table is not redrawn under it meanwhile
+function selecting() {
+  const selection = window.getSelection();
+  return selection && !selection.isCollapsed && document.getElementById("people").contains(selection.anchorNode);
+}
+
 // The participant's page is this page's folder: `/` here, or `/asq/` behind a proxy at that prefix
 function linkFor(p) { return `${new URL(".", location.href).href}#token=${p.token}`; }
 
@@ -60,7 +90,7 @@ function reissueButton(p) {
     try {
       const fresh = await call("POST", `api/admin/participants/${p.participant}/link`, headers());
       document.getElementById("new-link").replaceChildren(`Participant ${p.participant}'s new link: `,
-        el("code", { class: "link", id: "reissued-link" }, linkFor(fresh)));
+        copyable(linkFor(fresh), "reissued-link"));
       refresh();
     } catch (e) { errorNode.textContent = e.message; }
   } }, "New link");
@@ -71,7 +101,10 @@ function showRecruitment(r) {
   document.getElementById("recruitment").hidden = !r.configured;
   if (!r.configured) return;
   // the entry link, beside this page: /join here, /asq/join behind a proxy at /asq
-  document.getElementById("entry-link").textContent = `${new URL(".", location.href).href}${r.link.replace(/^\//, "")}`;
+  const entry = `${new URL(".", location.href).href}${r.link.replace(/^\//, "")}`;
+  if (document.getElementById("entry-link").textContent !== entry) {
+    document.getElementById("entry-link").replaceWith(copyable(entry, "entry-link"));
+  }
   document.getElementById("joining-state").textContent = r.open ? "Joining is open." : "Joining is closed.";
   document.getElementById("joining").textContent = r.open ? "Close joining" : "Open joining";
   document.getElementById("placeholders").textContent = r.placeholders.length
@@ -80,6 +113,7 @@ function showRecruitment(r) {
 }
 
 async function refresh() {
+  if (selecting()) return;  // a link being copied: the next refresh comes in 2 s
   try {
     const people = await call("GET", "api/admin/participants", headers());
     showRecruitment(await call("GET", "api/admin/recruitment", headers()));
@@ -91,12 +125,12 @@ async function refresh() {
       el("td", {}, p.conditions.length ? p.conditions.join(" → ") : "at consent"),
       el("td", {}, el("div", { class: "progress" }, progressBar(p)), `${p.step}/${p.steps}`),
       el("td", {}, describe(p, dropouts[p.participant])),
-      el("td", {}, el("code", { class: "link" }, linkFor(p))),
+      el("td", {}, copyable(linkFor(p))),
       el("td", {}, reissueButton(p), uploadCell(p))));
     document.getElementById("people").replaceChildren(...rows);
     const finished = people.filter(p => p.done).length;
     const declined = people.filter(p => p.consent === "declined").length;
-    document.getElementById("summary").textContent = `${people.length} participants, ${finished} finished` +
+    document.getElementById("summary").textContent = `${plural(people.length, "participant")}, ${finished} finished` +
       (declined ? `, ${declined} declined` : "") +
       (recruitment.dropouts.length ? `, ${recruitment.dropouts.length} dropped out` : "");
   } catch (e) { errorNode.textContent = e.message; }
@@ -113,6 +147,9 @@ async function start() {
   }
   document.getElementById("login").hidden = true;
   document.getElementById("panel").hidden = false;
+  document.getElementById("study-warnings").textContent = (study.placeholders || []).includes("information")
+    ? "The study file's information for participants ([study] information) is still the placeholder: write " +
+      "yours there; participants read it on the consent screen before they agree." : "";
   const rollouts = document.getElementById("rollouts");
   rollouts.replaceChildren(...(study.rollout_tasks.length ? [el("span", { class: "status" }, "Rollout for the robot: ")] : []),
     ...study.rollout_tasks.map(task => el("button", { "data-task": task, onclick: () =>
@@ -126,7 +163,7 @@ document.getElementById("add").addEventListener("click", async () => {
   try {
     const p = await call("POST", "api/admin/participants", headers());
     document.getElementById("new-link").replaceChildren(`Participant ${p.participant} (order at consent): `,
-      el("code", { class: "link", id: "new-participant-link" }, linkFor(p)));
+      copyable(linkFor(p), "new-participant-link"));
     refresh();
   } catch (e) { errorNode.textContent = e.message; }
 });

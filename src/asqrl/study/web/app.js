@@ -16,6 +16,10 @@ let poller = null;
 let practiceNote = null;  // after a practice demonstration: how it went, shown on the next screen
 
 function setProgress(s) {
+  if (s.title) {  // the study file's title, in the header and on the tab
+    document.getElementById("title").textContent = s.title;
+    document.title = s.title;
+  }
   document.getElementById("bar").style.width = `${Math.round(100 * s.step / s.steps)}%`;
   const parts = [];
   if (s.position) parts.push(`Part ${s.position} of ${s.order.length}`);
@@ -34,6 +38,16 @@ function robotFace() {  // drawn here: no emoji font is needed
 }
 
 function card(...children) { return el("div", { class: "card" }, ...children); }
+
+// the robot's bubble, as tall from the start as the longer of what it says first and what it says later, so that
+// the buttons below it stay where they are when its words change (a click aimed at Continue must not miss)
+function bubble(first, later) {
+  const now = el("span", { class: "now" }, first);
+  const after = el("span", { class: "after", "aria-hidden": "true" }, later);
+  const node = el("div", { class: "bubble stack", id: "robot-says" }, now, after);
+  node.say = (words) => { now.textContent = words; };
+  return node;
+}
 
 // the 3D view's explanation in a Visual condition (the screen's "visual"), in words: what the trace's colours
 // mean, where the feature counts and, while "Show me" plays, which path is which. A Visual condition names the
@@ -181,7 +195,14 @@ const screens = {
       sure.hidden = false;
       err.textContent = "Not taking part ends the study now; you cannot come back to it.";
     } }, "I do not agree");
-    return card(el("h2", {}, "Consent"), el("p", {}, s.text),
+    // the study's information (paragraphs split at blank lines), its sheet if it has one, then the consent
+    const information = (s.information || "").split(/\n\s*\n/).filter(p => p.trim()).map(p => el("p", {}, p));
+    const sheet = s.information_sheet ? el("p", {}, el("a", { href: s.information_sheet, id: "information-sheet",
+      target: "_blank", rel: "noreferrer" }, "The information sheet about this study")) : null;
+    return card(el("h2", {}, "Consent"),
+                information.length || sheet ? el("div", { class: "information", id: "information" }, information, sheet)
+                                            : null,
+                el("p", {}, s.text),
                 el("label", { class: "choice" }, box, "I agree to take part"),
                 el("div", { class: "actions" }, go, decline, sure), err);
   },
@@ -214,22 +235,21 @@ const screens = {
   },
   request(s) {
     const err = errorLine();
-    const said = el("div", { class: "bubble", id: "robot-says" });
+    const first = s.rollout && !s.visual ? (s.before_rollout || "This is how I think I should do it") : s.text;
+    const said = bubble(first, s.text);
     const go = el("button", { class: "primary", id: "next", onclick: () => submit({}, err, go) }, "Continue");
     const body = card(el("h2", {}, s.task_label === "Practice" ? "Practice task" : "The robot asks"),
       el("div", { class: "robot" }, robotFace(), said),
       el("div", { class: "actions" }, go), err);
     if (s.visual) {  // the explanation in the 3D view, what it shows in words, and its "Show me"
-      said.textContent = s.text;
       const [show, showing] = s.visual.pair ? pairButton(s, err) : [null, null];
       body.insertBefore(explanationLegend(s.visual), body.querySelector(".actions"));
       if (show) {
-        body.querySelector(".actions").prepend(show);
+        body.querySelector(".actions").append(show);  // after Continue: its label changing never moves Continue
         body.insertBefore(showing, err);  // below the buttons: what it says never moves them
       }
       showArm(true).catch(e => { err.textContent = e.message; });
     } else if (s.rollout) {
-      said.textContent = s.before_rollout || "This is how I think I should do it";
       go.disabled = true;
       const show = el("button", { id: "play", onclick: async () => {
         show.disabled = true;
@@ -239,7 +259,7 @@ const screens = {
             const state = await call("POST", "api/arm", headers);
             if (!state.playing) {
               clearInterval(wait);
-              said.textContent = s.text;
+              said.say(s.text);
               go.disabled = false;
               show.disabled = false;
               show.textContent = "Show it again";
@@ -247,10 +267,8 @@ const screens = {
           }, 400);
         } catch (e) { err.textContent = e.message; show.disabled = false; }
       } }, "Show me");
-      body.querySelector(".actions").prepend(show);
-      showArm(true).catch(e => { err.textContent = e.message; go.disabled = false; said.textContent = s.text; });
-    } else {
-      said.textContent = s.text;
+      body.querySelector(".actions").append(show);  // after Continue: "Show it again" is wider, Continue stays
+      showArm(true).catch(e => { err.textContent = e.message; go.disabled = false; said.say(s.text); });
     }
     return body;
   },
@@ -327,13 +345,12 @@ const screens = {
         status.textContent = take.interrupted
           ? `Your recording stopped because ${take.interrupted} (${take.duration_s.toFixed(1)} s kept, not submitted).`
           : `Recorded ${take.duration_s.toFixed(1)} s.`;
-        if (check && check.ok) {
+        if (check && check.ok) {  // the server's words: at the practice, whether the cup stayed upright too
           feedback.classList.add("ok");
-          const tilt = s.practice ? ` The cup tilted at most ${Math.round(check.tilt_deg)}°.` : "";
-          feedback.textContent = `The cup reached target ${s.target}.${tilt} Submit it, or redo it.`;
+          feedback.textContent = `${take.feedback} Submit it, or redo it.`;
         } else if (check) {
           feedback.classList.add("bad");
-          feedback.textContent = check.problem;
+          feedback.textContent = take.feedback || check.problem;
         }
       } else {
         status.textContent = "Press Record first, then drag the cup to the target, then press Stop.";
@@ -346,7 +363,8 @@ const screens = {
     };
     record.addEventListener("click", () => {
       if (state && state.recording) { act({ action: "stop" }); return; }
-      if (state && state.take) {  // a new take throws this one away: asked first
+      const refused = state && state.take && state.take.check && !state.take.check.ok;
+      if (state && state.take && !refused) {  // a new take throws this one away: asked first (not a refused one)
         confirm.replaceChildren(
           el("span", {}, `Record again? This throws away the take you recorded (${state.take.duration_s.toFixed(1)} s).`),
           el("button", { id: "confirm-record", onclick: () => act({ action: "start", discard: true }) }, "Yes, record again"),
@@ -354,32 +372,28 @@ const screens = {
         confirm.hidden = false;
         return;
       }
-      act({ action: "start" });
+      act({ action: "start", discard: Boolean(refused) });
     });
     redo.addEventListener("click", () => act({ action: "redo" }));
     go.addEventListener("click", async () => {
       go.disabled = true;
-      const check = state.take.check;
-      if (s.practice && check) {
-        practiceNote = `Practice demonstration ${s.demo}: the cup reached target ${s.target} and tilted at most ` +
-          `${Math.round(check.tilt_deg)}°.`;
-      }
+      if (s.practice && state.take.feedback) practiceNote = `Practice demonstration ${s.demo}: ${state.take.feedback}`;
       await submit({ take: state.take.id }, err, go);  // the server records the take it holds, by its id
       if (/another tab/.test(err.textContent)) otherTab(err);
     });
-    const others = el("select", { id: "other-target", "aria-label": "another target" },
-      el("option", { value: "" }, "Choose another target…"),
-      (s.targets || []).filter(t => t !== s.target).map(t => el("option", { value: t }, `Target ${t}`)));
-    others.addEventListener("change", async () => {
-      if (!others.value) return;
-      try { render(await call("POST", "api/arm/target", headers, { target: others.value })); }
-      catch (e) { err.textContent = e.message; }
-    });
+    // another target, one button each (a list's drop-down is not drawn in every browser's screenshots, and was
+    // missed with the mouse)
+    const others = el("div", { class: "other-targets", role: "group", "aria-label": "another target" },
+      (s.targets || []).filter(t => t !== s.target).map(t => el("button", { "data-other-target": t, onclick: async () => {
+        try { render(await call("POST", "api/arm/target", headers, { target: t })); }
+        catch (e) { err.textContent = e.message; }
+      } }, t)));
     showArm(true).then(show).catch(e => { err.textContent = e.message; });
     // the buttons stay where they are whatever the robot says (a longer sentence must not move Record)
     return card(heading, goal,
       el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err, said,
-      s.visual ? explanationLegend(s.visual) : null, el("div", { class: "change-target" }, others));
+      s.visual ? explanationLegend(s.visual) : null,
+      el("div", { class: "change-target" }, el("span", { class: "status" }, "Another target: "), others));
   },
   emphasis(s) {
     const err = errorLine();
