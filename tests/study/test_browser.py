@@ -88,8 +88,23 @@ def in_view(page, selector=MAIN_BUTTON):
     return box is not None and page.evaluate("window.scrollY") == 0 and box["y"] + box["height"] <= VIEWPORT["height"]
 
 
+TITLE = "Teaching a robot to carry a mug of coffee"  # the study file's (every condition shows it alike)
+
+
 def header_text(page):
-    return page.title() + "\n" + page.inner_text("header")
+    """The tab's title and the header, but for the study's title ("…a mug of coffee" is the study's, not a task's)."""
+    return (page.title() + "\n" + page.inner_text("header")).replace(TITLE, "")
+
+
+def unnamed(page, condition, names=("laptop", "distance to the laptop")):
+    """Under a condition that must not name the task's feature, the whole document, its attributes (the body's
+    data-step) included, holds neither the task's name nor its feature's words (the 3D view's frame is another
+    document: its scene shows the laptop, as it shows every object)."""
+    if condition in ("Unguided", "Rollout"):
+        html = page.evaluate("document.documentElement.outerHTML")
+        assert page.evaluate("document.body.dataset.step").count("/t1/")  # the step by its alias
+        for name in names:
+            assert name not in html, (condition, name, html[html.find(name) - 200:html.find(name) + 100])
 
 
 def take_state(page):
@@ -125,18 +140,34 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"])
         context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
         context.set_default_timeout(120_000)  # software WebGL on a busy machine: the 3D view can take a while
+        context.grant_permissions(["clipboard-read", "clipboard-write"], origin=url)
         violations = watch_policy(context)  # the pages' Content-Security-Policy holds, whatever is clicked
         admin = context.new_page()
         admin.goto(f"{url}/admin#token=admin-secret")
         admin.click("#add")
         link = admin.inner_text("#new-participant-link")
         assert link.startswith(f"{url}/#token=")
+        admin.wait_for_function("() => document.querySelector('#summary').textContent.startsWith('1 participant,')")
+        # Copy: to the clipboard where there is one (this page is on 127.0.0.1), else the link is selected for
+        # Ctrl+C (plain HTTP from another machine has no clipboard API), and the table holds still meanwhile
+        admin.click("#new-link button.copy")
+        admin.wait_for_function("() => document.querySelector('#copied').textContent !== ''")
+        assert "Copied" in admin.inner_text("#copied") and admin.evaluate("navigator.clipboard.readText()") == link
+        admin.evaluate("Object.defineProperty(navigator, 'clipboard', {value: undefined, configurable: true})")
+        admin.click("#people button.copy")
+        admin.wait_for_function("() => document.querySelector('#copied').textContent.includes('selected')")
+        assert admin.evaluate("window.getSelection().toString()") == link
+        admin.wait_for_timeout(2500)  # a refresh's time: the selection stays
+        assert admin.evaluate("window.getSelection().toString()") == link
+        admin.evaluate("window.getSelection().removeAllRanges()")
         page = context.new_page()
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(link)
         shot(page, "1-consent")
         assert in_view(page)
+        assert page.inner_text("#title") == TITLE and page.title() == TITLE  # the study file's
+        assert page.inner_text("#information").startswith("REPLACE-WITH-the information about this study")
         page.click("#next")  # without the box ticked: refused on the page
         assert "tick the box" in page.inner_text(".error")
         page.check("#agree")
@@ -159,9 +190,14 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             said.wait_for()
             if condition == "Rollout":
                 assert said.inner_text() == "This is how I think I should do it"
+                before = page.locator("#next").bounding_box()
                 page.click("#play")
                 page.wait_for_function("() => !document.querySelector('#next').disabled", timeout=60_000)
                 asked = "Show me how best to move to the edge of the table."
+                assert said.inner_text() == asked
+                # the bubble grew and Show me became Show it again: Continue is where the click was aimed
+                assert page.locator("#next").bounding_box() == before
+                assert page.inner_text("#play") == "Show it again"
             elif condition == "Explanation":
                 asked = ("I am uncertain how to handle distance to the laptop. Show me how best to move to the edge of "
                          "the table, focusing on distance to the laptop.")
@@ -170,11 +206,14 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 asked = "Show me how to move the mug to the edge of the table."
             assert said.inner_text() == asked and in_view(page)
             assert not any(w in header_text(page) for w in words), header_text(page)  # "Task 1", never its name
+            unnamed(page, condition)
             page.click("#next")
             page.click(f"[data-target={targets[condition]}]")
             assert in_view(page)
+            unnamed(page, condition)
             page.click("#next")
             page.wait_for_selector("#record")
+            unnamed(page, condition)
             # the robot's words stay beside the arm while demonstrating; the header names no feature
             assert page.inner_text("#robot-says") == asked and in_view(page)
             assert not any(w in header_text(page) for w in words), header_text(page)
@@ -194,19 +233,21 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
                 assert "The cup did not move" in take_state(page)[1]
                 assert page.locator("#submit").is_disabled()
-                # a new take asks first; one that moves in a blink is too short (the cup moved as a drag moves it)
+                # a new take throws a refused one away without asking; one that moves in a blink is too short (the
+                # cup moved as a drag moves it)
                 page.click("#record")
-                page.click("#confirm-record")
                 page.wait_for_function("() => document.querySelector('#record').classList.contains('on')")
+                assert page.locator("#confirm").is_hidden()
                 start = view._tool(view.session(participant).q)
                 view.move(participant, start + [0.0, 0.15, 0.0])  # 15 cm at once, stopped at once: the Stop is
                 page.evaluate("document.querySelector('#record').click()")  # the page's, without waiting for a frame
                 page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
                 assert "lasted only" in take_state(page)[1], take_state(page)
                 assert page.locator("#submit").is_disabled()
-                # one that ends at the wrong target, with the mouse
+                # one that ends at the wrong target, with the mouse (again no question: that take was refused)
                 other = "A" if targets[condition] != "A" else "B"
-                record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box, replace=True)
+                record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box)
+                assert page.locator("#confirm").is_hidden()
                 assert f"The cup ended at target {other}, not {targets[condition]}" in take_state(page)[1]
                 assert page.locator("#submit").is_disabled()
                 reply = page.evaluate("""async () => {  // the server refuses it too, if the page were to submit it
@@ -223,11 +264,25 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                                        "document.querySelector('#take-check').textContent === ''")
                 assert page.locator("#submit").is_disabled()
                 assert np.allclose(view.session(participant).q, view.start_q)
+                # another target, and back, with real clicks on its buttons (a drop-down list was missed by mouse)
+                page.click(f"[data-other-target={other}]")
+                page.wait_for_function(f"() => document.querySelector('.goal').textContent.includes('target {other}')")
+                assert page.locator(f"[data-other-target={targets[condition]}]").is_visible()
+                page.click(f"[data-other-target={targets[condition]}]")
+                page.wait_for_function("() => document.querySelector('.goal').textContent.includes("
+                                       f"'target {targets[condition]}')")
+                changed = [e for e in store.events() if e["event"] == "target changed"]
+                assert [e["detail"] for e in changed][-2:] == [f"{targets[condition]} -> {other}",
+                                                              f"{other} -> {targets[condition]}"], changed
             gap = record_and_drag(page, view, participant, goal, box, timings)
             assert gap < view.tolerance, f"the cup ended {gap:.3f} m from target {targets[condition]}"
             assert page.inner_text("#take-check").startswith(f"The cup reached target {targets[condition]}")
             if position == 1:
                 shot(page, "4-demonstration")
+                page.click("#record")  # a take that passes is not thrown away without asking
+                assert page.locator("#confirm").is_visible() and "Record again?" in page.inner_text("#confirm")
+                page.click("#keep")
+                assert page.locator("#confirm").is_hidden() and not page.locator("#submit").is_disabled()
             page.click("#submit")
             page.wait_for_selector("input[name=emphasised]")
             assert in_view(page)
@@ -388,7 +443,7 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
             page.click("#next")
             if condition == "Ask-first":
                 page.wait_for_selector("#yes")
-                assert step().endswith("/human/ask")
+                assert step().endswith("/t1/ask")  # the person's task, the file's first, by its place only
                 assert page.inner_text("#robot-says") == "Does distance to the person matter for this task?"
                 assert in_view(page, "#yes") and in_view(page, "#no")
                 assert not any(w in header_text(page) for w in (*words, *words.values())), header_text(page)
@@ -397,17 +452,17 @@ def test_ask_first_and_visual_in_chromium_with_the_mouse(live_two, monkeypatch, 
                 assert page.locator("#view-box").is_hidden()
                 shot(page, "8-ask-first")
                 page.click("#no")  # the person's task ends here: the laptop's question follows
-                page.wait_for_function("() => document.body.dataset.step.endsWith('/laptop/ask')")
+                page.wait_for_function("() => document.body.dataset.step.endsWith('/t2/ask')")
                 assert page.inner_text("#robot-says") == "Does distance to the laptop matter for this task?"
                 page.click("#yes")  # the Explanation request follows
-                page.wait_for_function("() => document.body.dataset.step.endsWith('/laptop/request')")
+                page.wait_for_function("() => document.body.dataset.step.endsWith('/t2/request')")
                 assert "I am uncertain how to handle distance to the laptop" in page.inner_text("#robot-says")
                 assert in_view(page)
                 page.click("#next")
                 demonstrate("D")
             else:
-                for task in ("human", "laptop"):
-                    page.wait_for_function(f"() => document.body.dataset.step.endsWith('/{task}/request')")
+                for place, task in enumerate(("human", "laptop"), start=1):
+                    page.wait_for_function(f"() => document.body.dataset.step.endsWith('/t{place}/request')")
                     said = page.inner_text("#robot-says")
                     assert said.startswith(f"I am uncertain how to handle {words[task]}: my path is coloured by it")
                     thing = words[task].removeprefix("distance to ")
