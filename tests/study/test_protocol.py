@@ -22,10 +22,14 @@ PAPER = Path(__file__).parents[3] / "shared" / "paper.tex"
 
 
 @pytest.fixture
-def protocol(tmp_path):
+def protocol(tmp_path, capsys):
     path = tmp_path / "study.toml"
     assert main(["study", "init", "--out", str(path)]) == 0
-    return load_protocol(path)
+    said = capsys.readouterr().out
+    made = load_protocol(path)
+    # the consent screen's information is a placeholder to replace, and init says so
+    assert made.placeholders == ["information"] and "[study] information: replace the placeholder" in said
+    return made
 
 
 def test_the_protocol_has_the_papers_design(protocol):
@@ -243,3 +247,22 @@ def test_any_number_of_conditions_is_counterbalanced(k, expected):
     assert all(sorted(o) == sorted(protocol.condition_names) for o in orders)
     first = Counter(protocol.order_for(i)[0] for i in range(expected))
     assert set(first.values()) == {expected // k}  # a full round of participants: each condition first alike
+
+
+def test_a_steps_alias_names_its_task_by_its_place_never_its_name(protocol):
+    """The page knows a step by its alias: unique in a session, free of the task's name (its feature), and read
+    back to its task by whoever holds the study file; the key stays the store's."""
+    for order in protocol.orders():
+        steps = session_steps(protocol, order)
+        aliases = [protocol.alias(s) for s in steps]
+        assert len(set(aliases)) == len(steps)
+        for step, alias in zip(steps, aliases):
+            if not step.task:
+                assert alias == step.key and protocol.task_of(alias) is None
+                continue
+            assert not any(t.name in alias or t.underspecified in alias for t in protocol.tasks), alias
+            assert protocol.task_of(alias).name == step.task
+    step = session_steps(protocol, protocol.order_for(0))[7]
+    assert (step.key, protocol.alias(step)) == ("1/Unguided/familiarisation/demonstration/3",
+                                                "1/Unguided/t1/demonstration/3")
+    assert protocol.task_of("1/Unguided/t9/request") is None  # no ninth task

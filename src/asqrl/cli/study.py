@@ -33,6 +33,9 @@ def cmd_study_init(args: argparse.Namespace) -> int:
           f"{len(protocol.tasks)} tasks, {protocol.demonstrations_per_task} demonstrations each, "
           f"{len(protocol.orders())} counterbalanced orders ({design}), {len(steps)} steps per participant"
           + (" (fewer after a no to the robot's question)" if any(c.ask for c in protocol.conditions) else ""))
+    if protocol.placeholders:
+        print("[study] information: replace the placeholder with what participants read before they consent "
+              "(the experimenter's page warns until then)")
     r = protocol.recruitment
     if r is not None:
         query = "&".join(f"{n}=…" for n in (r.id_parameter, r.study_parameter, r.session_parameter) if n)

@@ -17,8 +17,11 @@ request; a "no" ends the task there, so the steps depend on the answers. A
 condition with ``visual = true`` shows the explanation in the 3D view.
 ``asq study init --conditions`` writes any of :data:`CONDITION_TEMPLATES`; the
 orders are counterbalanced for any number of conditions (:func:`balanced_orders`).
-:func:`check_answer` says whether an answer fits its step. Nothing here knows of
-HTTP or SQL; the web layer and the store sit on top.
+:func:`check_answer` says whether an answer fits its step. A step's
+:attr:`Step.key` names it in the store; the participant's page knows it only by
+:meth:`Protocol.alias`, which names the task by its place in the file, never by its
+name (a task is named for its feature). Nothing here knows of HTTP or SQL; the web
+layer and the store sit on top.
 
 An optional ``[recruitment]`` section (:class:`Recruitment`; ``asq study init
 --recruitment prolific`` writes one) lets participants join online through an entry

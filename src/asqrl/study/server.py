@@ -5,7 +5,8 @@ stays in the browser, never in a request line), ``/admin`` the experimenter's.
 Both talk to the JSON API under ``/api/`` (its schema at ``/openapi.json``):
 
 * ``GET /api/session`` (participant token in ``X-Token``): the current screen;
-* ``POST /api/session`` ``{"step": KEY, "answer": {...}}``: answer the current step;
+* ``POST /api/session`` ``{"step": KEY, "answer": {...}}``: answer the current step (``KEY`` the
+  screen's ``key``, the step's alias: :meth:`asqrl.study.protocol.Protocol.alias`);
   the reply is the next screen, sent only after the answer is committed; every
   answer is typed (:func:`asqrl.study.protocol.check_answer`); a demonstration is
   ``{"take": ID}``, the take the server holds for the 3D arm (refused with a 403 in

@@ -53,7 +53,8 @@ class Submission(Incoming):
 
 class Trajectory(Incoming):
     model_config = ConfigDict(extra="forbid")
-    step: str = Field(max_length=200, description="the key of the demonstration step answered")
+    step: str = Field(max_length=200, description="the key of the demonstration step answered, as the screen gave "
+                                                  "it")
     t: list[StrictFloat | StrictInt] = Field(description="seconds since the start, increasing")
     q: list[list[StrictFloat | StrictInt]] = Field(description="joint positions per sample (radians)")
 
