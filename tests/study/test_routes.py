@@ -16,7 +16,8 @@ from asqrl.study.store import Store  # noqa: E402
 import tomllib  # noqa: E402
 
 #: the routes that are not part of the JSON API: pages, static files and the 3D view's client page
-PAGES = {"/", "/favicon.ico", "/admin", "/static/{name}", "/join", "/arm/{key}/"}
+PAGES = {"/", "/favicon.ico", "/admin", "/static/{name}", "/join", "/arm/{key}/",
+         "/information-sheet"}
 #: the JSON API, every endpoint (a route lost in a refactor fails here)
 API = {("/api/ready", "get"), ("/api/session", "get"), ("/api/session", "post"), ("/api/arm", "post"),
        ("/api/arm/record", "post"), ("/api/arm/target", "post"), ("/api/arm/take", "get"), ("/api/arm/play", "post"),
