@@ -225,6 +225,10 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             for developer in ('[data-testid="floating-panel"]', "text=Dev Settings", "text=Scene tree",
                               "text=Reset View"):  # viser's own panel: not for participants
                 assert frame.locator(developer).count() == 0 or not frame.locator(developer).first.is_visible()
+            other = "A" if targets[condition] != "A" else "B"
+            # the buttons stay where they are while the take's status, its checks and a question come and go
+            buttons = ("#record", "#submit", f"[data-other-target={other}]")
+            where = {b: page.locator(b).bounding_box() for b in buttons}
             if position == 1:
                 # a take in which the cup never moves: refused, with its reason, and Submit stays off
                 page.click("#record")
@@ -233,6 +237,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 page.wait_for_function("() => document.querySelector('#take-check').textContent.length > 0")
                 assert "The cup did not move" in take_state(page)[1]
                 assert page.locator("#submit").is_disabled()
+                assert {b: page.locator(b).bounding_box() for b in buttons} == where
                 # a new take throws a refused one away without asking; one that moves in a blink is too short (the
                 # cup moved as a drag moves it)
                 page.click("#record")
@@ -245,7 +250,6 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 assert "lasted only" in take_state(page)[1], take_state(page)
                 assert page.locator("#submit").is_disabled()
                 # one that ends at the wrong target, with the mouse (again no question: that take was refused)
-                other = "A" if targets[condition] != "A" else "B"
                 record_and_drag(page, view, participant, env.arm.scene.endpoints.targets[other], box)
                 assert page.locator("#confirm").is_hidden()
                 assert f"The cup ended at target {other}, not {targets[condition]}" in take_state(page)[1]
@@ -281,6 +285,7 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
                 shot(page, "4-demonstration")
                 page.click("#record")  # a take that passes is not thrown away without asking
                 assert page.locator("#confirm").is_visible() and "Record again?" in page.inner_text("#confirm")
+                assert {b: page.locator(b).bounding_box() for b in buttons} == where
                 page.click("#keep")
                 assert page.locator("#confirm").is_hidden() and not page.locator("#submit").is_disabled()
             page.click("#submit")

@@ -390,10 +390,11 @@ const screens = {
       } }, t)));
     showArm(true).then(show).catch(e => { err.textContent = e.message; });
     // the buttons stay where they are whatever the robot says (a longer sentence must not move Record)
+    // every button above what changes as the take goes (its status, its checks, a question): none of them moves
     return card(heading, goal,
+      el("div", { class: "change-target" }, el("span", { class: "status" }, "Another target: "), others),
       el("div", { class: "actions" }, record, redo, go), confirm, status, feedback, err, said,
-      s.visual ? explanationLegend(s.visual) : null,
-      el("div", { class: "change-target" }, el("span", { class: "status" }, "Another target: "), others));
+      s.visual ? explanationLegend(s.visual) : null);
   },
   emphasis(s) {
     const err = errorLine();
