@@ -148,6 +148,9 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         link = admin.inner_text("#new-participant-link")
         assert link.startswith(f"{url}/#token=")
         admin.wait_for_function("() => document.querySelector('#summary').textContent.startsWith('1 participant,')")
+        # the study file's information is still `init`'s placeholder: the page says so
+        assert "information for participants ([study] information) is still the placeholder" in admin.inner_text(
+            "#study-warnings")
         # Copy: to the clipboard where there is one (this page is on 127.0.0.1), else the link is selected for
         # Ctrl+C (plain HTTP from another machine has no clipboard API), and the table holds still meanwhile
         admin.click("#new-link button.copy")

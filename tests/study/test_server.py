@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -391,6 +392,14 @@ def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
     finally:
         if server.poll() is None:
             os.killpg(server.pid, signal.SIGKILL)
+    # it said each stage of its start as it began, with the seconds since (a cold start spends a minute on them)
+    said = server.stdout.read().decode()
+    stages = ["] starting 'Teaching a robot", "] the 3D arm's start pose…", "] the trajectory pool (built on a first",
+              "] the robot's current reward for task 1 of 3", "] the robot's current reward for task 3 of 3",
+              "] the robot's rollouts…", "serving 'Teaching a robot"]
+    at = [said.find(stage) for stage in stages]
+    assert -1 not in at and at == sorted(at), said
+    assert len(re.findall(r"^\[ *[0-9]+\.[0-9] s\] ", said, flags=re.M)) == 7, said
     wal = tmp_path / "study.sqlite-wal"
     assert not wal.exists() or wal.stat().st_size == 0
     import shutil
