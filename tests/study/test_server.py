@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -18,10 +19,11 @@ pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from asqrl.envs import get_environment  # noqa: E402
+from asqrl.errors import AsqError  # noqa: E402
 from asqrl.study.protocol import default_protocol, parse_protocol  # noqa: E402
 from asqrl.study.server import MAX_BODY, create_app  # noqa: E402
 from asqrl.study.store import Store  # noqa: E402
-from study_helpers import reaching  # noqa: E402
+from study_helpers import reaching, task_name  # noqa: E402
 
 import tomllib  # noqa: E402
 
@@ -167,7 +169,7 @@ def test_a_demonstration_is_checked_and_featurised(app):
         assert reply.status_code == 422 and message in reply.json()["detail"], reply.json()
     assert store.rows()[-1]["kind"] == "target"  # nothing refused was stored
     refused = [e for e in store.events() if e["event"] == "refused"]
-    assert len(refused) == 3 and "target F" in refused[-1]["detail"] and refused[-1]["task"] == view["task"]
+    assert len(refused) == 3 and "target F" in refused[-1]["detail"] and refused[-1]["task"] == task_name(view)
     assert demonstrate(good_t, good_q).status_code == 200
     stored = store.rows()[-1]["answer"]
     assert stored["duration_s"] == 2.5 and stored["target"] == "C" and stored["source"] == "simulated"
@@ -360,7 +362,9 @@ def test_the_page_names_tasks_by_number_never_by_their_feature(app):
     while view["kind"] != "request":
         body = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
         view = answer(client, h, view["key"], body.get(view["kind"], {})).json()
-    assert view["task"] == "familiarisation" and view["task_label"] == "Practice"
+    # by its label and an alias of the step, never its name (the practice's, "familiarisation", is the file's first)
+    assert "task" not in view and view["task_label"] == "Practice"
+    assert view["key"] == f"1/{view['order'][0]}/t1/request" and task_name(view) == "familiarisation"
     study = client.app.state.study
     assert [study.task_label(t) for t in ("familiarisation", "human", "laptop")] == ["Practice", "Task 1", "Task 2"]
     app_js = client.get("/static/app.js").text
@@ -388,6 +392,14 @@ def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
     finally:
         if server.poll() is None:
             os.killpg(server.pid, signal.SIGKILL)
+    # it said each stage of its start as it began, with the seconds since (a cold start spends a minute on them)
+    said = server.stdout.read().decode()
+    stages = ["] starting 'Teaching a robot", "] the 3D arm's start pose…", "] the trajectory pool (built on a first",
+              "] the robot's current reward for task 1 of 3", "] the robot's current reward for task 3 of 3",
+              "] the robot's rollouts…", "serving 'Teaching a robot"]
+    at = [said.find(stage) for stage in stages]
+    assert -1 not in at and at == sorted(at), said
+    assert len(re.findall(r"^\[ *[0-9]+\.[0-9] s\] ", said, flags=re.M)) == 7, said
     wal = tmp_path / "study.sqlite-wal"
     assert not wal.exists() or wal.stat().st_size == 0
     import shutil
@@ -427,3 +439,64 @@ def test_the_same_seed_simulates_the_same_study(tmp_path):
     assert studies[0] == studies[1]
     orders = [order for _, order in studies[0][-1]]
     assert len(set(orders)) == 6  # the six orders of three conditions, one each, in participant order
+
+
+def test_the_consent_screen_shows_the_study_files_information_and_its_sheet(tmp_path):
+    from asqrl.study.protocol import load_protocol
+    from asqrl.study.store import TOKEN_ALPHABET
+
+    text = default_protocol()
+    assert parse_protocol(tomllib.loads(text)).placeholders == ["information"]  # `init` writes a placeholder
+    (tmp_path / "sheet.pdf").write_bytes(b"%PDF-1.4 the information sheet")
+    mine = text.replace(text[text.index('information = "REPLACE-WITH-'):text.index('information_sheet = ""')],
+                        'information = """You will teach a robot arm.\n\nIt takes 40 minutes."""\n')
+    (tmp_path / "study.toml").write_text(mine.replace('information_sheet = ""', 'information_sheet = "sheet.pdf"'))
+    protocol = load_protocol(tmp_path / "study.toml")
+    assert protocol.placeholders == [] and protocol.information.startswith("You will teach")
+    store = Store(tmp_path / "study.sqlite")
+    client = TestClient(create_app(protocol, store, get_environment("franka", pairs=60).arm, "admin-secret", mine))
+    _, h = new_participant(client)
+    screen = client.get("/api/session", headers=h).json()
+    assert screen["kind"] == "consent" and screen["information"] == "You will teach a robot arm.\n\nIt takes 40 minutes."
+    assert screen["title"] == protocol.title and screen["information_sheet"] == "information-sheet"
+    sheet = client.get("/information-sheet")  # relative to the page: behind a proxy's prefix too
+    assert sheet.status_code == 200 and sheet.content == b"%PDF-1.4 the information sheet"
+    assert sheet.headers["content-type"] == "application/pdf" and "attachment" in sheet.headers["content-disposition"]
+    assert client.get("/api/admin/study", headers=ADMIN).json()["placeholders"] == []
+    app_js = client.get("/static/app.js").text
+    assert "s.information" in app_js and "information_sheet" in app_js
+    store.close()
+    # an address is linked as it is; a file that is not there, or a bad address, is a one-line error
+    linked = parse_protocol(tomllib.loads(text.replace('information_sheet = ""',
+                                                       'information_sheet = "https://lab.example.org/sheet"')))
+    assert linked.information_sheet == "https://lab.example.org/sheet"
+    (tmp_path / "missing.toml").write_text(text.replace('information_sheet = ""', 'information_sheet = "gone.pdf"'))
+    with pytest.raises(AsqError, match="information_sheet 'gone.pdf' is neither an http"):
+        load_protocol(tmp_path / "missing.toml")
+    with pytest.raises(AsqError, match="information_sheet must be an http"):
+        parse_protocol(tomllib.loads(text.replace('information_sheet = ""', 'information_sheet = "https://"')))
+    # the experimenter's page is told of the placeholder (and warns, as it does for recruitment codes)
+    with TestClient(create_app(parse_protocol(tomllib.loads(text)), Store(tmp_path / "other.sqlite"),
+                               get_environment("franka", pairs=60).arm, "admin-secret", text)) as other:
+        assert other.get("/api/admin/study", headers=ADMIN).json()["placeholders"] == ["information"]
+        assert "study.placeholders" in other.get("/static/admin.js").text
+        assert other.get("/information-sheet").status_code == 404
+        token = other.post("/api/admin/participants", headers=ADMIN).json()["token"]
+    # new tokens have no 0/O/o or 1/l/I/i to misread
+    assert len(token) == 39 and set(token) <= set(TOKEN_ALPHABET) and not set(token) & set("0Oo1lIi")
+
+
+def test_a_token_made_before_the_new_alphabet_still_works(app):
+    import secrets
+    import sqlite3
+
+    from asqrl.study.store import token_sha256
+
+    client, store, _ = app
+    info, _ = new_participant(client)
+    old = "O0l1I-" + secrets.token_urlsafe(24)  # the URL-safe base64 of earlier versions, misreadable letters and all
+    with sqlite3.connect(store.path) as db:
+        db.execute("UPDATE participants SET token = ?, token_sha256 = ? WHERE number = ?",
+                   (old, token_sha256(old), info["participant"]))
+    assert client.get("/api/session", headers={"X-Token": old}).status_code == 200
+    assert client.get("/api/session", headers={"X-Token": info["token"]}).status_code == 401

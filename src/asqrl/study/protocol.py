@@ -17,8 +17,11 @@ request; a "no" ends the task there, so the steps depend on the answers. A
 condition with ``visual = true`` shows the explanation in the 3D view.
 ``asq study init --conditions`` writes any of :data:`CONDITION_TEMPLATES`; the
 orders are counterbalanced for any number of conditions (:func:`balanced_orders`).
-:func:`check_answer` says whether an answer fits its step. Nothing here knows of
-HTTP or SQL; the web layer and the store sit on top.
+:func:`check_answer` says whether an answer fits its step. A step's
+:attr:`Step.key` names it in the store; the participant's page knows it only by
+:meth:`Protocol.alias`, which names the task by its place in the file, never by its
+name (a task is named for its feature). Nothing here knows of HTTP or SQL; the web
+layer and the store sit on top.
 
 An optional ``[recruitment]`` section (:class:`Recruitment`; ``asq study init
 --recruitment prolific`` writes one) lets participants join online through an entry
@@ -78,6 +81,12 @@ instructions = "The robot is learning to carry a mug of coffee across the table,
 You will teach it in three modes. Your job is to provide the most specific demonstration that you possibly can \
 that explicitly focuses on just what the robot doesn't understand."
 consent = "I have read the information about this study and agree to take part. I know that I can stop at any time."
+# what participants read on the consent screen before they agree: replace it with your study's information (the
+# experimenter's page warns while it starts with REPLACE-WITH-); information_sheet, optional, is an http(s) address
+# or a file beside this study file (a PDF, say), linked from the consent screen
+information = "REPLACE-WITH-the information about this study: what participants do and for how long, what is \
+recorded and how it is kept, that taking part is voluntary, and whom to contact."
+information_sheet = ""
 
 '''
 #: the conditions ``asq study init --conditions`` names, each a ``[[conditions]]`` table: the paper's three word for
@@ -370,6 +379,15 @@ class Protocol:
     recruitment: Recruitment | None = None  # online joining ([recruitment]); None: participants are added by hand
     takes: TakeRules = TakeRules()  # what a take must do to become a demonstration ([demonstrations])
     source: str = field(default="", compare=False)
+    information: str = ""  # what the consent screen shows before the consent sentence
+    #: an http(s) address, or a file (relative to the study file: :func:`load_protocol` resolves it), linked from
+    #: the consent screen; "" for none
+    information_sheet: str = ""
+
+    @property
+    def placeholders(self) -> list[str]:
+        """The study file's texts still holding the template's placeholder (the experimenter's page warns)."""
+        return ["information"] if self.information.startswith(PLACEHOLDER) else []
 
     @property
     def condition_names(self) -> tuple[str, ...]:
@@ -391,6 +409,22 @@ class Protocol:
     def task(self, name: str) -> Task:
         return next(t for t in self.tasks if t.name == name)
 
+    def alias(self, step: Step) -> str:
+        """What the participant's page calls a step (its screen's ``key``, the body's ``data-step``): the step's
+        :attr:`Step.key` with the task's name replaced by its place in the study file (``2/Rollout/t3/request``).
+        A task is named for its underspecified feature, which Unguided and Rollout must not give away; the key
+        itself stays the answers' primary key in the store."""
+        if not step.task:
+            return step.key
+        place = f"t{[t.name for t in self.tasks].index(step.task) + 1}"
+        return Step(step.kind, step.position, step.condition, place, step.demo).key
+
+    def task_of(self, alias: str) -> Task | None:
+        """The task of a step's :meth:`alias` (None for a step outside any task): what a simulated participant,
+        who holds the study file, reads from the screen it is given."""
+        found = _ALIAS_TASK.search(alias)
+        return self.tasks[int(found[1]) - 1] if found and int(found[1]) <= len(self.tasks) else None
+
     def orders(self) -> list[tuple[str, ...]]:
         """The counterbalanced condition orders, in a fixed sequence (:func:`balanced_orders`): every order for
         up to :data:`ALL_ORDERS_UP_TO` conditions (6 for three, 24 for four), else a Williams design (10 for
@@ -403,6 +437,9 @@ class Protocol:
         orders = self.orders()
         return orders[index % len(orders)]
 
+
+#: the task's place in a step's alias (:meth:`Protocol.alias`), before the kind of a task's step
+_ALIAS_TASK = re.compile(r"/t([1-9][0-9]*)/(?:ask|request|target|demonstration|emphasis)(?:/[0-9]+)?$")
 
 #: up to this many conditions every order is used (4! = 24); beyond, a balanced Latin square (Williams design)
 ALL_ORDERS_UP_TO = 4
@@ -556,11 +593,20 @@ def parse_protocol(data: object, label: str = "study file") -> Protocol:
             raise AsqError(f"{where}: {name} must be a positive number (metres or seconds), got {value!r}")
         rules[name] = float(value)
     recruitment = parse_recruitment(data["recruitment"], label) if "recruitment" in data else None
+    information = _text(study, "information", f"{label}: study", "")
+    if len(information) > 20_000:
+        raise AsqError(f"{label}: study.information must be a text of at most 20000 characters")
+    sheet = _text(study, "information_sheet", f"{label}: study", "")
+    if is_address(sheet):
+        _url(sheet, f"{label}: study.information_sheet")
+    elif sheet and (len(sheet) > 500 or "\0" in sheet):
+        raise AsqError(f"{label}: study.information_sheet must be an http(s) address or a file's path")
     return Protocol(_text(study, "title", f"{label}: study"), _text(study, "environment", f"{label}: study"),
                     n_demos, tuple(targets), tuple(objectives), _text(study, "instructions", f"{label}: study", ""),
                     _text(study, "consent", f"{label}: study", ""), tuple(conditions), tuple(tasks), n_init, seed,
                     demos.get("arm", "simulated"), _text(demos, "folder", where, "bags"),
-                    _text(demos, "topic", where, "/joint_states"), recruitment, TakeRules(**rules), label)
+                    _text(demos, "topic", where, "/joint_states"), recruitment, TakeRules(**rules), label,
+                    information, sheet)
 
 
 def load_protocol(path: str | os.PathLike[str]) -> Protocol:
@@ -577,13 +623,26 @@ def load_protocol(path: str | os.PathLike[str]) -> Protocol:
 
 
 def _beside(protocol: Protocol, folder: Path) -> Protocol:
-    """A scene file named as the environment is found relative to the study file (absolute paths stay)."""
+    """A scene file named as the environment is found relative to the study file (absolute paths stay), and so
+    is the information sheet, which must exist."""
     from ..envs.base import is_scene_file
 
     scene = Path(protocol.environment)
     if is_scene_file(protocol.environment) and not scene.is_absolute() and (folder / scene).is_file():
-        return dataclasses.replace(protocol, environment=str(folder / scene))
+        protocol = dataclasses.replace(protocol, environment=str(folder / scene))
+    sheet = protocol.information_sheet
+    if sheet and not is_address(sheet):
+        path = folder / sheet
+        if not path.is_file():
+            raise AsqError(f"{protocol.source}: study.information_sheet {sheet!r} is neither an http(s) address nor "
+                           f"a file beside the study file ({path} does not exist)")
+        protocol = dataclasses.replace(protocol, information_sheet=str(path.resolve()))
     return protocol
+
+
+def is_address(sheet: str) -> bool:
+    """Is an information sheet an http(s) address (else it is a file)?"""
+    return urlsplit(sheet).scheme in ("http", "https")
 
 
 @dataclass(frozen=True)

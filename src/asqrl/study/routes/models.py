@@ -53,7 +53,8 @@ class Submission(Incoming):
 
 class Trajectory(Incoming):
     model_config = ConfigDict(extra="forbid")
-    step: str = Field(max_length=200, description="the key of the demonstration step answered")
+    step: str = Field(max_length=200, description="the key of the demonstration step answered, as the screen gave "
+                                                  "it")
     t: list[StrictFloat | StrictInt] = Field(description="seconds since the start, increasing")
     q: list[list[StrictFloat | StrictInt]] = Field(description="joint positions per sample (radians)")
 
@@ -112,6 +113,9 @@ class TakeSummary(BaseModel):
     duration_s: float
     interrupted: str | None = Field(description="why the take ended without Stop, if it did")
     check: TakeChecks | None = Field(None, description="present at a demonstration step")
+    feedback: str | None = Field(None, description="what the page says of it at a demonstration step: why it is "
+                                                   "refused, or that it reached its target (at a practice, how "
+                                                   "upright the cup stayed)")
 
 
 class ArmState(BaseModel):
@@ -190,6 +194,8 @@ class StudyInfo(BaseModel):
     tasks: list[str]
     rollout_tasks: list[str]
     bag_folder: str | None = Field(description="where a real arm's bags are watched for, if anywhere")
+    placeholders: list[str] = Field(description="the study file's texts still holding the template's placeholder "
+                                                "(information: what the consent screen shows)")
 
 
 class NewLink(BaseModel):
