@@ -102,7 +102,9 @@ def test_only_explanation_names_the_tasks_feature_on_any_screen(tmp_path):
         if not task_name(s) or protocol.condition(s["condition"]).names_feature:
             continue
         feature = tasks[task_name(s)]
-        whole = json.dumps({k: v for k, v in s.items() if k != "features"})  # the emphasis lists every feature
+        # the emphasis lists every feature; the study's title (the experimenter's words, the same on every screen:
+        # the default names the practice's mug of coffee) says nothing of which task a screen is
+        whole = json.dumps({k: v for k, v in s.items() if k not in ("features", "title")})
         for word in {task_name(s), feature, words[feature]}:
             assert not re.search(rf"\b{re.escape(word)}\b", whole), (word, whole[:300])
         hidden += 1
