@@ -1,4 +1,5 @@
-"""One drag update's cost in the study server, before and after issue 31, per part, on the study's FR3.
+"""One drag update's cost in the study server, before and after issue 31 and with issue 32's checked IK, per part,
+on the study's FR3.
 
 A drag update is :meth:`ArmView.move`: the IK to the gizmo's point, the arm's joint
 poses, viser's setters on every tab's joint frames, and the rest (the point kept
@@ -13,11 +14,15 @@ the participant's scene, so the setters do what they do for a browser tab.
   the time (column blocks at every batch size); yourdfpy's ``update_cfg`` and
   ``get_transform`` for the joint poses; one setter call per frame and value. (Once
   the view's ``_show`` enters the tab's ``atomic()`` itself, both ways get that.)
-- **after**: :meth:`Chain.track` warm from the arm's pose; :class:`JointPoses`;
+- **track** (issue 31, as at 7231ea6): :meth:`Chain.track` warm from the arm's pose (at most 6 steps, its result
+  never checked); :class:`JointPoses`;
   setters only for the frames a new q moves (the 7 joints' rotations of the 11
   frames' 22 values: viser compares each value with ``np.allclose`` before it
   sends), inside the tab's ``atomic()`` (one wake-up of viser's event loop for the
   arm instead of one per message: each wake-up is a write to its self-pipe).
+- **tiers** (issue 32): the view's own IK, :meth:`asqrl.study.arm.reach.Reach.solve` (a warm start of at most 3
+  steps, a fallback from the map of poses over the table when it did not converge and the point is within reach,
+  else the edge or the pose held, each result checked), with the rest as in **track**.
 
 The dragged path: the cup taken from the start around the table on a smooth loop
 (a few mm per update, as at 30 Hz), its tilt swaying by up to 10 degrees, and every
@@ -28,7 +33,7 @@ p99 and mean over every update of every round, per part, by the wall clock and b
 the updating thread's CPU time (what the update costs with a core to itself: on a
 shared machine the wall clock also counts the time other processes held the core),
 the process's CPU time per update (all its threads: viser's event loop too), and
-the IK's iterations.
+the IK's iterations (tiers: the tiers' counts instead).
 
 Run: ``.venv/bin/python benchmarks/drag_update.py [--updates 600] [--rounds 3]``.
 """
@@ -50,8 +55,10 @@ from asqrl.envs import get_environment
 from asqrl.robots import JointPoses
 
 from asqrl.study.arm import ArmModel, ArmView
+from asqrl.study.arm.reach import Reached
 
 PARTS = ("ik", "poses", "setters")
+WAYS = ("before", "track", "tiers")
 TOLERANCE = 1e-3  # metres, as the view's IK_TOLERANCE
 FK_BLOCKS_ONLY = 0  # robots.SMALL_BATCH before issue 31: the column-block FK at every batch size
 
@@ -96,7 +103,7 @@ def before_ik(view: ArmView, iterations: list):
     return ik
 
 
-def after_ik(view: ArmView, iterations: list):
+def track_ik(view: ArmView, iterations: list):
     axis = "xyz".index(view.scene.upright)
 
     def ik(q, position, up):
@@ -104,6 +111,21 @@ def after_ik(view: ArmView, iterations: list):
         iterations.append(int(out.iterations))
         return out.q
     return ik
+
+
+def solver(view: ArmView, way: str, iterations: list):
+    """The view's ``_solve`` for ``way``: before's and track's IK as the view had them (a pose, taken unchecked),
+    or the view's own tiers (counting which tier answered)."""
+    if way == "tiers":
+        own = type(view)._solve.__get__(view)
+
+        def solve(session, goal, up):
+            reached = own(session, goal, up)
+            iterations.append(reached.tier)
+            return reached
+        return solve
+    ik = (before_ik if way == "before" else track_ik)(view, iterations)
+    return lambda session, goal, up: Reached(ik(session.q, goal, up), "warm", 0.0)
 
 
 def before_poses(view: ArmView):
@@ -203,7 +225,7 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
     iterations: list = []
     own_pose = ArmModel.__dict__["pose"]
     poses, pose = before_poses(view) if way == "before" else after_poses(view, clients)
-    view._ik = timed("ik", (before_ik if way == "before" else after_ik)(view, iterations), spent)
+    view._solve = timed("ik", solver(view, way, iterations), spent)
     view.model.poses = timed("poses", poses, spent)
     ArmModel.pose = staticmethod(timed("setters", pose, spent))
     robots_small = robots.SMALL_BATCH
@@ -225,7 +247,7 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
         time.sleep(0.1)  # viser's event loop sends what the last updates queued
         out["process"].append((time.process_time() - process) / len(points))
     finally:
-        del view._ik, view.model.poses
+        del view._solve, view.model.poses
         ArmModel.pose = own_pose
         robots.SMALL_BATCH = robots_small
     return out, iterations
@@ -242,9 +264,9 @@ def main() -> None:
     try:
         client = connect(view, 1)
         points, wxyz = path(view, args.updates)
-        results = {way: defaultdict(list) for way in ("before", "after")}
+        results = {way: defaultdict(list) for way in WAYS}
         iterations = {way: [] for way in results}
-        drag(view, 1, "after", points[:30], wxyz[:30])  # warm-up: imports, caches
+        drag(view, 1, "tiers", points[:30], wxyz[:30])  # warm-up: imports, caches
         for _ in range(args.rounds):
             for way in results:
                 out, its = drag(view, 1, way, points, wxyz)
@@ -261,7 +283,7 @@ def main() -> None:
           f"{platform.python_version()}, numpy {np.__version__}")
     for clock, name in enumerate(("wall clock (perf_counter)", "CPU of the updating thread (thread_time)")):
         print(f"\n{name}, ms")
-        print(f"{'part':<10}{'before p50':>12}{'p99':>9}{'mean':>9}{'after p50':>12}{'p99':>9}{'mean':>9}")
+        print(f"{'part':<10}" + "".join(f"{way + ' p50':>12}{'p99':>9}{'mean':>9}" for way in WAYS))
         for part in (*PARTS, "rest", "update"):
             row = [np.asarray(results[way][part])[:, clock] * 1e3 for way in results]
             print(f"{part:<10}" + "".join(f"{np.median(r):12.2f}{np.percentile(r, 99):9.2f}{r.mean():9.2f}"
@@ -271,6 +293,10 @@ def main() -> None:
         print(f"process CPU per update ({way}; every thread, viser's event loop sending the frames included): "
               f"{np.mean(results[way]['process']) * 1e3:.2f} ms")
     for way, its in iterations.items():
+        if way == "tiers":
+            tiers, counts = np.unique(its, return_counts=True)
+            print("IK tiers: " + ", ".join(f"{t} {c / len(its):.1%}" for t, c in zip(tiers, counts)))
+            continue
         its = np.asarray(its)
         print(f"IK iterations {way}: median {np.median(its):g}, p99 {np.percentile(its, 99):g}, max {its.max()}")
 

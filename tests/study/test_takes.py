@@ -11,7 +11,7 @@ import pytest
 from study_helpers import camera_message, live_study
 
 from asqrl.errors import AsqError
-from asqrl.study.takes import TakeRules, check_take, nearest_target
+from asqrl.study.takes import TakeRules, check_take, landmarks, miss_words, nearest_target
 
 TARGETS = {"A": np.array([0.6, -0.3, 0.1]), "B": np.array([0.6, 0.0, 0.1])}
 RULES = TakeRules(min_path=0.1, min_seconds=1.0, target_tolerance=0.04)
@@ -35,12 +35,39 @@ def test_each_check_refuses_with_its_reason_and_a_good_take_passes():
     wrong = check_take(t, line(start, TARGETS["B"]), UPRIGHT, "A", TARGETS, RULES)
     assert "ended at target B, not A" in wrong.problem and wrong.ended_at == "B"
     near = check_take(t, line(start, TARGETS["A"] + [0.1, 0, 0]), UPRIGHT, "A", TARGETS, RULES)
-    assert "10 cm from target A" in near.problem and near.ended_at is None
+    assert "10 cm past target A" in near.problem and near.ended_at is None  # beyond it, on the way from the start
     # the rules' edges: exactly the tolerance passes, just over it does not
     edge = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.04]), UPRIGHT, "A", TARGETS, RULES)
     over = check_take(t, line(start, TARGETS["A"] + [0, 0, 0.0401]), UPRIGHT, "A", TARGETS, RULES)
     assert edge.ok and not over.ok
     assert "4 cm from target A (4 cm too high)" in over.problem  # a miss that is mostly height says which way
+
+
+def test_a_miss_says_its_distance_and_direction_in_words():
+    start, c = np.array([0.3, -0.45, 0.1]), np.array([0.65, -0.14, 0.12])
+    marks = {"the person": np.array([0.35, -0.95]), "the laptop": np.array([0.48, -0.05]), "the robot": np.zeros(2)}
+    # stopped 3 cm before C on the way from the start, which lies towards the person
+    assert miss_words(c + [0.0, -0.03, 0.0], c, "C", start, marks) == "3 cm short of target C, towards the person"
+    assert miss_words(c + [0.0, 0.05, 0.0], c, "C", start, marks) == "5 cm past target C"  # nothing lies that way
+    # the laptop and the robot lie that way: the nearer is said
+    assert miss_words(c + [-0.06, 0.0, 0.0], c, "C", start, marks) == "6 cm short of target C, towards the laptop"
+    across = 0.04 * np.array([0.31, -0.35, 0.0]) / np.hypot(0.31, 0.35)  # square to the way from the start
+    assert miss_words(c + across, c, "C", start, marks) == "4 cm from target C"
+    assert miss_words(c + [-0.05, -0.045, 0.0], c, "C", [0.65, 0.4, 0.1], marks) == \
+        "6.7 cm past target C, towards the person"  # from the other side, the same miss is past it
+    assert miss_words(c + [0.01, 0.0, 0.05], c, "C", start, marks) == "5.1 cm from target C (5 cm too high)"
+    assert miss_words(c + [0.0, -0.04, 0.0], c, "C", start, {}) == "4 cm short of target C"  # no landmarks: no side
+    t = np.linspace(0, 2, 11)
+    checked = check_take(t, line(start, c + [0.0, -0.06, 0.0]), UPRIGHT, "C", {"C": c}, RULES, marks)
+    assert checked.problem.startswith("The cup ended 6 cm short of target C, towards the person; it must end within")
+
+
+def test_the_scenes_landmarks_are_its_objects_in_the_robots_words_and_the_robot():
+    from asqrl.envs import get_environment
+
+    marks = landmarks(get_environment("franka", pairs=60).arm.scene)
+    assert set(marks) == {"the person", "the laptop", "the robot"}
+    assert np.allclose(marks["the laptop"], [0.48, -0.05]) and np.allclose(marks["the robot"], [0.0, 0.0])
 
 
 def test_tilt_is_the_largest_angle_of_the_cups_up_axis_from_vertical():
@@ -107,6 +134,7 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     screen = to_demonstration(httpx, url, first, "C")
     assert screen["said"] and screen["practice"] and screen["tolerance_m"] == 0.04
     path = httpx.post(f"{url}/api/arm", headers=first).json()["view"]
+    assert view.session(number).chosen == "C"  # the 3D view is told the chosen target before its scene is built
 
     async def tab_records_then_closes():
         async with websockets.connect(url.replace("http://", "ws://") + path.rstrip("/"),
@@ -134,6 +162,7 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     assert reply.status_code == 409 and "open in another tab" in reply.json()["detail"]
     # the driving tab records a good take, after choosing another target
     moved = httpx.post(f"{url}/api/arm/target", headers=second, json={"target": "E"}).json()
+    assert view.session(number).chosen == "E"  # the change itself tells the 3D view
     assert moved["target"] == "E" and httpx.post(f"{url}/api/arm", headers=second).json()["take"] is None
     assert httpx.post(f"{url}/api/arm/target", headers=second, json={"target": "Z"}).status_code == 422
     httpx.post(f"{url}/api/arm/record", headers=second, json={"action": "start"})

@@ -172,7 +172,7 @@ def test_a_first_timer_takes_the_cup_to_a_target_with_one_drag_and_the_scene_say
     assert gap == pytest.approx(np.linalg.norm(tool - goal)) and gap < TARGET_TOLERANCE
     assert view.at_target(participant) == name
     marks, start = next(iter(view.session(participant).marks.values()))
-    sphere, disc, label = marks[name]
+    sphere, disc, label, ring = marks[name]
     assert label.text == f"At {name}" and sphere.scale == 1.6
     assert start.visible  # the start's label, hidden under the gizmo at first, shows where the cup came from
     if SHOTS:
@@ -328,3 +328,51 @@ def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
         assert gizmo.visible
     finally:
         session.clients.clear()
+
+
+class Built(Drawn):
+    """:class:`Drawn` for building a whole tab's scene: handles keep what they were added with (visible too), and
+    the gizmo takes a drag callback."""
+
+    def __getattr__(self, method):
+        if not method.startswith("add_"):
+            raise AttributeError(method)
+
+        def add(name, *args, **kwargs):
+            handle = SimpleNamespace(kind=method[4:], args=args, **{"visible": True, **kwargs},
+                                     on_update=lambda callback: None)
+            self.nodes[name] = handle
+            return handle
+        return add
+
+
+def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, monkeypatch):
+    from asqrl.study.arm.scene import BLUE, GOLD, GREEN
+
+    participant = 996
+    session = arm_view.session(participant)
+    scene = Built()
+    client = SimpleNamespace(client_id=9961, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
+                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
+    monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
+    try:
+        arm_view.choose(participant, "C")  # the page opened the arm at a demonstration of target C
+        arm_view._build(participant, client)
+        nodes = scene.nodes
+        # drawn so as they are added, not restyled after: the first frame shows it
+        assert nodes["/targets/C"].color == GOLD and nodes["/targets/C-ring"].visible
+        assert nodes["/targets/C"].scale > 1 and nodes["/targets/C-label"].args == ("C",)
+        assert all(nodes[f"/targets/{n}"].color == BLUE and not nodes[f"/targets/{n}-ring"].visible
+                   for n in arm_view.scene.endpoints.targets if n != "C")
+        arm_view.choose(participant, "E")  # another target chosen: every tab follows
+        assert nodes["/targets/C"].color == BLUE and not nodes["/targets/C-ring"].visible
+        assert nodes["/targets/E"].color == GOLD and nodes["/targets/E-ring"].visible
+        arm_view.move(participant, arm_view.scene.endpoints.targets["E"])  # the cup at it: green, still ringed
+        assert nodes["/targets/E"].color == GREEN and nodes["/targets/E-label"].text == "At E"
+        assert nodes["/targets/E-ring"].visible
+        arm_view.choose(participant, None)  # not demonstrating: no target is the chosen one
+        assert not any(nodes[f"/targets/{n}-ring"].visible for n in arm_view.scene.endpoints.targets)
+    finally:
+        for held in (session.clients, session.marks, session.signs):
+            held.clear()
+        session.q = arm_view.start_q.copy()

@@ -36,7 +36,7 @@ from ..errors import AsqError
 from ..recordings import Recording, read_recording, resample
 from .protocol import TLX_ANCHORS, TLX_SCALES, Protocol, Step, check_answer, session_steps
 from .store import Store
-from .takes import TakeCheck, check_take
+from .takes import TakeCheck, check_take, landmarks
 
 MAX_SAMPLES = 200_000  # one demonstration: well over a minute at 1 kHz
 #: how a demonstration arrived, set by the server from the path it came by (never by the client): ``browser`` a
@@ -318,7 +318,7 @@ class Study:
         up = cup_up[3][..., :, "xyz".index(self.arm.scene.upright)]
         targets = {name: np.asarray(xyz) for name, xyz in self.arm.scene.endpoints.targets.items()}
         return check_take(np.asarray(t, dtype=float), cup_up[2], up, self.chosen_target(participant, step), targets,
-                          self.protocol.takes)
+                          self.protocol.takes, landmarks(self.arm.scene))
 
     def log(self, participant: int, event: str, detail: str = "") -> None:
         """Keep an event on the participant's current screen (see :meth:`asqrl.study.store.Store.log`); a

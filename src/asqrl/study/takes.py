@@ -16,6 +16,7 @@ checks (joint names, limits, timing), and the experimenter decides about them.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,9 +66,10 @@ def nearest_target(position: np.ndarray, targets: dict[str, np.ndarray], toleran
 
 
 def check_take(t: np.ndarray, cup: np.ndarray, up: np.ndarray, target: str, targets: dict[str, np.ndarray],
-               rules: TakeRules) -> TakeCheck:
+               rules: TakeRules, landmarks: dict[str, np.ndarray] | None = None) -> TakeCheck:
     """Check a take: ``t`` (T,) seconds, ``cup`` (T, 3) the cup's positions, ``up`` (T, 3) its up axis; ``target``
-    the chosen target's name (``targets`` maps names to positions)."""
+    the chosen target's name (``targets`` maps names to positions); ``landmarks``, what a miss's direction is said
+    by (:func:`miss_words`)."""
     t, cup, up = np.asarray(t, dtype=float), np.asarray(cup, dtype=float), np.asarray(up, dtype=float)
     path = float(np.linalg.norm(np.diff(cup, axis=0), axis=1).sum()) if len(cup) > 1 else 0.0
     duration = float(t[-1] - t[0]) if len(t) else 0.0
@@ -84,13 +86,60 @@ def check_take(t: np.ndarray, cup: np.ndarray, up: np.ndarray, target: str, targ
         problem = (f"That take lasted only {duration:.1f} s. Take at least {rules.min_seconds:g} s to move the cup to "
                    f"target {target}.")
     elif distance is not None and distance > rules.target_tolerance + 1e-9:
-        where = f"at target {ended_at}, not {target}" if ended_at else f"{_cm(distance)} from target {target}"
-        rise = float(end[2] - np.asarray(targets[target], dtype=float)[2])
-        if not ended_at and abs(rise) > 0.6 * distance:  # mostly a matter of height: say which way
-            where += f" ({_cm(abs(rise))} too {'high' if rise > 0 else 'low'})"
+        where = (f"at target {ended_at}, not {target}" if ended_at
+                 else miss_words(end, targets[target], target, cup[0], landmarks or {}))
         problem = (f"The cup ended {where}; it must end within {_cm(rules.target_tolerance)} of target "
                    f"{target}. Record it again, or choose another target.")
     return TakeCheck(path, duration, distance, tilt, ended_at, problem)
+
+
+def miss_words(end, target, name: str, start, landmarks: dict[str, np.ndarray]) -> str:
+    """Where a cup that ended at ``end`` is from target ``name`` (at ``target``), in words, for a take that started
+    at ``start``: how far, whether it stopped short of the target or went past it (along the way from the start),
+    and towards which landmark (``landmarks``: words such as "the person", each with a point on the table; of those
+    within 45 degrees of the miss's direction across the table, the nearest), or, for a miss that is mostly height,
+    which way.
+
+    >>> miss_words([0.6, -0.13, 0.1], [0.6, -0.1, 0.1], "C", [0.3, -0.45, 0.1], {"the person": [0.35, -0.95]})
+    '3 cm short of target C, towards the person'
+    """
+    end, target, start = (np.asarray(v, dtype=float) for v in (end, target, start))
+    offset = end - target
+    distance = float(np.linalg.norm(offset))
+    if abs(offset[2]) > 0.6 * distance:  # mostly a matter of height: say which way
+        return f"{_cm(distance)} from target {name} ({_cm(abs(offset[2]))} too {'high' if offset[2] > 0 else 'low'})"
+    flat, way = offset[:2], target[:2] - start[:2]
+    along = float(flat @ way) / (np.linalg.norm(way) * np.linalg.norm(flat)) if np.linalg.norm(way) > 1e-9 else 0.0
+    word = "short of" if along < -0.5 else "past" if along > 0.5 else "from"
+    towards = ""
+    if landmarks:
+        words = list(landmarks)
+        bearing = np.array([landmarks[w] for w in words], dtype=float)[:, :2] - target[:2]
+        far = np.linalg.norm(bearing, axis=1)
+        cosine = bearing @ flat / np.maximum(far * np.linalg.norm(flat), 1e-12)
+        far[cosine < np.cos(np.radians(45.0))] = np.inf
+        if np.isfinite(far.min()):
+            towards = f", towards {words[int(np.argmin(far))]}"
+    return f"{_cm(distance)} {word} target {name}{towards}"
+
+
+def object_words(features, name: str) -> str:
+    """What the robot calls an object: the end of the first feature's description that names it, from its last
+    "the" ("distance to the person": "the person"), else the object's name."""
+    for feature in features:
+        if feature.get("object") == name:
+            found = re.search(r"\bthe\s+(?!.*\bthe\s).+$", str(feature.get("description", "")))
+            if found:
+                return found.group(0).strip()
+    return name
+
+
+def landmarks(scene) -> dict[str, np.ndarray]:
+    """The arm scene's landmarks for :func:`miss_words`: each object, in the robot's words for it, and the robot
+    (its base, the chain's root, at the origin)."""
+    out = {object_words(scene.features, name): np.asarray(obj.position, dtype=float)[:2]
+           for name, obj in scene.objects.items()}
+    return {**out, "the robot": np.zeros(2)}
 
 
 def _cm(metres: float) -> str:

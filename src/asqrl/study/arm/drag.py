@@ -15,13 +15,14 @@ import numpy as np
 from ...errors import AsqError
 from ..takes import TakeRules
 from .model import UP, ArmSession
+from .reach import TOLERANCE, Reached
 from .recording import MAX_TAKE_S
 
 #: how near (metres, tool position to target) the cup must be to count as at a target (:meth:`ArmView.at_target`),
 #: unless the study file says otherwise (``[demonstrations] target_tolerance``, which the server hands the view)
 TARGET_TOLERANCE = TakeRules().target_tolerance
-IK_ITERATIONS = 25  # for the start pose's trial drags (a drag itself: Chain.track, warm and bounded)
-IK_TOLERANCE = 1e-3  # metres
+IK_ITERATIONS = 25  # for the start pose's trial drags (a drag itself: Reach.solve, in tiers)
+IK_TOLERANCE = TOLERANCE  # metres
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
 SETTLING = 1e-3  # metres: a turn that brought the cup this much nearer its target is followed by another
 SETTLE_TURNS = 20  # at most, for one target (a bounded IK converges in a few; out of reach, it stalls at once)
@@ -56,11 +57,10 @@ class Drag:
         nearest = int(np.argmin(gap))
         return names[nearest] if gap[nearest] <= self.tolerance else None
 
-    def _ik(self, q: np.ndarray, position: np.ndarray, up: np.ndarray) -> np.ndarray:
-        """The arm's pose for the cup at ``position`` with its up axis along ``up``: warm from ``q``, stopped once
-        converged, a few steps at most for a target out of reach (:meth:`asqrl.robots.Chain.track`)."""
-        return self.chain.track(q, position, up, link=self.scene.tool, axis="xyz".index(self.scene.upright),
-                                tolerance=IK_TOLERANCE).q
+    def _solve(self, session: ArmSession, goal: np.ndarray, up: np.ndarray) -> Reached:
+        """The arm's pose for the cup at ``goal`` (over the table already) with its up axis along ``up``: the
+        drag's IK in tiers, warm from the arm's pose, each result checked (:meth:`asqrl.study.arm.reach.Reach.solve`)."""
+        return self.reach.solve(session.q, goal, up, session.missed)
 
     def _start_position(self) -> np.ndarray:
         ends = self.scene.endpoints
@@ -90,14 +90,17 @@ class Drag:
     def _tool(self, q: np.ndarray) -> np.ndarray:
         return self.arm.tool_frames(q)[2]
 
-    def _gizmo_wxyz(self, q: np.ndarray) -> np.ndarray:
-        """The gizmo's orientation: its z axis along the cup's up axis, its red and green arrows level and 45
-        degrees either side of the default camera's line of sight, so that from the default view both of its
-        upright planes, with their squares and tilt rings, are seen half open rather than edge on."""
+    def _gizmo_wxyz(self, q: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+        """The gizmo's orientation: its z axis along the cup's up axis (or ``up``, the one the rings asked for), its
+        red and green arrows level and 45 degrees either side of the default camera's line of sight, pointing
+        away from the camera, so that from the default view both of its upright planes, with their squares and
+        tilt rings, are seen half open rather than edge on, and all of it is drawn above and behind the cup: never
+        over a target's disc and letter, which lie on the table in front of the target."""
         back = self._view_axes()[0]
         yaw = np.arctan2(back[1], back[0]) - np.pi / 4
         w1, v1 = np.cos(yaw / 2), np.array([0.0, 0.0, np.sin(yaw / 2)])
-        up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
+        if up is None:
+            up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
         axis = np.cross(UP, up)
         s, c = np.linalg.norm(axis), float(np.dot(UP, up))
         if s < 1e-9:
@@ -107,16 +110,20 @@ class Drag:
         return np.array([w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))])
 
     def move(self, participant: int, position, wxyz=None) -> np.ndarray:
-        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``); returns the arm's q."""
+        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``; None: the tilt last asked for);
+        returns the arm's q. Where the arm cannot take the cup, it stays at the edge of its reach, or where it was,
+        and the view shows a sign (:meth:`_sign`) until the cup can follow again."""
         session = self.session(participant)
         with session.lock:
             if session.playing:
                 return session.q
-            axis = "xyz".index(self.scene.upright)
             if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): keep the cup's tilt
                 wxyz = None
-            up = _rotation(wxyz)[:, 2] if wxyz is not None else self.arm.tool_frames(session.q)[3][:, axis]
-            q = self._ik(session.q, self._on_table(np.asarray(position, dtype=float)), up)
+            up = _rotation(wxyz)[:, 2] if wxyz is not None else session.up
+            goal = self._on_table(np.asarray(position, dtype=float))
+            reached = self._solve(session, goal, up)
+            session.up, session.missed = up, reached.missed
+            q = reached.q
             now = time.monotonic() - session.t0
             if session.recording:  # the take's samples until now are the pose held until now
                 self._hold(session, min(now, MAX_TAKE_S))
@@ -124,15 +131,20 @@ class Drag:
             if session.recording and now > MAX_TAKE_S:
                 self._stop(session)
             self._show(session, q)
+            if not reached.reached or session.beyond:
+                self._sign(session, None if reached.reached else goal)
             return q
 
     def _on_table(self, position: np.ndarray) -> np.ndarray:
         """Where the cup is asked to go, kept over the table and at most :data:`MAX_LIFT` above it: a handle dragged
         at a grazing angle can ask for a point metres away, and the arm would swing off after it."""
+        return self.reach.on_table(position)
+
+    def _reach_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The box the cup stays in: over the table, from its top to :data:`MAX_LIFT` above it."""
         sc = self.scene
-        low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
-        return np.array([*np.clip(position[:2], low, high),
-                         np.clip(position[2], sc.table_top, sc.table_top + MAX_LIFT)])
+        return (np.array([*(sc.table_center - sc.table_size / 2), sc.table_top]),
+                np.array([*(sc.table_center + sc.table_size / 2), sc.table_top + MAX_LIFT]))
 
     def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
         """A drag of the cup's gizmo (``phase``: viser's start, update or end), on viser's event loop: cheap, it
@@ -160,8 +172,10 @@ class Drag:
         if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
-                turn.gizmo.position, turn.gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+                turn.gizmo.position, turn.gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q, session.up))
                 at = self._at(q)
+                if session.beyond:  # the gizmo is back on the cup: no point left that it cannot reach
+                    self._sign(session, None)
             if session.dragging and self.on_event is not None:
                 self.on_event(session.participant, "release", f"at {at}" if at else "")
             session.dragging = False

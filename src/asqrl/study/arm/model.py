@@ -87,8 +87,13 @@ class ArmSession:
     playing: bool = False
     tab: str | None = None  # the browser tab that drives this arm (the page's own id for itself); None: any
     lock: threading.RLock = field(default_factory=threading.RLock)
-    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label)}, start's label)
-    shown: tuple = (None, False)  # what the tabs' markers show: the target the cup is at, the start's label
+    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label, ring)}, start's label)
+    shown: tuple = (None, False, None)  # what the markers show: the target the cup is at, the start's label, the chosen
+    chosen: str | None = None  # the target chosen for the demonstrations now (the view shows it)
+    up: np.ndarray = field(default_factory=lambda: UP.copy())  # the cup's up axis last asked for (the rings' tilt)
+    missed: np.ndarray | None = None  # the point the IK's fallback last failed to reach (not tried again at once)
+    beyond: bool = False  # the sign shows that the cup cannot follow the handle
+    signs: dict = field(default_factory=dict)  # viser client id -> that sign's handles (ball, label)
     visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
     drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None

@@ -80,7 +80,7 @@ class Playback:
                     q = self.start_q.copy()
                     for k in range(1, len(points) + 1):
                         q = (np.asarray(joints[k - 1], dtype=float) if joints and len(joints) == len(points)
-                             else self._ik(q, points[k - 1], UP))
+                             else self.reach.solve(q, self._on_table(points[k - 1]), UP).q)
                         with session.lock:
                             session.showing, session.q = which, q
                             self._show(session, q, move_gizmo=True)

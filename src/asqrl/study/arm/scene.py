@@ -4,15 +4,16 @@ coloured by the uncertain feature, and the region where the feature counts)."""
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
+from ..takes import object_words
 from .drag import MAX_LIFT
 from .model import ArmSession
 
 GIZMO_SCALE = 0.26
 BLUE, GREEN = (40, 110, 220), (30, 170, 70)
+GOLD = (235, 165, 0)  # the chosen target, unlike the others' blue and the green of the target the cup is at
+BEYOND = (220, 50, 40)  # the sign that the cup cannot follow the handle there
 #: the explanation's colour scale from the feature's low end to its high end (ColorBrewer's RdYlBu: red, pale
 #: yellow, blue, which stay apart for the common colour blindnesses); the page's legend draws the same three
 SCALE = np.array([(215, 48, 39), (254, 224, 144), (69, 117, 180)], dtype=float)
@@ -76,17 +77,21 @@ class Scene:
         for name, obj in sc.objects.items():
             self._add_object(scene, name, obj)
         with session.lock:
-            q = session.q.copy()
-        shown = (None, self._shows(q)[1])
+            q, up, chosen = session.q.copy(), session.up.copy(), session.chosen
+        shown = self._shows(q, chosen)  # the markers drawn as they are now: the chosen target from the first frame
         marks = {}
         for name, xyz in sc.endpoints.targets.items():
-            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float), name, BLUE)
-        start = self._add_marker(scene, "/start", self._start_position(), "start", GREEN, shown[1])[2]
+            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
+                                           *_style(name, shown))
+        start = self._add_marker(scene, "/start", self._start_position(), GREEN, 1.0, "start", False, shown[1])[2]
+        sign = (scene.add_icosphere("/beyond", radius=0.025, color=BEYOND, opacity=0.5, visible=False),
+                scene.add_label("/beyond-label", "Out of reach", font_screen_scale=1.2, anchor="bottom-center",
+                                visible=False))
         frames = self.model.add_to(scene, q)
         with session.lock:
             grab = session.grab and not session.playing
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
-                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q)),
+                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q, up)),
                                              visible=grab)
 
         async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
@@ -96,12 +101,14 @@ class Scene:
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
             session.marks[client.client_id] = (marks, start)
-            self._mark((marks, start), shown, self._shows(session.q))
+            session.signs[client.client_id] = sign
+            self._mark((marks, start), shown, self._shows(session.q, session.chosen))
             self._draw_explanation(client, session)
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
                 session.marks.pop(client.client_id, None)
+                session.signs.pop(client.client_id, None)
                 session.drawn.pop(client.client_id, None)
 
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
@@ -111,11 +118,36 @@ class Scene:
                 self.model.pose(frames, poses)
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
-        shows = self._shows(q)
+        if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
+            session.up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
+            session.missed = None
+            if session.beyond:
+                self._sign(session, None)
+        self._restyle(session, self._shows(q, session.chosen))
+
+    def _restyle(self, session: ArmSession, shows: tuple) -> None:
+        """Every tab's markers to show ``shows`` (see :meth:`_shows`), where that differs from what they show."""
         if shows != session.shown:  # the cup arrived at a target or left one, or left the start or came back
             for tab in list(session.marks.values()):
                 self._mark(tab, session.shown, shows)
             session.shown = shows
+
+    def choose(self, participant: int, target: str | None) -> None:
+        """The target the participant chose for the demonstrations now (None: none yet, or not demonstrating):
+        every tab of their view shows it in gold, with a ring, in the tabs opened later from their first frame."""
+        session = self.session(participant)
+        with session.lock:
+            session.chosen = target if target in self.scene.endpoints.targets else None
+            self._restyle(session, self._shows(session.q, session.chosen))
+
+    def _sign(self, session: ArmSession, where: np.ndarray | None) -> None:
+        """Show, in every tab, that the cup cannot follow the handle to ``where`` (a red ball there, labelled), or
+        hide the sign (None). The caller holds the session's lock."""
+        for ball, label in list(session.signs.values()):
+            if where is not None:
+                ball.position, label.position = tuple(where), tuple(where + [0.0, 0.0, 0.03])
+            ball.visible = label.visible = where is not None
+        session.beyond = where is not None
 
     def explain(self, participant: int, visual: dict | None) -> bool:
         """Show ``visual`` (the view's ``"visual"`` payload; None: nothing) in every tab of the participant's
@@ -197,14 +229,8 @@ class Scene:
         return {}
 
     def _label(self, name: str) -> str:
-        """What the robot calls an object: the end of the first feature's description that names it, from its
-        last "the" ("distance to the person": "the person"), else the object's name."""
-        for feature in self.scene.features:
-            if feature.get("object") == name:
-                found = re.search(r"\bthe\s+(?!.*\bthe\s).+$", str(feature.get("description", "")))
-                if found:
-                    return found.group(0).strip()
-        return name
+        """What the robot calls an object (:func:`asqrl.study.takes.object_words`)."""
+        return object_words(self.scene.features, name)
 
     def _add_object(self, scene, name: str, obj) -> None:
         """One object of the scene, labelled with the robot's words for it; a person is a body and a head."""
@@ -238,37 +264,56 @@ class Scene:
         scene.add_label(f"/objects/{name}-label", self._label(name), position=tuple(label), font_screen_scale=1.3,
                         anchor=anchor)
 
-    def _add_marker(self, scene, path: str, xyz: np.ndarray, text: str, color, labelled: bool = True) -> tuple:
+    def _add_marker(self, scene, path: str, xyz: np.ndarray, color, scale: float, text: str, ring: bool,
+                    labelled: bool = True) -> tuple:
         """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
-        the table under it (seen from any view, never hidden under the arm), a stem between them, and a label on
-        the table in front of the disc (above the sphere, it would cover the objects' labels)."""
+        the table under it (seen from any view, never hidden under the arm), a stem between them, a label on the
+        table in front of the disc (above the sphere, it would cover the objects' labels), and a ring around the
+        disc, shown while it is the chosen target; drawn as :func:`_style` says (colour, the sphere's scale, the
+        label's text and the ring)."""
         floor = np.array([xyz[0], xyz[1], 0.002])
         sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
+        sphere.scale = scale
         disc = scene.add_cylinder(f"{path}-disc", radius=self.tolerance, height=0.004, color=color, opacity=0.55,
                                   position=tuple(floor))
         scene.add_cylinder(f"{path}-stem", radius=0.002, height=max(xyz[2], 1e-3), color=color,
                            position=tuple((floor + xyz) / 2))
+        angle = np.linspace(0.0, 2 * np.pi, 49)
+        circle = floor + [0.0, 0.0, 0.002] + (self.tolerance + 0.012) * np.stack(
+            [np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1)
+        halo = scene.add_line_segments(f"{path}-ring", path_segments(circle),
+                                       np.full((len(angle) - 1, 2, 3), GOLD, dtype=np.uint8), thickness=0.006,
+                                       visible=ring)
         back = self._view_axes()[0]
         toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
         label = scene.add_label(f"{path}-label", text, position=tuple(floor + (self.tolerance + 0.005) * toward),
                                 font_screen_scale=1.3, anchor="top-center", visible=labelled)
-        return sphere, disc, label
+        return sphere, disc, label, halo
 
-    def _shows(self, q: np.ndarray) -> tuple[str | None, bool]:
-        """What the markers show with the arm at ``q``: the target the cup is at, and the start's label, shown
-        only once the cup's gizmo has left it (until then the gizmo marks the start, and the label would hide it)."""
-        return self._at(q), bool(np.linalg.norm((self._tool(q) - self._start_position())[:2]) > GIZMO_SCALE)
+    def _shows(self, q: np.ndarray, chosen: str | None = None) -> tuple[str | None, bool, str | None]:
+        """What the markers show with the arm at ``q``: the target the cup is at, the start's label, shown only once
+        the cup's gizmo has left it (until then the gizmo marks the start, and the label would hide it), and the
+        chosen target."""
+        return (self._at(q), bool(np.linalg.norm((self._tool(q) - self._start_position())[:2]) > GIZMO_SCALE),
+                chosen)
 
     @staticmethod
     def _mark(tab: tuple, was: tuple, now: tuple) -> None:
-        """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows`): the target the cup is
-        at is green, larger and labelled "At C"."""
+        """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows` and :func:`_style`)."""
         marks, start = tab
-        if was[0] in marks and was[0] != now[0]:
-            sphere, disc, label = marks[was[0]]
-            sphere.color, sphere.scale, disc.color, label.text = BLUE, 1.0, BLUE, was[0]
-        if now[0] in marks and was[0] != now[0]:
-            sphere, disc, label = marks[now[0]]
-            sphere.color, sphere.scale, disc.color, label.text = GREEN, 1.6, GREEN, f"At {now[0]}"
+        for name in {was[0], now[0], was[2], now[2]} & set(marks):
+            style = _style(name, now)
+            if style != _style(name, was):
+                sphere, disc, label, ring = marks[name]
+                sphere.color, disc.color, sphere.scale, label.text, ring.visible = style[0], *style
         if was[1] != now[1]:
             start.visible = now[1]
+
+
+def _style(name: str, shows: tuple) -> tuple:
+    """How target ``name``'s marker is drawn when the markers show ``shows`` (:meth:`Scene._shows`): its colour,
+    its sphere's scale, its label and whether its ring shows. The target the cup is at is green, larger and
+    labelled "At C"; the chosen one is gold and ringed; the rest are blue."""
+    at, chosen = name == shows[0], name == shows[2]
+    return (GREEN if at else GOLD if chosen else BLUE, 1.6 if at else 1.3 if chosen else 1.0,
+            f"At {name}" if at else name, chosen)

@@ -43,6 +43,7 @@ from .camera import Camera
 from .drag import TARGET_TOLERANCE, Drag, DragQueue
 from .model import ArmModel, ArmSession
 from .playback import Playback
+from .reach import Reach
 from .recording import Recording
 from .scene import Scene
 
@@ -59,6 +60,9 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self.arm, self.chain, self.scene = arm, arm.chain, arm.scene
         self.tolerance = tolerance  # metres: how near a target the cup shows "At C" (the study's target tolerance)
         self.start_q = self._start_configuration()
+        #: the drag's IK in tiers, with its map of the poses over the table (computed here, about 0.3 s)
+        self.reach = Reach(self.chain, *self._reach_bounds(), self.start_q, self.scene.tool,
+                           "xyz".index(self.scene.upright))
         self.model = ArmModel(self.scene.urdf)  # loaded once, shared by every tab
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address, which no one should open
             self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)

@@ -106,6 +106,7 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     # cup's handles at the robot's request (nothing to drag there)
     arm_view.explain(number, screen.get("visual"))
     arm_view.grabbable(number, screen["kind"] != "request")
+    arm_view.choose(number, screen.get("target") if screen["kind"] == "demonstration" else None)  # shown in gold
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
 
 
@@ -133,6 +134,7 @@ def change_target(request: Request, body: TargetChoice, who=Depends(participant)
     driving(request, number, tab)
     out = request.app.state.study.change_target(number, order, body.target)
     arm_view_of(request).record(number, "redo")
+    arm_view_of(request).choose(number, out.get("target"))
     return out
 
 
