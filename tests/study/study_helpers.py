@@ -72,8 +72,10 @@ def gizmo_message(owner: str, position=None, phase: str = "update") -> bytes:
     kind = {"start": "TransformControlsDragStartMessage", "update": "TransformControlsUpdateMessage",
             "end": "TransformControlsDragEndMessage"}[phase]
     message = {"type": kind, "name": "/cup", "owner": owner}
-    if phase == "update":
-        message.update(wxyz=[1.0, 0.0, 0.0, 0.0], position=[float(x) for x in position])
+    if phase == "update":  # the cup pulled to ``position``: the gizmo, which sits GIZMO_LIFT above the cup, to above it
+        from asqrl.study.arm.drag import GIZMO_LIFT
+
+        message.update(wxyz=[1.0, 0.0, 0.0, 0.0], position=[float(x) for x in np.add(position, [0.0, 0.0, GIZMO_LIFT])])
     return msgspec.msgpack.encode(message)
 
 

@@ -129,7 +129,11 @@ def test_a_participants_updates_reach_viser_at_most_so_many_a_second_and_the_las
     assert len(arrived) <= UPDATE_RATE * (seconds + 1) + 5, (len(arrived), seconds)  # a bucket of UPDATE_RATE
     last, end = (msgspec.msgpack.decode(f) for f in arrived[-2:])
     assert end["type"] == "TransformControlsDragEndMessage"  # the latest update, held back for the rate, still came
-    assert last["type"] == "TransformControlsUpdateMessage" and np.allclose(last["position"], points[-1])
+    from asqrl.study.arm.drag import GIZMO_LIFT
+
+    # the gizmo's, GIZMO_LIFT above the cup's point (study_helpers.gizmo_message)
+    assert last["type"] == "TransformControlsUpdateMessage" and np.allclose(last["position"],
+                                                                           points[-1] + [0.0, 0.0, GIZMO_LIFT])
 
 
 def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reached):

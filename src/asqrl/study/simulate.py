@@ -344,9 +344,13 @@ class _ArmTab:
         self.socket.send(self._encode(message.as_serializable_dict()))
 
     def drag_update(self, position, wxyz) -> None:
-        """One gizmo update: the cup pulled to ``position`` at orientation ``wxyz``."""
+        """One gizmo update: the cup pulled to ``position`` at orientation ``wxyz`` (the gizmo, as a tab drags it,
+        :data:`~asqrl.study.arm.drag.GIZMO_LIFT` above that)."""
+        from .arm.drag import GIZMO_LIFT
+
+        gizmo = np.asarray(position, dtype=float) + [0.0, 0.0, GIZMO_LIFT]
         self._send(self._messages.TransformControlsUpdateMessage(
-            name="/cup", wxyz=tuple(map(float, wxyz)), position=tuple(map(float, position)), owner=self.owner or ""))
+            name="/cup", wxyz=tuple(map(float, wxyz)), position=tuple(map(float, gizmo)), owner=self.owner or ""))
         self.updates += 1
 
     def drag(self, positions: np.ndarray, wxyz: np.ndarray, rate: float = DRAG_RATE) -> None:

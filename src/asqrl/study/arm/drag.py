@@ -24,6 +24,9 @@ TARGET_TOLERANCE = TakeRules().target_tolerance
 IK_ITERATIONS = 25  # for the start pose's trial drags (a drag itself: Reach.solve, in tiers)
 IK_TOLERANCE = TOLERANCE  # metres
 MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
+#: metres: the cup's gizmo sits this far above the cup, so that at a target its handles are drawn clear of the
+#: target's disc and letter on the table below (from the default camera they would lie right over them)
+GIZMO_LIFT = 0.16
 SETTLING = 1e-3  # metres: a turn that brought the cup this much nearer its target is followed by another
 SETTLE_TURNS = 20  # at most, for one target (a bounded IK converges in a few; out of reach, it stalls at once)
 DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
@@ -90,6 +93,10 @@ class Drag:
     def _tool(self, q: np.ndarray) -> np.ndarray:
         return self.arm.tool_frames(q)[2]
 
+    def _handle(self, q: np.ndarray) -> tuple[float, float, float]:
+        """Where the cup's gizmo sits for the arm at ``q``: :data:`GIZMO_LIFT` above the cup."""
+        return tuple(self._tool(q) + [0.0, 0.0, GIZMO_LIFT])
+
     def _gizmo_wxyz(self, q: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
         """The gizmo's orientation: its z axis along the cup's up axis (or ``up``, the one the rings asked for), its
         red and green arrows level and 45 degrees either side of the default camera's line of sight, pointing
@@ -149,9 +156,9 @@ class Drag:
     def _dragged(self, session: ArmSession, gizmo, phase: str = "update") -> None:
         """A drag of the cup's gizmo (``phase``: viser's start, update or end), on viser's event loop: cheap, it
         only hands the gizmo's latest pose to :attr:`drags`, which moves the arm when the participant's turn
-        comes (:meth:`_drag_turn`)."""
-        self.drags.submit(session, gizmo, np.array(gizmo.position, dtype=float), np.array(gizmo.wxyz, dtype=float),
-                          phase)
+        comes (:meth:`_drag_turn`). The cup is pulled to :data:`GIZMO_LIFT` below the gizmo."""
+        self.drags.submit(session, gizmo, np.array(gizmo.position, dtype=float) - [0.0, 0.0, GIZMO_LIFT],
+                          np.array(gizmo.wxyz, dtype=float), phase)
 
     def _drag_turn(self, turn: Turn) -> None:
         """One participant's turn on :attr:`drags`: the arm to the latest target; a drag's grab and release are
@@ -172,7 +179,7 @@ class Drag:
         if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
-                turn.gizmo.position, turn.gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q, session.up))
+                turn.gizmo.position, turn.gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q, session.up))
                 at = self._at(q)
                 if session.beyond:  # the gizmo is back on the cup: no point left that it cannot reach
                     self._sign(session, None)

@@ -10,7 +10,7 @@ from ..takes import object_words
 from .drag import MAX_LIFT
 from .model import ArmSession
 
-GIZMO_SCALE = 0.26
+GIZMO_SCALE = 0.2  # metres: the gizmo's arrows (drei's PivotControls scale)
 BLUE, GREEN = (40, 110, 220), (30, 170, 70)
 GOLD = (235, 165, 0)  # the chosen target, unlike the others' blue and the green of the target the cup is at
 BEYOND = (220, 50, 40)  # the sign that the cup cannot follow the handle there
@@ -85,13 +85,15 @@ class Scene:
                                            *_style(name, shown))
         start = self._add_marker(scene, "/start", self._start_position(), GREEN, 1.0, "start", False, shown[1])[2]
         sign = (scene.add_icosphere("/beyond", radius=0.025, color=BEYOND, opacity=0.5, visible=False),
-                scene.add_label("/beyond-label", "Out of reach", font_screen_scale=1.2, anchor="bottom-center",
+                # larger than the other labels, so in an atlas of its own (viser rasterises each atlas's glyphs
+                # before it draws any of its labels): its letters never hold back the targets' and objects' labels
+                scene.add_label("/beyond-label", "Out of reach", font_screen_scale=1.4, anchor="bottom-center",
                                 visible=False))
         frames = self.model.add_to(scene, q)
         with session.lock:
             grab = session.grab and not session.playing
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
-                                             position=tuple(self._tool(q)), wxyz=tuple(self._gizmo_wxyz(q, up)),
+                                             position=self._handle(q), wxyz=tuple(self._gizmo_wxyz(q, up)),
                                              visible=grab)
 
         async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
@@ -117,7 +119,7 @@ class Scene:
             with client.atomic():  # one wake-up of viser's event loop for the arm, not one per frame
                 self.model.pose(frames, poses)
                 if move_gizmo:
-                    gizmo.position, gizmo.wxyz = tuple(self._tool(q)), tuple(self._gizmo_wxyz(q))
+                    gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self.arm.tool_frames(q)[3][:, "xyz".index(self.scene.upright)]
             session.missed = None
