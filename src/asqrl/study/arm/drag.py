@@ -99,10 +99,9 @@ class Drag:
 
     def _gizmo_wxyz(self, q: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
         """The gizmo's orientation: its z axis along the cup's up axis (or ``up``, the one the rings asked for), its
-        red and green arrows level and 45 degrees either side of the default camera's line of sight, pointing
-        away from the camera, so that from the default view both of its upright planes, with their squares and
-        tilt rings, are seen half open rather than edge on, and all of it is drawn above and behind the cup: never
-        over a target's disc and letter, which lie on the table in front of the target."""
+        red and green arrows level and 45 degrees either side of the default camera's line of sight, so that from
+        the default view both of its upright planes, with their squares and tilt rings, are seen half open rather
+        than edge on."""
         back = self._view_axes()[0]
         yaw = np.arctan2(back[1], back[0]) - np.pi / 4
         w1, v1 = np.cos(yaw / 2), np.array([0.0, 0.0, np.sin(yaw / 2)])
@@ -124,7 +123,7 @@ class Drag:
         with session.lock:
             if session.playing:
                 return session.q
-            if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): keep the cup's tilt
+            if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): the tilt last asked
                 wxyz = None
             up = _rotation(wxyz)[:, 2] if wxyz is not None else session.up
             goal = self._on_table(np.asarray(position, dtype=float))
@@ -176,12 +175,12 @@ class Drag:
         if after > IK_TOLERANCE and before - after > SETTLING and turn.tries < SETTLE_TURNS \
                 and self.drags.again(turn):
             return
-        if turn.ended:  # the gizmo goes back onto the cup: where the arm took it, if not quite where it was pulled
+        if turn.ended:  # the gizmo goes back above the cup: where the arm took it, if not quite where it was pulled
             with session.lock:
                 q = session.q
                 turn.gizmo.position, turn.gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q, session.up))
                 at = self._at(q)
-                if session.beyond:  # the gizmo is back on the cup: no point left that it cannot reach
+                if session.beyond:  # the gizmo is back above the cup: no point left that it cannot reach
                     self._sign(session, None)
             if session.dragging and self.on_event is not None:
                 self.on_event(session.participant, "release", f"at {at}" if at else "")

@@ -28,8 +28,8 @@ import numpy as np
 from ...robots import Chain
 
 WARM_ITERATIONS = 3
-FALLBACK_ITERATIONS = 6
-SEEDS = 6  # the map's poses nearest the point that the fallback starts from (with the warm result)
+FALLBACK_ITERATIONS = 5
+SEEDS = 4  # the map's poses nearest the point that the fallback starts from (with the warm result)
 TILT_SLACK = np.radians(2.0)  # the most the cup's up axis may be from the one asked (the rings' tilt)
 TOLERANCE = 1e-3  # metres: the cup is where it was asked to be
 ALIGNMENT = np.radians(0.5)  # and its up axis is the one asked

@@ -63,9 +63,11 @@ class Scene:
 
         The gizmo has its arrows (one axis each), its plane squares (the one between the red and green arrows
         moves the cup over the table, height kept) and its rings (tilt), turned to face the default camera
-        (:meth:`_gizmo_wxyz`); it is drawn over the arm
-        (``depth_test=False``), so the gripper, which sits right above the cup, hides none of it, and at the end
-        of every drag it goes back onto the cup, wherever the arm could take the cup.
+        (:meth:`_gizmo_wxyz`); it is drawn over the arm (``depth_test=False``), so the gripper hides none of it,
+        :data:`~asqrl.study.arm.drag.GIZMO_LIFT` above the cup (clear of a target's disc and letter when the cup
+        is at it), and at the end of every drag it goes back above the cup, wherever the arm could take the cup.
+        The targets' markers are drawn as they are now (the chosen one gold from the first frame), and a sign,
+        hidden until the cup cannot follow the handle (:meth:`_sign`).
         """
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
@@ -145,11 +147,13 @@ class Scene:
     def _sign(self, session: ArmSession, where: np.ndarray | None) -> None:
         """Show, in every tab, that the cup cannot follow the handle to ``where`` (a red ball there, labelled), or
         hide the sign (None). The caller holds the session's lock."""
+        shown = where is not None
         for ball, label in list(session.signs.values()):
-            if where is not None:
+            if shown:
                 ball.position, label.position = tuple(where), tuple(where + [0.0, 0.0, 0.03])
-            ball.visible = label.visible = where is not None
-        session.beyond = where is not None
+            if shown != session.beyond:  # one message each way, not one an update
+                ball.visible = label.visible = shown
+        session.beyond = shown
 
     def explain(self, participant: int, visual: dict | None) -> bool:
         """Show ``visual`` (the view's ``"visual"`` payload; None: nothing) in every tab of the participant's
