@@ -13,7 +13,7 @@ from hypothesis import strategies as st  # noqa: E402
 from asqrl.study.arm.drag import MAX_LIFT, _rotation  # noqa: E402
 from asqrl.study.arm.reach import TILT_SLACK  # noqa: E402
 
-STEP = 0.01  # metres between drag updates (a quick drag at 30 Hz)
+STEP = 0.02  # metres between drag updates (a quick drag: 0.6 m/s at 30 Hz)
 
 
 @pytest.fixture(scope="module")
