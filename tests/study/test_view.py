@@ -290,7 +290,7 @@ def test_the_explanation_is_drawn_in_every_tab_and_show_me_plays_the_pair_one_pa
     monkeypatch.setattr("asqrl.study.arm.playback.PAIR_SECONDS", 1.5)
     visual = visual_for(arm_view)
     participant = 998
-    tabs = [SimpleNamespace(client_id=9981, scene=Drawn(), atomic=contextlib.nullcontext, flush=lambda: None), SimpleNamespace(client_id=9982, scene=Drawn(), atomic=contextlib.nullcontext, flush=lambda: None)]
+    tabs = [SimpleNamespace(client_id=9981, scene=Drawn(), atomic=contextlib.nullcontext), SimpleNamespace(client_id=9982, scene=Drawn(), atomic=contextlib.nullcontext)]
     session = arm_view.session(participant)
     session.clients[tabs[0].client_id] = (tabs[0], [], SimpleNamespace(position=None, wxyz=None))
     try:
@@ -342,7 +342,7 @@ def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
     participant = 997
     gizmo = SimpleNamespace(visible=True, position=None, wxyz=None)
     session = arm_view.session(participant)
-    session.clients[1] = (SimpleNamespace(client_id=1, scene=Drawn(), atomic=contextlib.nullcontext, flush=lambda: None), [], gizmo)
+    session.clients[1] = (SimpleNamespace(client_id=1, scene=Drawn(), atomic=contextlib.nullcontext), [], gizmo)
     try:
         arm_view.grabbable(participant, False)
         assert not gizmo.visible and not session.grab
@@ -375,7 +375,7 @@ def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, 
     session = arm_view.session(participant)
     scene = Built()
     client = SimpleNamespace(client_id=9961, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
-                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext, flush=lambda: None)
+                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
     monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
     try:
         arm_view.choose(participant, "C")  # the page opened the arm at a demonstration of target C

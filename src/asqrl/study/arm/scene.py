@@ -122,7 +122,6 @@ class Scene:
                 self.model.pose(frames, poses)
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
-            client.flush()  # sent now: viser's window would hold the arm's pose for up to 1/60 s more
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
             session.missed = None
