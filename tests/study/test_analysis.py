@@ -31,7 +31,10 @@ def export(tmp_path_factory):
     app = create_app(protocol, store, env.arm, "admin-secret", default_protocol(), env)
     with running(app) as url:
         simulate(url, "admin-secret", 12, 0, 60)
-        shown = {t.name: app.state.study.rollout(t.name) for t in protocol.tasks}  # what Rollout showed
+        study = app.state.study
+        # what Rollout showed (the page's trajectory, which carries no weights), and the reward the server held
+        shown = {t.name: {**study.rollout(t.name), "theta": dict(zip(study._pool.names, study.served(t.name).theta))}
+                 for t in protocol.tasks}
     write_export(store, folder / "export")
     store.close()
     (folder / "export" / "shown.json").write_text(json.dumps(shown))  # what Rollout showed, for the tests
@@ -98,8 +101,9 @@ def test_simulate_export_analyze_writes_the_report(export, tmp_path, capsys):
 
 
 def test_the_served_baseline_is_what_rollout_showed(export):
-    """served.json holds each task's reward as the server held it: the θ whose best trajectory Rollout showed,
-    learned from the initial demonstrations the one shared function draws."""
+    """served.json holds each task's reward as the server held it: the θ whose best trajectory Rollout showed
+    (the trajectory is the pool's best under it), learned from the initial demonstrations the one shared
+    function draws."""
     from asqrl.study.baseline import served_reward
 
     data = StudyData.load(export)
