@@ -48,11 +48,14 @@ def test_a_miss_says_its_distance_and_direction_in_words():
     marks = {"the person": np.array([0.35, -0.95]), "the laptop": np.array([0.48, -0.05]), "the robot": np.zeros(2)}
     # stopped 3 cm before C on the way from the start, which lies towards the person
     assert miss_words(c + [0.0, -0.03, 0.0], c, "C", start, marks) == "3 cm short of target C, towards the person"
-    assert miss_words(c + [0.0, 0.05, 0.0], c, "C", start, marks) == "5 cm past target C"  # nothing lies that way
+    # nothing lies that way: what it turned from (a plain "5 cm past target C" left a newcomer guessing)
+    assert miss_words(c + [0.0, 0.05, 0.0], c, "C", start, marks) == "5 cm past target C, away from the person"
     # the laptop and the robot lie that way: the nearer is said
     assert miss_words(c + [-0.06, 0.0, 0.0], c, "C", start, marks) == "6 cm short of target C, towards the laptop"
     across = 0.04 * np.array([0.31, -0.35, 0.0]) / np.hypot(0.31, 0.35)  # square to the way from the start
-    assert miss_words(c + across, c, "C", start, marks) == "4 cm from target C"
+    assert miss_words(c + across, c, "C", start, marks) == "4 cm from target C, away from the laptop"
+    lone = {"the person": marks["the person"]}  # neither towards nor away from it: no side said
+    assert miss_words(c + [0.04, 0.0, 0.0], c, "C", start, lone) == "4 cm past target C"
     assert miss_words(c + [-0.05, -0.045, 0.0], c, "C", [0.65, 0.4, 0.1], marks) == \
         "6.7 cm past target C, towards the person"  # from the other side, the same miss is past it
     assert miss_words(c + [0.01, 0.0, 0.05], c, "C", start, marks) == "5.1 cm from target C (5 cm too high)"

@@ -97,8 +97,8 @@ def miss_words(end, target, name: str, start, landmarks: dict[str, np.ndarray]) 
     """Where a cup that ended at ``end`` is from target ``name`` (at ``target``), in words, for a take that started
     at ``start``: how far, whether it stopped short of the target or went past it (along the way from the start),
     and towards which landmark (``landmarks``: words such as "the person", each with a point on the table; of those
-    within 45 degrees of the miss's direction across the table, the nearest), or, for a miss that is mostly height,
-    which way.
+    within 45 degrees of the miss's direction across the table, the nearest; where none is, the nearest of those
+    within 45 degrees of the opposite direction, "away from" it), or, for a miss that is mostly height, which way.
 
     >>> miss_words([0.6, -0.13, 0.1], [0.6, -0.1, 0.1], "C", [0.3, -0.45, 0.1], {"the person": [0.35, -0.95]})
     '3 cm short of target C, towards the person'
@@ -117,9 +117,13 @@ def miss_words(end, target, name: str, start, landmarks: dict[str, np.ndarray]) 
         bearing = np.array([landmarks[w] for w in words], dtype=float)[:, :2] - target[:2]
         far = np.linalg.norm(bearing, axis=1)
         cosine = bearing @ flat / np.maximum(far * np.linalg.norm(flat), 1e-12)
-        far[cosine < np.cos(np.radians(45.0))] = np.inf
-        if np.isfinite(far.min()):
-            towards = f", towards {words[int(np.argmin(far))]}"
+        ahead, behind = far.copy(), far.copy()
+        ahead[cosine < np.cos(np.radians(45.0))] = np.inf
+        behind[cosine > -np.cos(np.radians(45.0))] = np.inf
+        if np.isfinite(ahead.min()):
+            towards = f", towards {words[int(np.argmin(ahead))]}"
+        elif np.isfinite(behind.min()):  # nothing lies that way: which one it turned from (a newcomer's "10 cm
+            towards = f", away from {words[int(np.argmin(behind))]}"  # from G" left them guessing)
     return f"{_cm(distance)} {word} target {name}{towards}"
 
 
