@@ -58,6 +58,7 @@ PAIRS = 500  # the FR3 pool's start-goal pairs (the cases do not depend on its s
 ECHO_CAP = 10.0  # s: a drag's echo not seen by then counts as "> 10 s"
 API_CAP = 10.0  # s: a request not answered by then counts as "> 10 s"
 ROOT = Path(__file__).resolve().parents[1]
+ARM_WORKERS: int | None = None  # serve's --arm-workers for every server (None: its default); set by --arm-workers
 
 
 # -- figures -------------------------------------------------------------------------------------------------------
@@ -114,6 +115,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (the server's 3D view workers)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    found.append(int(entry.name))
+            except (OSError, IndexError, ValueError):
+                pass
+    return found
+
+
 class Server:
     """``asq study serve`` as a subprocess on a fresh database in ``folder`` (or the one given), ready when made."""
 
@@ -129,7 +143,8 @@ class Server:
         code = "import sys; from asqrl.cli import main; sys.exit(main(sys.argv[1:]))"
         self.process = subprocess.Popen(
             [sys.executable, "-c", code, "study", "serve", "--study", str(self.study), "--db", str(self.db),
-             "--port", str(self.port), "--admin-token", TOKEN, "--pairs", str(pairs)],
+             "--port", str(self.port), "--admin-token", TOKEN, "--pairs", str(pairs),
+             *(["--arm-workers", str(ARM_WORKERS)] if ARM_WORKERS is not None else [])],
             stdout=self.log, stderr=subprocess.STDOUT, cwd=folder)
         self.started = time.monotonic()
         import httpx
@@ -155,14 +170,16 @@ class Server:
             return [http.post("/api/admin/participants").json() for _ in range(n)]
 
     def peak_mib(self) -> float:
-        """The server process's peak resident memory (VmHWM), MiB."""
-        try:
-            for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024
-        except OSError:
-            pass
-        return float("nan")
+        """The server's peak resident memory (VmHWM), MiB: its process and its 3D view's worker processes."""
+        total = 0.0
+        for pid in [self.process.pid, *children(self.process.pid)]:
+            try:
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        total += int(line.split()[1]) / 1024
+            except OSError:
+                pass
+        return total or float("nan")
 
     def stop(self, cap: float = 10.0) -> float:
         """SIGTERM, then SIGKILL after ``cap`` s; the seconds it took to exit (inf if it had to be killed)."""
@@ -879,7 +896,11 @@ def main() -> None:
     parser.add_argument("--case", default=",".join(CASES), help=f"cases to run, comma-separated ({', '.join(CASES)})")
     parser.add_argument("--quick", action="store_true", help="half the windows, fewer participants and frames")
     parser.add_argument("--pairs", type=int, default=PAIRS, help=f"the FR3 pool's pairs (default: {PAIRS})")
+    parser.add_argument("--arm-workers", type=int, metavar="N",
+                        help="the servers' 3D view worker processes (serve's --arm-workers; default: serve's own)")
     args = parser.parse_args()
+    global ARM_WORKERS
+    ARM_WORKERS = args.arm_workers
     chosen = [c.strip() for c in args.case.split(",") if c.strip()]
     unknown = [c for c in chosen if c not in CASES]
     if unknown:
@@ -893,7 +914,8 @@ def main() -> None:
     where = Path(asqrl.__file__).resolve().parents[1]
     commit = subprocess.run(["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
-    print(f"asqrl from {where} (git {commit or 'unknown'}), for the servers and the load generators alike")
+    print(f"asqrl from {where} (git {commit or 'unknown'}), for the servers and the load generators alike; "
+          f"3D view worker processes: {'serve default' if ARM_WORKERS is None else ARM_WORKERS}")
     with tempfile.TemporaryDirectory(prefix="asq-crowd-") as tmp:
         folder = Path(tmp)
         os.environ["ASQ_CACHE_DIR"] = str(folder / "cache")  # shared by every server and generator: built once

@@ -18,8 +18,9 @@ def reaching(env, target: str, seconds: float = 2.5, rate: float = 20.0) -> tupl
 
 
 @contextlib.contextmanager
-def live_study(folder, protocol_text: str | None = None, with_arm: bool = True):
-    """A study server in this process on a free port (uvicorn in a thread) with the franka arm in the browser:
+def live_study(folder, protocol_text: str | None = None, with_arm: bool = True, workers: int = 0):
+    """A study server in this process on a free port (uvicorn in a thread) with the franka arm in the browser
+    (``workers``: in that many worker processes, :class:`asqrl.study.arm.workers.ArmWorkers`; 0: in this one):
     yields (url, view, store, env); the rollouts are learned before it answers."""
     import tomllib
 
@@ -31,7 +32,14 @@ def live_study(folder, protocol_text: str | None = None, with_arm: bool = True):
 
     text = protocol_text or default_protocol()
     env = get_environment("franka", pairs=60)
-    view = ArmView(env.arm) if with_arm else None
+    if not with_arm:
+        view = None
+    elif workers:
+        from asqrl.study.arm.workers import ArmWorkers
+
+        view = ArmWorkers(env.arm, workers)
+    else:
+        view = ArmView(env.arm)
     store = Store(folder / "study.sqlite")
     app = create_app(parse_protocol(tomllib.loads(text)), store, env.arm, "admin-secret", text, env, view)
     app.state.study.prepare()

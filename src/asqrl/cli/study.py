@@ -97,9 +97,15 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
     view, bag_folder = None, None
     if protocol.arm == "simulated":
         from ..study.arm import ArmView
+        from ..study.arm.workers import ArmWorkers, default_workers
 
-        say("the 3D arm's start pose")
-        view = ArmView(env.arm)
+        workers = default_workers() if args.arm_workers is None else args.arm_workers
+        if workers:
+            say(f"the 3D arm: {workers} worker process{'es' if workers > 1 else ''}")
+            view = ArmWorkers(env.arm, workers)
+        else:
+            say("the 3D arm's start pose")
+            view = ArmView(env.arm)
     else:
         bag_folder = Path(args.study).parent / protocol.bag_folder
     store = Store(args.db)
@@ -217,6 +223,9 @@ def add_study(sub) -> None:
                        help="the reverse proxy's addresses (comma-separated; networks as 10.0.0.0/8), whose "
                             "X-Forwarded-Proto, -For and -Prefix headers are trusted (default: nobody's; a proxy on "
                             "this machine: 127.0.0.1)")
+    serve.add_argument("--arm-workers", type=int_at_least(0), metavar="N",
+                       help="processes that host the 3D arm, each for a share of the participants (default: one a "
+                            "core, at most 4; 0: in the server's own process; docs/crowd.md)")
     serve.set_defaults(func=cmd_study_serve)
     export = study_sub.add_parser("export", help="the study's data as tidy CSVs",
                                   description="Write participants.csv, demonstrations.csv (and trajectories/), "

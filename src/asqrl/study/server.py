@@ -72,6 +72,7 @@ from starlette.exceptions import HTTPException
 
 from ..errors import AsqError
 from . import recruitment
+from .arm.workers import Unavailable
 from .connections import HEAD_TIMEOUT, PER_ADDRESS, RETRY_AFTER, InFlight, client_key, guarded_protocol
 from .protocol import Protocol, printable
 from .routes import arm as arm_routes
@@ -273,6 +274,7 @@ def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol
     app.add_middleware(SecurityHeaders)  # outermost: every response, the refusals of both above too, gets its headers
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(HTTPException, _http)
+    app.add_exception_handler(Unavailable, _unavailable)
     app.add_exception_handler(AsqError, _unprocessable)
     app.add_exception_handler(Conflict, _conflict)
     for router in ROUTERS:
@@ -339,6 +341,11 @@ async def _http(request: Request, exc: HTTPException) -> JSONResponse:
 async def _unprocessable(request: Request, exc: AsqError) -> JSONResponse:
     """A library error (a bad answer, a bad upload) is a 422 naming it."""
     return JSONResponse({"detail": one_line(str(exc))}, status_code=422)
+
+
+async def _unavailable(request: Request, exc: Unavailable) -> JSONResponse:
+    """The participant's 3D view is starting again (:mod:`asqrl.study.arm.workers`): a 503, to retry shortly."""
+    return JSONResponse({"detail": one_line(str(exc))}, status_code=503, headers={"Retry-After": "5"})
 
 
 async def _conflict(request: Request, exc: Conflict) -> JSONResponse:

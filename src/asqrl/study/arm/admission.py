@@ -11,18 +11,11 @@ from .model import ArmSession
 from .relay import MAX_SOCKETS, RELAY_HEADER
 
 
-class Admission:
-    """Admitting connections and tabs: a part of :class:`~asqrl.study.arm.view.ArmView`."""
-
-    def key_for(self, participant: int) -> str:
-        """The random key of this participant's 3D view (one per participant while the server runs)."""
-        with self._lock:
-            for key, who in self._keys.items():
-                if who == participant:
-                    return key
-            key = secrets.token_urlsafe(24)
-            self._keys[key] = participant
-            return key
+class Sockets:
+    """The view keys that admit a tab, and the tabs' websockets being relayed on them, with the relay's budgets:
+    what both :class:`~asqrl.study.arm.view.ArmView` and the front of its worker processes
+    (:class:`~asqrl.study.arm.workers.ArmWorkers`) keep where the relay runs. Needs ``_keys`` (key -> participant),
+    ``_sockets``, ``_inbound`` and ``_lock``."""
 
     def participant_for(self, key: str) -> int | None:
         """The participant of a key, compared in constant time."""
@@ -38,16 +31,65 @@ class Admission:
         with self._lock:
             return key in self._keys
 
+    def port_of(self, participant: int) -> int:
+        """The 127.0.0.1 port of the viser server that shows ``participant``'s scene (the relay connects there)."""
+        return self.port
+
+    def inbound(self, participant: int) -> dict:
+        """The relay's budgets for ``participant``, shared by all their tabs (:mod:`asqrl.study.arm.relay`)."""
+        with self._lock:
+            return self._inbound.setdefault(participant, {})
+
+    def _drop_keys(self, participant: int, keep: str | None = None) -> list[Callable[[], None]]:
+        """Forget ``participant``'s keys but ``keep``: the ``stop`` of every socket relayed on them, to call
+        outside the lock. The caller holds the lock."""
+        revoked = {k for k, who in self._keys.items() if who == participant and k != keep}
+        for key in revoked:
+            del self._keys[key]
+        return [stop for key, stop in self._sockets.get(participant, {}).values() if key in revoked]
+
+    def enter(self, participant: int, key: str, stop: Callable[[], None]) -> object | None:
+        """A tab's websocket on the participant's view ``key`` is to be relayed: a ticket for :meth:`leave` if
+        fewer than :data:`~asqrl.study.arm.relay.MAX_SOCKETS` of the participant's are already, whatever their
+        keys (a fresh key a tab does not make room: the old key's sockets close when it is revoked), else None.
+        ``stop`` is called, from any thread, when ``key`` is revoked."""
+        with self._lock:
+            open_now = self._sockets.setdefault(participant, {})
+            if len(open_now) >= MAX_SOCKETS:
+                return None
+            ticket = object()
+            open_now[ticket] = (key, stop)
+            return ticket
+
+    def leave(self, participant: int, ticket: object) -> None:
+        """A websocket counted by :meth:`enter` has ended."""
+        with self._lock:
+            open_now = self._sockets.get(participant, {})
+            open_now.pop(ticket, None)
+            if not open_now:
+                self._sockets.pop(participant, None)
+
+
+class Admission(Sockets):
+    """Admitting connections and tabs: a part of :class:`~asqrl.study.arm.view.ArmView`."""
+
+    def key_for(self, participant: int) -> str:
+        """The random key of this participant's 3D view (one per participant while the server runs)."""
+        with self._lock:
+            for key, who in self._keys.items():
+                if who == participant:
+                    return key
+            key = secrets.token_urlsafe(24)
+            self._keys[key] = participant
+            return key
+
     def revoke(self, participant: int) -> None:
         """The participant's link was re-issued, or another tab took over: their view's key stops working, every
         tab relayed on it is closed now (idle or not), and the next :meth:`key_for` is a fresh one."""
         with self._lock:
-            revoked = {k for k, who in self._keys.items() if who == participant}
-            for key in revoked:
-                del self._keys[key]
+            stops = self._drop_keys(participant)
             for secret in [s for s, (who, _) in self._admitted.items() if who == participant]:
                 del self._admitted[secret]
-            stops = [stop for key, stop in self._sockets.get(participant, {}).values() if key in revoked]
         for stop in stops:
             stop()
 
@@ -82,32 +124,22 @@ class Admission:
                 session.tab = tab
         return self.key_for(participant)
 
+    def restore(self, participant: int, key: str, tab: str | None) -> None:
+        """Take up ``participant``'s view as it was in a worker process that ended (see
+        :class:`~asqrl.study.arm.workers.ArmWorkers`): their tabs come back with the same ``key``, and ``tab``
+        still drives; the arm is at the start, the take of the old process is gone."""
+        with self._lock:
+            self._drop_keys(participant)
+            self._keys[key] = participant
+        session = self.session(participant)
+        with session.lock:
+            session.tab = tab
+
     def drives(self, participant: int, tab: str | None) -> bool:
         """May tab ``tab`` (None: unnamed) record on the participant's arm? Only the driving one may."""
         session = self.session(participant)
         with session.lock:
             return tab is None or session.tab in (None, tab)
-
-    def enter(self, participant: int, key: str, stop: Callable[[], None]) -> object | None:
-        """A tab's websocket on the participant's view ``key`` is to be relayed: a ticket for :meth:`leave` if
-        fewer than :data:`~asqrl.study.arm.relay.MAX_SOCKETS` of the participant's are already, whatever their
-        keys (a fresh key a tab does not make room: the old key's sockets close when it is revoked), else None.
-        ``stop`` is called, from any thread, when ``key`` is revoked."""
-        with self._lock:
-            open_now = self._sockets.setdefault(participant, {})
-            if len(open_now) >= MAX_SOCKETS:
-                return None
-            ticket = object()
-            open_now[ticket] = (key, stop)
-            return ticket
-
-    def leave(self, participant: int, ticket: object) -> None:
-        """A websocket counted by :meth:`enter` has ended."""
-        with self._lock:
-            open_now = self._sockets.get(participant, {})
-            open_now.pop(ticket, None)
-            if not open_now:
-                self._sockets.pop(participant, None)
 
     def forget(self, secret: str) -> None:
         """The relay's connection has ended: its secret admits nobody any more."""

@@ -99,4 +99,3 @@ class ArmSession:
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
     grab: bool = True  # the cup's handles are shown (the screen has something to drag)
     dragging: bool = False  # between a drag's first start and its end (each logged once)
-    inbound: dict = field(default_factory=dict)  # the relay's budgets for this participant, shared by their tabs

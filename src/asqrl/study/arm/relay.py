@@ -174,11 +174,11 @@ class _Bucket:
 
 def _budget(view, participant: int) -> dict[str, _Bucket]:
     """The participant's budgets, shared by all their tabs (every relay runs on the server's one event loop)."""
-    session = view.session(participant)
-    if not session.inbound:
-        session.inbound.update(update=_Bucket(UPDATE_RATE, UPDATE_RATE), camera=_Bucket(CAMERA_RATE, CAMERA_RATE),
-                               drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE))
-    return session.inbound
+    inbound = view.inbound(participant)
+    if not inbound:
+        inbound.update(update=_Bucket(UPDATE_RATE, UPDATE_RATE), camera=_Bucket(CAMERA_RATE, CAMERA_RATE),
+                       drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE))
+    return inbound
 
 
 async def relay(socket, view, participant: int, key: str) -> None:
@@ -196,7 +196,6 @@ async def relay(socket, view, participant: int, key: str) -> None:
         _drop("a websocket", f"more than {MAX_SOCKETS} at once for one participant")
         await socket.close(code=1008)
         return
-    secret = view.admit(participant, key)
     upstream = None
     tasks: list[asyncio.Task] = []
     verdict: list[str] = []  # why the relay closes this tab, when it is the tab's doing
@@ -264,19 +263,24 @@ async def relay(socket, view, participant: int, key: str) -> None:
                         if frame is not None:
                             await upstream.send(frame)
 
+    secret = None
     try:
-        upstream = await websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=requested or None,
+        # the secret from the process that hosts the participant's scene (a worker's: a call to it, off this loop)
+        secret = await asyncio.to_thread(view.admit, participant, key)
+        upstream = await websockets.connect(f"ws://127.0.0.1:{view.port_of(participant)}", subprotocols=requested or None,
                                             additional_headers={RELAY_HEADER: secret}, max_size=None,
                                             compression=None, open_timeout=10)
         await socket.accept(subprotocol=upstream.subprotocol)
         tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser()),
                  asyncio.create_task(send_held()), asyncio.create_task(revoked.wait())]
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-    except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException, WebSocketDisconnect):
+    except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException, WebSocketDisconnect,
+            AsqError):  # AsqError: the participant's worker process is restarting; the tab's viser reconnects
         pass
     finally:
         view.leave(participant, ticket)
-        view.forget(secret)
+        if secret is not None:
+            view.forget(secret)
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)

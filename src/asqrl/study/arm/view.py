@@ -75,6 +75,7 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self._client_keys: dict[int, str] = {}  # viser client id -> the view key its tab came with
         #: participant -> {ticket: (view key, stop)}: their websockets being relayed now (see :meth:`enter`)
         self._sockets: dict[int, dict] = {}
+        self._inbound: dict[int, dict] = {}  # participant -> the relay's budgets (see Sockets.inbound)
         #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
         self.on_event = None
         self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
