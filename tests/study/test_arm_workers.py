@@ -129,3 +129,30 @@ def test_a_killed_worker_is_started_again_and_only_its_participants_notice(live)
     assert asyncio.run(again()) is not None
     assert "3D view restarted" in events_of(store, victim)
     assert "3D view restarted" not in events_of(store, bystander)
+
+
+def test_workers_end_when_the_servers_process_is_killed(tmp_path):
+    """Nothing is left running when the API's process dies without closing the view (SIGKILL, out of memory)."""
+    import subprocess
+    import sys
+
+    code = ("import os, signal, sys; from asqrl.envs import get_environment; "
+            "from asqrl.study.arm.workers import ArmWorkers; "
+            "view = ArmWorkers(get_environment('franka', pairs=60).arm, 2); "
+            "print(*view.pids(), flush=True); os.kill(os.getpid(), signal.SIGKILL)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    pids = [int(p) for p in done.stdout.split()]
+    assert len(pids) == 2
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids), pids  # each saw its pipe close and ended

@@ -282,6 +282,9 @@ class ArmWorkers(Sockets):
                 break
             except (AsqError, OSError) as exc:  # it did not start (its error is above): try again after a pause
                 log.warning("3D view: %s", exc)
+                if worker.process is not None and worker.process.poll() is None:
+                    worker.process.kill()
+                    worker.process.wait()
         self.restarts += 1
         with self._lock:
             again = [(who, key, self._tabs.get(who), dict(self._shown.get(who, {})))
