@@ -171,9 +171,9 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         assert in_view(page)
         assert page.inner_text("#title") == TITLE and page.title() == TITLE  # the study file's
         assert page.inner_text("#information").startswith("REPLACE-WITH-the information about this study")
-        page.click("#next")  # without the box ticked: refused on the page
-        assert "tick the box" in page.inner_text(".error")
+        assert page.locator("#next").is_disabled()  # Start is off until the box is ticked
         page.check("#agree")
+        assert page.locator("#next").is_enabled()
         page.click("#next")
         page.fill("#age", "34")
         page.fill("#gender", "woman")

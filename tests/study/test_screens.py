@@ -2,7 +2,12 @@
 button is in the window with nothing scrolled (a Visual request's Show me too), and the ask-first question's answers
 are reached with the keyboard. The answers go through the API (the arm is not needed here: the browser test drags
 it); the page is reloaded at each step, as a participant resuming would see it. The study has Rollout, Visual and
-Ask-first, so that every kind of screen is seen (Ask-first's request is the Explanation's)."""
+Ask-first, so that every kind of screen is seen (Ask-first's request is the Explanation's).
+
+The 3D view is a blank frame where the page opens it (``POST /api/arm`` answered by the test), laid out as the
+study's, with a take held that passes its checks; the practice's demonstrations are submitted with the page's own
+Submit (the test hands its ``{"take"}`` on as a simulated participant's samples), so that the next screen shows
+how the last one went, as a participant sees it, and Record stays where it was on the one before."""
 
 import os
 from pathlib import Path
@@ -14,6 +19,7 @@ playwright = pytest.importorskip("playwright.sync_api")
 from study_helpers import reaching  # noqa: E402
 
 CHROMIUM = os.environ.get("ASQ_CHROMIUM", "/usr/bin/chromium")
+SHOTS = os.environ.get("ASQ_SCREENSHOTS")  # a folder: save the practice's second demonstration there
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no Chromium at {CHROMIUM}")]
 SIZES = ((1280, 800), (1366, 768))
@@ -30,7 +36,7 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     from asqrl.study.store import Store
 
     text = default_protocol(conditions=["rollout", "visual", "askfirst"])
-    text = text.replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    text = text.replace("demonstrations_per_task = 3", "demonstrations_per_task = 2")  # the practice's 2nd: its note
     text = text.replace('[[tasks]]\nname = "human"\nunderspecified = "human"\n\n', "")
     (tmp_path / "study.toml").write_text(text)
     protocol = load_protocol(tmp_path / "study.toml")
@@ -41,13 +47,29 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
                "target": {"target": "C"}, "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in TLX_SCALES},
                "ask": {"matters": True}, "preference": {"preference": "Visual", "reason": ""}}
-    seen = []
+    seen, record, now = [], {}, {}
+    held = {"recording": False, "take": {"id": "take-1", "duration_s": 2.5, "interrupted": None, "check": {"ok": True},
+                                         "feedback": "The cup reached target C and stayed upright (it tilted at most 0°)."}}
+
+    def submitted(route):
+        """The page's Submit of a practice demonstration ({"take"}): handed on as a simulated participant's."""
+        number, view = now["number"], now["view"]
+        if route.request.method == "POST" and '"take"' in (route.request.post_data or ""):
+            t, q = reaching(env, view["target"])
+            reply = httpx.post(f"{url}/api/admin/participants/{number}/demonstration",
+                               headers={"X-Admin-Token": "admin-secret"}, json={"step": view["key"], "t": t, "q": q})
+            route.fulfill(status=reply.status_code, json=reply.json())
+        else:
+            route.continue_()
+
     with running(app) as url, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         for width, height in SIZES:
             page = browser.new_context(viewport={"width": width, "height": height}).new_page()
             number, token = store.add_participant()
             h = {"X-Token": token}
+            page.route(f"{url}/api/arm", lambda route: route.fulfill(
+                json={"view": "about:blank", **held}) if route.request.method == "POST" else route.continue_())
             page.goto(f"{url}/#token={token}")
             while True:
                 view = httpx.get(f"{url}/api/session", headers=h).json()
@@ -55,6 +77,11 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                     break
                 page.wait_for_function(f"() => document.body.dataset.step === {view['key']!r}")
                 page.locator(MAIN.get(view["kind"], "#next")).first.wait_for()
+                if view["kind"] == "consent":  # Start looks and is off until the box is ticked
+                    assert page.locator("#next").is_disabled()
+                    assert float(page.eval_on_selector("#next", "b => getComputedStyle(b).opacity")) < 0.6
+                    page.check("#agree")
+                    assert page.locator("#next").is_enabled()
                 selectors = MAIN.get(view["kind"], "#next").split(", ")
                 if view["kind"] == "request" and view.get("visual"):
                     selectors.append("#show-pair")
@@ -68,6 +95,25 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                     page.keyboard.press("Tab")
                     assert page.evaluate("document.activeElement.id") == "no"
                 seen.append((width, view["kind"]))
+                if view["kind"] == "demonstration" and view["demo"] > 1 and view.get("practice"):
+                    # how the last practice demonstration went is shown, and moves none of the buttons
+                    assert "Practice demonstration 1:" in page.inner_text("#practice-note")
+                    note = page.locator("#practice-note").bounding_box()
+                    assert note["y"] + note["height"] <= height, (width, height, view["key"], note)
+                    if SHOTS:
+                        Path(SHOTS).mkdir(parents=True, exist_ok=True)
+                        page.screenshot(path=str(Path(SHOTS) / f"practice-note-{width}.png"))
+                if view["kind"] == "demonstration":
+                    where = {b: page.locator(b).bounding_box() for b in ("#record", "#submit")}
+                    assert record.setdefault(width, where) == where, (width, view["key"], where, record[width])
+                if view["kind"] == "demonstration" and view.get("practice"):
+                    page.wait_for_function("() => !document.querySelector('#submit').disabled")
+                    now.update(number=number, view=view)
+                    page.route(f"{url}/api/session", submitted)
+                    page.click("#submit")
+                    page.wait_for_function(f"() => document.body.dataset.step !== {view['key']!r}")
+                    page.unroute(f"{url}/api/session")
+                    continue  # not reloaded: the next screen as the page's Submit left it, with its practice note
                 if view["kind"] == "demonstration":
                     t, q = reaching(env, view["target"])
                     reply = httpx.post(f"{url}/api/admin/participants/{number}/demonstration",

@@ -181,12 +181,11 @@ function otherTab(errorNode) {
 
 const screens = {
   consent(s) {
-    const box = el("input", { type: "checkbox", id: "agree" });
     const err = errorLine();
-    const go = el("button", { class: "primary", id: "next", onclick: () => {
-      if (!box.checked) { err.textContent = "Please tick the box to take part."; return; }
-      submit({ agree: true }, err, go);
-    } }, "Start");
+    // Start is off (and looks it) until the box is ticked
+    const go = el("button", { class: "primary", id: "next", disabled: true,
+                              onclick: () => submit({ agree: true }, err, go) }, "Start");
+    const box = el("input", { type: "checkbox", id: "agree", onchange: () => { go.disabled = !box.checked; } });
     // declining ends the study: asked twice, so that one slip of the mouse does not
     const sure = el("button", { id: "decline-confirm", hidden: true,
                                 onclick: () => submit({ agree: false }, err, sure) }, "Yes, end the study here");
@@ -483,7 +482,11 @@ function render(s) {
   if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
   else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
   screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
-  if (note) screen.prepend(el("div", { class: "card practice-note", id: "practice-note" }, note));
+  if (note) {  // how the last practice demonstration went: never above a demonstration's buttons, which must not move
+    const checks = screen.querySelector("#take-check");
+    if (checks) checks.after(el("div", { class: "practice-note", id: "practice-note" }, note));
+    else screen.prepend(el("div", { class: "card practice-note", id: "practice-note" }, note));
+  }
   document.body.dataset.step = s.key || s.kind;
 }
 
