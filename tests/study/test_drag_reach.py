@@ -1,6 +1,6 @@
 """Dragging that always works: the cup follows curved drags around the laptop and past the person to every
 target, comes back from wherever the arm could not follow, and is never shown off the table, too high, or tilted
-beyond what the gizmo's rings asked for; the rings really tilt it."""
+beyond what the gizmo's rings asked for or past its side; the rings really tilt it."""
 
 import numpy as np
 import pytest
@@ -10,7 +10,7 @@ pytest.importorskip("viser")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from asqrl.study.arm.drag import MAX_LIFT, _rotation  # noqa: E402
+from asqrl.study.arm.drag import MAX_LIFT, MAX_TILT, _rotation  # noqa: E402
 from asqrl.study.arm.reach import TILT_SLACK  # noqa: E402
 
 STEP = 0.02  # metres between drag updates (a quick drag: 0.6 m/s at 30 Hz)
@@ -102,26 +102,48 @@ def test_out_of_reach_the_cup_waits_at_the_edge_with_a_sign_and_comes_back(view)
     assert np.linalg.norm(view._tool(session.q) - back) < 1e-2 and not session.beyond
 
 
-def test_the_rings_tilt_the_cup_as_far_as_they_are_turned(view):
-    """Turning the gizmo's red or green ring by some degrees tilts the cup's up axis by as many: the practice task's
-    feature (the cup's orientation) can be got wrong with the participant's own controls."""
-    participant = 4
+def turn_a_ring(view, participant: int, ring: int, degrees) -> tuple[np.ndarray, np.ndarray]:
+    """Take the cup upright to near target D, then turn the gizmo's red (``ring`` 0) or green (1) ring by
+    ``degrees`` (one update each, in turn); the arm's q after each update and the point the cup was taken to."""
     session = view.session(participant)
     view.record(participant, "redo")
     centre = np.asarray(view.scene.endpoints.targets["D"], dtype=float) - [0.15, 0.0, 0.0]
     for point in curve([view._tool(view.start_q), centre]):
         view.move(participant, point, view._gizmo_wxyz(session.q, np.array([0.0, 0.0, 1.0])))
     upright = view._gizmo_wxyz(session.q, np.array([0.0, 0.0, 1.0]))
-    for ring in (0, 1):  # the gizmo's own x (red ring) and y (green ring) axes
-        axis = _rotation(upright)[:, ring]
-        for degrees in np.arange(0, 31, 2):  # a ring dragged round by 2 degrees an update
-            half = np.radians(degrees) / 2
-            turn = np.array([np.cos(half), *(np.sin(half) * axis)])
-            w0, v0, w1, v1 = turn[0], turn[1:], upright[0], upright[1:]
-            q = view.move(participant, centre, [w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))])
-        up = view.arm.tool_frames(q)[3][:, 2]
-        assert np.degrees(np.arccos(up[2])) == pytest.approx(30.0, abs=1.0)
-        assert np.linalg.norm(view._tool(q) - centre) < 2e-3  # tilted where it was, not moved
+    axis = _rotation(upright)[:, ring]  # the gizmo's own x (red ring) or y (green ring) axis
+    seen = []
+    for angle in degrees:
+        half = np.radians(angle) / 2
+        turn = np.array([np.cos(half), *(np.sin(half) * axis)])
+        w0, v0, w1, v1 = turn[0], turn[1:], upright[0], upright[1:]
+        seen.append(view.move(participant, centre, [w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))]))
+    return np.array(seen), centre
+
+
+def tilt_of(view, q) -> float:
+    """Degrees the cup's up axis is from upright with the arm at ``q``."""
+    return float(np.degrees(np.arccos(np.clip(view.arm.tool_frames(q)[3][:, 2][2], -1, 1))))
+
+
+def test_the_rings_tilt_the_cup_as_far_as_they_are_turned(view):
+    """Turning the gizmo's red or green ring by some degrees tilts the cup's up axis by as many: the practice task's
+    feature (the cup's orientation) can be got wrong with the participant's own controls."""
+    for ring in (0, 1):
+        seen, centre = turn_a_ring(view, 4, ring, np.arange(0, 31, 2))  # a ring dragged round by 2 degrees an update
+        assert tilt_of(view, seen[-1]) == pytest.approx(30.0, abs=1.0)
+        assert np.linalg.norm(view._tool(seen[-1]) - centre) < 2e-3  # tilted where it was, not moved
+
+
+def test_the_rings_tilt_the_cup_onto_its_side_at_most_never_upside_down(view):
+    """A ring turned on past 90 degrees leaves the cup on its side (111 degrees was seen), where it stays; it
+    comes back up as the ring is turned back."""
+    degrees = np.r_[np.arange(0, 181, 3), np.arange(180, -1, -6)]  # round to upside down, and back
+    seen, _ = turn_a_ring(view, 4, 0, degrees)
+    tilts = np.array([tilt_of(view, q) for q in seen])
+    assert tilts.max() <= np.degrees(MAX_TILT) + 2.0, tilts.max()
+    assert tilts.max() >= np.degrees(MAX_TILT) - 5.0  # as far as the cap: the practice can still spill
+    assert tilts[-1] < 1.0  # upright again
 
 
 @st.composite
@@ -130,7 +152,7 @@ def drags(draw):
     anywhere) with a tilt asked at each (most upright, some turned by a ring)."""
     n = draw(st.integers(2, 5))
     points = [[draw(st.floats(-0.1, 0.9)), draw(st.floats(-0.8, 0.8)), draw(st.floats(-0.1, 0.6))] for _ in range(n)]
-    tilts = [draw(st.sampled_from([0.0, 0.0, 10.0, 25.0])) for _ in range(n)]
+    tilts = [draw(st.sampled_from([0.0, 0.0, 10.0, 25.0, 120.0, 170.0])) for _ in range(n)]  # past the cap too
     turns = [draw(st.floats(0.0, 2 * np.pi)) for _ in range(n)]
     return np.array(points), np.array(tilts), np.array(turns)
 
@@ -144,14 +166,16 @@ def test_random_drags_never_take_the_cup_off_the_table_too_high_or_tilted_beyond
     low, high = sc.table_center - sc.table_size / 2, sc.table_center + sc.table_size / 2
     start = view._tool(view.start_q)
     route = curve(np.vstack([start, points]), step=0.02)
-    # the tilt asked along the way: the waypoint's, about a level axis at the waypoint's turn
-    at = np.minimum(np.searchsorted(np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(np.vstack([start, points]), axis=0),
-                                                                        axis=1)]),
-                                    np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(route, axis=0), axis=1)])), len(points))
-    tilt, turn = np.radians(np.r_[0.0, tilts][at]), np.r_[0.0, turns][at]
+    # the tilt asked along the way: a ring turned round from the last waypoint's tilt to the next one's, about a level
+    # axis at the next waypoint's turn
+    along = np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(np.vstack([start, points]), axis=0), axis=1)])
+    gone = np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(route, axis=0), axis=1)])
+    at = np.minimum(np.searchsorted(along, gone), len(points))
+    tilt, turn = np.radians(np.interp(gone, along, np.r_[0.0, tilts])), np.r_[0.0, turns][at]
     axes = np.stack([np.cos(turn), np.sin(turn), np.zeros_like(turn)], axis=1)
     wxyz = np.column_stack([np.cos(tilt / 2), np.sin(tilt / 2)[:, None] * axes])
-    asked = np.degrees(np.maximum.accumulate(tilt))  # the most the rings have asked for up to each update
+    # the most the rings have asked for up to each update, no more than the cap
+    asked = np.minimum(np.degrees(np.maximum.accumulate(tilt)), np.degrees(MAX_TILT))
     for k, (cup, up) in enumerate(drag(view, 5, route, wxyz)):
         assert np.all(cup[:2] >= low) and np.all(cup[:2] <= high), cup  # over the table
         assert sc.table_top <= cup[2] <= sc.table_top + MAX_LIFT, cup  # never under it, never above 0.4 m

@@ -398,3 +398,46 @@ def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, 
         for held in (session.clients, session.marks, session.signs):
             held.clear()
         session.q = arm_view.start_q.copy()
+
+
+def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_and_follow_it(arm_view, monkeypatch):
+    """The gizmo floats GIZMO_LIFT above the cup: aimed at a target's disc by the gizmo alone, the cup landed 10 cm
+    short. A line from the gizmo's centre down through the cup to the table, and the cup's shadow on the table,
+    show where the cup is, after a drag too; the line hides with the handles."""
+    from asqrl.study.arm.drag import GIZMO_LIFT, Turn
+
+    participant = 995
+    session = arm_view.session(participant)
+    scene = Built()
+    client = SimpleNamespace(client_id=9951, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
+                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
+    monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
+    top = arm_view.scene.table_top
+
+    def where(nodes, cup):
+        plumb, shadow = nodes["/cup-plumb"], nodes["/cup-shadow"]
+        assert np.allclose(plumb.points, [[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]])
+        assert np.allclose(shadow.position[:2], cup[:2]) and top < shadow.position[2] < top + 0.01
+        assert shadow.radius < arm_view.tolerance  # inside a target's disc when the cup is at the target
+
+    try:
+        arm_view._build(participant, client)
+        nodes = scene.nodes
+        where(nodes, arm_view._tool(session.q))
+        gizmo = nodes["/cup"]
+        goal = np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        for k in range(1, 31):  # a drag of the gizmo towards C, released there
+            arm_view._drag_turn(Turn(session, gizmo, arm_view._start_position() + k / 30 * (goal - arm_view._start_position()),
+                                     np.asarray(gizmo.wxyz, dtype=float), began=k == 1, ended=k == 30))
+        cup = arm_view._tool(session.q)
+        assert np.linalg.norm(cup - goal) < TARGET_TOLERANCE
+        where(nodes, cup)
+        assert np.allclose(gizmo.position, nodes["/cup-plumb"].points[0, 0])  # the line's top is the gizmo's centre
+        arm_view.grabbable(participant, False)  # nothing to drag: the line hides with the gizmo, the shadow stays
+        assert not nodes["/cup-plumb"].visible and not gizmo.visible and nodes["/cup-shadow"].visible
+        arm_view.grabbable(participant, True)
+        assert nodes["/cup-plumb"].visible and gizmo.visible
+    finally:
+        for held in (session.clients, session.marks, session.signs):
+            held.clear()
+        session.q = arm_view.start_q.copy()

@@ -27,6 +27,9 @@ MAX_LIFT = 0.4  # metres above the table top: the highest the cup is taken
 #: metres: the cup's gizmo sits this far above the cup, so that at a target its handles are drawn clear of the
 #: target's disc and letter on the table below (from the default camera they would lie right over them)
 GIZMO_LIFT = 0.16
+#: the most the gizmo's rings may tilt the cup from upright (radians): on its side at most, never upside down (a
+#: ring turned on had it at 111 degrees); a practice take can still spill (beyond the scene's 15 degrees)
+MAX_TILT = np.radians(90.0)
 SETTLING = 1e-3  # metres: a turn that brought the cup this much nearer its target is followed by another
 SETTLE_TURNS = 20  # at most, for one target (a bounded IK converges in a few; out of reach, it stalls at once)
 DRAG_THREADS = 2  # our threads that solve drags: one slow turn (a target out of reach) never stops everyone's
@@ -40,6 +43,18 @@ def _rotation(wxyz: np.ndarray) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def capped_tilt(up: np.ndarray) -> np.ndarray:
+    """The cup's up axis ``up`` (unit), turned back towards upright, about the same level axis, to at most
+    :data:`MAX_TILT` from it."""
+    c = float(up @ UP)
+    if c >= np.cos(MAX_TILT):
+        return up
+    level = up - c * UP
+    n = float(np.linalg.norm(level))
+    side = level / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])  # straight down: over any side
+    return np.cos(MAX_TILT) * UP + np.sin(MAX_TILT) * side
 
 
 class Drag:
@@ -134,8 +149,8 @@ class Drag:
         return np.array([w0 * w1 - v0 @ v1, *(w0 * v1 + w1 * v0 + np.cross(v0, v1))])
 
     def move(self, participant: int, position, wxyz=None) -> np.ndarray:
-        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``; None: the tilt last asked for);
-        returns the arm's q. Where the arm cannot take the cup, it stays at the edge of its reach, or where it was,
+        """Move the participant's cup towards ``position`` (and the tilt ``wxyz``, at most :data:`MAX_TILT`; None:
+        the tilt last asked for); returns the arm's q. Where the arm cannot take the cup, it stays at the edge of its reach, or where it was,
         and the view shows a sign (:meth:`_sign`) until the cup can follow again."""
         session = self.session(participant)
         with session.lock:
@@ -143,7 +158,7 @@ class Drag:
                 return session.q
             if wxyz is not None and not np.linalg.norm(wxyz) > 1e-6:  # no rotation (or NaN): the tilt last asked
                 wxyz = None
-            up = _rotation(wxyz)[:, 2] if wxyz is not None else session.up
+            up = capped_tilt(_rotation(wxyz)[:, 2]) if wxyz is not None else session.up
             goal = self._on_table(np.asarray(position, dtype=float))
             reached = self._solve(session, goal, up)
             session.up, session.missed = up, reached.missed

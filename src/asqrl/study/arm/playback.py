@@ -64,14 +64,10 @@ class Playback:
                 raise AsqError("wait until the robot has finished showing its trajectory")
             session.playing = True
 
-        def gizmos(visible: bool) -> None:  # nothing to drag while the robot shows it: the cup's handles hide
-            for _, _, gizmo in list(session.clients.values()):
-                gizmo.visible = visible
-
         def run() -> None:
             try:
-                with session.lock:
-                    gizmos(False)
+                with session.lock:  # nothing to drag while the robot shows it: the cup's handles hide
+                    self._handles(session, False)
                 for which, path in paths:
                     points = np.asarray(path.get("points") or [], dtype=float).reshape(-1, 3)
                     joints = path.get("q")
@@ -92,7 +88,7 @@ class Playback:
                     session.playing, session.showing = False, None
                     session.q = self.start_q.copy()
                     self._show(session, session.q, move_gizmo=True)
-                    gizmos(session.grab)
+                    self._handles(session, session.grab)
                     for client, _, _ in list(session.clients.values()):
                         self._draw_explanation(client, session)  # the pair's paths go, the trace comes back
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..takes import object_words
-from .drag import MAX_LIFT
+from .drag import GIZMO_LIFT, MAX_LIFT
 from .model import ArmSession
 
 GIZMO_SCALE = 0.2  # metres: the gizmo's arrows (drei's PivotControls scale)
@@ -19,6 +19,10 @@ BEYOND = (220, 50, 40)  # the sign that the cup cannot follow the handle there
 SCALE = np.array([(215, 48, 39), (254, 224, 144), (69, 117, 180)], dtype=float)
 REGION = (240, 130, 40)  # the region where the feature counts: translucent orange, unlike the targets' blue
 TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twice as wide
+#: where the cup is, under its raised gizmo: a plumb line from the gizmo's centre through the cup to the table, and
+#: the cup's shadow on the table (smaller than a target's disc, so that the shadow inside the disc reads "there")
+PLUMB, SHADOW = (70, 70, 80), (40, 40, 50)
+SHADOW_RADIUS = 0.015  # metres
 
 
 def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
@@ -66,8 +70,11 @@ class Scene:
         (:meth:`_gizmo_wxyz`); it is drawn over the arm (``depth_test=False``), so the gripper hides none of it,
         :data:`~asqrl.study.arm.drag.GIZMO_LIFT` above the cup (clear of a target's disc and letter when the cup
         is at it), and at the end of every drag it goes back above the cup, wherever the arm could take the cup.
+        Under the gizmo a plumb line runs down through the cup to the table, and the cup's shadow on the table
+        follows the cup (:meth:`_plumb`): the gizmo floats above the cup, and what lands on a target is the cup.
         The targets' markers are drawn as they are now (the chosen one gold from the first frame), and a sign,
-        hidden until the cup cannot follow the handle (:meth:`_sign`).
+        hidden until the cup cannot follow the handle (:meth:`_sign`). The tab's signs (``session.signs``) are the
+        sign's ball and label, the plumb line and the shadow.
         """
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
@@ -97,6 +104,11 @@ class Scene:
         gizmo = scene.add_transform_controls("/cup", scale=GIZMO_SCALE, line_width=3.0, depth_test=False,
                                              position=self._handle(q), wxyz=tuple(self._gizmo_wxyz(q, up)),
                                              visible=grab)
+        plumb, shadow = self._plumb(q)
+        sign += (scene.add_line_segments("/cup-plumb", points=plumb, colors=np.full(plumb.shape, PLUMB, dtype=np.uint8),
+                                         thickness=0.003, visible=grab),
+                 scene.add_cylinder("/cup-shadow", radius=SHADOW_RADIUS, height=0.002, color=SHADOW, opacity=0.6,
+                                    position=shadow))
 
         async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
             self._dragged(s, event.target, event.phase)
@@ -115,13 +127,26 @@ class Scene:
                 session.signs.pop(client.client_id, None)
                 session.drawn.pop(client.client_id, None)
 
+    def _plumb(self, q: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float]]:
+        """Where the cup is with the arm at ``q``, drawn under its gizmo (which floats :data:`GIZMO_LIFT` above it):
+        the plumb line's one segment (1, 2, 3) from the gizmo's centre down to the table, and the cup's shadow's
+        centre on the table. Aimed by the gizmo alone, the cup landed 10 cm short of a target's disc."""
+        cup = self._tool(q)
+        top = self.scene.table_top
+        return (np.array([[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]]),
+                (float(cup[0]), float(cup[1]), top + 0.005))  # over the targets' discs (0.004 m thick)
+
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
         poses = self.model.poses(q) if session.clients else []
-        for client, frames, gizmo in list(session.clients.values()):
+        plumb, shadow = self._plumb(q) if session.clients else (None, None)
+        for key, (client, frames, gizmo) in list(session.clients.items()):
             with client.atomic():  # one wake-up of viser's event loop for the arm, not one per frame
                 self.model.pose(frames, poses)
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
+                signs = session.signs.get(key)
+                if signs is not None:  # the plumb line and the shadow follow the cup
+                    signs[2].points, signs[3].position = plumb, shadow
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
             session.missed = None
@@ -148,7 +173,7 @@ class Scene:
         """Show, in every tab, that the cup cannot follow the handle to ``where`` (a red ball there, labelled), or
         hide the sign (None). The caller holds the session's lock."""
         shown = where is not None
-        for ball, label in list(session.signs.values()):
+        for ball, label, *_ in list(session.signs.values()):
             if shown:
                 ball.position, label.position = tuple(where), tuple(where + [0.0, 0.0, 0.03])
             if shown != session.beyond:  # one message each way, not one an update
@@ -173,8 +198,17 @@ class Scene:
         session = self.session(participant)
         with session.lock:
             session.grab = on
-            for _, _, gizmo in list(session.clients.values()):
-                gizmo.visible = on and not session.playing
+            self._handles(session, on and not session.playing)
+
+    @staticmethod
+    def _handles(session: ArmSession, visible: bool) -> None:
+        """Show or hide the cup's gizmo and its plumb line in every tab (the caller holds the session's lock); the
+        cup's shadow stays."""
+        for key, (_, _, gizmo) in list(session.clients.items()):
+            gizmo.visible = visible
+            signs = session.signs.get(key)
+            if signs is not None:
+                signs[2].visible = visible
 
     def _draw_explanation(self, client, session: ArmSession) -> None:
         """Draw the session's explanation in one tab's scene, replacing what was drawn there before (the caller
