@@ -441,3 +441,42 @@ def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_
         for held in (session.clients, session.marks, session.signs):
             held.clear()
         session.q = arm_view.start_q.copy()
+
+
+def test_the_rollout_holds_its_end_and_leaves_its_path_drawn_until_the_next_screen(arm_view, monkeypatch):
+    """The robot's rollout was hard to read: the arm jumped back to the start 0.5 s after its end. Its end pose is
+    held, and the cup's path, drawn as the arm goes, stays drawn after the arm is back, until the next screen."""
+    monkeypatch.setattr("asqrl.study.arm.playback.ROLLOUT_HOLD", 0.8)
+    participant = 994
+    tabs = SimpleNamespace(client_id=9941, scene=Drawn(), atomic=contextlib.nullcontext)
+    session = arm_view.session(participant)
+    session.clients[tabs.client_id] = (tabs, [], SimpleNamespace(position=None, wxyz=None, visible=False))
+    try:
+        start, goal = arm_view._tool(arm_view.start_q), np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        q = []
+        for point in np.linspace(start, goal, 12):  # the rollout: the arm's poses along a line to C
+            q.append(arm_view.move(participant, point).copy())
+        session.q = arm_view.start_q.copy()
+        q = np.array(q)
+        t = np.linspace(0.0, 0.6, len(q))
+        cups = arm_view.arm.tool_frames(q)[2]
+        arm_view.play(participant, t.tolist(), q.tolist())
+        nodes, lengths, held = tabs.scene.nodes, [], 0.0
+        deadline = time.monotonic() + 20
+        while arm_view.state(participant)["playing"] and time.monotonic() < deadline:
+            if "/rollout/path" in nodes:
+                lengths.append(len(getattr(nodes["/rollout/path"], "points", nodes["/rollout/path"].args[0])))
+            if np.allclose(session.q, q[-1]):
+                held += 0.02
+            time.sleep(0.02)
+        assert lengths and lengths[0] < len(q) - 1 and max(lengths) == len(q) - 1  # drawn as the arm goes
+        assert held >= 0.5  # the end pose is held (0.8 s here), not left at once
+        assert np.allclose(session.q, arm_view.start_q)  # then the arm is back at the start
+        segments = getattr(nodes["/rollout/path"], "points", nodes["/rollout/path"].args[0])  # the latest drawn
+        assert np.allclose(segments[:, 0], cups[:-1]) and np.allclose(segments[-1, 1], cups[-1])  # still drawn, all
+        arm_view.forget_rollout(participant)  # the next screen
+        assert "/rollout/path" not in nodes
+    finally:
+        session.clients.clear()
+        session.drawn.clear()
+        session.q = arm_view.start_q.copy()

@@ -15,30 +15,38 @@ from .scene import TRACE_WIDTH, path_segments
 #: the counterfactual pair's paths: "if it mattered" purple, "if it did not" teal (neither on the trace's scale)
 PAIR = {"matters": (118, 42, 131), "ignored": (0, 150, 140)}
 PAIR_SECONDS = 4.0  # how long the arm takes along each path of the pair
+#: seconds the arm holds the rollout's last pose before it goes back to the start (it jumped back after 0.5 s, and
+#: a newcomer could not tell where the robot had taken the cup)
+ROLLOUT_HOLD = 2.5
+ROLLOUT = (40, 60, 120)  # the rollout's path: dark blue, drawn as the arm plays it and left until the screen changes
 
 
 class Playback:
     """Playback: a part of :class:`~asqrl.study.arm.view.ArmView`."""
 
     def play(self, participant: int, t: list[float], q: list[list[float]]) -> None:
-        """Play a timed trajectory on the participant's arm (the robot's rollout), then return to the start."""
+        """Play a timed trajectory on the participant's arm (the robot's rollout), the cup's path drawn as it goes;
+        hold its last pose :data:`ROLLOUT_HOLD` s, then return to the start. The path stays drawn until it is played
+        again or :meth:`forget_rollout` (the next screen)."""
         session = self.session(participant)
         with session.lock:
             if session.playing or session.recording:
                 return
             session.playing = True
+        cups = self.arm.tool_frames(np.asarray(q, dtype=float))[2]  # (n, 3): where the cup goes
 
         def run() -> None:
             begin = time.monotonic()
             try:
-                for ti, qi in zip(t, q):
+                for k, (ti, qi) in enumerate(zip(t, q)):
                     delay = begin + ti - t[0] - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
                     with session.lock:
                         session.q = np.asarray(qi, dtype=float)
                         self._show(session, session.q, move_gizmo=True)
-                time.sleep(0.5)
+                        self._draw_rollout(session, cups[:max(k + 1, 2)])
+                time.sleep(ROLLOUT_HOLD)
             finally:
                 with session.lock:
                     session.playing = False
@@ -46,6 +54,27 @@ class Playback:
                     self._show(session, session.q, move_gizmo=True)
 
         threading.Thread(target=run, daemon=True).start()
+
+    def _draw_rollout(self, session: ArmSession, points: np.ndarray) -> None:
+        """The rollout's path as far as the arm has come, in every tab (the caller holds the session's lock)."""
+        segments = path_segments(points)
+        colours = np.full(segments.shape, ROLLOUT, dtype=np.uint8)
+        for client, _, _ in list(session.clients.values()):
+            drawn = session.drawn.setdefault(client.client_id, {})
+            if "rollout" in drawn:
+                drawn["rollout"].points, drawn["rollout"].colors = segments, colours
+            else:
+                drawn["rollout"] = client.scene.add_line_segments("/rollout/path", segments, colours,
+                                                                  thickness=TRACE_WIDTH)
+
+    def forget_rollout(self, participant: int) -> None:
+        """Take the rollout's path out of every tab of the participant's scene (another screen than its request)."""
+        session = self.session(participant)
+        with session.lock:
+            for drawn in session.drawn.values():
+                handle = drawn.pop("rollout", None)
+                if handle is not None:
+                    handle.remove()
 
     def show_pair(self, participant: int) -> None:
         """Play the explanation's counterfactual pair in the participant's scene: "if it mattered", then "if it

@@ -109,6 +109,8 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     # cup's handles at the robot's request (nothing to drag there)
     arm_view.explain(number, screen.get("visual"))
     arm_view.grabbable(number, screen["kind"] != "request")
+    if screen["kind"] != "request":  # the rollout's path, left drawn on its request, goes with it
+        arm_view.forget_rollout(number)
     arm_view.choose(number, screen.get("target") if screen["kind"] == "demonstration" else None)  # shown in gold
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
 
