@@ -153,9 +153,14 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             "#study-warnings")
         # Copy: to the clipboard where there is one (this page is on 127.0.0.1), else the link is selected for
         # Ctrl+C (plain HTTP from another machine has no clipboard API), and the table holds still meanwhile
+        # the link is a link, in the table too; "Copied the link." moves nothing below it
+        assert admin.get_attribute("#new-participant-link", "href") == link
+        assert admin.get_attribute("#people a", "href") == link
+        table = admin.locator("#people").bounding_box()
         admin.click("#new-link button.copy")
         admin.wait_for_function("() => document.querySelector('#copied').textContent !== ''")
         assert "Copied" in admin.inner_text("#copied") and admin.evaluate("navigator.clipboard.readText()") == link
+        assert admin.locator("#people").bounding_box() == table
         admin.evaluate("Object.defineProperty(navigator, 'clipboard', {value: undefined, configurable: true})")
         admin.click("#people button.copy")
         admin.wait_for_function("() => document.querySelector('#copied').textContent.includes('selected')")

@@ -32,6 +32,23 @@ def protocol(tmp_path, capsys):
     return made
 
 
+def test_init_counts_in_words_one_task_not_1_tasks(tmp_path, capsys, monkeypatch):
+    import asqrl.study.protocol as protocol_module
+
+    paper = default_protocol()
+    one = paper.replace("demonstrations_per_task = 3", "demonstrations_per_task = 1")
+    for name in ("familiarisation", "human"):  # the laptop's task alone
+        start = one.index(f'[[tasks]]\nname = "{name}"')
+        one = one[:start] + one[one.index("[[tasks]]", start + 1):]
+    monkeypatch.setattr(protocol_module, "default_protocol", lambda *args: one)
+    assert main(["study", "init", "--out", str(tmp_path / "one.toml")]) == 0
+    said = capsys.readouterr().out
+    assert "1 task, 1 demonstration each" in said and "3 conditions" in said and "steps per participant" in said
+    monkeypatch.setattr(protocol_module, "default_protocol", lambda *args: paper)
+    assert main(["study", "init", "--out", str(tmp_path / "paper.toml")]) == 0
+    assert "3 tasks, 3 demonstrations each" in capsys.readouterr().out
+
+
 def test_the_protocol_has_the_papers_design(protocol):
     assert protocol.condition_names == ("Unguided", "Rollout", "Explanation")
     assert [(t.name, t.underspecified, t.practice) for t in protocol.tasks] == [

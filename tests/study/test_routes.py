@@ -20,7 +20,7 @@ PAGES = {"/", "/favicon.ico", "/admin", "/static/{name}", "/join", "/arm/{key}/"
          "/information-sheet"}
 #: the JSON API, every endpoint (a route lost in a refactor fails here)
 API = {("/api/ready", "get"), ("/api/session", "get"), ("/api/session", "post"), ("/api/arm", "post"),
-       ("/api/arm/record", "post"), ("/api/arm/target", "post"), ("/api/arm/take", "get"), ("/api/arm/play", "post"),
+       ("/api/arm/record", "post"), ("/api/arm/target", "post"), ("/api/arm/preview", "post"), ("/api/arm/take", "get"), ("/api/arm/play", "post"),
        ("/api/arm/view", "post"), ("/api/arm/counterfactual", "post"), ("/api/admin/participants", "post"),
        ("/api/admin/participants", "get"),
        ("/api/admin/participants/{number}/recording", "post"), ("/api/admin/participants/{number}/demonstration",

@@ -177,6 +177,33 @@ def test_one_tab_drives_and_a_take_whose_page_goes_away_is_kept_not_submitted(se
     assert reply.status_code == 200 and store.answer(number, key_of(screen["key"]))["target"] == "E"
 
 
+def test_the_target_clicked_on_the_choose_screen_is_shown_in_the_3d_view_before_it_is_answered(served):
+    """Choosing a target did not show it in the 3D view until the demonstration screen: the page now tells the
+    view at each click (nothing is stored until Continue)."""
+    import httpx
+
+    url, view, store, env = served
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    number, h = info["participant"], {"X-Token": info["token"], "X-Tab": "one"}
+    screen = httpx.get(f"{url}/api/session", headers=h).json()
+    bodies = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "f", "robot_experience": 4}}
+    while screen["kind"] != "target":
+        reply = httpx.post(f"{url}/api/arm/preview", headers=h, json={"target": "F"})
+        assert reply.status_code == 409 and "screen that chooses it" in reply.json()["detail"]
+        screen = httpx.post(f"{url}/api/session", headers=h,
+                            json={"step": screen["key"], "answer": bodies.get(screen["kind"], {})}).json()
+    httpx.post(f"{url}/api/arm", headers=h)
+    assert view.session(number).chosen is None
+    for target in ("F", "B"):
+        reply = httpx.post(f"{url}/api/arm/preview", headers=h, json={"target": target})
+        assert reply.status_code == 200 and view.session(number).chosen == target
+    assert store.answer(number, key_of(screen["key"])) is None  # shown, not answered
+    reply = httpx.post(f"{url}/api/arm/preview", headers=h, json={"target": "Z"})
+    assert reply.status_code == 422 and "'Z' is not one of A, B" in reply.json()["detail"]
+    other = httpx.post(f"{url}/api/arm/preview", headers={**h, "X-Tab": "two"}, json={"target": "C"})
+    assert other.status_code == 409 and view.session(number).chosen == "B"  # only the tab that drives the arm
+
+
 def wait(condition, seconds):
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

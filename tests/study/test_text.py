@@ -119,6 +119,7 @@ def test_a_lone_surrogate_anywhere_in_a_body_is_a_422_naming_it_and_nothing_is_s
          % SURROGATE, ADMIN, "step"),
         ("/api/admin/recruitment", '{"open":"%s"}' % SURROGATE, ADMIN, "open"),
         ("/api/arm/target", '{"target":"%s"}' % SURROGATE, h, "target"),
+        ("/api/arm/preview", '{"target":"%s"}' % SURROGATE, h, "target"),
         ("/api/arm/counterfactual", '{"step":"%s"}' % SURROGATE, h, "step"),
         ("/api/arm/record", '{"action":"%s"}' % SURROGATE, h, "action"),
     ]

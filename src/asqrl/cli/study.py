@@ -16,6 +16,11 @@ MIN_ADMIN_TOKEN = 16  # characters: `serve` refuses a shorter admin token (the l
 MIN_ADMIN_DISTINCT = 8  # different characters in it: `aaaa…` or a row of spaces is long but guessed at once
 
 
+def _count(n: int, word: str) -> str:
+    """``n`` and ``word``, plural but for one: "1 task", "3 tasks"."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def cmd_study_init(args: argparse.Namespace) -> int:
     from ..files import atomic_write
     from ..study.protocol import ALL_ORDERS_UP_TO, default_protocol, load_protocol, session_steps
@@ -29,9 +34,10 @@ def cmd_study_init(args: argparse.Namespace) -> int:
     protocol = load_protocol(out)
     steps = session_steps(protocol, protocol.order_for(0))
     design = "every order" if len(protocol.conditions) <= ALL_ORDERS_UP_TO else "a Williams design"
-    print(f"Wrote {out}: {len(protocol.conditions)} conditions ({', '.join(protocol.condition_names)}), "
-          f"{len(protocol.tasks)} tasks, {protocol.demonstrations_per_task} demonstrations each, "
-          f"{len(protocol.orders())} counterbalanced orders ({design}), {len(steps)} steps per participant"
+    print(f"Wrote {out}: {_count(len(protocol.conditions), 'condition')} ({', '.join(protocol.condition_names)}), "
+          f"{_count(len(protocol.tasks), 'task')}, {_count(protocol.demonstrations_per_task, 'demonstration')} each, "
+          f"{_count(len(protocol.orders()), 'counterbalanced order')} ({design}), "
+          f"{_count(len(steps), 'step')} per participant"
           + (" (fewer after a no to the robot's question)" if any(c.ask for c in protocol.conditions) else ""))
     if protocol.placeholders:
         print("[study] information: replace the placeholder with what participants read before they consent "

@@ -146,6 +146,24 @@ def change_target(request: Request, body: TargetChoice, who=Depends(participant)
     return out
 
 
+@router.post("/api/arm/preview", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
+def preview_target(request: Request, body: TargetChoice, who=Depends(participant),
+                   tab: str | None = Depends(browser_tab)) -> dict:
+    """On the screen that chooses the target, show the one clicked in the 3D view (gold, ringed) before it is
+    the answer: nothing is stored (Continue answers the step)."""
+    number, order = who
+    driving(request, number, tab)
+    study = request.app.state.study
+    step, _, _ = study.current(number, order)
+    if step is None or step.kind != "target":
+        raise Conflict("a target is shown as it is clicked only on the screen that chooses it")
+    if body.target not in study.protocol.targets:
+        raise AsqError(f"target: {body.target[:20]!r} is not one of {', '.join(study.protocol.targets)}")
+    arm_view = arm_view_of(request)
+    arm_view.choose(number, body.target)
+    return arm_view.state(number)
+
+
 @router.get("/api/arm/take", response_model=Take,
             responses={404: {"model": Problem, "description": "no take held, or no arm in the browser"}})
 def take(request: Request, who=Depends(participant)) -> dict:

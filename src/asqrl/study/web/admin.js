@@ -16,7 +16,9 @@ function plural(n, word) { return `${n} ${word}${n === 1 ? "" : "s"}`; }
 // a link and its Copy button: to the clipboard where the browser allows it (HTTPS, or this machine), else the link
 // is selected for Ctrl+C (plain HTTP from another machine has no clipboard API) and the table holds still meanwhile
 function copyable(text, id) {
-  const code = el("code", { class: "link", ...(id ? { id } : {}) }, text);
+  const code = el("code", { class: "link" }, text);
+  // the link itself opens it (in a new tab: this page keeps its place)
+  const link = el("a", { href: text, target: "_blank", rel: "noreferrer noopener", ...(id ? { id } : {}) }, code);
   const button = el("button", { class: "copy", type: "button", onclick: async () => {
     const said = document.getElementById("copied");
     try {
@@ -31,7 +33,7 @@ function copyable(text, id) {
       said.textContent = "The link is selected: press Ctrl+C (⌘C) to copy it.";
     }
   } }, "Copy");
-  return el("span", { class: "copyable" }, code, button);
+  return el("span", { class: "copyable" }, link, button);
 }
 
 // is some text on this page selected (a link, for copying)? The table is not redrawn under it meanwhile

@@ -280,6 +280,8 @@ const screens = {
       chosen = t;
       buttons.forEach(b => b.classList.toggle("chosen", b === e.currentTarget));
       go.disabled = false;
+      // the 3D view shows it at once, gold and ringed (without a view, as with a real arm, nothing to show)
+      call("POST", "api/arm/preview", headers, { target: t }).catch(() => {});
     } }, t));
     return card(el("h2", {}, "Choose a target"),
       el("p", {}, "Where will you move the mug to? The targets are the blue marks with their letters in the view."),
