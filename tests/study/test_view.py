@@ -398,3 +398,85 @@ def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, 
         for held in (session.clients, session.marks, session.signs):
             held.clear()
         session.q = arm_view.start_q.copy()
+
+
+def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_and_follow_it(arm_view, monkeypatch):
+    """The gizmo floats GIZMO_LIFT above the cup: aimed at a target's disc by the gizmo alone, the cup landed 10 cm
+    short. A line from the gizmo's centre down through the cup to the table, and the cup's shadow on the table,
+    show where the cup is, after a drag too; the line hides with the handles."""
+    from asqrl.study.arm.drag import GIZMO_LIFT, Turn
+
+    participant = 995
+    session = arm_view.session(participant)
+    scene = Built()
+    client = SimpleNamespace(client_id=9951, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
+                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
+    monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
+    top = arm_view.scene.table_top
+
+    def where(nodes, cup):
+        plumb, shadow = nodes["/cup-plumb"], nodes["/cup-shadow"]
+        assert np.allclose(plumb.points, [[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]])
+        assert np.allclose(shadow.position[:2], cup[:2]) and top < shadow.position[2] < top + 0.01
+        assert shadow.radius < arm_view.tolerance  # inside a target's disc when the cup is at the target
+
+    try:
+        arm_view._build(participant, client)
+        nodes = scene.nodes
+        where(nodes, arm_view._tool(session.q))
+        gizmo = nodes["/cup"]
+        goal = np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        for k in range(1, 31):  # a drag of the gizmo towards C, released there
+            arm_view._drag_turn(Turn(session, gizmo, arm_view._start_position() + k / 30 * (goal - arm_view._start_position()),
+                                     np.asarray(gizmo.wxyz, dtype=float), began=k == 1, ended=k == 30))
+        cup = arm_view._tool(session.q)
+        assert np.linalg.norm(cup - goal) < TARGET_TOLERANCE
+        where(nodes, cup)
+        assert np.allclose(gizmo.position, nodes["/cup-plumb"].points[0, 0])  # the line's top is the gizmo's centre
+        arm_view.grabbable(participant, False)  # nothing to drag: the line hides with the gizmo, the shadow stays
+        assert not nodes["/cup-plumb"].visible and not gizmo.visible and nodes["/cup-shadow"].visible
+        arm_view.grabbable(participant, True)
+        assert nodes["/cup-plumb"].visible and gizmo.visible
+    finally:
+        for held in (session.clients, session.marks, session.signs):
+            held.clear()
+        session.q = arm_view.start_q.copy()
+
+
+def test_the_rollout_holds_its_end_and_leaves_its_path_drawn_until_the_next_screen(arm_view, monkeypatch):
+    """The robot's rollout was hard to read: the arm jumped back to the start 0.5 s after its end. Its end pose is
+    held, and the cup's path, drawn as the arm goes, stays drawn after the arm is back, until the next screen."""
+    monkeypatch.setattr("asqrl.study.arm.playback.ROLLOUT_HOLD", 0.8)
+    participant = 994
+    tabs = SimpleNamespace(client_id=9941, scene=Drawn(), atomic=contextlib.nullcontext)
+    session = arm_view.session(participant)
+    session.clients[tabs.client_id] = (tabs, [], SimpleNamespace(position=None, wxyz=None, visible=False))
+    try:
+        start, goal = arm_view._tool(arm_view.start_q), np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        q = []
+        for point in np.linspace(start, goal, 12):  # the rollout: the arm's poses along a line to C
+            q.append(arm_view.move(participant, point).copy())
+        session.q = arm_view.start_q.copy()
+        q = np.array(q)
+        t = np.linspace(0.0, 0.6, len(q))
+        cups = arm_view.arm.tool_frames(q)[2]
+        arm_view.play(participant, t.tolist(), q.tolist())
+        nodes, lengths, held = tabs.scene.nodes, [], 0.0
+        deadline = time.monotonic() + 20
+        while arm_view.state(participant)["playing"] and time.monotonic() < deadline:
+            if "/rollout/path" in nodes:
+                lengths.append(len(getattr(nodes["/rollout/path"], "points", nodes["/rollout/path"].args[0])))
+            if np.allclose(session.q, q[-1]):
+                held += 0.02
+            time.sleep(0.02)
+        assert lengths and lengths[0] < len(q) - 1 and max(lengths) == len(q) - 1  # drawn as the arm goes
+        assert held >= 0.5  # the end pose is held (0.8 s here), not left at once
+        assert np.allclose(session.q, arm_view.start_q)  # then the arm is back at the start
+        segments = getattr(nodes["/rollout/path"], "points", nodes["/rollout/path"].args[0])  # the latest drawn
+        assert np.allclose(segments[:, 0], cups[:-1]) and np.allclose(segments[-1, 1], cups[-1])  # still drawn, all
+        arm_view.forget_rollout(participant)  # the next screen
+        assert "/rollout/path" not in nodes
+    finally:
+        session.clients.clear()
+        session.drawn.clear()
+        session.q = arm_view.start_q.copy()

@@ -109,6 +109,8 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     # cup's handles at the robot's request (nothing to drag there)
     arm_view.explain(number, screen.get("visual"))
     arm_view.grabbable(number, screen["kind"] != "request")
+    if screen["kind"] != "request":  # the rollout's path, left drawn on its request, goes with it
+        arm_view.forget_rollout(number)
     arm_view.choose(number, screen.get("target") if screen["kind"] == "demonstration" else None)  # shown in gold
     return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
 
@@ -142,6 +144,24 @@ def change_target(request: Request, body: TargetChoice, who=Depends(participant)
     arm_view_of(request).record(number, "redo")
     arm_view_of(request).choose(number, out.get("target"))
     return out
+
+
+@router.post("/api/arm/preview", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
+def preview_target(request: Request, body: TargetChoice, who=Depends(participant),
+                   tab: str | None = Depends(browser_tab)) -> dict:
+    """On the screen that chooses the target, show the one clicked in the 3D view (gold, ringed) before it is
+    the answer: nothing is stored (Continue answers the step)."""
+    number, order = who
+    driving(request, number, tab)
+    study = request.app.state.study
+    step, _, _ = study.current(number, order)
+    if step is None or step.kind != "target":
+        raise Conflict("a target is shown as it is clicked only on the screen that chooses it")
+    if body.target not in study.protocol.targets:
+        raise AsqError(f"target: {body.target[:20]!r} is not one of {', '.join(study.protocol.targets)}")
+    arm_view = arm_view_of(request)
+    arm_view.choose(number, body.target)
+    return arm_view.state(number)
 
 
 @router.get("/api/arm/take", response_model=Take,
