@@ -50,6 +50,18 @@ def events_of(store, participant: int) -> list[str]:
         return [row[0] for row in db.execute("SELECT event FROM events WHERE participant = ?", (participant,))]
 
 
+def test_the_front_offers_every_method_of_the_view_that_the_web_layer_can_call():
+    from asqrl.study.arm.view import ArmView
+    from asqrl.study.arm.workers import CALLS, WORKER_ONLY, ArmWorkers
+
+    def public(cls) -> set[str]:
+        return {name for name in dir(cls) if not name.startswith("_") and callable(getattr(cls, name))}
+
+    # a method added to ArmView is either offered by the front (and forwarded) or named as the worker's own
+    assert public(ArmView) - public(ArmWorkers) == WORKER_ONLY
+    assert CALLS <= public(ArmView) - WORKER_ONLY  # what a worker takes calls for is all the view's own
+
+
 def test_each_participant_drags_and_records_in_their_own_worker_and_its_events_are_kept(live):
     url, view, store, env = live
     people = pair_on_two_workers(url, view)

@@ -42,7 +42,10 @@ log = logging.getLogger("asqrl.study")
 
 #: what the API's process may call in a worker, by name (never anything a message names beyond these)
 CALLS = frozenset({"admit", "forget", "claim", "revoke", "take", "submitted", "state", "record", "play",
-                   "show_pair", "reset_camera", "explain", "grabbable", "choose", "at_target"})
+                   "show_pair", "forget_rollout", "reset_camera", "explain", "grabbable", "choose", "at_target"})
+#: ArmView's public methods that the web layer never calls, so the front offers none of them: the view's own
+#: drawing and keys (``move`` is a drag's, ``session`` the process's own state), and a worker's ``restore``
+WORKER_ONLY = frozenset({"default_camera", "key_for", "move", "restore", "session"})
 CALL_TIMEOUT = 10.0  # s: a call not answered by then is refused (503), never waited on for ever
 START_TIMEOUT = 120.0  # s: a worker's start (imports, the URDF, the IK's map: about 3 s when the cache is warm)
 CLOSE_TIMEOUT = 3.0  # s: what close() waits for the workers to end before it kills them
@@ -440,6 +443,9 @@ class ArmWorkers(Sockets):
 
     def show_pair(self, participant: int) -> None:
         self._call(participant, "show_pair", participant)
+
+    def forget_rollout(self, participant: int) -> None:
+        self._call(participant, "forget_rollout", participant)
 
     def reset_camera(self, participant: int) -> None:
         self._call(participant, "reset_camera", participant)
