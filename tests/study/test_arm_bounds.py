@@ -69,6 +69,42 @@ def test_a_view_key_takes_three_websockets_at_once_and_refuses_a_fourth(live):
     asyncio.run(run())
 
 
+def test_websockets_opened_and_closed_in_a_loop_are_refused_past_a_burst_and_delay_no_new_tab(live):
+    """Each open has viser build a whole scene: a participant opening and closing sockets (within 3 at once) as
+    fast as they can gets a burst of them, then one every 2 s; another participant's new tab meanwhile gets its
+    scene at once."""
+    from asqrl.study.arm.relay import OPEN_BURST, OPEN_RATE
+
+    url, _, _, _ = live
+    _, path = join(url)
+    _, other = join(url)
+
+    async def run():
+        opened = refused = 0
+        start = time.monotonic()
+        while time.monotonic() - start < 1.5:
+            try:
+                ws = await websockets.connect(socket_url(url, path), subprotocols=[SUBPROTOCOL])
+            except websockets.exceptions.InvalidStatus:  # refused before it is accepted
+                refused += 1
+                continue
+            opened += 1
+            await ws.send(camera_message())  # its scene is built
+            await ws.close()
+        began = time.monotonic()
+        newcomer, _ = await open_view(url, other, seconds=5.0)
+        scene_s = time.monotonic() - began
+        await newcomer.close()
+        await asyncio.sleep(1.0 / OPEN_RATE)
+        again = await websockets.connect(socket_url(url, path), subprotocols=[SUBPROTOCOL])  # the budget refilled
+        await again.close()
+        return opened, refused, scene_s
+
+    opened, refused, scene_s = asyncio.run(run())
+    assert opened <= OPEN_BURST + 1 and refused > 0, (opened, refused)
+    assert scene_s < 3.0, scene_s
+
+
 def test_malformed_messages_of_allowed_types_are_dropped_before_viser(live, reached):
     url, _, _, _ = live
     _, path = join(url)

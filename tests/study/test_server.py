@@ -394,7 +394,7 @@ def test_a_stopped_server_leaves_everything_in_the_database_file(tmp_path):
             os.killpg(server.pid, signal.SIGKILL)
     # it said each stage of its start as it began, with the seconds since (a cold start spends a minute on them)
     said = server.stdout.read().decode()
-    stages = ["] starting 'Teaching a robot", "] the 3D arm's start pose…", "] the trajectory pool (built on a first",
+    stages = ["] starting 'Teaching a robot", "] the 3D arm: 2 worker processes…", "] the trajectory pool (built on a first",
               "] the robot's current reward for task 1 of 3", "] the robot's current reward for task 3 of 3",
               "] the robot's rollouts…", "serving 'Teaching a robot"]
     at = [said.find(stage) for stage in stages]

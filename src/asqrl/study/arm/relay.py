@@ -31,8 +31,10 @@ people:
   frames never holds the server.
 * **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
   tabs are relayed at once, whatever their view keys (the driving tab and a reload
-  or two); one more is refused. When a key is revoked (the link re-issued, or another
-  tab took over), the sockets on it are closed at once.
+  or two); one more is refused, and so is one opened beyond :data:`OPEN_BURST` at
+  once and then :data:`OPEN_RATE` a second (each open costs a whole scene). When a key
+  is revoked (the link re-issued, or another tab took over), the sockets on it are
+  closed at once.
 """
 
 from __future__ import annotations
@@ -64,13 +66,20 @@ MAX_FRAME = 64 * 1024  # bytes: the largest allowed message (a camera update) is
 #: the latest pose only and a take is sampled at 30 Hz (the gizmo itself moves in the page at the screen's rate), so
 #: more would record nothing more and only cost the others: each update is decoded and handled by viser first
 UPDATE_RATE = 30.0
-CAMERA_RATE = 30.0  # a participant's camera updates a second that reach viser (only the latest matters)
+#: a participant's camera updates a second that reach viser (the latest held back is sent after): the camera moves
+#: in the page; the server reads only the tab's image size from it, and each update costs viser a decode
+CAMERA_RATE = 4.0
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
 #: frames a second of any kind (a burst of twice as many) past which a tab is closed: a page on a 120 Hz screen,
 #: dragging and orbiting at once, sends under 250
 FRAME_LIMIT = 400.0
 JUNK_LIMIT = 200  # frames dropped as not the page's (a burst; 5 a second after it) past which a tab is closed
 MAX_SOCKETS = 3  # relayed at once per participant: the driving tab and a reload or two whose old socket lingers
+#: websockets a participant may open a second, after a burst of :data:`OPEN_BURST`: each open has viser build and
+#: send a whole scene (about 0.1 s of its worker), so a loop of opens and closes within :data:`MAX_SOCKETS` must not
+#: hold up everyone's scenes; a page opens one per load, and viser's client retries a refused one by itself
+OPEN_RATE = 0.5
+OPEN_BURST = 6
 YIELD_EVERY = 16  # frames taken in before the relay lets the event loop run others
 LANES = {"TransformControlsUpdateMessage": "update", "ViewerCameraMessage": "camera",
          "TransformControlsDragStartMessage": "drag", "TransformControlsDragEndMessage": "drag"}
@@ -177,7 +186,7 @@ def _budget(view, participant: int) -> dict[str, _Bucket]:
     inbound = view.inbound(participant)
     if not inbound:
         inbound.update(update=_Bucket(UPDATE_RATE, UPDATE_RATE), camera=_Bucket(CAMERA_RATE, CAMERA_RATE),
-                       drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE))
+                       drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE), open=_Bucket(OPEN_RATE, OPEN_BURST))
     return inbound
 
 
@@ -191,6 +200,11 @@ async def relay(socket, view, participant: int, key: str) -> None:
     requested = [p for p in socket.scope.get("subprotocols", []) if p.startswith("viser-")][:1]
     loop = asyncio.get_running_loop()
     revoked = asyncio.Event()
+    budget = _budget(view, participant)
+    if not budget["open"].take():  # opened and closed in a loop: each open would cost a whole scene
+        _drop("a websocket", f"more than {OPEN_BURST} opened at once, then {OPEN_RATE:g} a second, for one participant")
+        await socket.close(code=1008)
+        return
     ticket = view.enter(participant, key, lambda: loop.call_soon_threadsafe(revoked.set))
     if ticket is None:  # as many of this participant's tabs as may be relayed at once are already
         _drop("a websocket", f"more than {MAX_SOCKETS} at once for one participant")
@@ -199,7 +213,6 @@ async def relay(socket, view, participant: int, key: str) -> None:
     upstream = None
     tasks: list[asyncio.Task] = []
     verdict: list[str] = []  # why the relay closes this tab, when it is the tab's doing
-    budget = _budget(view, participant)
     held: dict[str, bytes] = {}  # lane -> the latest frame held back for its budget, sent when the budget allows
     waiting = asyncio.Event()
 

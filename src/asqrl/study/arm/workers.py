@@ -213,9 +213,13 @@ class ArmWorkers(Sockets):
 
     def _await_ready(self, worker: _Worker) -> None:
         try:
-            if not worker.conn.poll(START_TIMEOUT):
-                raise AsqError(f"the 3D view's worker process {worker.index} did not start within "
-                               f"{START_TIMEOUT:.0f} s")
+            deadline = time.monotonic() + START_TIMEOUT
+            while not worker.conn.poll(0.1):  # in slices: a close meanwhile need not wait for the start
+                if self._closing:
+                    raise AsqError("the 3D view is closing")
+                if time.monotonic() > deadline:
+                    raise AsqError(f"the 3D view's worker process {worker.index} did not start within "
+                                   f"{START_TIMEOUT:.0f} s")
             kind, port, pid = worker.conn.recv()
         except (EOFError, OSError):
             raise AsqError(f"the 3D view's worker process {worker.index} ended as it started (its error is "
@@ -293,8 +297,11 @@ class ArmWorkers(Sockets):
             again = [(who, key, self._tabs.get(who), dict(self._shown.get(who, {})))
                      for key, who in self._keys.items() if self._route(who) is worker]
         with worker.lock:
-            for args in again:  # taken up before the calls that come once it is up
-                worker.conn.send((None, "restore", args))
+            try:
+                for args in again:  # taken up before the calls that come once it is up
+                    worker.conn.send((None, "restore", args))
+            except OSError:  # it ended already: the reader finds its pipe closed and starts it again
+                return
             worker.up.set()
 
     def _end_processes(self) -> None:
