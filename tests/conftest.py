@@ -1,3 +1,8 @@
+# First, before numpy loads: importing the command gives numpy one BLAS thread, as `asq` runs it. The tests run
+# the commands in this process (asqrl.cli.main), where numpy would otherwise start with a thread per core, and the
+# engine's small products only contend for the cores (docs/how-it-works.md#learning).
+import asqrl.cli  # noqa: F401  isort: skip
+
 import numpy as np
 import pytest
 
