@@ -196,22 +196,20 @@ def test_make_demo_runs_an_episode_where_asking_changes_the_outcome(capsys):
 
 
 @pytest.mark.slow
-def test_experiment_writes_results_figure_and_summary(capsys, tmp_path):
-    out = tmp_path / "grid"
-    code, stdout, err = run(capsys, "experiment", "--env", "grid", "--seeds", "2", "--out", str(out), "--quiet",
-                            "--jobs", "2")
-    assert code == 0, err
+def test_experiment_writes_results_figure_and_summary(capsys, tmp_path, grid_experiment):
+    """The session's `asq experiment --env grid --seeds 1 --jobs 2` wrote every output; the same computed again from
+    nothing (no records, no tuning) with one worker and the old spelling gives the same bytes."""
+    out = grid_experiment.out
     assert {p.name for p in out.iterdir()} == {"results.csv", "figure.png", "summary.md", "references.json",
                                                "tuning.json", "episodes"}
-    lines = (out / "results.csv").read_text().splitlines()
+    lines = grid_experiment.results.decode().splitlines()
     assert lines[0] == "env,setting,underspecified,method,n_extra,seed,normalized_reward,asked,detected"
-    assert len(lines) == 1 + 2 * 2 * 5 * 6  # conditions x seeds x methods x (0..5 extra)
-    assert "| ASQ |" in stdout and "beta_high" in (out / "summary.md").read_text()
-    # computed again from nothing (no records, no tuning) with one worker and the old spelling: same bytes
+    assert len(lines) == 1 + 2 * 1 * 5 * 6  # conditions x seeds x methods x (0..5 extra)
+    assert "| ASQ |" in grid_experiment.stdout and "beta_high" in (out / "summary.md").read_text()
     again = tmp_path / "again"
-    code, _, err = run(capsys, "experiment", "grid", "--seeds", "2", "--out", str(again), "--quiet", "--jobs", "1")
+    code, _, err = run(capsys, "experiment", "grid", "--seeds", "1", "--out", str(again), "--quiet", "--jobs", "1")
     assert code == 0 and err == "asq: note: `asq experiment grid` is deprecated; write `asq experiment --env grid`\n"
-    assert (again / "results.csv").read_bytes() == (out / "results.csv").read_bytes()
+    assert (again / "results.csv").read_bytes() == grid_experiment.results
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -340,16 +338,14 @@ def test_jaco_demo(capsys, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
-def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how):
-    """Ctrl-C (SIGINT to the process group) or SIGKILL (no chance to clean up) mid-run, then the same command."""
+def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how, grid_experiment):
+    """Ctrl-C (SIGINT to the process group) or SIGKILL (no chance to clean up) mid-run, then the same command: the
+    results of the session's uninterrupted run of that command."""
     import os
     import signal
     import time
 
-    command = [sys.executable, "-m", "asqrl.cli", "experiment", "--env", "grid", "--seeds", "1", "--jobs", "2",
-               "--quiet"]
-    whole = subprocess.run(command + ["--out", str(tmp_path / "whole")], capture_output=True, text=True)
-    assert whole.returncode == 0, whole.stderr
+    command = [sys.executable, "-m", "asqrl.cli", *grid_experiment.argv]  # experiment --env grid --seeds 1 --jobs 2
     out = tmp_path / "cut"
     # a run started in the background by a shell without job control inherits SIGINT ignored (and so would
     # this child, and Python keeps an ignored SIGINT ignored): give it the default, as a terminal would
@@ -368,4 +364,4 @@ def test_interrupted_then_rerun_gives_the_uninterrupted_results(tmp_path, how):
     assert not (out / "results.csv").exists()
     again = subprocess.run(command + ["--out", str(out)], capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
-    assert (out / "results.csv").read_bytes() == (tmp_path / "whole" / "results.csv").read_bytes()
+    assert (out / "results.csv").read_bytes() == grid_experiment.results

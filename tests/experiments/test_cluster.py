@@ -54,12 +54,11 @@ def cluster(tmp_path, monkeypatch):
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_reproduce_on_a_ray_cluster_matches_local_and_resumes_after_the_driver_dies(cluster, tmp_path):
+def test_reproduce_on_a_ray_cluster_matches_local_and_resumes_after_the_driver_dies(quick_reproduction, cluster,
+                                                                                      tmp_path):
+    """The local run to match is the session's (``asq reproduce --quick --jobs 2`` from nothing, in-process)."""
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "OPENAI_BASE_URL", "ASQ_LLM_MODEL")}
-    local = asq("reproduce", "--quick", "--out", str(tmp_path / "local"), "--quiet", "--jobs", "2", env=env)
-    out, err = local.communicate(timeout=900)
-    assert local.returncode == 0, err[-3000:]
-    expected = (tmp_path / "local" / "results.csv").read_bytes()
+    expected = quick_reproduction.results
 
     folder = tmp_path / "cluster"
     args = ["reproduce", "--quick", "--out", str(folder), "--quiet", "--executor", "ray", "--ray-address", cluster,

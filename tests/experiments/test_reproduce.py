@@ -1,4 +1,6 @@
 import csv
+import io
+import shutil
 
 import pytest
 
@@ -8,19 +10,17 @@ from asqrl.weighting import Rationality
 
 @pytest.mark.slow
 def test_quick_reproduction_writes_every_output_resumes_and_is_the_same_from_scratch_on_every_executor(
-        tmp_path, capsys, monkeypatch):
-    """Computed from nothing (fresh output folders: no references, tuning or episode records) with two processes,
-    with one, and on Ray where it is installed: the same bytes each time, and a rerun resumes to the same bytes."""
+        quick_reproduction, tmp_path, monkeypatch):
+    """Computed from nothing (fresh output folders: no references, tuning or episode records) with two processes
+    (the session's run, which the Ray cluster's must match too), with one, and on Ray where it is installed: the same
+    bytes each time, and a rerun resumes to the same bytes."""
     monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
     monkeypatch.delenv("ASQ_LLM_MODEL", raising=False)
-    out = tmp_path / "jobs2"
-    assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "2"]) == 0
-    report = capsys.readouterr().out
+    out, report = quick_reproduction.out, quick_reproduction.stdout
     for name in ("results.csv", "summary.csv", "summary.md", "detection.csv", "detection.md", "report.md",
                  "grid_base.png", "jaco_base.png", "jaco_extra.png", "jaco_plain.png"):
         assert (out / name).exists(), name
-    with open(out / "results.csv") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(csv.DictReader(io.StringIO(quick_reproduction.results.decode())))
     assert list(rows[0]) == ["env", "setting", "underspecified", "method", "n_extra", "seed", "normalized_reward",
                              "asked", "detected", "relevance_source"]
     conditions = {(r["setting"], r["underspecified"]) for r in rows}
@@ -33,8 +33,11 @@ def test_quick_reproduction_writes_every_output_resumes_and_is_the_same_from_scr
     asked = {(r["setting"], r["method"]): r for r in rows if r["n_extra"] == "5"}
     assert all(asked["jaco-4", m]["detected"] == "" for m in ("Oracle", "Random-Demo", "Random-Feat"))
     assert asked["jaco-4", "ASQ"]["detected"] != ""
-    first = (out / "results.csv").read_bytes()
-    # a rerun resumes from the episode records and writes the same bytes
+    first = quick_reproduction.results
+    # a rerun resumes from the episode records and writes the same bytes (in a copy: the session's run stays as made)
+    out = tmp_path / "jobs2"
+    shutil.copytree(quick_reproduction.out, out)
+    (out / "results.csv").unlink()
     assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--jobs", "1"]) == 0
     assert (out / "results.csv").read_bytes() == first
 
@@ -69,22 +72,19 @@ def test_the_report_says_how_many_seeds_ran_and_bad_seeds_are_refused(tmp_path, 
     assert "--seeds: must be at least 1" in capsys.readouterr().err
 
 
-def test_the_experiments_learn_in_float32_unless_asked_for_float64(tmp_path, monkeypatch):
+def test_the_experiments_learn_in_float32_unless_asked_for_float64(grid_experiment, tmp_path, monkeypatch):
     """float32 is the command line's default (a full-scale reproduction gave the same bytes); --precision float64
-    runs the exact engine, which on the grid gives the same rows."""
+    runs the exact engine, which on the grid gives the same rows (as the session's default grid run)."""
     from asqrl.experiments import runner
 
+    assert grid_experiment.precisions == {"float32"}  # asq experiment --env grid --seeds 1, no --precision
     asked, original = [], runner.learner
     monkeypatch.setattr(runner, "learner", lambda *a: asked.append(a[2]) or original(*a))
-    outs = {}
-    for name, extra in (("default", []), ("float64", ["--precision", "float64"])):
-        out = tmp_path / name
-        assert main(["experiment", "--env", "grid", "--seeds", "1", "--quiet", "--jobs", "1", "--out", str(out),
-                     *extra]) == 0
-        outs[name] = (out / "results.csv").read_bytes()
-        assert set(asked) == {"float32" if name == "default" else "float64"}, asked
-        asked.clear()
-    assert outs["default"] == outs["float64"]
+    out = tmp_path / "float64"
+    assert main(["experiment", "--env", "grid", "--seeds", "1", "--quiet", "--jobs", "1", "--out", str(out),
+                 "--precision", "float64"]) == 0
+    assert set(asked) == {"float64"}, asked
+    assert (out / "results.csv").read_bytes() == grid_experiment.results
 
 
 def test_samples_reach_the_learner_and_the_report(tmp_path, monkeypatch):
