@@ -81,8 +81,7 @@ def test_the_experiments_learn_in_float32_unless_asked_for_float64(grid_experime
     asked, original = [], runner.learner
     monkeypatch.setattr(runner, "learner", lambda *a: asked.append(a[2]) or original(*a))
     out = tmp_path / "float64"
-    assert main(["experiment", "--env", "grid", "--seeds", "1", "--quiet", "--jobs", "1", "--out", str(out),
-                 "--precision", "float64"]) == 0
+    assert main([*grid_experiment.argv, "--precision", "float64", "--out", str(out)]) == 0  # the same, but float64
     assert set(asked) == {"float64"}, asked
     assert (out / "results.csv").read_bytes() == grid_experiment.results
 
