@@ -731,6 +731,16 @@ def case_flood(ctx) -> None:
         server.stop()
 
 
+def step_keys(study: Path) -> dict[str, str]:
+    """The store's key of each step by what the page calls it (its alias: a task's place, not its name)."""
+    import tomllib
+
+    from asqrl.study.protocol import parse_protocol, session_steps
+
+    protocol = parse_protocol(tomllib.loads(study.read_text()))
+    return {protocol.alias(step): step.key for order in protocol.orders() for step in session_steps(protocol, order)}
+
+
 def case_sigterm(ctx) -> None:
     server = ctx.server("sigterm")
     killed = []
@@ -752,13 +762,16 @@ def case_sigterm(ctx) -> None:
         took = server.stop(cap=30.0)
         study.kill()
         acknowledged = set()
+        keys = step_keys(server.study)
         for line in acks.read_text().splitlines() if acks.exists() else []:
             ack = json.loads(line)
             number = tokens.get(ack["token"]) or int(ack["path"].split("/")[4])
-            acknowledged.add((number, ack["step"]))
+            acknowledged.add((number, keys.get(ack["step"], ack["step"])))  # the page's alias: the store's key
         with sqlite3.connect(f"file:{server.db}?mode=ro", uri=True) as db:
             stored = set(db.execute("SELECT participant, step FROM answers").fetchall())
         lost = acknowledged - stored
+        if lost:  # say which, so that a loss can be told from a mismatch of names
+            print(f"    not stored, e.g.: {sorted(lost)[:3]}; stored, e.g.: {sorted(stored)[:3]}")
         print(f"    the flood: {flooded['sent']} frames; SIGTERM 1 s after it, with {answering} answering")
         note("sigterm", "SIGTERM during the flood: exit after", fmt(took, 30.0), "within 5 s", took <= 5.0)
         note("sigterm", "answers acknowledged (200) but not stored", f"{len(lost)} of {len(acknowledged)}",
