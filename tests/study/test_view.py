@@ -368,15 +368,21 @@ class Built(Drawn):
         return add
 
 
+def the_only_tab(view, monkeypatch, client_id: int) -> SimpleNamespace:
+    """A browser tab as viser hands it to a scene's build (its scene a :class:`Built`), the view's only client."""
+    client = SimpleNamespace(client_id=client_id, scene=Built(), gui=SimpleNamespace(configure_theme=lambda **_: None),
+                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
+    monkeypatch.setattr(view.server, "get_clients", lambda: {client.client_id: client})
+    return client
+
+
 def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, monkeypatch):
     from asqrl.study.arm.scene import BLUE, GOLD, GREEN
 
     participant = 996
     session = arm_view.session(participant)
-    scene = Built()
-    client = SimpleNamespace(client_id=9961, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
-                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
-    monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
+    client = the_only_tab(arm_view, monkeypatch, 9961)
+    scene = client.scene
     try:
         arm_view.choose(participant, "C")  # the page opened the arm at a demonstration of target C
         arm_view._build(participant, client)
@@ -408,10 +414,8 @@ def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_
 
     participant = 995
     session = arm_view.session(participant)
-    scene = Built()
-    client = SimpleNamespace(client_id=9951, scene=scene, gui=SimpleNamespace(configure_theme=lambda **_: None),
-                             camera=SimpleNamespace(image_width=836, image_height=660), atomic=contextlib.nullcontext)
-    monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client})
+    client = the_only_tab(arm_view, monkeypatch, 9951)
+    scene = client.scene
     top = arm_view.scene.table_top
 
     def where(nodes, cup):
