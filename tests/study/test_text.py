@@ -142,6 +142,25 @@ def test_a_lone_surrogate_anywhere_in_a_body_is_a_422_naming_it_and_nothing_is_s
     assert main(["study", "export", "--db", str(store.path), "--out", str(tmp_path / "out")]) == 0
 
 
+def test_a_control_character_in_an_answer_is_a_422_naming_it_and_line_breaks_are_kept(site):
+    """A NUL (``\\u0000`` in raw JSON) makes R's ``read.csv`` stop reading the export at it: refused, as other
+    control characters are; tab and line breaks, which a free-text answer may hold, are stored."""
+    client, store = site
+    number, h = new_participant(client)
+    assert client.post("/api/session", headers=h, json={"step": "consent", "answer": {"agree": True}}).status_code \
+        == 200
+    before = stored(store)
+    for bad in ("\\u0000", "a\\u001bb", "\\u007f"):
+        body = '{"step":"demographics","answer":{"age":30,"gender":"%s","robot_experience":3}}' % bad
+        detail = assert_refused(raw_post(client, "/api/session", body, h), "answer.gender")
+        assert "control character" in detail, detail
+    assert stored(store) == before
+    reply = client.post("/api/session", headers=h, json={"step": "demographics",
+                                                           "answer": {"age": 30, "gender": "two\nlines\tand\r",
+                                                                      "robot_experience": 3}})
+    assert reply.status_code == 200, reply.text
+
+
 def test_the_answer_check_refuses_a_surrogate_whoever_submits_it(site):
     """Not only over HTTP: the protocol's own check (:func:`check_answer`) refuses what cannot be stored, so an
     answer given to :class:`Study` directly is refused too, a demonstration's take id included."""

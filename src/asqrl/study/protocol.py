@@ -734,23 +734,33 @@ def printable(text: str) -> str:
 
 
 _SCALARS = frozenset({int, float, bool, type(None)})
+#: control characters no answer needs (all of C0 but tab, line feed and carriage return, and DEL): a NUL makes R's
+#: ``read.csv`` stop reading the export at it, and the others hide in a spreadsheet's cell
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
+#: what :func:`unencodable`'s texts hold, for a refusal to say
+UNSTORABLE = "a character that cannot be stored (a control character such as NUL, or a lone UTF-16 surrogate)"
+
+
+def _storable(text: str) -> bool:
+    return _CONTROL.search(text) is None and (text.isascii() or printable(text) == text)
 
 
 def unencodable(value: object) -> str | None:
-    """Where in ``value`` (JSON-like: dicts, lists, texts, numbers) a text, or a key, cannot be encoded as UTF-8
-    (``gender``, ``emphasised[1]``), or None where every text can. JSON's ``\\ud83d`` escapes make such a text
-    (a lone surrogate): stored, it would break every file and reply written from it."""
+    """Where in ``value`` (JSON-like: dicts, lists, texts, numbers) a text, or a key, cannot be stored
+    (``gender``, ``emphasised[1]``), or None where every text can. JSON's ``\\ud83d`` escapes make a text UTF-8
+    cannot encode (a lone surrogate): stored, it would break every file and reply written from it. Control
+    characters other than tab and line breaks (``\\u0000``) are refused too: the export's readers stop at them."""
     stack: list[tuple[str, object]] = [("", value)]
     while stack:  # not recursive: a body's depth is the client's choice
         where, item = stack.pop()
         if isinstance(item, str):
-            if not item.isascii() and printable(item) != item:
+            if not _storable(item):
                 return where or "the text"
         elif isinstance(item, dict):
             for key, inner in item.items():
                 name = str(key)
                 path = f"{where}.{printable(name)[:40]}" if where else printable(name)[:40]
-                if printable(name) != name:
+                if not _storable(name):
                     return path
                 if type(inner) not in _SCALARS:
                     stack.append((path, inner))
@@ -784,8 +794,7 @@ def check_answer(protocol: Protocol, step: Step, answer: dict, features: tuple[s
         raise AsqError(f"{step.kind}: the answer must be a JSON object")
     where = unencodable(answer)
     if where is not None:
-        raise AsqError(f"{step.kind}: {where} holds a character that cannot be stored (a lone UTF-16 surrogate, "
-                       "not valid Unicode text)")
+        raise AsqError(f"{step.kind}: {where} holds {UNSTORABLE}")
     if step.kind == "demonstration":
         return
     declared = ANSWER_FIELDS.get(step.kind)

@@ -14,7 +14,7 @@ from fastapi import Path
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, model_validator
 from pydantic_core import PydanticCustomError
 
-from ..protocol import unencodable
+from ..protocol import UNSTORABLE, unencodable
 
 #: the largest number a path may carry (``/api/admin/participants/{number}/…``): SQLite's largest integer, so
 #: a larger one is a 422 that says so, never an OverflowError (a 500) when the store is asked for it
@@ -32,16 +32,15 @@ class Problem(BaseModel):
 
 class Incoming(BaseModel):
     """Every JSON body a client sends: besides its own fields' checks, no text in it (a key, a value, however
-    deep) that UTF-8 cannot encode, so that nothing stored from it breaks a file or a reply later; the 422
-    names where it is (``answer.gender``) and never echoes it."""
+    deep) that cannot be stored (:func:`~asqrl.study.protocol.unencodable`), so that nothing stored from it
+    breaks a file or a reply later; the 422 names where it is (``answer.gender``) and never echoes it."""
 
     @model_validator(mode="before")
     @classmethod
     def _utf8(cls, data: object) -> object:
         where = unencodable(data)
         if where is not None:
-            raise PydanticCustomError("unencodable", "{where}: a character that cannot be stored (a lone UTF-16 "
-                                      "surrogate, not valid Unicode text)", {"where": where})
+            raise PydanticCustomError("unencodable", "{where}: " + UNSTORABLE, {"where": where})
         return data
 
 
