@@ -168,3 +168,28 @@ def test_workers_end_when_the_servers_process_is_killed(tmp_path):
     while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(alive(p) for p in pids), pids  # each saw its pipe close and ended
+
+
+def test_a_new_tolerance_passes_over_a_worker_whose_pipe_just_broke():
+    """The study's tolerance is sent to every worker that is up; one that ended a moment ago (its reader has not yet
+    seen it) has a broken pipe, and setting the tolerance must not fail for that: its next start is given it."""
+    from asqrl.study.arm.workers import ArmWorkers, _Worker
+
+    class Pipe:
+        def __init__(self, broken: bool) -> None:
+            self.broken, self.sent = broken, []
+
+        def send(self, message) -> None:
+            if self.broken:
+                raise BrokenPipeError(32, "Broken pipe")
+            self.sent.append(message)
+
+    front = object.__new__(ArmWorkers)  # the front's state only: no processes
+    front._tolerance = 0.02
+    front._workers = [_Worker(0), _Worker(1)]
+    for worker, broken in zip(front._workers, (True, False)):
+        worker.conn = Pipe(broken)
+        worker.up.set()
+    front.tolerance = 0.035
+    assert front.tolerance == 0.035
+    assert front._workers[1].conn.sent == [(None, "tolerance", (0.035,))]

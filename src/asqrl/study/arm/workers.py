@@ -377,7 +377,10 @@ class ArmWorkers(Sockets):
         for worker in self._workers:
             with worker.lock:
                 if worker.up.is_set():
-                    worker.conn.send((None, "tolerance", (self._tolerance,)))
+                    try:
+                        worker.conn.send((None, "tolerance", (self._tolerance,)))
+                    except (OSError, ValueError):  # it just ended: its next start is given the new tolerance
+                        pass
 
     def port_of(self, participant: int) -> int:
         worker = self._route(participant)
