@@ -230,6 +230,7 @@ def shipped_site(https_port: int, http_port: int, upstream_port: int, folder: Pa
         text = text.replace(old, new)
     logged = "access_log /var/log/nginx/access.log asq_no_keys;"  # both servers' log, in the key-less format
     assert text.count(logged) == 2, f"docs/deploy/nginx.conf should have {logged!r} twice (this test moves it)"
+    text = text.replace("error_log /var/log/nginx/error.log", f"error_log {folder / 'error.log'}")
     return text.replace(logged, f"access_log {folder / 'access.log'} asq_no_keys;")
 
 
@@ -361,6 +362,25 @@ def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_access_log(tmp_path
     assert ("GET", "/asq/arm/<key>/", 200) in log and ("GET", "/asq/arm/<key>/", 301) in log
     assert ("GET", "/asq/arm/<key>", 101) in log and ("GET", "/asq/arm/<key>/", 404) in log
     assert ("POST", "/asq/api/arm", 200) in log  # the rest is logged as it was asked for
+
+
+@needs_nginx
+def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_error_log(tmp_path):
+    """nginx's error log writes a failed request's line whole and takes no format: with the study server down, a
+    3D view's request (its key in the path) leaves no trace of the key there, while the API's failures are still
+    logged."""
+    with socket.socket() as unused:  # a port nothing listens on: every request to the study fails upstream
+        unused.bind(("127.0.0.1", 0))
+        down = f"http://127.0.0.1:{unused.getsockname()[1]}"
+    key = "k3yOfAParticipant_0123456789abcdef"
+    with nginx(tmp_path / "nginx", down) as (https, _, _):
+        assert httpx.get(f"{https}/asq/arm/{key}/", verify=False).status_code == 502
+        assert httpx.get(f"{https}/asq/arm/{key}", verify=False, headers={"Connection": "Upgrade",
+                                                                          "Upgrade": "websocket"}).status_code == 502
+        assert httpx.get(f"{https}/asq/api/ready", verify=False).status_code == 502
+    errors = (tmp_path / "nginx" / "error.log").read_text()
+    assert "/asq/api/ready" in errors or "/api/ready" in errors  # the API's failure is logged, request and all
+    assert key not in errors
 
 
 @pytest.mark.slow
