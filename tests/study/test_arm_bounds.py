@@ -172,6 +172,49 @@ def test_a_participants_updates_reach_viser_at_most_so_many_a_second_and_the_las
                                                                            points[-1] + [0.0, 0.0, GIZMO_LIFT])
 
 
+def test_a_tabs_next_update_waits_for_viser_to_answer_its_last(live, reached, monkeypatch):
+    """With each solve taking 0.1 s (a busy worker), a tab dragging at 60 updates a second has about one update in
+    viser per solve, not its budget's 30 a second: the ones in between would never be solved, only decoded. The last
+    still comes before the drag's end."""
+    from asqrl.study.arm.reach import Reach
+
+    url, _, _, env = live
+    _, path = join(url)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["B"], 90)
+    solve = Reach.solve
+
+    def slow(self, *args, **kwargs):
+        time.sleep(0.1)
+        return solve(self, *args, **kwargs)
+
+    async def run():
+        ws, owner = await open_view(url, path)
+        monkeypatch.setattr(Reach, "solve", slow)
+        before = len(reached)
+        start = time.monotonic()
+        for p in points:
+            await ws.send(gizmo_message(owner, p))
+            await asyncio.sleep(1 / 60)
+        await ws.send(gizmo_message(owner, phase="end"))
+        seconds = time.monotonic() - start
+        await asyncio.sleep(0.5)
+        ws.close_timeout = 0.5
+        await ws.close()
+        return seconds, reached[before:]
+
+    seconds, arrived = asyncio.run(run())
+    kinds = [msgspec.msgpack.decode(f)["type"] for f in arrived]
+    updates = kinds.count("TransformControlsUpdateMessage")
+    assert updates <= seconds / 0.1 + 4, (updates, seconds)  # one per solve (and one per ANSWER_WAIT at most)
+    assert updates >= seconds / 0.2 - 2, (updates, seconds)  # but the drag goes on
+    last, end = (msgspec.msgpack.decode(f) for f in arrived[-2:])
+    assert end["type"] == "TransformControlsDragEndMessage" and last["type"] == "TransformControlsUpdateMessage"
+    from asqrl.study.arm.drag import GIZMO_LIFT
+
+    assert np.allclose(last["position"], points[-1] + [0.0, 0.0, GIZMO_LIFT])
+
+
 def test_the_budget_is_the_participants_however_many_tabs_they_open(live, reached):
     """Three tabs of one participant (the most they may have) share one budget: three times as many tabs is not
     three times as many updates in viser."""

@@ -23,9 +23,10 @@ people:
   whose decoder would log a traceback for it. Whatever number of tabs they have
   open, a participant's gizmo updates reach viser at most :data:`UPDATE_RATE` a
   second, their camera at most :data:`CAMERA_RATE` and their drag starts and ends
-  :data:`DRAG_RATE`: only the latest pose matters, so one held back is sent when
-  the budget allows, and always before its drag's end (the cup ends where it was let
-  go). A tab that sends more than :data:`FRAME_LIMIT` frames a second of any kind,
+  :data:`DRAG_RATE`, and a tab's next gizmo update only once viser has answered its
+  last with a frame (or after :data:`ANSWER_WAIT`): only the latest pose matters, so
+  one held back is sent when the budget and the answer allow, and always before its
+  drag's end (the cup ends where it was let go). A tab that sends more than :data:`FRAME_LIMIT` frames a second of any kind,
   or more than a few that are dropped as not the page's, is no page: it is closed
   (1008). The relay yields to the event loop every few frames, so a tab's queue of
   frames never holds the server.
@@ -69,6 +70,11 @@ UPDATE_RATE = 30.0
 #: a participant's camera updates a second that reach viser (the latest held back is sent after): the camera moves
 #: in the page; the server reads only the tab's image size from it, and each update costs viser a decode
 CAMERA_RATE = 4.0
+#: s: once a gizmo update is sent on to viser, the next (the latest only) waits until viser has answered the tab with
+#: a frame (the arm moved) or this long has passed. The IK takes the latest point only, so updates that arrive while
+#: the arm is still catching up are never solved; they only cost viser a decode and a hand-over each, which was most
+#: of a worker's time with 50 dragging (a profile: 70% in viser's event loop, 29% in the drags' turns)
+ANSWER_WAIT = 0.2
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
 #: frames a second of any kind (a burst of twice as many) past which a tab is closed: a page on a 120 Hz screen,
 #: dragging and orbiting at once, sends under 250
@@ -215,15 +221,28 @@ async def relay(socket, view, participant: int, key: str) -> None:
     verdict: list[str] = []  # why the relay closes this tab, when it is the tab's doing
     held: dict[str, bytes] = {}  # lane -> the latest frame held back for its budget, sent when the budget allows
     waiting = asyncio.Event()
+    unanswered = [0.0]  # when the last gizmo update went to viser with no frame back since (0: none waits)
+
+    def may_update() -> bool:
+        return not unanswered[0] or time.monotonic() - unanswered[0] >= ANSWER_WAIT
+
+    async def send_update(frame: bytes) -> None:
+        unanswered[0] = time.monotonic()
+        await upstream.send(frame)
 
     async def to_browser() -> None:
         async for message in upstream:
             if not view.holds(key):  # the participant's link was re-issued: this tab is no longer theirs
                 return
+            unanswered[0] = 0.0
             if isinstance(message, bytes):
                 await socket.send_bytes(message)
             else:
                 await socket.send_text(message)
+            if "update" in held and budget["update"].take():  # the arm has moved: the latest point, at once
+                frame = held.pop("update", None)
+                if frame is not None:
+                    await send_update(frame)
 
     async def to_viser() -> None:
         frames, junk = _Bucket(FRAME_LIMIT, 2 * FRAME_LIMIT), _Bucket(5.0, JUNK_LIMIT)
@@ -254,27 +273,28 @@ async def relay(socket, view, participant: int, key: str) -> None:
                     continue
                 last = held.pop("update", None)  # an update held from before: it belongs before a drag's end
                 if last is not None and kind == "TransformControlsDragEndMessage":
-                    await upstream.send(last)
+                    await send_update(last)
                 await upstream.send(frame)
-            elif budget[lane].take():
+            elif (lane != "update" or may_update()) and budget[lane].take():
                 held.pop(lane, None)
-                await upstream.send(frame)
+                await (send_update(frame) if lane == "update" else upstream.send(frame))
             else:
                 held[lane] = frame
                 waiting.set()
 
     async def send_held() -> None:
-        """What :func:`to_viser` held back for the budget, the latest of each lane, sent as the budget allows."""
+        """What :func:`to_viser` held back, the latest of each lane, sent as the budget allows (a gizmo update
+        also once viser has answered the last, or after :data:`ANSWER_WAIT`)."""
         while True:
             await waiting.wait()
             waiting.clear()
             while held:
                 await asyncio.sleep(1.0 / UPDATE_RATE)
                 for lane in list(held):
-                    if budget[lane].take():
+                    if (lane != "update" or may_update()) and budget[lane].take():
                         frame = held.pop(lane, None)
                         if frame is not None:
-                            await upstream.send(frame)
+                            await (send_update(frame) if lane == "update" else upstream.send(frame))
 
     secret = None
     try:
