@@ -619,6 +619,17 @@ def case_drag12(ctx) -> None:
         server.stop()
 
 
+def slowest(latencies: list[float], endpoints: list[str], shown: int = 5) -> None:
+    """The endpoints whose p99 is longest, with their p50 and count: which requests the API's p99 is made of."""
+    kinds: dict[str, list[float]] = {}
+    for seconds, endpoint in zip(latencies, endpoints):
+        kinds.setdefault(endpoint, []).append(seconds)
+    ranked = sorted(kinds.items(), key=lambda item: -quantile(item[1], 99))[:shown]
+    for endpoint, seconds in ranked:
+        print(f"      {endpoint:<44} p50 {fmt(quantile(seconds, 50), API_CAP):>8}  p99 "
+              f"{fmt(quantile(seconds, 99), API_CAP):>8}  (n = {len(seconds)})")
+
+
 def case_study50(ctx) -> None:
     server = ctx.server("study50")
     try:
@@ -647,6 +658,7 @@ def case_study50(ctx) -> None:
             quantile(beside, 99) < 0.25)
         row("study50", "API, every request of those taking part", api, "p99 < 250 ms",
             bool(api) and quantile(api, 99) < 0.25, cap=API_CAP)
+        slowest(api, taken["endpoints"])
     finally:
         server.stop()
 

@@ -62,6 +62,28 @@ def test_the_front_offers_every_method_of_the_view_that_the_web_layer_can_call()
     assert CALLS <= public(ArmView) - WORKER_ONLY  # what a worker takes calls for is all the view's own
 
 
+def test_opening_the_view_asks_the_worker_once(live, monkeypatch):
+    """``POST /api/arm`` (a tab opens its 3D view) made seven calls to the worker one after another (claim, the
+    explanation, the handles, the rollout's path, the target, the state, the take): with fifty people opening
+    their views at once, each waited its turn seven times. It is one call now, and the view is as it was."""
+    url, view, _, _ = live
+    info = httpx.post(f"{url}/api/admin/participants", headers=ADMIN).json()
+    calls: list[str] = []
+    call = view._call
+
+    def counted(participant, name, *args):
+        calls.append(name)
+        return call(participant, name, *args)
+
+    monkeypatch.setattr(view, "_call", counted)
+    reply = httpx.post(f"{url}/api/arm", headers={"X-Token": info["token"], "X-Tab": "tab-1"})
+    assert reply.status_code == 200, reply.text
+    assert calls == ["open_screen"], calls
+    opened = reply.json()
+    assert opened["view"].startswith("/arm/") and opened["take"] is None and not opened["recording"]
+    assert view.participant_for(opened["view"].split("/")[2]) == info["participant"]  # the key is the front's too
+
+
 def test_each_participant_drags_and_records_in_their_own_worker_and_its_events_are_kept(live):
     url, view, store, env = live
     people = pair_on_two_workers(url, view)

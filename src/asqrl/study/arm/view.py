@@ -90,6 +90,20 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
+    def open_screen(self, participant: int, tab: str | None, visual: dict | None, grabbable: bool,
+                    target: str | None, keep_rollout: bool) -> tuple[str, dict, dict | None]:
+        """A tab opens the participant's 3D view on their screen: it drives the arm from now on (:meth:`claim`),
+        and the screen's explanation, handles, chosen target and (unless ``keep_rollout``) no rollout's path are
+        shown; returns the view key, the state and the take held. One call, so that a worker process is asked
+        once, not seven times, while fifty people open their views."""
+        key = self.claim(participant, tab)
+        self.explain(participant, visual)
+        self.grabbable(participant, grabbable)
+        if not keep_rollout:
+            self.forget_rollout(participant)
+        self.choose(participant, target)
+        return key, self.state(participant), self.take(participant)
+
     def close(self) -> None:
         """Stop the 3D view at once: waiting drags are dropped, and so is work queued on viser's thread pool
         (viser 1.1.1 shuts its pool down without cancelling it, and Python's exit would then run it all)."""

@@ -41,7 +41,7 @@ from .drag import TARGET_TOLERANCE
 log = logging.getLogger("asqrl.study")
 
 #: what the API's process may call in a worker, by name (never anything a message names beyond these)
-CALLS = frozenset({"admit", "forget", "claim", "revoke", "take", "submitted", "state", "record", "play",
+CALLS = frozenset({"admit", "forget", "claim", "open_screen", "revoke", "take", "submitted", "state", "record", "play",
                    "show_pair", "forget_rollout", "reset_camera", "explain", "grabbable", "choose", "at_target"})
 #: ArmView's public methods that the web layer never calls, so the front offers none of them: the view's own
 #: drawing and keys (``move`` is a drag's, ``session`` the process's own state), and a worker's ``restore``
@@ -411,6 +411,10 @@ class ArmWorkers(Sockets):
     def claim(self, participant: int, tab: str | None) -> str:
         """Tab ``tab`` drives the participant's arm (see :meth:`ArmView.claim`); returns its view key."""
         key = self._call(participant, "claim", participant, tab)
+        self._claimed(participant, tab, key)
+        return key
+
+    def _claimed(self, participant: int, tab: str | None, key: str) -> None:
         with self._lock:
             stops = self._drop_keys(participant, keep=key)  # another tab took over: the old key's tabs close
             self._keys[key] = participant
@@ -418,7 +422,16 @@ class ArmWorkers(Sockets):
                 self._tabs[participant] = tab
         for stop in stops:
             stop()
-        return key
+
+    def open_screen(self, participant: int, tab: str | None, visual: dict | None, grabbable: bool,
+                    target: str | None, keep_rollout: bool) -> tuple[str, dict, dict | None]:
+        """See :meth:`ArmView.open_screen`: one round trip to the participant's worker."""
+        key, state, take = self._call(participant, "open_screen", participant, tab, visual, grabbable, target,
+                                      keep_rollout)
+        self._claimed(participant, tab, key)
+        for what, value in (("explain", visual), ("grabbable", grabbable), ("choose", target)):
+            self._remember(participant, what, value)
+        return key, state, take
 
     def revoke(self, participant: int) -> None:
         """The participant's view key stops working here at once, whether their worker answers or not."""

@@ -77,12 +77,13 @@ def post_session(request: Request, submission: Submission, who=Depends(participa
     return given(request, number, out)
 
 
-def arm_state(request: Request, number: int, order: tuple[str, ...]) -> dict:
-    """The take's state, with its checks against the study file's rules when one is held."""
+def arm_state(request: Request, number: int, order: tuple[str, ...], known: tuple[dict, dict | None] | None = None
+              ) -> dict:
+    """The take's state, with its checks against the study file's rules when one is held (``known``: the view's
+    state and the take it holds, already asked for)."""
     study, arm_view = request.app.state.study, arm_view_of(request)
-    state = arm_view.state(number)
+    state, held = known if known is not None else (arm_view.state(number), arm_view.take(number))
     step, _, _ = study.current(number, order)
-    held = arm_view.take(number)
     if state["take"] is not None and held is not None and step is not None and step.kind == "demonstration":
         checked = study.check(number, step, held["t"], held["q"])
         state["take"]["check"] = checked.as_dict()
@@ -102,17 +103,15 @@ def open_arm(request: Request, who=Depends(participant), tab: str | None = Depen
     """The participant's 3D view for this browser tab (``X-Tab``, the page's id for itself), which drives the
     arm from now on: where to load it (under the proxy's prefix, if any), and the take's state."""
     number, order = who
-    arm_view = arm_view_of(request)
-    key = arm_view.claim(number, tab)
     screen = request.app.state.study.view(number, order)
-    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen), and no
-    # cup's handles at the robot's request (nothing to drag there)
-    arm_view.explain(number, screen.get("visual"))
-    arm_view.grabbable(number, screen["kind"] != "request")
-    if screen["kind"] != "request":  # the rollout's path, left drawn on its request, goes with it
-        arm_view.forget_rollout(number)
-    arm_view.choose(number, screen.get("target") if screen["kind"] == "demonstration" else None)  # shown in gold
-    return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/", **arm_state(request, number, order)}
+    # the screen's explanation in the view (a Visual condition's; the trace is recorded with the screen), no cup's
+    # handles at the robot's request (nothing to drag there), the rollout's path left drawn on its request only,
+    # and the chosen target in gold
+    key, state, held = arm_view_of(request).open_screen(
+        number, tab, screen.get("visual"), screen["kind"] != "request",
+        screen.get("target") if screen["kind"] == "demonstration" else None, screen["kind"] == "request")
+    return {"view": f"{request.scope.get('root_path', '')}/arm/{key}/",
+            **arm_state(request, number, order, (state, held))}
 
 
 @router.post("/api/arm/record", responses=NO_ARM, response_model=ArmState, response_model_exclude_unset=True)
