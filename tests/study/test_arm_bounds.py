@@ -105,6 +105,34 @@ def test_websockets_opened_and_closed_in_a_loop_are_refused_past_a_burst_and_del
     assert scene_s < 3.0, scene_s
 
 
+def test_a_newcomers_scene_is_built_before_a_crowds_reloads():
+    """Scenes are built one at a time: with ten reloads of one participant's tabs waiting (each within the
+    participant's budgets), someone opening their first view is next, not eleventh; every scene is built once."""
+    import threading
+
+    from asqrl.study.arm.admission import SceneQueue
+
+    built: list[int] = []
+    first = threading.Event()
+
+    def build(participant, client, asked):
+        first.wait(5.0)  # the first scene takes a while, so that the others queue behind it
+        built.append(participant)
+
+    scenes = SceneQueue(build)
+    try:
+        for _ in range(11):  # participant 1: a first scene, then ten reloads
+            scenes.put(1, object())
+        scenes.put(2, object())  # participant 2's first scene, last to come
+        first.set()
+        deadline = time.monotonic() + 5.0
+        while len(built) < 12 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        scenes.close()
+    assert built == [1, 2] + [1] * 10, built
+
+
 def test_malformed_messages_of_allowed_types_are_dropped_before_viser(live, reached):
     url, _, _, _ = live
     _, path = join(url)

@@ -3,12 +3,74 @@ tab that drives the arm, and viser's connect and disconnect callbacks."""
 
 from __future__ import annotations
 
+import heapq
+import itertools
+import logging
 import secrets
+import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 from .model import ArmSession
 from .relay import MAX_SOCKETS, RELAY_HEADER
+
+log = logging.getLogger("asqrl.study")
+#: s: a participant's scenes built within this long rank their next behind anyone's with fewer (see SceneQueue)
+RECENT_SCENES = 60.0
+
+
+class SceneQueue:
+    """The scenes waiting to be built, one at a time on a thread of their own (a scene is about 0.1-0.2 s of
+    Python: many tabs opening at once must not starve the other threads), fewest built for their participant in the
+    last :data:`RECENT_SCENES` seconds first, then in the order they came. Someone opening their first view goes
+    before a crowd of others reloading theirs within their budgets (a storm of 60 did that delay new scenes by up
+    to 8.6 s when they were built in the order they came), and a tab that closed before its turn costs nothing.
+    ``build(participant, client, asked)`` builds one (``asked``: when its tab asked, monotonic)."""
+
+    def __init__(self, build: Callable[[int, object, float], None]) -> None:
+        self._build = build
+        self._ready = threading.Condition()
+        self._waiting: list[tuple] = []  # a heap of (rank, order, participant, client, asked)
+        self._order = itertools.count()
+        self._recent: dict[int, deque] = {}  # participant -> when their last scenes were asked for
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="asq-scenes", daemon=True)
+        self._thread.start()
+
+    def put(self, participant: int, client) -> None:
+        now = time.monotonic()
+        with self._ready:
+            recent = self._recent.setdefault(participant, deque())
+            while recent and now - recent[0] > RECENT_SCENES:
+                recent.popleft()
+            heapq.heappush(self._waiting, (len(recent), next(self._order), participant, client, now))
+            recent.append(now)
+            self._ready.notify()
+
+    def waiting(self) -> int:
+        with self._ready:
+            return len(self._waiting)
+
+    def _run(self) -> None:
+        while True:
+            with self._ready:
+                while not self._waiting and not self._closed:
+                    self._ready.wait()
+                if self._closed:
+                    return
+                _, _, participant, client, asked = heapq.heappop(self._waiting)
+            try:
+                self._build(participant, client, asked)
+            except Exception:  # one scene's fault (a tab gone mid-build) must not end the others'
+                log.exception("3D view: the scene of participant %s", participant)
+
+    def close(self) -> None:
+        """Build no more: what is waiting is dropped."""
+        with self._ready:
+            self._closed = True
+            self._waiting.clear()
+            self._ready.notify_all()
 
 
 class Sockets:
@@ -191,9 +253,13 @@ class Admission(Sockets):
             participant = self._connecting.pop(client.client_id, None)
         if participant is None:  # not through the relay, or a secret already used: closed, nothing to show
             return
-        asked = time.monotonic()
-        with self._building:  # one scene at a time: many tabs opening at once must not starve the API's threads
-            self._build(participant, client)
+        self.scenes.put(participant, client)
+
+    def _build_queued(self, participant: int, client, asked: float) -> None:
+        """A scene's turn on :attr:`scenes`: built, unless its tab has gone meanwhile."""
+        if client.client_id not in self.server.get_clients():
+            return
+        self._build(participant, client)
         self.scene_seconds.append(time.monotonic() - asked)  # from the tab's first camera message to its scene
 
     def _on_disconnect(self, client) -> None:

@@ -38,7 +38,7 @@ import io
 import threading
 
 from ...errors import AsqError
-from .admission import Admission
+from .admission import Admission, SceneQueue
 from .camera import Camera
 from .drag import TARGET_TOLERANCE, Drag, DragQueue
 from .model import ArmModel, ArmSession
@@ -78,7 +78,7 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         self._inbound: dict[int, dict] = {}  # participant -> the relay's budgets (see Sockets.inbound)
         #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
         self.on_event = None
-        self._building = threading.Lock()  # a scene costs ~0.2 s of Python (the URDF's meshes): built one by one
+        self.scenes = SceneQueue(self._build_queued)  # the tabs' scenes, built one at a time, newcomers first
         self.scene_seconds: list[float] = []  # how long each tab waited for its scene (benchmarks read it)
         #: the cup's drags, solved on threads of our own, latest target only, participants in turn
         self.drags = DragQueue(self._drag_turn)
@@ -108,6 +108,7 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         """Stop the 3D view at once: waiting drags are dropped, and so is work queued on viser's thread pool
         (viser 1.1.1 shuts its pool down without cancelling it, and Python's exit would then run it all)."""
         self.drags.close()
+        self.scenes.close()
         pool = self.server._thread_executor
         _cancel_queued(pool)  # before stop(): its teardown still hands the tabs' disconnects to this pool
         with contextlib.redirect_stdout(io.StringIO()):
