@@ -222,6 +222,7 @@ async def relay(socket, view, participant: int, key: str) -> None:
     held: dict[str, bytes] = {}  # lane -> the latest frame held back for its budget, sent when the budget allows
     waiting = asyncio.Event()
     unanswered = [0.0]  # when the last gizmo update went to viser with no frame back since (0: none waits)
+    answered = asyncio.Event()  # viser answered while the update held had no budget: send_held takes it
 
     def may_update() -> bool:
         return not unanswered[0] or time.monotonic() - unanswered[0] >= ANSWER_WAIT
@@ -239,10 +240,11 @@ async def relay(socket, view, participant: int, key: str) -> None:
                 await socket.send_bytes(message)
             else:
                 await socket.send_text(message)
-            if "update" in held and budget["update"].take():  # the arm has moved: the latest point, at once
-                frame = held.pop("update", None)
-                if frame is not None:
-                    await send_update(frame)
+            if "update" in held:  # the arm has moved: the latest point, at once (or when the budget allows)
+                if budget["update"].take():
+                    await send_update(held.pop("update"))
+                else:
+                    answered.set()
 
     async def to_viser() -> None:
         frames, junk = _Bucket(FRAME_LIMIT, 2 * FRAME_LIMIT), _Bucket(5.0, JUNK_LIMIT)
@@ -289,6 +291,12 @@ async def relay(socket, view, participant: int, key: str) -> None:
             await waiting.wait()
             waiting.clear()
             while held:
+                if set(held) == {"update"} and not may_update():  # no polling while viser works on the last:
+                    try:  # to_browser sends it when viser answers, or says so here
+                        await asyncio.wait_for(answered.wait(), unanswered[0] + ANSWER_WAIT - time.monotonic())
+                    except asyncio.TimeoutError:
+                        pass
+                    answered.clear()
                 await asyncio.sleep(1.0 / UPDATE_RATE)
                 for lane in list(held):
                     if (lane != "update" or may_update()) and budget[lane].take():
