@@ -144,7 +144,11 @@ def test_detect_bad_beta(capsys, user_data):
     assert code == 2 and "--beta" in err
 
 
-def test_demo_unknown_feature_and_environment(capsys):
+def test_demo_unknown_feature_and_environment(capsys, monkeypatch):
+    def prepare(*args, **kwargs):  # the pool, references and β: seconds to minutes, wasted on a misspelt feature
+        raise AssertionError("asq demo prepared the setting before checking --neglect")
+
+    monkeypatch.setattr("asqrl.experiments.demo.prepare_setting", prepare)
     code, _, err = run(capsys, "demo", "--neglect", "laptop")
     assert code == 2 and "unknown feature 'laptop'" in err
     code, _, err = run(capsys, "experiment", "--env", "mars")

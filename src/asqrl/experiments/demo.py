@@ -44,15 +44,16 @@ def choose_neglected(env: Environment, neglect: Sequence[str] | None, seed: int)
 
 
 def demo_episodes(
-    env_name: str = "grid",
+    env_name: str | Environment = "grid",
     n_init: int = 10,
     n_extra: int = 5,
     options: dict | None = None,
     progress: bool = False,
     detector: str = "independent",
 ) -> tuple[Environment, Episodes]:
-    """The environment and its episodes at the tuned β: pool, references and β prepared or reused from the cache."""
-    env = get_environment(env_name, **(options or {}))
+    """The environment (``env_name``: by its name, or one already made) and its episodes at the tuned β: pool,
+    references and β prepared or reused from the cache."""
+    env = get_environment(env_name, **(options or {})) if isinstance(env_name, str) else env_name
     setting = prepare_setting(env, None, n_init, progress, detector)
     config = EpisodeConfig(n_init=n_init, n_extra=n_extra)
     template = environment_episodes(env, setting.pool, setting.references, Rationality(), config, setting.prior,
@@ -74,7 +75,8 @@ def run_demo(
     detector: str = "independent",
 ) -> Demo:
     """Prepare (or reuse from the cache) pool, references and β, then run one episode of ASQ and the uniform learner."""
-    env, episodes = demo_episodes(env_name, n_init, n_extra, options, progress, detector)
-    neglected = choose_neglected(env, neglect, seed)
+    env = get_environment(env_name, **(options or {}))
+    neglected = choose_neglected(env, neglect, seed)  # an unknown feature is said before the minutes of preparing
+    env, episodes = demo_episodes(env, n_init, n_extra, options, progress, detector)
     report = teach(episodes, neglected, seed, env.task)
     return Demo(env, episodes.pool, episodes.levels, report)
