@@ -185,10 +185,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def serve(folder, port):
+def serve(folder, port, *flags):
+    """``asq study serve`` in a process of its own (``flags``: more of its options)."""
     env = {**os.environ, "ASQ_STUDY_ADMIN_TOKEN": SERVE_TOKEN}
     return subprocess.Popen([sys.executable, "-m", "asqrl.cli", "study", "serve", "--study", str(folder / "study.toml"),
-                             "--db", str(folder / "study.sqlite"), "--port", str(port), "--pairs", "60"], env=env,
+                             "--db", str(folder / "study.sqlite"), "--port", str(port), "--pairs", "60", *flags], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
@@ -210,7 +211,8 @@ def test_twelve_simulated_participants_survive_a_sigkill_and_the_export_has_ever
     assert main(["study", "init", "--out", str(tmp_path / "study.toml")]) == 0
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    server = serve(tmp_path, port)
+    no_workers = ("--arm-workers", "0")  # the simulated crowd never opens the 3D view: no worker processes to start
+    server = serve(tmp_path, port, *no_workers)
     sim = None
     try:
         wait_up(port, server)
@@ -227,7 +229,7 @@ def test_twelve_simulated_participants_survive_a_sigkill_and_the_export_has_ever
         os.killpg(server.pid, signal.SIGKILL)
         server.wait()
         time.sleep(1.0)
-        server = serve(tmp_path, port)
+        server = serve(tmp_path, port, *no_workers)
         wait_up(port, server)
         out, err = sim.communicate(timeout=300)
         assert sim.returncode == 0, err
