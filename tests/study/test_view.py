@@ -353,8 +353,8 @@ def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
 
 
 class Built(Drawn):
-    """:class:`Drawn` for building a whole tab's scene: handles keep what they were added with (visible too), and
-    the gizmo takes a drag callback."""
+    """:class:`Drawn` for building a whole tab's scene: handles keep what they were added with (visible too), can be
+    removed, and the gizmo takes a drag callback."""
 
     def __getattr__(self, method):
         if not method.startswith("add_"):
@@ -363,6 +363,7 @@ class Built(Drawn):
         def add(name, *args, **kwargs):
             handle = SimpleNamespace(kind=method[4:], args=args, **{"visible": True, **kwargs},
                                      on_update=lambda callback: None)
+            handle.remove = lambda: self.nodes.pop(name, None)
             self.nodes[name] = handle
             return handle
         return add
@@ -483,4 +484,68 @@ def test_the_rollout_holds_its_end_and_leaves_its_path_drawn_until_the_next_scre
     finally:
         session.clients.clear()
         session.drawn.clear()
+        session.q = arm_view.start_q.copy()
+
+
+def test_the_participants_own_path_is_drawn_as_they_record_and_stays_after_stop_until_redo(arm_view, monkeypatch):
+    """After Stop only the robot's rollout path was drawn, so a participant could not check which side of the
+    laptop their take went. Their cup's path is drawn as they record, stays after Stop (in a tab opened again
+    too), and goes with Redo and with the next take."""
+    from asqrl.study.arm.drag import Turn
+    from asqrl.study.arm.recording import TRAIL_STEP
+
+    participant = 993
+    session = arm_view.session(participant)
+    client = the_only_tab(arm_view, monkeypatch, 9931)
+    nodes = client.scene.nodes
+    try:
+        arm_view._build(participant, client)
+        gizmo = nodes["/cup"]
+        start, goal = arm_view._start_position(), np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        laptop = np.asarray(arm_view.scene.objects["laptop"].position, dtype=float)
+        middle = (start + goal) / 2
+        side = laptop[:2] + 1.6 * (middle[:2] - laptop[:2])  # a detour on the far side of the middle from the laptop
+
+        def drag(points):
+            for k, point in enumerate(points):
+                arm_view._drag_turn(Turn(session, gizmo, point, np.asarray(gizmo.wxyz, dtype=float),
+                                         began=k == 0, ended=k == len(points) - 1))
+
+        arm_view.record(participant, "start")
+        assert "/take/path" not in nodes  # nothing drawn before the cup has moved
+        way = np.vstack([np.linspace(start, [*side, start[2]], 15), np.linspace([*side, start[2]], goal, 15)[1:]])
+        drag(way[:15])
+        during = np.asarray(nodes["/take/path"].args[0] if not hasattr(nodes["/take/path"], "points")
+                            else nodes["/take/path"].points)
+        drag(way[15:])
+        arm_view.record(participant, "stop")
+        path = nodes["/take/path"]
+        segments = np.asarray(getattr(path, "points", path.args[0]))
+        assert len(segments) > len(during) >= 3  # drawn as the take went, and grown to its end
+        assert np.allclose(segments[1:, 0], segments[:-1, 1])  # one line
+        assert np.allclose(segments[0, 0], arm_view._tool(arm_view.start_q))
+        assert np.allclose(segments[-1, 1], arm_view._tool(session.q))  # ends where the cup is at Stop
+        assert np.all(np.linalg.norm(segments[:-1, 1] - segments[:-1, 0], axis=1) >= TRAIL_STEP - 1e-9)
+        # the detour shows: the path passes the side it went round, not the straight line
+        reach = np.linalg.norm(segments[:, 1, :2] - laptop[:2], axis=1).max()
+        assert reach > np.linalg.norm(middle[:2] - laptop[:2]) + 0.05
+        assert np.all(np.asarray(path.colors if hasattr(path, "colors") else path.args[1]) < 60)  # dark
+        again = the_only_tab(arm_view, monkeypatch, 9932)  # the page reloaded: the new tab shows the held take's path
+        arm_view._build(participant, again)
+        assert np.allclose(again.scene.nodes["/take/path"].args[0], segments)
+        monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client,
+                                                                     again.client_id: again})
+        arm_view.record(participant, "redo")
+        assert "/take/path" not in nodes and "/take/path" not in again.scene.nodes
+        arm_view.record(participant, "start")
+        drag(way[:10])
+        arm_view.record(participant, "stop")
+        assert "/take/path" in nodes
+        arm_view.record(participant, "start", discard=True)  # the next take: the last one's path goes
+        assert "/take/path" not in nodes
+        arm_view.record(participant, "stop")
+    finally:
+        arm_view.record(participant, "redo")
+        for held in (session.clients, session.marks, session.signs, session.trails):
+            held.clear()
         session.q = arm_view.start_q.copy()

@@ -208,5 +208,6 @@ class Admission(Sockets):
                 session.marks.pop(client.client_id, None)
                 session.signs.pop(client.client_id, None)
                 session.drawn.pop(client.client_id, None)
+                session.trails.pop(client.client_id, None)
                 if session.clients.pop(client.client_id, None) is not None and current and session.recording:
                     self._stop(session, interrupted="the page was closed or reloaded")

@@ -167,6 +167,8 @@ class Drag:
             if session.recording:  # the take's samples until now are the pose held until now
                 self._hold(session, min(now, MAX_TAKE_S))
             session.q = q
+            if session.recording:
+                self._trail(session)
             if session.recording and now > MAX_TAKE_S:
                 self._stop(session)
             self._show(session, q)

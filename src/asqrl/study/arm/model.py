@@ -99,3 +99,6 @@ class ArmSession:
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
     grab: bool = True  # the cup's handles are shown (the screen has something to drag)
     dragging: bool = False  # between a drag's first start and its end (each logged once)
+    #: the cup's path in the take being recorded or held (points :data:`~asqrl.study.arm.recording.TRAIL_STEP` apart)
+    trail: list = field(default_factory=list)
+    trails: dict = field(default_factory=dict)  # viser client id -> the take's path drawn there

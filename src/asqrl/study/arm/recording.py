@@ -6,6 +6,8 @@ from __future__ import annotations
 import secrets
 import time
 
+import numpy as np
+
 from ...errors import AsqError
 from .model import ArmSession
 
@@ -13,6 +15,11 @@ MAX_TAKE_S = 120.0
 #: Hz: a take's samples, on a fixed grid from its start, each the latest solved pose at its time, however many or
 #: few IK solutions came between (under load fewer come, and the grid holds the pose reached)
 SAMPLE_RATE = 30.0
+#: metres: the take's path drawn in the scene gets a point each time the cup has moved this far from the last one
+#: (a 120 s take at 30 Hz would be 3600 points, each update sent whole; a path round the table is about 300)
+TRAIL_STEP = 0.01
+TRAIL = (25, 25, 30)  # the participant's own path: near black, unlike the robot's dark blue rollout
+TRAIL_WIDTH = 0.006  # metres: thinner than the rollout's (0.008), which it may run beside
 
 
 class Recording:
@@ -22,7 +29,9 @@ class Recording:
         """``start``, ``stop`` or ``redo`` (forget the take, back to the start) the participant's take.
 
         A take always starts with the cup at the start (the arm is put back there). Starting while a take is
-        held throws that take away, so it needs ``discard`` (the page asks the participant first).
+        held throws that take away, so it needs ``discard`` (the page asks the participant first). The cup's path
+        is drawn as the take is recorded and stays drawn after Stop, so that the participant sees which way their
+        take went, until the take is redone, submitted or another is started.
         """
         session = self.session(participant)
         with session.lock:
@@ -37,6 +46,8 @@ class Recording:
                 self._show(session, session.q, move_gizmo=True)
                 session.recording, session.t0, session.take = True, time.monotonic(), None
                 session.t, session.samples = [0.0], [session.q.tolist()]
+                self._forget_trail(session)
+                session.trail = [self._tool(session.q)]
             elif action == "stop":
                 if not session.recording:
                     raise AsqError("nothing is being recorded")
@@ -45,6 +56,7 @@ class Recording:
                 session.recording, session.take, session.t, session.samples = False, None, [], []
                 session.q = self.start_q.copy()
                 self._show(session, session.q, move_gizmo=True)
+                self._forget_trail(session)
             else:
                 raise AsqError("action must be start, stop or redo")
             return self.state(participant)
@@ -66,11 +78,48 @@ class Recording:
             session.t.append(now)
             session.samples.append(session.q.tolist())
         session.recording = False
+        self._trail(session, last=True)
         session.take = {"id": secrets.token_urlsafe(12), "t": session.t, "q": session.samples,
                         "interrupted": interrupted}
         session.t, session.samples = [], []
         if interrupted and self.on_event is not None:
             self.on_event(session.participant, "take interrupted", interrupted)
+
+    def _trail(self, session: ArmSession, last: bool = False) -> None:
+        """Add the cup's position to the take's path where it has moved :data:`TRAIL_STEP` from the path's last
+        point (``last``: the take's end, always), and draw the path in every tab (the caller holds the lock)."""
+        if not session.trail:
+            return
+        cup = self._tool(session.q)
+        if not last and np.linalg.norm(cup - session.trail[-1]) < TRAIL_STEP:
+            return
+        if not np.array_equal(cup, session.trail[-1]):
+            session.trail.append(cup)
+        for client, _, _ in list(session.clients.values()):
+            self._draw_trail(client, session)
+
+    @staticmethod
+    def _draw_trail(client, session: ArmSession) -> None:
+        """The take's path in one tab, as far as it has come (nothing before the cup has moved)."""
+        if len(session.trail) < 2:
+            return
+        points = np.asarray(session.trail, dtype=float)
+        segments = np.stack([points[:-1], points[1:]], axis=1)
+        colours = np.full(segments.shape, TRAIL, dtype=np.uint8)
+        handle = session.trails.get(client.client_id)
+        if handle is None:
+            session.trails[client.client_id] = client.scene.add_line_segments("/take/path", segments, colours,
+                                                                              thickness=TRAIL_WIDTH)
+        else:
+            handle.points, handle.colors = segments, colours
+
+    @staticmethod
+    def _forget_trail(session: ArmSession) -> None:
+        """Take the take's path out of every tab (the caller holds the session's lock)."""
+        for handle in session.trails.values():
+            handle.remove()
+        session.trails.clear()
+        session.trail = []
 
     def state(self, participant: int) -> dict:
         """What the page shows of the take: recording or not, and the take's length."""

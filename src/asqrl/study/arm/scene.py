@@ -120,12 +120,14 @@ class Scene:
             session.signs[client.client_id] = sign
             self._mark((marks, start), shown, self._shows(session.q, session.chosen))
             self._draw_explanation(client, session)
+            self._draw_trail(client, session)  # a take recorded or held: its path, in a tab opened (again) now
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
                 session.marks.pop(client.client_id, None)
                 session.signs.pop(client.client_id, None)
                 session.drawn.pop(client.client_id, None)
+                session.trails.pop(client.client_id, None)
 
     def _plumb(self, q: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float]]:
         """Where the cup is with the arm at ``q``, drawn under its gizmo (which floats :data:`GIZMO_LIFT` above it):
