@@ -47,7 +47,7 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     answers = {"consent": {"agree": True}, "demographics": {"age": 30, "gender": "", "robot_experience": 3},
                "target": {"target": "C"}, "emphasis": {"emphasised": ["laptop"]}, "tlx": {s: 50 for s in TLX_SCALES},
                "ask": {"matters": True}, "preference": {"preference": "Visual", "reason": ""}}
-    seen, record, now = [], {}, {}
+    seen, record, now, emphasis, emphases = [], {}, {}, {}, []
     held = {"recording": False, "take": {"id": "take-1", "duration_s": 2.5, "interrupted": None, "check": {"ok": True},
                                          "feedback": "The cup reached target C and stayed upright (it tilted at most 0°)."}}
 
@@ -103,6 +103,12 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                     if SHOTS:
                         Path(SHOTS).mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(Path(SHOTS) / f"practice-note-{width}.png"))
+                if view["kind"] == "emphasis":  # after the practice (its note shown) as after a task
+                    boxes = page.locator("input[name=emphasised]")
+                    where = [boxes.nth(k).bounding_box() for k in range(boxes.count())] + [
+                        page.locator("#next").bounding_box()]
+                    assert emphasis.setdefault(width, where) == where, (width, view["key"], where, emphasis[width])
+                    emphases.append((width, page.locator("#practice-note").count()))
                 if view["kind"] == "demonstration":
                     where = {b: page.locator(b).bounding_box() for b in ("#record", "#submit")}
                     assert record.setdefault(width, where) == where, (width, view["key"], where, record[width])
@@ -129,3 +135,5 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
     kinds = {"consent", "demographics", "introduction", "ask", "request", "target", "demonstration", "emphasis",
              "tlx", "preference"}
     assert {k for w, k in seen if w == 1280} == kinds == {k for w, k in seen if w == 1366}
+    # each screen size met an emphasis screen with the practice's note and one without
+    assert {(w, n) for w, _ in SIZES for n in (0, 1)} <= set(emphases), emphases

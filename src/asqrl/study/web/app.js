@@ -484,10 +484,11 @@ function render(s) {
   if (!armScreens || (s.kind === "demonstration" && s.arm === "real")) showArm(false);
   else if (s.kind !== "request" && s.kind !== "demonstration") showArm(true).catch(() => showArm(false));
   screen.replaceChildren((screens[s.kind] || (() => card(el("p", {}, `Unknown step ${s.kind}`))))(s));
-  if (note) {  // how the last practice demonstration went: never above a demonstration's buttons, which must not move
+  if (note) {  // how the last practice demonstration went: never above a screen's answers or buttons, which must sit
+    // where they sit on the same screen after a task (above them, it put the emphasis boxes 64 px lower)
     const checks = screen.querySelector("#take-check");
     if (checks) checks.after(el("div", { class: "practice-note", id: "practice-note" }, note));
-    else screen.prepend(el("div", { class: "card practice-note", id: "practice-note" }, note));
+    else screen.append(el("div", { class: "card practice-note", id: "practice-note" }, note));
   }
   document.body.dataset.step = s.key || s.kind;
 }
