@@ -162,3 +162,80 @@ def test_the_gizmo_as_it_was_covered_the_disc_at_the_target(view):
     for name, xyz in view.scene.endpoints.targets.items():
         disc, _ = covered(view, "1280x800", name, np.asarray(xyz, dtype=float), f"At {name}", scale=0.26, lift=0.0)
         assert disc > 0.5, (name, disc)
+
+
+# -- where the cup lands: its footprint on the table ------------------------------------------------------------
+#: the cup as the URDF draws it round the tool point, upright: a cylinder of radius 4 cm from 7 cm below the tool point
+#: to 3 cm above it; above it the hand (a 20 cm box), taken as a cylinder of its half-length's radius
+CUP, HAND = (0.04, -0.07, 0.03), (0.1, 0.043, 0.103)
+MISSES = ([0.045, 0.0, 0.0], [-0.045, 0.0, 0.0], [0.0, 0.045, 0.0], [0.0, -0.045, 0.0])  # the refused takes' 4-4.5 cm
+
+
+def hidden(view, screen: str, cup: np.ndarray):
+    """Whether (n, 2) pixels are hidden, with the cup at ``cup``, behind the cup and its hand (their projected
+    convex outlines) or under the gizmo (drawn over everything)."""
+    from scipy.spatial import Delaunay
+
+    width, height = VIEWS[screen]
+    project = projector(view, width, height)
+    turn = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+    rim = np.stack([np.cos(turn), np.sin(turn), np.zeros_like(turn)], axis=1)
+    solid = [cup + radius * rim + [0.0, 0.0, z] for radius, low, high in (CUP, HAND) for z in (low, high)]
+    outlines = [Delaunay(project(np.vstack(solid[k:k + 2]))) for k in (0, 2)]
+    rotation = _rotation(view._gizmo_wxyz(view.start_q, np.array([0.0, 0.0, 1.0])))
+    gizmo = drawn(project(cup + [0.0, 0.0, GIZMO_LIFT] + gizmo_points(GIZMO_SCALE) @ rotation.T), width, height)
+
+    def behind(pixels: np.ndarray) -> np.ndarray:
+        p = np.round(pixels).astype(int)
+        return (outlines[0].find_simplex(pixels) >= 0) | (outlines[1].find_simplex(pixels) >= 0) \
+            | gizmo[p[:, 1].clip(0, height - 1), p[:, 0].clip(0, width - 1)]
+    return behind
+
+
+def footprint(view, screen: str, cup: np.ndarray) -> np.ndarray:
+    """The (n, 2) pixels of the cup's footprint ring as the scene draws it (its segments' ends), the cup at ``cup``."""
+    from asqrl.study.arm.scene import _footprint
+
+    centre = _footprint((cup[0], cup[1], view.scene.table_top + 0.005))
+    return projector(view, *VIEWS[screen])(view._footprint_ring()[:, 0] + centre)
+
+
+def sides(pixels: np.ndarray) -> np.ndarray:
+    """The leftmost, rightmost and nearest (lowest on the screen) of (n, 2) pixels: where an outline's width and
+    place are read."""
+    return pixels[[np.argmin(pixels[:, 0]), np.argmax(pixels[:, 0]), np.argmax(pixels[:, 1])]]
+
+
+@pytest.mark.parametrize("screen", list(VIEWS))
+def test_where_the_cup_lands_shows_beside_the_cup_and_a_miss_shows_off_centre(view, screen):
+    """With the plumb line on the target's disc the cup still ended 4.1-4.5 cm off: from the default camera the cup
+    hides the line's lower part and the shadow. Its footprint ring shows its sides, its near side and most of itself
+    beside the cup, at each target and 4.5 cm off it; at the target it lies round the target's disc, clear of it, and
+    4.5 cm off, its sides and near side seen are at least 8 px off where they were, beside the disc."""
+    from scipy.spatial import Delaunay
+
+    for name, xyz in view.scene.endpoints.targets.items():
+        disc = marker(view, screen, name, name)[0]
+        at = sides(footprint(view, screen, np.asarray(xyz, dtype=float)))
+        for offset in [[0.0, 0.0, 0.0], *MISSES]:
+            cup = np.asarray(xyz, dtype=float) + offset
+            ring, behind = footprint(view, screen, cup), hidden(view, screen, cup)
+            assert not behind(sides(ring)).any(), (name, offset)
+            assert behind(ring).mean() <= 0.5, (name, offset, behind(ring).mean())
+            if not np.any(offset):  # round the disc: every pixel of the disc inside the ring, none under it
+                assert (Delaunay(ring).find_simplex(disc) >= 0).all() and not (Delaunay(disc).find_simplex(ring) >= 0).any()
+            else:
+                assert np.linalg.norm(sides(ring) - at, axis=1).min() >= 8, (name, offset)
+
+
+def test_the_shadow_as_it_was_hid_its_sides_behind_the_cup(view):
+    """The check can fail: the cup's shadow (3 cm across) showed neither its left nor its right side at any target."""
+    from asqrl.study.arm.scene import SHADOW_RADIUS
+
+    turn = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    for name, xyz in view.scene.endpoints.targets.items():
+        cup = np.asarray(xyz, dtype=float)
+        rim = np.stack([cup[0] + SHADOW_RADIUS * np.cos(turn), cup[1] + SHADOW_RADIUS * np.sin(turn),
+                        np.full_like(turn, view.scene.table_top + 0.006)], axis=1)
+        seen = sides(projector(view, *VIEWS["1280x800"])(rim))[:2]
+        assert hidden(view, "1280x800", cup)(seen).all(), name

@@ -410,7 +410,9 @@ def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, 
 def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_and_follow_it(arm_view, monkeypatch):
     """The gizmo floats GIZMO_LIFT above the cup: aimed at a target's disc by the gizmo alone, the cup landed 10 cm
     short. A line from the gizmo's centre down through the cup to the table, and the cup's shadow on the table,
-    show where the cup is, after a drag too; the line hides with the handles."""
+    show where the cup is, after a drag too; the line hides with the handles. From the default camera the cup hides
+    the line's lower part and most of the shadow (4 cm misses with the line on the disc): a ring on the table round
+    the point under the cup follows it too (test_target_seen checks what the camera sees of it)."""
     from asqrl.study.arm.drag import GIZMO_LIFT, Turn
 
     participant = 995
@@ -424,6 +426,9 @@ def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_
         assert np.allclose(plumb.points, [[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]])
         assert np.allclose(shadow.position[:2], cup[:2]) and top < shadow.position[2] < top + 0.01
         assert shadow.radius < arm_view.tolerance  # inside a target's disc when the cup is at the target
+        ring = nodes["/cup-footprint"]  # round the point under the cup, on the table, twice a target's disc
+        assert np.allclose(ring.position[:2], cup[:2]) and top < ring.position[2] < top + 0.01
+        assert np.allclose(np.linalg.norm(ring.points[..., :2], axis=-1), 2 * arm_view.tolerance)
 
     try:
         arm_view._build(participant, client)

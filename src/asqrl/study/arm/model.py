@@ -93,7 +93,7 @@ class ArmSession:
     up: np.ndarray = field(default_factory=lambda: UP.copy())  # the cup's up axis last asked for (the rings' tilt)
     missed: np.ndarray | None = None  # the point the IK's fallback last failed to reach (not tried again at once)
     beyond: bool = False  # the sign shows that the cup cannot follow the handle
-    signs: dict = field(default_factory=dict)  # viser client id -> (ball, label, plumb line, shadow)
+    signs: dict = field(default_factory=dict)  # viser client id -> (ball, label, plumb line, shadow, footprint)
     visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
     drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None

@@ -23,6 +23,12 @@ TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twi
 #: the cup's shadow on the table (smaller than a target's disc, so that the shadow inside the disc reads "there")
 PLUMB, SHADOW = (70, 70, 80), (40, 40, 50)
 SHADOW_RADIUS = 0.015  # metres
+#: the cup's footprint: a ring on the table round the point under the cup, twice as wide as a target's disc, so that
+#: a target's disc lies wholly inside it exactly when the cup is over the disc's centre within the target tolerance.
+#: From the default camera the cup (8 cm across) hides the plumb line's lower part and most of the shadow, and with
+#: the plumb line on the disc the cup still landed 4 cm short of or past the target; the ring's sides show either side
+#: of the cup
+FOOTPRINT, FOOTPRINT_WIDTH = (20, 20, 25), 0.005
 
 
 def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
@@ -72,9 +78,12 @@ class Scene:
         is at it), and at the end of every drag it goes back above the cup, wherever the arm could take the cup.
         Under the gizmo a plumb line runs down through the cup to the table, and the cup's shadow on the table
         follows the cup (:meth:`_plumb`): the gizmo floats above the cup, and what lands on a target is the cup.
+        From the default camera the cup hides the line's lower part and most of the shadow, so a ring twice as wide
+        as a target's disc lies on the table round the point under the cup (its footprint): the cup is over a
+        target's place on the table when the target's disc lies inside the ring.
         The targets' markers are drawn as they are now (the chosen one gold from the first frame), and a sign,
         hidden until the cup cannot follow the handle (:meth:`_sign`). The tab's signs (``session.signs``) are the
-        sign's ball and label, the plumb line and the shadow.
+        sign's ball and label, the plumb line, the shadow and the footprint.
         """
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
@@ -105,10 +114,14 @@ class Scene:
                                              position=self._handle(q), wxyz=tuple(self._gizmo_wxyz(q, up)),
                                              visible=grab)
         plumb, shadow = self._plumb(q)
+        ring = self._footprint_ring()
         sign += (scene.add_line_segments("/cup-plumb", points=plumb, colors=np.full(plumb.shape, PLUMB, dtype=np.uint8),
                                          thickness=0.003, visible=grab),
                  scene.add_cylinder("/cup-shadow", radius=SHADOW_RADIUS, height=0.002, color=SHADOW, opacity=0.6,
-                                    position=shadow))
+                                    position=shadow),
+                 scene.add_line_segments("/cup-footprint", points=ring,
+                                         colors=np.full(ring.shape, FOOTPRINT, dtype=np.uint8),
+                                         thickness=FOOTPRINT_WIDTH, position=_footprint(shadow)))
 
         async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
             self._dragged(s, event.target, event.phase)
@@ -138,6 +151,11 @@ class Scene:
         return (np.array([[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]]),
                 (float(cup[0]), float(cup[1]), top + 0.005))  # over the targets' discs (0.004 m thick)
 
+    def _footprint_ring(self) -> np.ndarray:
+        """The cup's footprint ring (n, 2, 3) round its own origin, twice the target tolerance's radius."""
+        angle = np.linspace(0.0, 2 * np.pi, 65)
+        return path_segments(2 * self.tolerance * np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1))
+
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
         poses = self.model.poses(q) if session.clients else []
         plumb, shadow = self._plumb(q) if session.clients else (None, None)
@@ -147,8 +165,8 @@ class Scene:
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
                 signs = session.signs.get(key)
-                if signs is not None:  # the plumb line and the shadow follow the cup
-                    signs[2].points, signs[3].position = plumb, shadow
+                if signs is not None:  # the plumb line, the shadow and the footprint follow the cup
+                    signs[2].points, signs[3].position, signs[4].position = plumb, shadow, _footprint(shadow)
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
             session.missed = None
@@ -350,6 +368,11 @@ class Scene:
                 sphere.color, disc.color, sphere.scale, label.text, ring.visible = style[0], *style
         if was[1] != now[1]:
             start.visible = now[1]
+
+
+def _footprint(shadow: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Where the cup's footprint ring sits: round the shadow, just over it and over a chosen target's ring."""
+    return shadow[0], shadow[1], shadow[2] + 0.003
 
 
 def _style(name: str, shows: tuple) -> tuple:
