@@ -5,8 +5,8 @@ Checked from projected screen positions, in numpy: the default camera's pinhole 
 vertical field of view and the 3D view's size in pixels), and the gizmo as viser 1.1.1 draws it (drei's
 ``PivotControls``: an arrow along each axis, a square in each plane between two axes, from 1/7·1.7 − 0.1125 to
 1/7·1.7 + 0.1125 of the scale along both, and a quarter ring of radius 0.65 of the scale in each plane; lines
-3 px wide); a target's letter as viser lays a label out (a 12 px em times its font scale, anchored at its top
-centre, padded by a fifth of its line height)."""
+3 px wide); a target's letter as its white box lying on the table, and "At C" as viser lays a label out (a 12 px em
+times its font scale, anchored at its top centre, padded by a fifth of its line height)."""
 
 import numpy as np
 import pytest
@@ -15,13 +15,12 @@ pytest.importorskip("viser")
 
 from asqrl.study.arm.camera import CAMERA_FOV  # noqa: E402
 from asqrl.study.arm.drag import GIZMO_LIFT, _rotation  # noqa: E402
-from asqrl.study.arm.scene import GIZMO_SCALE  # noqa: E402
+from asqrl.study.arm.scene import AT_SCALE, GIZMO_SCALE, GLYPHS, LETTER_HEIGHT, LETTER_WIDTH  # noqa: E402
 
 #: the 3D view's size in pixels on the study page (the #view frame's box with the arm shown, measured in Chromium
 #: with the page's stylesheet) for the two screens the study is laid out for
 VIEWS = {"1280x800": (836, 660), "1366x768": (922, 628)}
 LINE_PX = 3.0  # the gizmo's line width (scene.py gives viser line_width=3)
-EM_PX = 12 * 1.3  # a target label's em: viser's 12 px at font_screen_scale 1.3
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +87,10 @@ _MARKERS: dict = {}
 
 
 def marker(view, screen: str, name: str, text: str) -> tuple[np.ndarray, np.ndarray]:
-    """The (n, 2) pixels (x, y) of target ``name``'s disc on the table and of its label showing ``text``."""
+    """The (n, 2) pixels (x, y) of target ``name``'s disc on the table and of its letter (``text`` its name) or
+    its label showing ``text`` ("At C")."""
+    from scipy.spatial import Delaunay
+
     key = (id(view), screen, name, text)
     if key in _MARKERS:
         return _MARKERS[key]
@@ -108,12 +110,23 @@ def marker(view, screen: str, name: str, text: str) -> tuple[np.ndarray, np.ndar
     disc = pixels[np.all(side(pixels) * np.sign(side(centre)) >= 0, axis=1)]
     back = view._view_axes()[0]
     toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
-    top = project((floor + (view.tolerance + 0.005) * toward)[None])[0]  # the label's anchor: its top centre
-    line = 1.2 * EM_PX
-    box_w, box_h = 0.65 * EM_PX * len(text) + 0.2 * line, 1.2 * line
-    ys, xs = np.mgrid[int(top[1]):int(np.ceil(top[1] + box_h)) + 1,
-                      int(top[0] - box_w / 2):int(np.ceil(top[0] + box_w / 2)) + 1]
-    label = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    if text in GLYPHS:  # the letter's white box lying on the table (scene.py's _letter), its projected outline
+        centre = floor + [0.0, 0.0, 0.002] + (view.tolerance + 0.014 + LETTER_HEIGHT / 2) * toward
+        across = np.cross(toward, [0.0, 0.0, 1.0])
+        corners = project(centre + np.array([[sx * LETTER_WIDTH / 2, sy * LETTER_HEIGHT / 2] for sx, sy in
+                                             ((-1, -1), (1, -1), (1, 1), (-1, 1))]) @ np.stack([across, toward]))
+        low, high = np.floor(corners.min(axis=0)).astype(int), np.ceil(corners.max(axis=0)).astype(int)
+        ys, xs = np.mgrid[low[1]:high[1] + 1, low[0]:high[0] + 1]
+        grid = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        label = grid[Delaunay(corners).find_simplex(grid) >= 0]
+    else:  # viser's label, "At C": anchored at its top centre
+        em = 12 * AT_SCALE
+        top = project((floor + (view.tolerance + 0.005) * toward)[None])[0]
+        line = 1.2 * em
+        box_w, box_h = 0.65 * em * len(text) + 0.2 * line, 1.2 * line
+        ys, xs = np.mgrid[int(top[1]):int(np.ceil(top[1] + box_h)) + 1,
+                          int(top[0] - box_w / 2):int(np.ceil(top[0] + box_w / 2)) + 1]
+        label = np.stack([xs.ravel(), ys.ravel()], axis=1)
     _MARKERS[key] = disc, label
     return disc, label
 

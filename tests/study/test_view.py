@@ -193,7 +193,7 @@ def test_a_first_timer_takes_the_cup_to_a_target_with_one_drag_and_the_scene_say
     tool = view._tool(view.session(participant).q)
     assert gap == pytest.approx(np.linalg.norm(tool - goal)) and gap < TARGET_TOLERANCE
     assert view.at_target(participant) == name
-    marks, start = next(iter(view.session(participant).marks.values()))
+    marks, start, _ = next(iter(view.session(participant).marks.values()))
     sphere, disc, label, ring = marks[name]
     assert label.text == f"At {name}" and sphere.scale == 1.6
     assert start.visible  # the start's label, hidden under the gizmo at first, shows where the cup came from
@@ -552,5 +552,45 @@ def test_the_participants_own_path_is_drawn_as_they_record_and_stays_after_stop_
     finally:
         arm_view.record(participant, "redo")
         for held in (session.clients, session.marks, session.signs, session.trails):
+            held.clear()
+        session.q = arm_view.start_q.copy()
+
+
+def test_the_targets_letters_are_meshes_drawn_with_the_scene_not_labels_waiting_for_an_atlas(arm_view, monkeypatch):
+    """viser rasterises a label's glyphs a few per frame and draws a group of labels only once all are in: under
+    swiftshader the letters came 4-8 s after the scene. Each letter is a mesh of its glyph on a white box; "At C"
+    stays a label, in an atlas bucket apart from the objects' labels, so its glyphs never hold those back."""
+    from asqrl.study.arm.scene import AT_SCALE, GLYPHS, LETTER_HEIGHT, letter_mesh
+
+    cell = LETTER_HEIGHT / 9
+    for letter, rows in GLYPHS.items():  # the mesh's squares are the glyph's inked cells
+        vertices, faces = letter_mesh(letter)
+        centres = vertices[faces].mean(axis=1)[:, :2]
+        col, row = np.floor(centres[:, 0] / cell + 2.5).astype(int), np.floor(3.5 - centres[:, 1] / cell).astype(int)
+        drawn = np.zeros((7, 5), dtype=bool)
+        drawn[row, col] = True
+        assert np.array_equal(drawn, [[c == "#" for c in r] for r in rows]), letter
+        assert np.all(np.cross(*(vertices[faces[:, 1:]] - vertices[faces[:, :1]]).transpose(1, 0, 2))[:, 2] > 0)
+    participant = 992
+    session = arm_view.session(participant)
+    client = the_only_tab(arm_view, monkeypatch, 9921)
+    nodes = client.scene.nodes
+    targets = arm_view.scene.endpoints.targets
+    try:
+        arm_view._build(participant, client)
+        for name in targets:
+            assert nodes[f"/targets/{name}-letter"].visible and f"/targets/{name}-letter/ink" in nodes
+            assert not nodes[f"/targets/{name}-label"].visible
+            assert nodes[f"/targets/{name}-label"].font_screen_scale == AT_SCALE
+        objects = [n for n in nodes.values() if n.kind == "label" and n.visible]
+        assert objects and all(2 ** np.ceil(np.log2(12 * n.font_screen_scale)) < 2 ** np.ceil(np.log2(12 * AT_SCALE))
+                               for n in objects)  # another bucket
+        arm_view.move(participant, targets["E"])  # at E: the label says so, the letter's mesh gives way to it
+        assert nodes["/targets/E-label"].visible and nodes["/targets/E-label"].text == "At E"
+        assert not nodes["/targets/E-letter"].visible
+        arm_view.move(participant, arm_view._start_position())
+        assert nodes["/targets/E-letter"].visible and not nodes["/targets/E-label"].visible
+    finally:
+        for held in (session.clients, session.marks, session.signs):
             held.clear()
         session.q = arm_view.start_q.copy()

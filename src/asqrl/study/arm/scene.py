@@ -31,6 +31,42 @@ SHADOW_RADIUS = 0.015  # metres
 FOOTPRINT, FOOTPRINT_WIDTH = (20, 20, 25), 0.005
 
 
+#: the targets' letters drawn as meshes (5 by 7 glyphs, one square a cell) on a white box, not as viser's labels:
+#: viser 1.1.1 rasterises a label's glyphs into an atlas a few per frame and draws a group of labels only once all of
+#: them are in, so under software rendering (Chromium with swiftshader) the letters came seconds after the scene; a
+#: mesh comes with the scene (a picture would need ``blob:`` images, which the 3D view's page does not allow)
+GLYPHS = {
+    "A": (" ### ", "#   #", "#   #", "#####", "#   #", "#   #", "#   #"),
+    "B": ("#### ", "#   #", "#   #", "#### ", "#   #", "#   #", "#### "),
+    "C": (" ### ", "#   #", "#    ", "#    ", "#    ", "#   #", " ### "),
+    "D": ("#### ", "#   #", "#   #", "#   #", "#   #", "#   #", "#### "),
+    "E": ("#####", "#    ", "#    ", "#### ", "#    ", "#    ", "#####"),
+    "F": ("#####", "#    ", "#    ", "#### ", "#    ", "#    ", "#    "),
+    "G": (" ### ", "#   #", "#    ", "# ###", "#   #", "#   #", " ####"),
+    "H": ("#   #", "#   #", "#   #", "#####", "#   #", "#   #", "#   #"),
+}
+LETTER_HEIGHT = 0.045  # metres: a letter's white box on the table (9 glyph cells: the glyph's 7 and a margin)
+LETTER_WIDTH = LETTER_HEIGHT * 7 / 9
+INK = (25, 30, 40)
+#: viser's labels for "At C", the target the cup is at, in an atlas bucket of their own (12 px times this rounds up
+#: to 32 px, the objects' labels at 1.3 to 16 px): their glyphs never hold back the objects' labels
+AT_SCALE = 1.4
+
+
+def letter_mesh(letter: str) -> tuple[np.ndarray, np.ndarray]:
+    """A target's letter as a flat mesh, (n, 3) vertices and (m, 3) faces, in its box's frame (x right, y up, centred
+    on the box, z up out of the table): a square for each inked cell of its glyph."""
+    cell = LETTER_HEIGHT / 9
+    rows, cols = np.nonzero(np.array([[c == "#" for c in row] for row in GLYPHS[letter]]))
+    left, top = (cols - 2.5) * cell, (3.5 - rows) * cell
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, -1.0], [0.0, -1.0]]) * cell
+    xy = np.stack([left, top], axis=1)[:, None, :] + corners[None]
+    vertices = np.column_stack([xy.reshape(-1, 2), np.zeros(4 * len(rows))])
+    first = 4 * np.arange(len(rows))[:, None]
+    faces = np.vstack([first + [0, 2, 1], first + [0, 3, 2]])  # counter-clockwise seen from above
+    return vertices, faces
+
+
 def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
     """(n, 3) RGB colours (0-255) of a feature's values on :data:`SCALE`: ``low`` red, ``high`` blue, between
     them through pale yellow (by default the values' own range; a flat trace is all yellow)."""
@@ -97,10 +133,11 @@ class Scene:
         with session.lock:
             q, up, chosen = session.q.copy(), session.up.copy(), session.chosen
         shown = self._shows(q, chosen)  # the markers drawn as they are now: the chosen target from the first frame
-        marks = {}
+        marks, letters = {}, {}
         for name, xyz in sc.endpoints.targets.items():
-            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
-                                           *_style(name, shown))
+            *marks[name], letters[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
+                                                           *_style(name, shown))
+            marks[name] = tuple(marks[name])
         start = self._add_marker(scene, "/start", self._start_position(), GREEN, 1.0, "start", False, shown[1])[2]
         sign = (scene.add_icosphere("/beyond", radius=0.025, color=BEYOND, opacity=0.5, visible=False),
                 # larger than the other labels, so in an atlas of its own (viser rasterises each atlas's glyphs
@@ -129,9 +166,9 @@ class Scene:
         gizmo.on_update(dragged)
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
-            session.marks[client.client_id] = (marks, start)
+            session.marks[client.client_id] = (marks, start, letters)
             session.signs[client.client_id] = sign
-            self._mark((marks, start), shown, self._shows(session.q, session.chosen))
+            self._mark((marks, start, letters), shown, self._shows(session.q, session.chosen))
             self._draw_explanation(client, session)
             self._draw_trail(client, session)  # a take recorded or held: its path, in a tab opened (again) now
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
@@ -346,9 +383,29 @@ class Scene:
                                        visible=ring)
         back = self._view_axes()[0]
         toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
+        letter = text.removeprefix("At ")
+        picture = self._letter(scene, path, floor, toward, letter, text == letter) if labelled else None
         label = scene.add_label(f"{path}-label", text, position=tuple(floor + (self.tolerance + 0.005) * toward),
-                                font_screen_scale=1.3, anchor="top-center", visible=labelled)
-        return sphere, disc, label, halo
+                                font_screen_scale=1.3 if picture is None else AT_SCALE, anchor="top-center",
+                                visible=labelled and (picture is None or text != letter))
+        return sphere, disc, label, halo, picture
+
+    def _letter(self, scene, path: str, floor: np.ndarray, toward: np.ndarray, letter: str, visible: bool):
+        """A target's letter lying on the table in front of its disc and ring, upright from the default camera: a
+        white box and the glyph's mesh on it (:func:`letter_mesh`), under one frame; None for a name with no glyph,
+        which keeps viser's label."""
+        if letter not in GLYPHS:
+            return None
+        centre = floor + [0.0, 0.0, 0.002] + (self.tolerance + 0.014 + LETTER_HEIGHT / 2) * toward
+        yaw = np.arctan2(toward[0], -toward[1])  # the letter's up (its y axis) away from the camera
+        frame = scene.add_frame(f"{path}-letter", show_axes=False, position=tuple(centre),
+                                wxyz=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), visible=visible)
+        scene.add_box(f"{path}-letter/box", color=(255, 255, 255), dimensions=(LETTER_WIDTH, LETTER_HEIGHT, 0.002),
+                      cast_shadow=False)
+        vertices, faces = letter_mesh(letter)
+        scene.add_mesh_simple(f"{path}-letter/ink", vertices + [0.0, 0.0, 0.0012], faces, color=INK,
+                              cast_shadow=False, receive_shadow=False)
+        return frame
 
     def _shows(self, q: np.ndarray, chosen: str | None = None) -> tuple[str | None, bool, str | None]:
         """What the markers show with the arm at ``q``: the target the cup is at, the start's label, shown only once
@@ -360,12 +417,15 @@ class Scene:
     @staticmethod
     def _mark(tab: tuple, was: tuple, now: tuple) -> None:
         """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows` and :func:`_style`)."""
-        marks, start = tab
+        marks, start, letters = tab
         for name in {was[0], now[0], was[2], now[2]} & set(marks):
             style = _style(name, now)
             if style != _style(name, was):
                 sphere, disc, label, ring = marks[name]
                 sphere.color, disc.color, sphere.scale, label.text, ring.visible = style[0], *style
+                if letters.get(name) is not None:  # the letter's picture, unless the label reads "At C"
+                    label.visible = name == now[0]
+                    letters[name].visible = not label.visible
         if was[1] != now[1]:
             start.visible = now[1]
 
