@@ -96,7 +96,12 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                     assert page.evaluate("document.activeElement.id") == "no"
                 seen.append((width, view["kind"]))
                 if view["kind"] == "demonstration" and view["demo"] > 1 and view.get("practice"):
-                    # how the last practice demonstration went is shown, and moves none of the buttons
+                    # how the last practice demonstration went is shown, after a reload too, and moves none of the
+                    # buttons
+                    assert "Practice demonstration 1:" in page.inner_text("#practice-note")
+                    page.reload()  # a reload keeps it (the page's memory alone lost it)
+                    page.wait_for_function(f"() => document.body.dataset.step === {view['key']!r}")
+                    page.locator("#record").wait_for()
                     assert "Practice demonstration 1:" in page.inner_text("#practice-note")
                     note = page.locator("#practice-note").bounding_box()
                     assert note["y"] + note["height"] <= height, (width, height, view["key"], note)

@@ -13,7 +13,9 @@ const viewBox = document.getElementById("view-box");
 const viewFrame = document.getElementById("view");
 let current = null;
 let poller = null;
-let practiceNote = null;  // after a practice demonstration: how it went, shown on the next screen
+// after a practice demonstration: how it went, shown on the next screen (reloads of it too, so kept in the tab's
+// sessionStorage): {after: the demonstration's key, text, on: the key of the screen that shows it}
+const NOTE = "asq-practice-note";
 
 function setProgress(s) {
   if (s.title) {  // the study file's title, in the header and on the tab
@@ -378,7 +380,9 @@ const screens = {
     redo.addEventListener("click", () => act({ action: "redo" }));
     go.addEventListener("click", async () => {
       go.disabled = true;
-      if (s.practice && state.take.feedback) practiceNote = `Practice demonstration ${s.demo}: ${state.take.feedback}`;
+      if (s.practice && state.take.feedback) {
+        sessionStorage.setItem(NOTE, JSON.stringify({ after: s.key, text: `Practice demonstration ${s.demo}: ${state.take.feedback}` }));
+      }
       await submit({ take: state.take.id }, err, go);  // the server records the take it holds, by its id
       if (/another tab/.test(err.textContent)) otherTab(err);
     });
@@ -476,8 +480,10 @@ function ending(e, what) {
 
 function render(s) {
   clearInterval(poller);
-  const note = current && current.kind === "demonstration" && current.key !== s.key ? practiceNote : null;
-  practiceNote = null;
+  const kept = JSON.parse(sessionStorage.getItem(NOTE) || "null");
+  const note = kept && kept.after !== s.key && (!kept.on || kept.on === s.key) ? kept.text : null;
+  if (note) sessionStorage.setItem(NOTE, JSON.stringify({ ...kept, on: s.key }));
+  else if (kept && kept.after !== s.key) sessionStorage.removeItem(NOTE);  // shown, and the screen is left
   current = s;
   setProgress(s);
   const armScreens = ["target", "demonstration"].includes(s.kind) || (s.kind === "request" && (s.rollout || s.visual));
