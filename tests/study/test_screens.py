@@ -105,6 +105,9 @@ def test_every_screens_main_button_is_in_view_at_1280x800_and_1366x768(tmp_path)
                     assert "Practice demonstration 1:" in page.inner_text("#practice-note")
                     note = page.locator("#practice-note").bounding_box()
                     assert note["y"] + note["height"] <= height, (width, height, view["key"], note)
+                    if page.locator("#robot-says").count():  # nor does it push the robot's words out of the window
+                        said = page.locator("#robot-says").bounding_box()
+                        assert said["y"] + said["height"] <= height, (width, height, view["key"], said)
                     if SHOTS:
                         Path(SHOTS).mkdir(parents=True, exist_ok=True)
                         page.screenshot(path=str(Path(SHOTS) / f"practice-note-{width}.png"))
