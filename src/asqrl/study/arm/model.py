@@ -87,7 +87,8 @@ class ArmSession:
     playing: bool = False
     tab: str | None = None  # the browser tab that drives this arm (the page's own id for itself); None: any
     lock: threading.RLock = field(default_factory=threading.RLock)
-    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label, ring)}, start's label)
+    #: viser client id -> ({target: (sphere, disc, label, ring)}, the start's label, {target: its letter or None})
+    marks: dict = field(default_factory=dict)
     shown: tuple = (None, False, None)  # what the markers show: the target the cup is at, the start's label, the chosen
     chosen: str | None = None  # the target chosen for the demonstrations now (the view shows it)
     up: np.ndarray = field(default_factory=lambda: UP.copy())  # the cup's up axis last asked for (the rings' tilt)

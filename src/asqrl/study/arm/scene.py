@@ -135,9 +135,9 @@ class Scene:
         shown = self._shows(q, chosen)  # the markers drawn as they are now: the chosen target from the first frame
         marks, letters = {}, {}
         for name, xyz in sc.endpoints.targets.items():
-            *marks[name], letters[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
-                                                           *_style(name, shown))
-            marks[name] = tuple(marks[name])
+            *mark, letters[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
+                                                    *_style(name, shown))
+            marks[name] = tuple(mark)
         start = self._add_marker(scene, "/start", self._start_position(), GREEN, 1.0, "start", False, shown[1])[2]
         sign = (scene.add_icosphere("/beyond", radius=0.025, color=BEYOND, opacity=0.5, visible=False),
                 # larger than the other labels, so in an atlas of its own (viser rasterises each atlas's glyphs
@@ -364,10 +364,12 @@ class Scene:
     def _add_marker(self, scene, path: str, xyz: np.ndarray, color, scale: float, text: str, ring: bool,
                     labelled: bool = True) -> tuple:
         """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
-        the table under it (seen from any view, never hidden under the arm), a stem between them, a label on the
-        table in front of the disc (above the sphere, it would cover the objects' labels), and a ring around the
-        disc, shown while it is the chosen target; drawn as :func:`_style` says (colour, the sphere's scale, the
-        label's text and the ring)."""
+        the table under it (seen from any view, never hidden under the arm), a stem between them, its letter on the
+        table in front of the disc (above the sphere, it would cover the objects' labels: :meth:`_letter`, or a
+        label for a name with no glyph), a label there that reads "At C" while the cup is at it (in the letter's
+        place), and a ring around the disc, shown while it is the chosen target; drawn as :func:`_style` says
+        (colour, the sphere's scale, the label's text and the ring). Returns the sphere, disc, label, ring and the
+        letter (None where the label is the letter)."""
         floor = np.array([xyz[0], xyz[1], 0.002])
         sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
         sphere.scale = scale
