@@ -5,8 +5,8 @@ Checked from projected screen positions, in numpy: the default camera's pinhole 
 vertical field of view and the 3D view's size in pixels), and the gizmo as viser 1.1.1 draws it (drei's
 ``PivotControls``: an arrow along each axis, a square in each plane between two axes, from 1/7·1.7 − 0.1125 to
 1/7·1.7 + 0.1125 of the scale along both, and a quarter ring of radius 0.65 of the scale in each plane; lines
-3 px wide); a target's letter as viser lays a label out (a 12 px em times its font scale, anchored at its top
-centre, padded by a fifth of its line height)."""
+3 px wide); a target's letter as its white box lying on the table, and "At C" as viser lays a label out (a 12 px em
+times its font scale, anchored at its top centre, padded by a fifth of its line height)."""
 
 import numpy as np
 import pytest
@@ -15,13 +15,12 @@ pytest.importorskip("viser")
 
 from asqrl.study.arm.camera import CAMERA_FOV  # noqa: E402
 from asqrl.study.arm.drag import GIZMO_LIFT, _rotation  # noqa: E402
-from asqrl.study.arm.scene import GIZMO_SCALE  # noqa: E402
+from asqrl.study.arm.scene import AT_SCALE, GIZMO_SCALE, GLYPHS, LETTER_HEIGHT, LETTER_WIDTH  # noqa: E402
 
 #: the 3D view's size in pixels on the study page (the #view frame's box with the arm shown, measured in Chromium
 #: with the page's stylesheet) for the two screens the study is laid out for
 VIEWS = {"1280x800": (836, 660), "1366x768": (922, 628)}
 LINE_PX = 3.0  # the gizmo's line width (scene.py gives viser line_width=3)
-EM_PX = 12 * 1.3  # a target label's em: viser's 12 px at font_screen_scale 1.3
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +87,10 @@ _MARKERS: dict = {}
 
 
 def marker(view, screen: str, name: str, text: str) -> tuple[np.ndarray, np.ndarray]:
-    """The (n, 2) pixels (x, y) of target ``name``'s disc on the table and of its label showing ``text``."""
+    """The (n, 2) pixels (x, y) of target ``name``'s disc on the table and of its letter (``text`` its name) or
+    its label showing ``text`` ("At C")."""
+    from scipy.spatial import Delaunay
+
     key = (id(view), screen, name, text)
     if key in _MARKERS:
         return _MARKERS[key]
@@ -108,12 +110,23 @@ def marker(view, screen: str, name: str, text: str) -> tuple[np.ndarray, np.ndar
     disc = pixels[np.all(side(pixels) * np.sign(side(centre)) >= 0, axis=1)]
     back = view._view_axes()[0]
     toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])
-    top = project((floor + (view.tolerance + 0.005) * toward)[None])[0]  # the label's anchor: its top centre
-    line = 1.2 * EM_PX
-    box_w, box_h = 0.65 * EM_PX * len(text) + 0.2 * line, 1.2 * line
-    ys, xs = np.mgrid[int(top[1]):int(np.ceil(top[1] + box_h)) + 1,
-                      int(top[0] - box_w / 2):int(np.ceil(top[0] + box_w / 2)) + 1]
-    label = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    if text in GLYPHS:  # the letter's white box lying on the table (scene.py's _letter), its projected outline
+        centre = floor + [0.0, 0.0, 0.002] + (view.tolerance + 0.014 + LETTER_HEIGHT / 2) * toward
+        across = np.cross(toward, [0.0, 0.0, 1.0])
+        corners = project(centre + np.array([[sx * LETTER_WIDTH / 2, sy * LETTER_HEIGHT / 2] for sx, sy in
+                                             ((-1, -1), (1, -1), (1, 1), (-1, 1))]) @ np.stack([across, toward]))
+        low, high = np.floor(corners.min(axis=0)).astype(int), np.ceil(corners.max(axis=0)).astype(int)
+        ys, xs = np.mgrid[low[1]:high[1] + 1, low[0]:high[0] + 1]
+        grid = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        label = grid[Delaunay(corners).find_simplex(grid) >= 0]
+    else:  # viser's label, "At C": anchored at its top centre
+        em = 12 * AT_SCALE
+        top = project((floor + (view.tolerance + 0.005) * toward)[None])[0]
+        line = 1.2 * em
+        box_w, box_h = 0.65 * em * len(text) + 0.2 * line, 1.2 * line
+        ys, xs = np.mgrid[int(top[1]):int(np.ceil(top[1] + box_h)) + 1,
+                          int(top[0] - box_w / 2):int(np.ceil(top[0] + box_w / 2)) + 1]
+        label = np.stack([xs.ravel(), ys.ravel()], axis=1)
     _MARKERS[key] = disc, label
     return disc, label
 
@@ -162,3 +175,80 @@ def test_the_gizmo_as_it_was_covered_the_disc_at_the_target(view):
     for name, xyz in view.scene.endpoints.targets.items():
         disc, _ = covered(view, "1280x800", name, np.asarray(xyz, dtype=float), f"At {name}", scale=0.26, lift=0.0)
         assert disc > 0.5, (name, disc)
+
+
+# -- where the cup lands: its footprint on the table ------------------------------------------------------------
+#: the cup as the URDF draws it round the tool point, upright: a cylinder of radius 4 cm from 7 cm below the tool point
+#: to 3 cm above it; above it the hand (a 20 cm box), taken as a cylinder of its half-length's radius
+CUP, HAND = (0.04, -0.07, 0.03), (0.1, 0.043, 0.103)
+MISSES = ([0.045, 0.0, 0.0], [-0.045, 0.0, 0.0], [0.0, 0.045, 0.0], [0.0, -0.045, 0.0])  # the refused takes' 4-4.5 cm
+
+
+def hidden(view, screen: str, cup: np.ndarray):
+    """Whether (n, 2) pixels are hidden, with the cup at ``cup``, behind the cup and its hand (their projected
+    convex outlines) or under the gizmo (drawn over everything)."""
+    from scipy.spatial import Delaunay
+
+    width, height = VIEWS[screen]
+    project = projector(view, width, height)
+    turn = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+    rim = np.stack([np.cos(turn), np.sin(turn), np.zeros_like(turn)], axis=1)
+    solid = [cup + radius * rim + [0.0, 0.0, z] for radius, low, high in (CUP, HAND) for z in (low, high)]
+    outlines = [Delaunay(project(np.vstack(solid[k:k + 2]))) for k in (0, 2)]
+    rotation = _rotation(view._gizmo_wxyz(view.start_q, np.array([0.0, 0.0, 1.0])))
+    gizmo = drawn(project(cup + [0.0, 0.0, GIZMO_LIFT] + gizmo_points(GIZMO_SCALE) @ rotation.T), width, height)
+
+    def behind(pixels: np.ndarray) -> np.ndarray:
+        p = np.round(pixels).astype(int)
+        return (outlines[0].find_simplex(pixels) >= 0) | (outlines[1].find_simplex(pixels) >= 0) \
+            | gizmo[p[:, 1].clip(0, height - 1), p[:, 0].clip(0, width - 1)]
+    return behind
+
+
+def footprint(view, screen: str, cup: np.ndarray) -> np.ndarray:
+    """The (n, 2) pixels of the cup's footprint ring as the scene draws it (its segments' ends), the cup at ``cup``."""
+    from asqrl.study.arm.scene import _footprint
+
+    centre = _footprint((cup[0], cup[1], view.scene.table_top + 0.005))
+    return projector(view, *VIEWS[screen])(view._footprint_ring()[:, 0] + centre)
+
+
+def sides(pixels: np.ndarray) -> np.ndarray:
+    """The leftmost, rightmost and nearest (lowest on the screen) of (n, 2) pixels: where an outline's width and
+    place are read."""
+    return pixels[[np.argmin(pixels[:, 0]), np.argmax(pixels[:, 0]), np.argmax(pixels[:, 1])]]
+
+
+@pytest.mark.parametrize("screen", list(VIEWS))
+def test_where_the_cup_lands_shows_beside_the_cup_and_a_miss_shows_off_centre(view, screen):
+    """With the plumb line on the target's disc the cup still ended 4.1-4.5 cm off: from the default camera the cup
+    hides the line's lower part and the shadow. Its footprint ring shows its sides, its near side and most of itself
+    beside the cup, at each target and 4.5 cm off it; at the target it lies round the target's disc, clear of it, and
+    4.5 cm off, its sides and near side seen are at least 8 px off where they were, beside the disc."""
+    from scipy.spatial import Delaunay
+
+    for name, xyz in view.scene.endpoints.targets.items():
+        disc = marker(view, screen, name, name)[0]
+        at = sides(footprint(view, screen, np.asarray(xyz, dtype=float)))
+        for offset in [[0.0, 0.0, 0.0], *MISSES]:
+            cup = np.asarray(xyz, dtype=float) + offset
+            ring, behind = footprint(view, screen, cup), hidden(view, screen, cup)
+            assert not behind(sides(ring)).any(), (name, offset)
+            assert behind(ring).mean() <= 0.5, (name, offset, behind(ring).mean())
+            if not np.any(offset):  # round the disc: every pixel of the disc inside the ring, none under it
+                assert (Delaunay(ring).find_simplex(disc) >= 0).all() and not (Delaunay(disc).find_simplex(ring) >= 0).any()
+            else:
+                assert np.linalg.norm(sides(ring) - at, axis=1).min() >= 8, (name, offset)
+
+
+def test_the_shadow_as_it_was_hid_its_sides_behind_the_cup(view):
+    """The check can fail: the cup's shadow (3 cm across) showed neither its left nor its right side at any target."""
+    from asqrl.study.arm.scene import SHADOW_RADIUS
+
+    turn = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
+    for name, xyz in view.scene.endpoints.targets.items():
+        cup = np.asarray(xyz, dtype=float)
+        rim = np.stack([cup[0] + SHADOW_RADIUS * np.cos(turn), cup[1] + SHADOW_RADIUS * np.sin(turn),
+                        np.full_like(turn, view.scene.table_top + 0.006)], axis=1)
+        seen = sides(projector(view, *VIEWS["1280x800"])(rim))[:2]
+        assert hidden(view, "1280x800", cup)(seen).all(), name

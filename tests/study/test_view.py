@@ -193,7 +193,7 @@ def test_a_first_timer_takes_the_cup_to_a_target_with_one_drag_and_the_scene_say
     tool = view._tool(view.session(participant).q)
     assert gap == pytest.approx(np.linalg.norm(tool - goal)) and gap < TARGET_TOLERANCE
     assert view.at_target(participant) == name
-    marks, start = next(iter(view.session(participant).marks.values()))
+    marks, start, _ = next(iter(view.session(participant).marks.values()))
     sphere, disc, label, ring = marks[name]
     assert label.text == f"At {name}" and sphere.scale == 1.6
     assert start.visible  # the start's label, hidden under the gizmo at first, shows where the cup came from
@@ -353,8 +353,8 @@ def test_the_cups_handles_hide_where_there_is_nothing_to_drag(arm_view):
 
 
 class Built(Drawn):
-    """:class:`Drawn` for building a whole tab's scene: handles keep what they were added with (visible too), and
-    the gizmo takes a drag callback."""
+    """:class:`Drawn` for building a whole tab's scene: handles keep what they were added with (visible too), can be
+    removed, and the gizmo takes a drag callback."""
 
     def __getattr__(self, method):
         if not method.startswith("add_"):
@@ -363,6 +363,7 @@ class Built(Drawn):
         def add(name, *args, **kwargs):
             handle = SimpleNamespace(kind=method[4:], args=args, **{"visible": True, **kwargs},
                                      on_update=lambda callback: None)
+            handle.remove = lambda: self.nodes.pop(name, None)
             self.nodes[name] = handle
             return handle
         return add
@@ -409,7 +410,9 @@ def test_the_chosen_target_is_gold_and_ringed_from_a_tabs_first_frame(arm_view, 
 def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_and_follow_it(arm_view, monkeypatch):
     """The gizmo floats GIZMO_LIFT above the cup: aimed at a target's disc by the gizmo alone, the cup landed 10 cm
     short. A line from the gizmo's centre down through the cup to the table, and the cup's shadow on the table,
-    show where the cup is, after a drag too; the line hides with the handles."""
+    show where the cup is, after a drag too; the line hides with the handles. From the default camera the cup hides
+    the line's lower part and most of the shadow (4 cm misses with the line on the disc): a ring on the table round
+    the point under the cup follows it too (test_target_seen checks what the camera sees of it)."""
     from asqrl.study.arm.drag import GIZMO_LIFT, Turn
 
     participant = 995
@@ -423,6 +426,9 @@ def test_a_plumb_line_and_a_shadow_show_where_the_cup_is_under_its_raised_gizmo_
         assert np.allclose(plumb.points, [[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]])
         assert np.allclose(shadow.position[:2], cup[:2]) and top < shadow.position[2] < top + 0.01
         assert shadow.radius < arm_view.tolerance  # inside a target's disc when the cup is at the target
+        ring = nodes["/cup-footprint"]  # round the point under the cup, on the table, twice a target's disc
+        assert np.allclose(ring.position[:2], cup[:2]) and top < ring.position[2] < top + 0.01
+        assert np.allclose(np.linalg.norm(ring.points[..., :2], axis=-1), 2 * arm_view.tolerance)
 
     try:
         arm_view._build(participant, client)
@@ -483,4 +489,108 @@ def test_the_rollout_holds_its_end_and_leaves_its_path_drawn_until_the_next_scre
     finally:
         session.clients.clear()
         session.drawn.clear()
+        session.q = arm_view.start_q.copy()
+
+
+def test_the_participants_own_path_is_drawn_as_they_record_and_stays_after_stop_until_redo(arm_view, monkeypatch):
+    """After Stop only the robot's rollout path was drawn, so a participant could not check which side of the
+    laptop their take went. Their cup's path is drawn as they record, stays after Stop (in a tab opened again
+    too), and goes with Redo and with the next take."""
+    from asqrl.study.arm.drag import Turn
+    from asqrl.study.arm.recording import TRAIL_STEP
+
+    participant = 993
+    session = arm_view.session(participant)
+    client = the_only_tab(arm_view, monkeypatch, 9931)
+    nodes = client.scene.nodes
+    try:
+        arm_view._build(participant, client)
+        gizmo = nodes["/cup"]
+        start, goal = arm_view._start_position(), np.asarray(arm_view.scene.endpoints.targets["C"], dtype=float)
+        laptop = np.asarray(arm_view.scene.objects["laptop"].position, dtype=float)
+        middle = (start + goal) / 2
+        side = laptop[:2] + 1.6 * (middle[:2] - laptop[:2])  # a detour on the far side of the middle from the laptop
+
+        def drag(points):
+            for k, point in enumerate(points):
+                arm_view._drag_turn(Turn(session, gizmo, point, np.asarray(gizmo.wxyz, dtype=float),
+                                         began=k == 0, ended=k == len(points) - 1))
+
+        arm_view.record(participant, "start")
+        assert "/take/path" not in nodes  # nothing drawn before the cup has moved
+        way = np.vstack([np.linspace(start, [*side, start[2]], 15), np.linspace([*side, start[2]], goal, 15)[1:]])
+        drag(way[:15])
+        during = np.asarray(nodes["/take/path"].args[0] if not hasattr(nodes["/take/path"], "points")
+                            else nodes["/take/path"].points)
+        drag(way[15:])
+        arm_view.record(participant, "stop")
+        path = nodes["/take/path"]
+        segments = np.asarray(getattr(path, "points", path.args[0]))
+        assert len(segments) > len(during) >= 3  # drawn as the take went, and grown to its end
+        assert np.allclose(segments[1:, 0], segments[:-1, 1])  # one line
+        assert np.allclose(segments[0, 0], arm_view._tool(arm_view.start_q))
+        assert np.allclose(segments[-1, 1], arm_view._tool(session.q))  # ends where the cup is at Stop
+        assert np.all(np.linalg.norm(segments[:-1, 1] - segments[:-1, 0], axis=1) >= TRAIL_STEP - 1e-9)
+        # the detour shows: the path passes the side it went round, not the straight line
+        reach = np.linalg.norm(segments[:, 1, :2] - laptop[:2], axis=1).max()
+        assert reach > np.linalg.norm(middle[:2] - laptop[:2]) + 0.05
+        assert np.all(np.asarray(path.colors if hasattr(path, "colors") else path.args[1]) < 60)  # dark
+        again = the_only_tab(arm_view, monkeypatch, 9932)  # the page reloaded: the new tab shows the held take's path
+        arm_view._build(participant, again)
+        assert np.allclose(again.scene.nodes["/take/path"].args[0], segments)
+        monkeypatch.setattr(arm_view.server, "get_clients", lambda: {client.client_id: client,
+                                                                     again.client_id: again})
+        arm_view.record(participant, "redo")
+        assert "/take/path" not in nodes and "/take/path" not in again.scene.nodes
+        arm_view.record(participant, "start")
+        drag(way[:10])
+        arm_view.record(participant, "stop")
+        assert "/take/path" in nodes
+        arm_view.record(participant, "start", discard=True)  # the next take: the last one's path goes
+        assert "/take/path" not in nodes
+        arm_view.record(participant, "stop")
+    finally:
+        arm_view.record(participant, "redo")
+        for held in (session.clients, session.marks, session.signs, session.trails):
+            held.clear()
+        session.q = arm_view.start_q.copy()
+
+
+def test_the_targets_letters_are_meshes_drawn_with_the_scene_not_labels_waiting_for_an_atlas(arm_view, monkeypatch):
+    """viser rasterises a label's glyphs a few per frame and draws a group of labels only once all are in: under
+    swiftshader the letters came 4-8 s after the scene. Each letter is a mesh of its glyph on a white box; "At C"
+    stays a label, in an atlas bucket apart from the objects' labels, so its glyphs never hold those back."""
+    from asqrl.study.arm.scene import AT_SCALE, GLYPHS, LETTER_HEIGHT, letter_mesh
+
+    cell = LETTER_HEIGHT / 9
+    for letter, rows in GLYPHS.items():  # the mesh's squares are the glyph's inked cells
+        vertices, faces = letter_mesh(letter)
+        centres = vertices[faces].mean(axis=1)[:, :2]
+        col, row = np.floor(centres[:, 0] / cell + 2.5).astype(int), np.floor(3.5 - centres[:, 1] / cell).astype(int)
+        drawn = np.zeros((7, 5), dtype=bool)
+        drawn[row, col] = True
+        assert np.array_equal(drawn, [[c == "#" for c in r] for r in rows]), letter
+        assert np.all(np.cross(*(vertices[faces[:, 1:]] - vertices[faces[:, :1]]).transpose(1, 0, 2))[:, 2] > 0)
+    participant = 992
+    session = arm_view.session(participant)
+    client = the_only_tab(arm_view, monkeypatch, 9921)
+    nodes = client.scene.nodes
+    targets = arm_view.scene.endpoints.targets
+    try:
+        arm_view._build(participant, client)
+        for name in targets:
+            assert nodes[f"/targets/{name}-letter"].visible and f"/targets/{name}-letter/ink" in nodes
+            assert not nodes[f"/targets/{name}-label"].visible
+            assert nodes[f"/targets/{name}-label"].font_screen_scale == AT_SCALE
+        objects = [n for n in nodes.values() if n.kind == "label" and n.visible]
+        assert objects and all(2 ** np.ceil(np.log2(12 * n.font_screen_scale)) < 2 ** np.ceil(np.log2(12 * AT_SCALE))
+                               for n in objects)  # another bucket
+        arm_view.move(participant, targets["E"])  # at E: the label says so, the letter's mesh gives way to it
+        assert nodes["/targets/E-label"].visible and nodes["/targets/E-label"].text == "At E"
+        assert not nodes["/targets/E-letter"].visible
+        arm_view.move(participant, arm_view._start_position())
+        assert nodes["/targets/E-letter"].visible and not nodes["/targets/E-label"].visible
+    finally:
+        for held in (session.clients, session.marks, session.signs):
+            held.clear()
         session.q = arm_view.start_q.copy()

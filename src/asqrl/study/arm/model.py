@@ -87,15 +87,19 @@ class ArmSession:
     playing: bool = False
     tab: str | None = None  # the browser tab that drives this arm (the page's own id for itself); None: any
     lock: threading.RLock = field(default_factory=threading.RLock)
-    marks: dict = field(default_factory=dict)  # viser client id -> ({target: (sphere, disc, label, ring)}, start's label)
+    #: viser client id -> ({target: (sphere, disc, label, ring)}, the start's label, {target: its letter or None})
+    marks: dict = field(default_factory=dict)
     shown: tuple = (None, False, None)  # what the markers show: the target the cup is at, the start's label, the chosen
     chosen: str | None = None  # the target chosen for the demonstrations now (the view shows it)
     up: np.ndarray = field(default_factory=lambda: UP.copy())  # the cup's up axis last asked for (the rings' tilt)
     missed: np.ndarray | None = None  # the point the IK's fallback last failed to reach (not tried again at once)
     beyond: bool = False  # the sign shows that the cup cannot follow the handle
-    signs: dict = field(default_factory=dict)  # viser client id -> (ball, label, plumb line, shadow)
+    signs: dict = field(default_factory=dict)  # viser client id -> (ball, label, plumb line, shadow, footprint)
     visual: dict | None = None  # the explanation the scene shows (the view's "visual"), if any
     drawn: dict = field(default_factory=dict)  # viser client id -> the explanation's scene handles there
     showing: str | None = None  # the path of the counterfactual pair being shown: "matters", "ignored" or None
     grab: bool = True  # the cup's handles are shown (the screen has something to drag)
     dragging: bool = False  # between a drag's first start and its end (each logged once)
+    #: the cup's path in the take being recorded or held (points :data:`~asqrl.study.arm.recording.TRAIL_STEP` apart)
+    trail: list = field(default_factory=list)
+    trails: dict = field(default_factory=dict)  # viser client id -> the take's path drawn there

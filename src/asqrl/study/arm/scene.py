@@ -23,6 +23,48 @@ TRACE_WIDTH = 0.008  # metres: the trace's thickness; its waypoints are dots twi
 #: the cup's shadow on the table (smaller than a target's disc, so that the shadow inside the disc reads "there")
 PLUMB, SHADOW = (70, 70, 80), (40, 40, 50)
 SHADOW_RADIUS = 0.015  # metres
+#: the cup's footprint: a ring on the table round the point under the cup, twice as wide as a target's disc, so that
+#: a target's disc lies wholly inside it exactly when the cup is over the disc's centre within the target tolerance.
+#: From the default camera the cup (8 cm across) hides the plumb line's lower part and most of the shadow, and with
+#: the plumb line on the disc the cup still landed 4 cm short of or past the target; the ring's sides show either side
+#: of the cup
+FOOTPRINT, FOOTPRINT_WIDTH = (20, 20, 25), 0.005
+
+
+#: the targets' letters drawn as meshes (5 by 7 glyphs, one square a cell) on a white box, not as viser's labels:
+#: viser 1.1.1 rasterises a label's glyphs into an atlas a few per frame and draws a group of labels only once all of
+#: them are in, so under software rendering (Chromium with swiftshader) the letters came seconds after the scene; a
+#: mesh comes with the scene (a picture would need ``blob:`` images, which the 3D view's page does not allow)
+GLYPHS = {
+    "A": (" ### ", "#   #", "#   #", "#####", "#   #", "#   #", "#   #"),
+    "B": ("#### ", "#   #", "#   #", "#### ", "#   #", "#   #", "#### "),
+    "C": (" ### ", "#   #", "#    ", "#    ", "#    ", "#   #", " ### "),
+    "D": ("#### ", "#   #", "#   #", "#   #", "#   #", "#   #", "#### "),
+    "E": ("#####", "#    ", "#    ", "#### ", "#    ", "#    ", "#####"),
+    "F": ("#####", "#    ", "#    ", "#### ", "#    ", "#    ", "#    "),
+    "G": (" ### ", "#   #", "#    ", "# ###", "#   #", "#   #", " ####"),
+    "H": ("#   #", "#   #", "#   #", "#####", "#   #", "#   #", "#   #"),
+}
+LETTER_HEIGHT = 0.045  # metres: a letter's white box on the table (9 glyph cells: the glyph's 7 and a margin)
+LETTER_WIDTH = LETTER_HEIGHT * 7 / 9
+INK = (25, 30, 40)
+#: viser's labels for "At C", the target the cup is at, in an atlas bucket of their own (12 px times this rounds up
+#: to 32 px, the objects' labels at 1.3 to 16 px): their glyphs never hold back the objects' labels
+AT_SCALE = 1.4
+
+
+def letter_mesh(letter: str) -> tuple[np.ndarray, np.ndarray]:
+    """A target's letter as a flat mesh, (n, 3) vertices and (m, 3) faces, in its box's frame (x right, y up, centred
+    on the box, z up out of the table): a square for each inked cell of its glyph."""
+    cell = LETTER_HEIGHT / 9
+    rows, cols = np.nonzero(np.array([[c == "#" for c in row] for row in GLYPHS[letter]]))
+    left, top = (cols - 2.5) * cell, (3.5 - rows) * cell
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, -1.0], [0.0, -1.0]]) * cell
+    xy = np.stack([left, top], axis=1)[:, None, :] + corners[None]
+    vertices = np.column_stack([xy.reshape(-1, 2), np.zeros(4 * len(rows))])
+    first = 4 * np.arange(len(rows))[:, None]
+    faces = np.vstack([first + [0, 2, 1], first + [0, 3, 2]])  # counter-clockwise seen from above
+    return vertices, faces
 
 
 def trace_colours(values, low: float | None = None, high: float | None = None) -> np.ndarray:
@@ -72,9 +114,12 @@ class Scene:
         is at it), and at the end of every drag it goes back above the cup, wherever the arm could take the cup.
         Under the gizmo a plumb line runs down through the cup to the table, and the cup's shadow on the table
         follows the cup (:meth:`_plumb`): the gizmo floats above the cup, and what lands on a target is the cup.
+        From the default camera the cup hides the line's lower part and most of the shadow, so a ring twice as wide
+        as a target's disc lies on the table round the point under the cup (its footprint): the cup is over a
+        target's place on the table when the target's disc lies inside the ring.
         The targets' markers are drawn as they are now (the chosen one gold from the first frame), and a sign,
         hidden until the cup cannot follow the handle (:meth:`_sign`). The tab's signs (``session.signs``) are the
-        sign's ball and label, the plumb line and the shadow.
+        sign's ball and label, the plumb line, the shadow and the footprint.
         """
         session = self.session(participant)
         client.gui.configure_theme(control_layout="floating", control_width="small", show_logo=False,
@@ -88,10 +133,11 @@ class Scene:
         with session.lock:
             q, up, chosen = session.q.copy(), session.up.copy(), session.chosen
         shown = self._shows(q, chosen)  # the markers drawn as they are now: the chosen target from the first frame
-        marks = {}
+        marks, letters = {}, {}
         for name, xyz in sc.endpoints.targets.items():
-            marks[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
-                                           *_style(name, shown))
+            *mark, letters[name] = self._add_marker(scene, f"/targets/{name}", np.asarray(xyz, dtype=float),
+                                                    *_style(name, shown))
+            marks[name] = tuple(mark)
         start = self._add_marker(scene, "/start", self._start_position(), GREEN, 1.0, "start", False, shown[1])[2]
         sign = (scene.add_icosphere("/beyond", radius=0.025, color=BEYOND, opacity=0.5, visible=False),
                 # larger than the other labels, so in an atlas of its own (viser rasterises each atlas's glyphs
@@ -105,10 +151,14 @@ class Scene:
                                              position=self._handle(q), wxyz=tuple(self._gizmo_wxyz(q, up)),
                                              visible=grab)
         plumb, shadow = self._plumb(q)
+        ring = self._footprint_ring()
         sign += (scene.add_line_segments("/cup-plumb", points=plumb, colors=np.full(plumb.shape, PLUMB, dtype=np.uint8),
                                          thickness=0.003, visible=grab),
                  scene.add_cylinder("/cup-shadow", radius=SHADOW_RADIUS, height=0.002, color=SHADOW, opacity=0.6,
-                                    position=shadow))
+                                    position=shadow),
+                 scene.add_line_segments("/cup-footprint", points=ring,
+                                         colors=np.full(ring.shape, FOOTPRINT, dtype=np.uint8),
+                                         thickness=FOOTPRINT_WIDTH, position=_footprint(shadow)))
 
         async def dragged(event, s=session) -> None:  # async: viser awaits it on its loop, no thread of its pool
             self._dragged(s, event.target, event.phase)
@@ -116,16 +166,18 @@ class Scene:
         gizmo.on_update(dragged)
         with session.lock:
             session.clients[client.client_id] = (client, frames, gizmo)
-            session.marks[client.client_id] = (marks, start)
+            session.marks[client.client_id] = (marks, start, letters)
             session.signs[client.client_id] = sign
-            self._mark((marks, start), shown, self._shows(session.q, session.chosen))
+            self._mark((marks, start, letters), shown, self._shows(session.q, session.chosen))
             self._draw_explanation(client, session)
+            self._draw_trail(client, session)  # a take recorded or held: its path, in a tab opened (again) now
         if client.client_id not in self.server.get_clients():  # the tab closed while its scene was built
             with session.lock:
                 session.clients.pop(client.client_id, None)
                 session.marks.pop(client.client_id, None)
                 session.signs.pop(client.client_id, None)
                 session.drawn.pop(client.client_id, None)
+                session.trails.pop(client.client_id, None)
 
     def _plumb(self, q: np.ndarray) -> tuple[np.ndarray, tuple[float, float, float]]:
         """Where the cup is with the arm at ``q``, drawn under its gizmo (which floats :data:`GIZMO_LIFT` above it):
@@ -136,6 +188,11 @@ class Scene:
         return (np.array([[cup + [0.0, 0.0, GIZMO_LIFT], [cup[0], cup[1], top]]]),
                 (float(cup[0]), float(cup[1]), top + 0.005))  # over the targets' discs (0.004 m thick)
 
+    def _footprint_ring(self) -> np.ndarray:
+        """The cup's footprint ring (n, 2, 3) round its own origin, twice the target tolerance's radius."""
+        angle = np.linspace(0.0, 2 * np.pi, 65)
+        return path_segments(2 * self.tolerance * np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1))
+
     def _show(self, session: ArmSession, q: np.ndarray, move_gizmo: bool = False) -> None:
         poses = self.model.poses(q) if session.clients else []
         plumb, shadow = self._plumb(q) if session.clients else (None, None)
@@ -145,8 +202,8 @@ class Scene:
                 if move_gizmo:
                     gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
                 signs = session.signs.get(key)
-                if signs is not None:  # the plumb line and the shadow follow the cup
-                    signs[2].points, signs[3].position = plumb, shadow
+                if signs is not None:  # the plumb line, the shadow and the footprint follow the cup
+                    signs[2].points, signs[3].position, signs[4].position = plumb, shadow, _footprint(shadow)
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
             session.missed = None
@@ -307,10 +364,12 @@ class Scene:
     def _add_marker(self, scene, path: str, xyz: np.ndarray, color, scale: float, text: str, ring: bool,
                     labelled: bool = True) -> tuple:
         """A place the cup goes: a sphere where the cup's tool point would be, a disc of the target's tolerance on
-        the table under it (seen from any view, never hidden under the arm), a stem between them, a label on the
-        table in front of the disc (above the sphere, it would cover the objects' labels), and a ring around the
-        disc, shown while it is the chosen target; drawn as :func:`_style` says (colour, the sphere's scale, the
-        label's text and the ring)."""
+        the table under it (seen from any view, never hidden under the arm), a stem between them, its letter on the
+        table in front of the disc (above the sphere, it would cover the objects' labels: :meth:`_letter`, or a
+        label for a name with no glyph), a label there that reads "At C" while the cup is at it (in the letter's
+        place), and a ring around the disc, shown while it is the chosen target; drawn as :func:`_style` says
+        (colour, the sphere's scale, the label's text and the ring). Returns the sphere, disc, label, ring and the
+        letter (None where the label is the letter)."""
         floor = np.array([xyz[0], xyz[1], 0.002])
         sphere = scene.add_icosphere(path, radius=0.014, color=color, position=tuple(xyz))
         sphere.scale = scale
@@ -326,9 +385,29 @@ class Scene:
                                        visible=ring)
         back = self._view_axes()[0]
         toward = back * [1.0, 1.0, 0.0] / np.linalg.norm(back[:2])  # in the default view, the label hangs below
+        letter = text.removeprefix("At ")
+        picture = self._letter(scene, path, floor, toward, letter, text == letter) if labelled else None
         label = scene.add_label(f"{path}-label", text, position=tuple(floor + (self.tolerance + 0.005) * toward),
-                                font_screen_scale=1.3, anchor="top-center", visible=labelled)
-        return sphere, disc, label, halo
+                                font_screen_scale=1.3 if picture is None else AT_SCALE, anchor="top-center",
+                                visible=labelled and (picture is None or text != letter))
+        return sphere, disc, label, halo, picture
+
+    def _letter(self, scene, path: str, floor: np.ndarray, toward: np.ndarray, letter: str, visible: bool):
+        """A target's letter lying on the table in front of its disc and ring, upright from the default camera: a
+        white box and the glyph's mesh on it (:func:`letter_mesh`), under one frame; None for a name with no glyph,
+        which keeps viser's label."""
+        if letter not in GLYPHS:
+            return None
+        centre = floor + [0.0, 0.0, 0.002] + (self.tolerance + 0.014 + LETTER_HEIGHT / 2) * toward
+        yaw = np.arctan2(toward[0], -toward[1])  # the letter's up (its y axis) away from the camera
+        frame = scene.add_frame(f"{path}-letter", show_axes=False, position=tuple(centre),
+                                wxyz=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), visible=visible)
+        scene.add_box(f"{path}-letter/box", color=(255, 255, 255), dimensions=(LETTER_WIDTH, LETTER_HEIGHT, 0.002),
+                      cast_shadow=False)
+        vertices, faces = letter_mesh(letter)
+        scene.add_mesh_simple(f"{path}-letter/ink", vertices + [0.0, 0.0, 0.0012], faces, color=INK,
+                              cast_shadow=False, receive_shadow=False)
+        return frame
 
     def _shows(self, q: np.ndarray, chosen: str | None = None) -> tuple[str | None, bool, str | None]:
         """What the markers show with the arm at ``q``: the target the cup is at, the start's label, shown only once
@@ -340,14 +419,22 @@ class Scene:
     @staticmethod
     def _mark(tab: tuple, was: tuple, now: tuple) -> None:
         """Change one tab's markers from showing ``was`` to ``now`` (see :meth:`_shows` and :func:`_style`)."""
-        marks, start = tab
+        marks, start, letters = tab
         for name in {was[0], now[0], was[2], now[2]} & set(marks):
             style = _style(name, now)
             if style != _style(name, was):
                 sphere, disc, label, ring = marks[name]
                 sphere.color, disc.color, sphere.scale, label.text, ring.visible = style[0], *style
+                if letters.get(name) is not None:  # the letter's picture, unless the label reads "At C"
+                    label.visible = name == now[0]
+                    letters[name].visible = not label.visible
         if was[1] != now[1]:
             start.visible = now[1]
+
+
+def _footprint(shadow: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Where the cup's footprint ring sits: round the shadow, just over it and over a chosen target's ring."""
+    return shadow[0], shadow[1], shadow[2] + 0.003
 
 
 def _style(name: str, shows: tuple) -> tuple:
