@@ -556,6 +556,37 @@ def test_the_participants_own_path_is_drawn_as_they_record_and_stays_after_stop_
         session.q = arm_view.start_q.copy()
 
 
+def test_the_drawn_path_keeps_at_most_so_many_points_however_long_the_cup_is_shaken(arm_view, monkeypatch):
+    """Each move of 1 cm adds a point and sends the whole path again: a cup shaken back and forth for a whole take
+    would make that thousands of points an update. Past :data:`TRAIL_POINTS` the path is thinned, its ends kept."""
+    from asqrl.study.arm.drag import Turn
+    from asqrl.study.arm.recording import TRAIL_POINTS
+
+    participant = 994
+    session = arm_view.session(participant)
+    client = the_only_tab(arm_view, monkeypatch, 9941)
+    try:
+        arm_view._build(participant, client)
+        gizmo = client.scene.nodes["/cup"]
+        start = arm_view._start_position()
+        arm_view.record(participant, "start")
+        for k in range(2 * TRAIL_POINTS + 50):  # 2 cm either way, each move a new point
+            point = start + [0.0, 0.02 if k % 2 else -0.02, 0.0]
+            arm_view._drag_turn(Turn(session, gizmo, point, np.asarray(gizmo.wxyz, dtype=float), began=k == 0,
+                                     ended=False))
+        assert TRAIL_POINTS // 2 <= len(session.trail) <= TRAIL_POINTS
+        assert np.allclose(session.trail[0], arm_view._tool(arm_view.start_q))
+        assert np.allclose(session.trail[-1], arm_view._tool(session.q))
+        drawn = client.scene.nodes["/take/path"]
+        assert len(np.asarray(getattr(drawn, "points", drawn.args[0]))) <= TRAIL_POINTS
+    finally:
+        arm_view.record(participant, "stop")
+        arm_view.record(participant, "redo")
+        for held in (session.clients, session.marks, session.signs, session.trails):
+            held.clear()
+        session.q = arm_view.start_q.copy()
+
+
 def test_the_targets_letters_are_meshes_drawn_with_the_scene_not_labels_waiting_for_an_atlas(arm_view, monkeypatch):
     """viser rasterises a label's glyphs a few per frame and draws a group of labels only once all are in: under
     swiftshader the letters came 4-8 s after the scene. Each letter is a mesh of its glyph on a white box; "At C"

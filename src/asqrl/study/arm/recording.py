@@ -18,6 +18,9 @@ SAMPLE_RATE = 30.0
 #: metres: the take's path drawn in the scene gets a point each time the cup has moved this far from the last one
 #: (a 120 s take at 30 Hz would be 3600 points, each update sent whole; a path round the table is about 300)
 TRAIL_STEP = 0.01
+#: the most points the drawn path keeps: past it every other point is dropped (the path's shape stays, at half its
+#: detail), so a cup shaken back and forth for a whole take cannot make each update of it megabytes
+TRAIL_POINTS = 600
 TRAIL = (25, 25, 30)  # the participant's own path: near black, unlike the robot's dark blue rollout
 TRAIL_WIDTH = 0.006  # metres: thinner than the rollout's (0.008), which it may run beside
 
@@ -95,6 +98,8 @@ class Recording:
             return
         if not np.array_equal(cup, session.trail[-1]):
             session.trail.append(cup)
+            if len(session.trail) > TRAIL_POINTS:
+                session.trail = session.trail[-1::-2][::-1]  # every other point, the latest kept
         for client, _, _ in list(session.clients.values()):
             self._draw_trail(client, session)
 
