@@ -438,11 +438,12 @@ def recruiting(**settings) -> str:
 
 def test_joining_is_rate_limited_per_address_and_per_study(tmp_path, arm):
     """3 a minute per address, 5 for the study: the fourth new participant from one address is a 429 with
-    Retry-After (nothing stored) while another address joins; resuming is not counted; the sixth new participant
-    of the study is refused from any address."""
+    Retry-After (nothing stored) while another address joins; resuming is not counted; the study's last join
+    (its reserve) is kept for an address's first; the sixth new participant of the study is refused from any
+    address."""
     app, store = make_app(tmp_path, arm, recruiting(joins_per_minute_per_address=3, joins_per_minute=5))
     try:
-        one, two, three = (TestClient(app, client=(f"198.51.100.{i}", 5000)) for i in (1, 2, 3))
+        one, two, three, four = (TestClient(app, client=(f"198.51.100.{i}", 5000)) for i in (1, 2, 3, 4))
         ids = iter(f"{i:024x}" for i in range(100))
         first = one.post(f"/api/join?PROLIFIC_PID={next(ids)}").json()
         for _ in range(2):
@@ -452,12 +453,29 @@ def test_joining_is_rate_limited_per_address_and_per_study(tmp_path, arm):
         assert "try again in" in over.json()["detail"] and len(store.participants()) == 3
         resumed = one.post(f"/api/join?PROLIFIC_PID={first['external_id']}", headers={"X-Token": first["token"]})
         assert resumed.status_code == 200 and resumed.json()["resumed"]  # the same browser again: not a join
-        for _ in range(2):
-            assert two.post(f"/api/join?PROLIFIC_PID={next(ids)}").status_code == 200
-        assert three.post(f"/api/join?PROLIFIC_PID={next(ids)}").status_code == 429  # the study's 5 are used
+        assert two.post(f"/api/join?PROLIFIC_PID={next(ids)}").status_code == 200
+        kept = two.post(f"/api/join?PROLIFIC_PID={next(ids)}")  # the study's last join: for a first one only
+        assert kept.status_code == 429 and int(kept.headers["Retry-After"]) >= 1
+        assert three.post(f"/api/join?PROLIFIC_PID={next(ids)}").status_code == 200
+        assert four.post(f"/api/join?PROLIFIC_PID={next(ids)}").status_code == 429  # the study's 5 are used
         assert len(store.participants()) == 5
     finally:
         store.close()
+
+
+def test_addresses_joining_as_fast_as_they_may_leave_a_reserve_for_people_arriving():
+    """Forty addresses, each taking joins as fast as its own bucket allows, took every join of the study's (the
+    fourth attack trial: none of twelve people arriving meanwhile got in). They now take only what is above the
+    reserve, and people arriving from addresses of their own join."""
+    from asqrl.study.recruitment import RESERVE, JoinRate
+
+    rate = JoinRate(per_address=10, overall=300)
+    taken = sum(rate.take(f"bot-{k}") == 0.0 for _ in range(10) for k in range(40))
+    assert taken == 300 - int(RESERVE * 300)  # 200 of 400 asked: a first join each, then down to the reserve
+    waits = [rate.take(f"bot-{k}") for k in range(40)]
+    assert all(w > 0 for w in waits)
+    arrived = [rate.take(f"person-{k}") for k in range(12)]
+    assert arrived == [0.0] * 12
 
 
 def test_joining_checks_the_ids_format_and_the_settings_are_checked(tmp_path, arm):

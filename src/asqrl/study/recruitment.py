@@ -56,11 +56,19 @@ ADMIN = {401: {"model": Problem, "description": "unknown or missing admin token 
 NOT_CONFIGURED = {404: {"model": Problem, "description": "the study file has no [recruitment] section"}}
 
 
+#: the share of the study's bucket kept for addresses with a full bucket of their own (none of their joins taken
+#: in the last minute or so): whoever polls fastest wins a first-come bucket, and 40 addresses joining as fast as
+#: their own buckets allowed took every join of the study's for as long as they went on (the fourth attack trial:
+#: 0 of 12 people arriving meanwhile got in); now they take only what is above the reserve
+RESERVE = 1 / 3
+
+
 class JoinRate:
     """Token buckets for new participants: one per client address (``per_address`` a minute, a burst of as many)
-    and one for the study (``overall`` a minute). :meth:`take` takes a join from both or says in how many
-    seconds to try again; :meth:`give_back` returns it (the request made nobody). Thread-safe; full buckets of
-    addresses are forgotten, so memory stays bounded by the addresses seen within the last minute or so."""
+    and one for the study (``overall`` a minute), of which :data:`RESERVE` is only for an address's first join in
+    a while. :meth:`take` takes a join from both or says in how many seconds to try again; :meth:`give_back`
+    returns it (the request made nobody). Thread-safe; full buckets of addresses are forgotten, so memory stays
+    bounded by the addresses seen within the last minute or so."""
 
     def __init__(self, per_address: int, overall: int) -> None:
         self.per_address, self.overall = per_address, overall
@@ -81,8 +89,10 @@ class JoinRate:
                                    if self._level(b, self.per_address, now) < self.per_address}
             mine = self._level(self._addresses.get(address, (self.per_address, now)), self.per_address, now)
             everyone = self._level(self._study, self.overall, now)
-            if mine < 1 or everyone < 1:
-                return max((1 - mine) * 60 / self.per_address, (1 - everyone) * 60 / self.overall)
+            # an address that joined someone lately (its bucket not full) leaves the reserve to those who did not
+            floor = 1.0 if mine >= self.per_address else 1.0 + math.floor(RESERVE * self.overall)
+            if mine < 1 or everyone < floor:
+                return max((1 - mine) * 60 / self.per_address, (floor - everyone) * 60 / self.overall)
             self._addresses[address] = (mine - 1, now)
             self._study = (everyone - 1, now)
             return 0.0
