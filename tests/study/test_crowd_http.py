@@ -463,6 +463,46 @@ def test_joining_is_rate_limited_per_address_and_per_study(tmp_path, arm):
         store.close()
 
 
+def test_a_connection_whose_handler_never_ends_does_not_hold_the_servers_exit():
+    """uvicorn waits for every open connection before it exits, by default for ever: in the fourth attack trial a
+    SIGTERM during a flood of the 3D view left the server running 25 s and more. The study's server gives them
+    SHUTDOWN_GRACE, then cancels them."""
+    import asyncio
+    import threading
+
+    import uvicorn
+    import websockets.sync.client
+    from fastapi import FastAPI, WebSocket
+
+    from asqrl.study.server import SHUTDOWN_GRACE, _uvicorn_options
+
+    app = FastAPI()
+
+    @app.websocket("/stuck")
+    async def stuck(socket: WebSocket) -> None:
+        await socket.accept()
+        await asyncio.Event().wait()  # never ends, whatever the client or the server does
+
+    app, options = _uvicorn_options(app, "", "", 10.0, 200)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, **options))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.02)
+    port = server.servers[0].sockets[0].getsockname()[1]
+    tab = websockets.sync.client.connect(f"ws://127.0.0.1:{port}/stuck", close_timeout=0.1)
+    try:
+        server.should_exit = True  # what SIGTERM sets
+        began = time.monotonic()
+        thread.join(timeout=SHUTDOWN_GRACE + 5)
+        assert not thread.is_alive(), "the server still waits for the connection"
+        assert time.monotonic() - began < SHUTDOWN_GRACE + 2
+    finally:
+        server.force_exit = True
+        tab.close()
+        thread.join(timeout=5)
+
+
 def test_addresses_joining_as_fast_as_they_may_leave_a_reserve_for_people_arriving():
     """Forty addresses, each taking joins as fast as its own bucket allows, took every join of the study's (the
     fourth attack trial: none of twelve people arriving meanwhile got in). They now take only what is above the

@@ -74,6 +74,10 @@ from ..errors import AsqError
 from . import recruitment
 from .arm.workers import Unavailable
 from .connections import HEAD_TIMEOUT, PER_ADDRESS, RETRY_AFTER, InFlight, client_key, guarded_protocol
+
+#: s: what a SIGTERM gives open connections to finish before they are cancelled (then the 3D view's workers end, up
+#: to :data:`~asqrl.study.arm.workers.CLOSE_TIMEOUT`, so the server is gone within 5 s)
+SHUTDOWN_GRACE = 1.5
 from .protocol import Protocol, printable
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
@@ -190,9 +194,11 @@ def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str
     from .arm.relay import MAX_FRAME
 
     # the relay is the only websocket: a frame over its largest allowed message is closed (1009) as it comes,
-    # before it is buffered whole (uvicorn's default, 16 MiB, let one tab push 200 such frames before its limit)
+    # before it is buffered whole (uvicorn's default, 16 MiB, let one tab push 200 such frames before its limit);
+    # on SIGTERM, connections still open after SHUTDOWN_GRACE are cancelled (uvicorn waits for ever by default, and
+    # tabs that flood and never answer a close held the exit for 25 s and more in the fourth attack trial)
     return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
-                 "access_log": False, "ws_max_size": MAX_FRAME,
+                 "access_log": False, "ws_max_size": MAX_FRAME, "timeout_graceful_shutdown": SHUTDOWN_GRACE,
                  "http": guarded_protocol(head_timeout, per_address, trusted, body_timeout, body_idle)}
 
 
