@@ -301,6 +301,43 @@ def test_a_tab_that_floods_or_sends_what_no_page_sends_is_closed(live):
     assert flood == 1008 and garbage == 1008 and huge == 1009, (flood, garbage, huge)
 
 
+def test_the_frame_limit_is_the_participants_however_many_tabs_they_open(live):
+    """Three tabs of one participant each sending 400 frames at once (half of a tab's old burst, so none was closed)
+    go past the participant's one limit together: a tab is closed (1008), and another participant is not."""
+    from asqrl.study.arm.relay import FRAME_LIMIT
+
+    url, _, _, env = live
+    _, path = join(url)
+    _, other = join(url)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["E"], 400)
+    assert 3 * len(points) > 2 * FRAME_LIMIT + 100 and len(points) < 2 * FRAME_LIMIT
+
+    async def run():
+        tabs = [await open_view(url, path) for _ in range(3)]
+        bystander, owner = await open_view(url, other)
+        for ws, tab_owner in tabs:
+            for p in points:
+                try:
+                    await ws.send(gizmo_message(tab_owner, p))
+                except websockets.exceptions.ConnectionClosed:
+                    break
+        await asyncio.sleep(1.0)
+        codes = [ws.close_code for ws, _ in tabs]
+        for p in points[:20]:  # the other participant's tab is open and takes frames as before
+            await bystander.send(gizmo_message(owner, p))
+        await asyncio.sleep(0.3)
+        still = bystander.close_code
+        for ws, _ in [*tabs, (bystander, owner)]:
+            ws.close_timeout = 0.5
+            await ws.close()
+        return codes, still
+
+    codes, still = asyncio.run(run())
+    assert 1008 in codes, codes
+    assert still is None
+
+
 def test_a_revoked_keys_sockets_close_at_once_even_idle(live):
     """Another tab taking over (a fresh X-Tab) revokes the view's key: the old key's sockets close then, not at
     their next frame, so rotating tabs cannot pile up open sockets."""

@@ -26,9 +26,9 @@ people:
   :data:`DRAG_RATE`, and a tab's next gizmo update only once viser has answered its
   last with a frame (or after :data:`ANSWER_WAIT`): only the latest pose matters, so
   one held back is sent when the budget and the answer allow, and always before its
-  drag's end (the cup ends where it was let go). A tab that sends more than :data:`FRAME_LIMIT` frames a second of any kind,
-  or more than a few that are dropped as not the page's, is no page: it is closed
-  (1008). The relay yields to the event loop every few frames, so a tab's queue of
+  drag's end (the cup ends where it was let go). A tab that takes its participant's
+  tabs past :data:`FRAME_LIMIT` frames a second of any kind together, or that sends
+  more than a few that are dropped as not the page's, is no page: it is closed (1008). The relay yields to the event loop every few frames, so a tab's queue of
   frames never holds the server.
 * **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
   tabs are relayed at once, whatever their view keys (the driving tab and a reload
@@ -76,9 +76,12 @@ CAMERA_RATE = 4.0
 #: of a worker's time with 50 dragging (a profile: 70% in viser's event loop, 29% in the drags' turns)
 ANSWER_WAIT = 0.2
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
-#: frames a second of any kind (a burst of twice as many) past which a tab is closed: a page on a 120 Hz screen,
-#: dragging and orbiting at once, sends under 250
-FRAME_LIMIT = 400.0
+#: frames a second of any kind a participant's tabs may send together (a burst of twice as many), past which the tab
+#: that goes over is closed: a page on a 120 Hz screen sends at most 120 a second of each (the mouse drags the cup or
+#: orbits the camera, and the camera's damping runs on for a moment), and every frame costs the relay a read and a
+#: decode: six participants with three tabs at 380 a second each (the old limit, 400, was a tab's) slowed everyone's
+#: requests 20-fold in the fourth attack trial
+FRAME_LIMIT = 250.0
 JUNK_LIMIT = 200  # frames dropped as not the page's (a burst; 5 a second after it) past which a tab is closed
 MAX_SOCKETS = 3  # relayed at once per participant: the driving tab and a reload or two whose old socket lingers
 #: websockets a participant may open a second, after a burst of :data:`OPEN_BURST`: each open has viser build and
@@ -192,7 +195,8 @@ def _budget(view, participant: int) -> dict[str, _Bucket]:
     inbound = view.inbound(participant)
     if not inbound:
         inbound.update(update=_Bucket(UPDATE_RATE, UPDATE_RATE), camera=_Bucket(CAMERA_RATE, CAMERA_RATE),
-                       drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE), open=_Bucket(OPEN_RATE, OPEN_BURST))
+                       drag=_Bucket(DRAG_RATE, 2 * DRAG_RATE), open=_Bucket(OPEN_RATE, OPEN_BURST),
+                       frames=_Bucket(FRAME_LIMIT, 2 * FRAME_LIMIT))
     return inbound
 
 
@@ -247,7 +251,7 @@ async def relay(socket, view, participant: int, key: str) -> None:
                     answered.set()
 
     async def to_viser() -> None:
-        frames, junk = _Bucket(FRAME_LIMIT, 2 * FRAME_LIMIT), _Bucket(5.0, JUNK_LIMIT)
+        frames, junk = budget["frames"], _Bucket(5.0, JUNK_LIMIT)
         taken = 0
         while True:
             message = await socket.receive()
