@@ -356,8 +356,11 @@ def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_access_log(tmp_path
                      subprotocols=["viser-v1.1.1"], open_timeout=30) as socket:
             socket.recv(timeout=30)  # the scene's first frame: the relay and viser behind nginx answered
         assert httpx.get(f"{https}/asq/arm/{key}x/", verify=False).status_code == 404  # a guessed key: not logged
+        for odd in (f"/asq/ARM/{key}/", f"/ASQ/arm/{key}/", f"/asq/arm;{key}/"):  # no page asks these: 404s
+            assert httpx.get(f"{https}{odd}", verify=False).status_code == 404, odd
     text = access_log.read_text()
     assert key not in text and "?from=a-test" not in text
+    assert key not in (access_log.parent / "error.log").read_text()  # nor a file not found that names it
     log = requested(access_log)
     assert ("GET", "/asq/arm/<key>/", 200) in log and ("GET", "/asq/arm/<key>/", 301) in log
     assert ("GET", "/asq/arm/<key>", 101) in log and ("GET", "/asq/arm/<key>/", 404) in log
