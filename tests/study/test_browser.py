@@ -171,6 +171,10 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
         page = context.new_page()
         errors = []
         page.on("pageerror", lambda e: errors.append(str(e)))
+        page.add_init_script("""new MutationObserver(() => {
+            const cover = document.getElementById("view-loading");
+            if (cover && !cover.hidden) window.asqCoverShown = true;
+        }).observe(document, { attributes: true, subtree: true, attributeFilter: ["hidden"] });""")
         page.goto(link)
         shot(page, "1-consent")
         assert in_view(page)
@@ -221,6 +225,9 @@ def test_one_participant_through_the_whole_study_in_chromium(live, tmp_path):
             unnamed(page, condition)
             page.click("#next")
             page.wait_for_selector("#record")
+            if position == 1:  # the first 3D view said it was loading until its scene was there, then showed it
+                page.wait_for_selector("#view-loading", state="hidden", timeout=60_000)
+                assert page.evaluate("window.asqCoverShown === true") and view.session(participant).clients
             unnamed(page, condition)
             # the robot's words stay beside the arm while demonstrating; the header names no feature
             assert page.inner_text("#robot-says") == asked and in_view(page)

@@ -160,12 +160,28 @@ async function showArm(on) {
   if (viewFrame.dataset.src !== arm.view) {
     viewFrame.dataset.src = arm.view;
     viewFrame.src = arm.view;
+    if (arm.views === 0) coverUntilShown();
   }
   viewBox.hidden = false;
   // the hint says what can be done in the view now: before the demonstrations, only looking around
   const drag = current && ["target", "demonstration"].includes(current.kind);
   document.getElementById("view-hint").textContent = drag ? DRAG_HINT : "Drag the background to look around.";
   return arm;
+}
+
+// a new 3D view is a blank white frame until its scene comes (seconds on a slow machine): it says so until the
+// server has built the scene for a tab (the arm's state counts the tabs showing it), at most 30 s
+async function coverUntilShown() {
+  const cover = document.getElementById("view-loading");
+  cover.hidden = false;
+  const until = Date.now() + 30000;
+  while (Date.now() < until) {
+    await new Promise(done => setTimeout(done, 400));
+    try {
+      if ((await call("POST", "api/arm", headers)).views > 0) break;
+    } catch (e) { break; }
+  }
+  cover.hidden = true;
 }
 
 document.getElementById("reset-view").addEventListener("click", async () => {
