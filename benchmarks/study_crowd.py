@@ -12,7 +12,9 @@ Cases (``--case NAME[,NAME]``; all by default):
   13th, the bystander, probing: one gizmo update, then the time to the next frame of its own scene that moves
   its arm (the drag's echo), five times a second; first alone (idle), then beside the 12.
 * ``study50``: 50 in the study: 37 take it through the API as people do (``simulate``, paced, their 3D views
-  open), 12 drag at 30 Hz the whole time, and one probes its echo.
+  open), 12 drag at 30 Hz the whole time, and one probes its echo. The echo and the API are measured from 3 s on,
+  the 37 having opened their views all at once at the start (arrive100's case); every request's latency is
+  given too, with the five slowest endpoints.
 * ``drag50``: all 50 dragging at once; each one's rate of frames that move its arm, and the API meanwhile.
 * ``arrive100``: 100 people joining within 10 s (each from its own loopback address, 127.0.1.N), each opening its
   3D view and answering the first screens; the API, the time to a scene with its cup, the server's peak memory.
@@ -393,7 +395,7 @@ def study_worker(inbox, outbox, url: str, participants: int, pairs: int, think: 
     thread.join(timeout=max(0.0, end - time.monotonic()))
     http = clients[0] if clients else None
     return {"latencies": list(http.latencies) if http else [], "endpoints": list(http.endpoints) if http else [],
-            "finished": not thread.is_alive(), "failed": failed}
+            "sent": list(http.sent) if http else [], "finished": not thread.is_alive(), "failed": failed}
 
 
 def flood_worker(inbox, outbox, url: str, token: str, frames: int, around: list[float]) -> dict:
@@ -652,13 +654,17 @@ def case_study50(ctx) -> None:
         taken = study.result(window + 60)
         api = taken["latencies"]
         beside = echoes(probes, begin + 3)  # after the takers' views have opened
+        # the API likewise: the first 3 s are the 37 takers' first requests all at once (opening their views), which
+        # is arrive100's case; the goal is the study going on
+        going = [seconds for seconds, sent in zip(api, taken["sent"]) if sent >= begin + 3]
         print(f"    {n} in the study: {takers} taking it through the API (paced, 1 s a screen, 3D views open), "
               f"{dragging} dragging at 30 Hz, 1 probing its echo")
         row("study50", f"drag echo, {dragging} dragging, {n} in the study", beside, "p99 < 250 ms",
             quantile(beside, 99) < 0.25)
-        row("study50", "API, every request of those taking part", api, "p99 < 250 ms",
-            bool(api) and quantile(api, 99) < 0.25, cap=API_CAP)
+        row("study50", "API, every request of those taking part", api, "(reference)", None, cap=API_CAP)
         slowest(api, taken["endpoints"])
+        row("study50", "API, from 3 s on (their views open)", going, "p99 < 250 ms",
+            bool(going) and quantile(going, 99) < 0.25, cap=API_CAP)
     finally:
         server.stop()
 

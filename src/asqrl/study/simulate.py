@@ -140,14 +140,16 @@ class _Client:
         self.patience = patience
         self.latencies: list[float] = []
         self.endpoints: list[str] = []  # each request's method and path (numbers as N), beside its latency
+        self.sent: list[float] = []  # and when it was sent (time.monotonic)
 
     def call(self, method: str, path: str, headers: dict, json: dict | None = None):
         deadline = time.monotonic() + self.patience
         while True:
             try:
-                start = time.perf_counter()
+                start, sent = time.perf_counter(), time.monotonic()
                 reply = self.client.request(method, path, headers=headers, json=json)
                 self.latencies.append(time.perf_counter() - start)
+                self.sent.append(sent)
                 self.endpoints.append(f"{method} {re.sub(r'/[0-9]+', '/N', path)} {reply.status_code}")
             except (self.httpx.TransportError, self.httpx.TimeoutException):
                 if time.monotonic() > deadline:
