@@ -48,10 +48,6 @@ class SceneQueue:
             recent.append(now)
             self._ready.notify()
 
-    def waiting(self) -> int:
-        with self._ready:
-            return len(self._waiting)
-
     def _run(self) -> None:
         while True:
             with self._ready:
