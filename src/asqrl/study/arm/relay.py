@@ -28,7 +28,8 @@ people:
   one held back is sent when the budget and the answer allow, and always before its
   drag's end (the cup ends where it was let go). A tab that takes its participant's
   tabs past :data:`FRAME_LIMIT` frames a second of any kind together, or that sends
-  more than a few that are dropped as not the page's, is no page: it is closed (1008). The relay yields to the event loop every few frames, so a tab's queue of
+  more than a few that are dropped as not the page's, is no page: it is closed
+  (1008). The relay yields to the event loop every few frames, so a tab's queue of
   frames never holds the server.
 * **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
   tabs are relayed at once, whatever their view keys (the driving tab and a reload
