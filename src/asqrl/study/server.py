@@ -76,7 +76,8 @@ from .arm.workers import Unavailable
 from .connections import HEAD_TIMEOUT, PER_ADDRESS, RETRY_AFTER, InFlight, client_key, guarded_protocol
 
 #: s: what a SIGTERM gives open connections to finish before they are cancelled (then the 3D view's workers end, up
-#: to :data:`~asqrl.study.arm.workers.CLOSE_TIMEOUT`, so the server is gone within 5 s)
+#: to :data:`~asqrl.study.arm.workers.CLOSE_TIMEOUT`), aiming at an exit within 5 s: the re-test of the fourth
+#: attack trial still saw 4 of 27 exits at 5.1-5.3 s and one hang past 33 s, cause not found (docs/crowd.md)
 SHUTDOWN_GRACE = 1.5
 from .protocol import Protocol, printable
 from .routes import arm as arm_routes
