@@ -23,6 +23,9 @@ the participant's scene, so the setters do what they do for a browser tab.
 - **tiers** (issue 32): the view's own IK, :meth:`asqrl.study.arm.reach.Reach.solve` (a warm start of at most 3
   steps, a fallback from the map of poses over the table when it did not converge and the point is within reach,
   else the edge or the pose held, each result checked), with the rest as in **track**.
+- **now**: the view as it is: **tiers**' IK, and the view's own setters (:func:`asqrl.study.arm.model.place`: the
+  messages viser's setters send, without their per-call type-hint lookup and ``np.allclose``), for the joint frames
+  and for the plumb line, shadow and footprint that follow the cup (in **rest**).
 
 The dragged path: the cup taken from the start around the table on a smooth loop
 (a few mm per update, as at 30 Hz), its tilt swaying by up to 10 degrees, and every
@@ -58,7 +61,7 @@ from asqrl.study.arm import ArmModel, ArmView
 from asqrl.study.arm.reach import Reached
 
 PARTS = ("ik", "poses", "setters")
-WAYS = ("before", "track", "tiers")
+WAYS = ("before", "track", "tiers", "now")
 TOLERANCE = 1e-3  # metres, as the view's IK_TOLERANCE
 FK_BLOCKS_ONLY = 0  # robots.SMALL_BATCH before issue 31: the column-block FK at every batch size
 
@@ -116,7 +119,7 @@ def track_ik(view: ArmView, iterations: list):
 def solver(view: ArmView, way: str, iterations: list):
     """The view's ``_solve`` for ``way``: before's and track's IK as the view had them (a pose, taken unchecked),
     or the view's own tiers (counting which tier answered)."""
-    if way == "tiers":
+    if way in ("tiers", "now"):
         own = type(view)._solve.__get__(view)
 
         def solve(session, goal, up):
@@ -224,10 +227,13 @@ def drag(view: ArmView, participant: int, way: str, points: np.ndarray, wxyz: np
     spent: dict = defaultdict(lambda: np.zeros(2))
     iterations: list = []
     own_pose = ArmModel.__dict__["pose"]
-    poses, pose = before_poses(view) if way == "before" else after_poses(view, clients)
+    if way == "now":
+        poses, pose = view.model.poses, own_pose
+    else:
+        poses, pose = before_poses(view) if way == "before" else after_poses(view, clients)
     view._solve = timed("ik", solver(view, way, iterations), spent)
     view.model.poses = timed("poses", poses, spent)
-    ArmModel.pose = staticmethod(timed("setters", pose, spent))
+    ArmModel.pose = timed("setters", pose, spent) if way == "now" else staticmethod(timed("setters", pose, spent))
     robots_small = robots.SMALL_BATCH
     robots.SMALL_BATCH = FK_BLOCKS_ONLY if way == "before" else robots_small
     out: dict = defaultdict(list)
@@ -293,9 +299,9 @@ def main() -> None:
         print(f"process CPU per update ({way}; every thread, viser's event loop sending the frames included): "
               f"{np.mean(results[way]['process']) * 1e3:.2f} ms")
     for way, its in iterations.items():
-        if way == "tiers":
+        if way in ("tiers", "now"):
             tiers, counts = np.unique(its, return_counts=True)
-            print("IK tiers: " + ", ".join(f"{t} {c / len(its):.1%}" for t, c in zip(tiers, counts)))
+            print(f"IK tiers ({way}): " + ", ".join(f"{t} {c / len(its):.1%}" for t, c in zip(tiers, counts)))
             continue
         its = np.asarray(its)
         print(f"IK iterations {way}: median {np.median(its):g}, p99 {np.percentile(its, 99):g}, max {its.max()}")

@@ -99,6 +99,51 @@ def test_a_drag_turn_computes_its_poses_forward_kinematics_once_and_the_same_as_
         session.q = arm_view.start_q.copy()
 
 
+def test_the_fast_setters_send_what_visers_own_setters_send(arm_view, monkeypatch):
+    from asqrl.study.arm.model import place, reshape
+
+    scene = arm_view.server.scene
+    sent: list = []
+    monkeypatch.setattr(scene, "_queue_scene_message", lambda message: sent.append(message))
+    ours, theirs = scene.add_frame("/fast/ours", show_axes=False), scene.add_frame("/fast/theirs", show_axes=False)
+    zeros = np.zeros((1, 2, 3))
+    lines = [scene.add_line_segments(f"/fast/{w}-line", points=zeros, colors=zeros.astype(np.uint8)) for w in "ot"]
+    rng = np.random.default_rng(3)
+    turns = [tuple((w / np.linalg.norm(w)).tolist()) for w in rng.normal(size=(4, 4))]
+    moves = [tuple(p.tolist()) for p in rng.normal(size=(4, 3))]
+    plumbs = [rng.normal(size=(1, 2, 3)), rng.normal(size=(2, 2, 3))]  # a new shape too
+    sent.clear()
+
+    def messages(name: str) -> list:
+        return [(type(m).__name__, {k: v for k, v in m.as_serializable_dict().items() if k != "name"})
+                for m in sent if m.name == name]
+
+    for wxyz, position in [(turns[0], None), (None, moves[0]), (turns[1], moves[1]), (turns[1], moves[1]),
+                           (turns[2], moves[1]), (turns[3], moves[2]), (turns[3], moves[3])]:  # repeats: nothing
+        place(ours, wxyz, position)
+        if wxyz is not None:
+            theirs.wxyz = wxyz
+        if position is not None:
+            theirs.position = position
+    for points in [plumbs[0], plumbs[0], plumbs[1], plumbs[1] + 0.5]:
+        reshape(lines[0], points)
+        lines[1].points = points
+    assert messages("/fast/ours") == messages("/fast/theirs") and len(messages("/fast/ours")) == 8
+    got, want = ([m for m in sent if m.name == f"/fast/{w}-line"] for w in "ot")
+    assert len(got) == len(want) == 3
+    for mine, reference in zip(got, want):
+        assert type(mine) is type(reference) and list(mine.updates) == list(reference.updates) == ["points"]
+        assert np.array_equal(mine.updates["points"], reference.updates["points"])
+        assert mine.updates["points"].dtype == reference.updates["points"].dtype
+    assert np.array_equal(ours.wxyz, theirs.wxyz) and np.array_equal(ours.position, theirs.position)
+    ours.remove()
+    lines[0].remove()
+    sent.clear()
+    place(ours, turns[0], moves[0])  # a tab closed meanwhile: nothing sent, nothing raised
+    reshape(lines[0], plumbs[0])
+    assert [m for m in sent if m.name.startswith("/fast/o")] == []
+
+
 def test_objects_are_labelled_in_the_robots_words(arm_view):
     assert arm_view._label("human") == "the person"  # "distance to the person"
     assert arm_view._label("laptop") == "the laptop"
@@ -363,7 +408,18 @@ class Built(Drawn):
         def add(name, *args, **kwargs):
             handle = SimpleNamespace(kind=method[4:], args=args, **{"visible": True, **kwargs},
                                      on_update=lambda callback: None)
-            handle.remove = lambda: self.nodes.pop(name, None)
+            # what the view's fast setters (asqrl.study.arm.model.place, reshape) reach into: viser keeps a node's
+            # values and its removal in the handle's _impl, and sends through its scene's message queue
+            handle.position = np.array(kwargs.get("position", (0.0, 0.0, 0.0)), dtype=float)
+            handle.wxyz = np.array(kwargs.get("wxyz", (1.0, 0.0, 0.0, 0.0)), dtype=float)
+            handle._impl = handle.props = handle
+            handle.name, handle.removed = name, False
+            handle.api = SimpleNamespace(_queue_scene_message=lambda message: None)
+
+            def remove() -> None:
+                handle.removed = True
+                self.nodes.pop(name, None)
+            handle.remove = remove
             self.nodes[name] = handle
             return handle
         return add

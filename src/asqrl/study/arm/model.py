@@ -9,10 +9,49 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from viser import _messages  # viser's wire messages (pinned 1.1.1), for the setters' fast path
 
 from ...robots import JointPoses
 
 UP = np.array([0.0, 0.0, 1.0])
+
+
+def place(handle, wxyz: tuple[float, ...] | None = None, position: tuple[float, ...] | None = None) -> None:
+    """Turn and move one viser scene node (``wxyz``, ``position``: tuples of floats, None: left as it is), sending
+    what its ``wxyz`` and ``position`` setters would send, for a fifth of their cost.
+
+    A drag's turn sets a dozen such values in every tab, and viser 1.1.1's setters were a third of the turn: each
+    one looks up its class's type hints and compares the value with ``np.allclose`` before it queues a message
+    (about 78 us against 16 us here, on the 2-core machine). A value equal to the one held is not sent again
+    (viser's own check also skips changes within ``allclose``'s tolerance). A node already removed is left alone,
+    where its setter would raise. A test holds the messages to those of viser's setters."""
+    impl = handle._impl
+    if impl.removed:
+        return
+    if wxyz is not None and wxyz != tuple(impl.wxyz.tolist()):
+        impl.wxyz[:] = wxyz
+        impl.api._queue_scene_message(_messages.SetOrientationMessage(impl.name, wxyz))
+    if position is not None and position != tuple(impl.position.tolist()):
+        impl.position[:] = position
+        impl.api._queue_scene_message(_messages.SetPositionMessage(impl.name, position))
+
+
+def reshape(handle, points: np.ndarray) -> None:
+    """Give one viser line-segments node new ``points`` (n, 2, 3), sending what its ``points`` setter would send
+    (a copy of the points, in the dtype the node holds), without the setter's per-call type-hint lookup and casts
+    (see :func:`place`)."""
+    impl = handle._impl
+    if impl.removed:
+        return
+    held = impl.props.points
+    points = np.asarray(points, dtype=held.dtype)
+    if points.shape == held.shape:
+        if np.array_equal(points, held):
+            return
+        held[:] = points
+    else:
+        impl.props.points = points.copy()
+    impl.api._queue_scene_message(_messages.SceneNodeUpdateMessage(impl.name, {"points": points.copy()}))
 
 
 class ArmModel:
@@ -63,13 +102,11 @@ class ArmModel:
 
     def pose(self, frames: list, poses: list) -> None:
         """Move one tab's joint frames to ``poses`` (from :meth:`poses`): only the values a new q can change
-        (:attr:`JointPoses.turning` and ``sliding``), each of which viser sends as a message of its own."""
+        (:attr:`JointPoses.turning` and ``sliding``), each of which viser sends as a message of its own
+        (:func:`place`)."""
         turning, sliding = self.local.turning, self.local.sliding
         for k, (frame, (wxyz, position)) in enumerate(zip(frames, poses)):
-            if k in turning:
-                frame.wxyz = wxyz
-            if k in sliding:
-                frame.position = position
+            place(frame, wxyz if k in turning else None, position if k in sliding else None)
 
 
 @dataclass

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..takes import object_words
 from .drag import GIZMO_LIFT, MAX_LIFT
-from .model import ArmSession
+from .model import ArmSession, place, reshape
 
 GIZMO_SCALE = 0.2  # metres: the gizmo's arrows (drei's PivotControls scale)
 BLUE, GREEN = (40, 110, 220), (30, 170, 70)
@@ -203,7 +203,9 @@ class Scene:
                     gizmo.position, gizmo.wxyz = self._handle(q), tuple(self._gizmo_wxyz(q))
                 signs = session.signs.get(key)
                 if signs is not None:  # the plumb line, the shadow and the footprint follow the cup
-                    signs[2].points, signs[3].position, signs[4].position = plumb, shadow, _footprint(shadow)
+                    reshape(signs[2], plumb)
+                    place(signs[3], position=shadow)
+                    place(signs[4], position=_footprint(shadow))
         if move_gizmo:  # the arm was put somewhere (the start, a playback): its tilt is the one asked from now on
             session.up = self._tool_pose(q)[1][:, "xyz".index(self.scene.upright)]
             session.missed = None
