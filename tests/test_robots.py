@@ -307,6 +307,9 @@ def test_forward_kinematics_of_a_few_poses_matches_the_batched_path(case, odd_ur
         assert few_pos.shape == (n, *pos.shape[1:]) and few_rot.shape == (n, *rot.shape[1:])
         assert np.abs(few_pos - pos[:n]).max() < 1e-12
         assert np.abs(few_rot - rot[:n]).max() < 1e-12
+    tip_pos, tip_rot = chain.tip_pose(q[3])  # one pose's tip, as the dragged arm takes it
+    assert tip_pos.shape == (3,) and tip_rot.shape == (3, 3)
+    assert np.abs(tip_pos - pos[3, -1]).max() < 1e-12 and np.abs(tip_rot - rot[3, -1]).max() < 1e-12
 
 
 @pytest.mark.parametrize("case", list(CASES))

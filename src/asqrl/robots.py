@@ -347,6 +347,15 @@ class Chain:
             pos[:, i], rot[:, i] = p, r
         return pos, rot
 
+    def tip_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The last link's position (3,) and rotation (3, 3) at one configuration ``q`` (dof,).
+
+        By plain 3×3 products (:meth:`_few_frames`): a third of :meth:`forward_kinematics`' cost for one pose
+        (about 80 against 250 us for the FR3 here), for a dragged arm's every pose. They agree with
+        :meth:`forward_kinematics` to about 1e-15, not bit for bit."""
+        pos, rot = self._few_frames(self.check(q).reshape(1, self.dof))
+        return pos[0, -1], rot[0, -1]
+
     def link_index(self, link: str | None) -> int:
         """Column of ``link`` in FK's output (``None``: the tip)."""
         if link is None:

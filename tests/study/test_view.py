@@ -81,8 +81,8 @@ def test_a_drag_turn_computes_its_poses_forward_kinematics_once_and_the_same_as_
     from asqrl.study.arm.drag import Turn
 
     participant, calls = 998, []
-    real = type(arm_view.arm).tool_frames
-    monkeypatch.setattr(type(arm_view.arm), "tool_frames", lambda arm, q: calls.append(1) or real(arm, q))
+    real = type(arm_view.chain).tip_pose
+    monkeypatch.setattr(type(arm_view.chain), "tip_pose", lambda chain, q: calls.append(1) or real(chain, q))
     session = arm_view.session(participant)
     try:
         start = arm_view._tool(session.q)
@@ -91,8 +91,10 @@ def test_a_drag_turn_computes_its_poses_forward_kinematics_once_and_the_same_as_
             arm_view._drag_turn(Turn(session, None, start + [0.004 * k, 0.003 * k, 0.0], np.array([1.0, 0, 0, 0])))
             assert len(calls) == 1  # the new pose; the last turn's pose (where the cup was) is remembered
         position, rotation = arm_view._tool_pose(session.q)
-        _, _, exact_position, exact_rotation = real(arm_view.arm, session.q)
-        assert np.array_equal(position, exact_position) and np.array_equal(rotation, exact_rotation)
+        # the features' FK (column blocks, for batches): the one pose's plain products agree to rounding
+        _, _, exact_position, exact_rotation = arm_view.arm.tool_frames(session.q)
+        assert np.allclose(position, exact_position, rtol=0, atol=1e-12)
+        assert np.allclose(rotation, exact_rotation, rtol=0, atol=1e-12)
         with pytest.raises(ValueError):
             position[0] = 0.0  # shared between turns and threads: read-only
     finally:

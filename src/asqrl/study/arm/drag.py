@@ -114,12 +114,13 @@ class Drag:
 
         A drag's turn needs them for its pose four or five times (how near the target, the markers, the gizmo's
         tilt, the next turn's start), and one pose's forward kinematics was a quarter of the turn's time in a
-        profile of twelve dragging: each pose is computed once, by the same forward kinematics as the features,
-        and remembered (the last :data:`TOOL_POSES`, cleared when full; dict reads and writes are atomic)."""
+        profile of twelve dragging: each pose is computed once, by the chain's FK for one pose
+        (:meth:`~asqrl.robots.Chain.tip_pose`, which agrees with the features' to about 1e-15), and remembered (the
+        last :data:`TOOL_POSES`, cleared when full; dict reads and writes are atomic)."""
         key = np.asarray(q, dtype=float).tobytes()
         pose = self._tool_poses.get(key)
         if pose is None:
-            _, _, position, rotation = self.arm.tool_frames(q)
+            position, rotation = self.chain.tip_pose(q)
             position.flags.writeable = rotation.flags.writeable = False
             if len(self._tool_poses) >= TOOL_POSES:
                 self._tool_poses.clear()
