@@ -266,11 +266,12 @@ def _wait(until: float) -> None:
 
 def drag_worker(inbox, outbox, url: str, tokens: list[str], strokes: list) -> dict:
     """Each token's tab drags its cup in strokes (``strokes``: lists of positions, one a 1/30 s) from begin to end;
-    each tab's count of updates sent and of frames that moved its arm, in the window."""
+    each tab's count of updates sent and of frames that moved its arm, from begin to the end of its last stroke
+    (which ends after ``end``), and those seconds."""
     tabs = _tabs(url, tokens, 120.0)
     outbox.put(("ready", {"scenes": sum(t.owner is not None for t in tabs)}))
     begin, end = inbox.get()
-    counts: list[tuple[int, int]] = [(0, 0)] * len(tabs)
+    counts: list[tuple[int, int, float]] = [(0, 0, 1e-9)] * len(tabs)
 
     def drag(i: int, tab) -> None:
         _wait(begin)
@@ -281,17 +282,18 @@ def drag_worker(inbox, outbox, url: str, tokens: list[str], strokes: list) -> di
             tab.drag(points, np.tile([1.0, 0.0, 0.0, 0.0], (len(points), 1)))
             k += 1
             time.sleep(0.1)  # the mouse let go, and taken again
-        counts[i] = (tab.updates - sent, tab.moves - moves)
+        counts[i] = (tab.updates - sent, tab.moves - moves, time.monotonic() - begin)
 
     threads = [threading.Thread(target=drag, args=(i, tab)) for i, tab in enumerate(tabs)]
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    seconds = max(1e-9, min(time.monotonic(), end + 5) - begin)
     for tab in tabs:
         tab.close()
-    return {"sent": [c[0] for c in counts], "moves": [c[1] for c in counts], "seconds": seconds}
+    # each tab's own seconds: its last stroke ends up to a stroke's length after the window, each at its own time,
+    # and the one that ends last must not set everyone's (it did, taking up to 7% off the others' rates)
+    return {"sent": [c[0] for c in counts], "moves": [c[1] for c in counts], "seconds": [c[2] for c in counts]}
 
 
 def echo_worker(inbox, outbox, url: str, tokens: list[str], around: list[float], every: float) -> dict:
