@@ -168,7 +168,7 @@ def serve_until_started(tmp_path, monkeypatch, capsys, *flags, environ=None):
     study = tmp_path / "study.toml"
     study.write_text(default_protocol().replace('arm = "simulated"', 'arm = "real"'))  # no 3D view to start
     served = []
-    monkeypatch.setattr(server, "serve", lambda app, *args: served.append(args))
+    monkeypatch.setattr(server, "serve", lambda app, *args, **options: served.append(args))
     if environ is None:
         monkeypatch.delenv("ASQ_STUDY_ADMIN_TOKEN", raising=False)
     else:

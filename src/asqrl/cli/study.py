@@ -100,7 +100,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         import uvicorn  # noqa: F401
     except ImportError:
         raise AsqError("the study server needs FastAPI and uvicorn: pip install 'asqrl[study]'") from None
-    view, bag_folder = None, None
+    view, bag_folder, abandon = None, None, None
     if protocol.arm == "simulated":
         from ..study.arm import ArmView
         from ..study.arm.workers import ArmWorkers, default_workers
@@ -109,6 +109,7 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         if workers:
             say(f"the 3D arm: {workers} worker process{'es' if workers > 1 else ''}")
             view = ArmWorkers(env.arm, workers)
+            abandon = view.kill  # past the exit deadline: no worker outlives the server
         else:
             say("the 3D arm's start pose")
             view = ArmView(env.arm)
@@ -131,17 +132,24 @@ def cmd_study_serve(args: argparse.Namespace) -> int:
         print(f"a real arm's bags dropped into {bag_folder}/participant-N/ are participant N's demonstrations",
               flush=True)
 
+    signalled = []
+
     def stopped(signum, frame):  # uvicorn shuts down gracefully, then raises the signal again: end through `finally`
+        signalled.append(signum)
         raise SystemExit(0)
 
     previous = signal.signal(signal.SIGTERM, stopped)
-    try:
-        serve(app, args.host, args.port, root_path, forwarded)
+    try:  # from the signal, all of this has EXIT_DEADLINE seconds; past them the process ends itself (serve)
+        serve(app, args.host, args.port, root_path, forwarded, abandon=abandon)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if view is not None:
             view.close()
         store.close()  # the last connection to close folds the WAL back into the database file
+        if signalled:  # ended here, within the deadline: Python's own teardown took another second under load
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
     return 0
 
 

@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import ipaddress
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 
@@ -76,9 +76,13 @@ from .arm.workers import Unavailable
 from .connections import HEAD_TIMEOUT, PER_ADDRESS, RETRY_AFTER, InFlight, client_key, guarded_protocol
 
 #: s: what a SIGTERM gives open connections to finish before they are cancelled (then the 3D view's workers end, up
-#: to :data:`~asqrl.study.arm.workers.CLOSE_TIMEOUT`), aiming at an exit within 5 s: the re-test of the fourth
-#: attack trial still saw 4 of 27 exits at 5.1-5.3 s and one hang past 33 s, cause not found (docs/crowd.md)
+#: to :data:`~asqrl.study.arm.workers.CLOSE_TIMEOUT`, and the store closes)
 SHUTDOWN_GRACE = 1.5
+#: s: after SIGTERM (or Ctrl-C) :func:`serve`'s process ends by then whatever is still running: it kills the 3D
+#: view's workers and ends itself (``os._exit``). Each answer was committed before it was acknowledged, and SQLite's
+#: WAL keeps a commit across a killed process, so nothing acknowledged is lost; only the WAL is not folded back.
+#: The stages before it took up to 4.9 s under load, and the exit once hung past 33 s (docs/crowd.md)
+EXIT_DEADLINE = 3.5
 from .protocol import Protocol, printable
 from .routes import arm as arm_routes
 from .routes import experimenter, participant, public
@@ -232,16 +236,57 @@ def running(app: FastAPI, host: str = "127.0.0.1", port: int = 0, root_path: str
 
 
 def serve(app: FastAPI, host: str, port: int, root_path: str = "", forwarded_allow_ips: str = "",
-          head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS) -> None:
+          head_timeout: float = HEAD_TIMEOUT, per_address: int = PER_ADDRESS,
+          abandon: Callable[[], None] | None = None) -> None:
     """Serve ``app`` with uvicorn until interrupted (``asq study serve``). ``root_path``: the prefix a reverse proxy
     serves the study under, stripped by the proxy before forwarding (``/asq``); ``forwarded_allow_ips``: the proxy's
     addresses, whose ``X-Forwarded-*`` headers count; ``head_timeout``: seconds a connection has to send each
     request head; ``per_address``: connections per client address (behind the proxy: requests in flight per
-    forwarded address)."""
+    forwarded address). The first SIGTERM or Ctrl-C also starts a deadline: :data:`EXIT_DEADLINE` seconds later,
+    if the process still runs (in uvicorn's shutdown, or in the caller's own after this returns), ``abandon`` is
+    called (what must not outlive the process: the 3D view's workers) and the process ends (``os._exit``)."""
     import uvicorn
 
     app, options = _uvicorn_options(app, root_path, forwarded_allow_ips, head_timeout, per_address)
-    uvicorn.run(app, host=host, port=port, **options)
+
+    class Bounded(uvicorn.Server):
+        def handle_exit(self, sig: int, frame) -> None:
+            if not self.should_exit:
+                _end_by(EXIT_DEADLINE, abandon)
+            super().handle_exit(sig, frame)
+
+    server = Bounded(uvicorn.Config(app, host=host, port=port, **options))
+    try:
+        server.run()
+    except KeyboardInterrupt:  # a second Ctrl-C
+        pass
+    if not server.started:  # as uvicorn.run: it could not listen (its error is above)
+        import sys
+
+        from uvicorn.server import STARTUP_FAILURE
+
+        sys.exit(STARTUP_FAILURE)
+
+
+def _end_by(seconds: float, abandon: Callable[[], None] | None) -> None:
+    """End this process ``seconds`` from now if it still runs, after ``abandon()``; a daemon thread waits for it."""
+    import os
+    import sys
+    import threading
+    import time
+
+    def watch() -> None:
+        time.sleep(seconds)
+        try:
+            print(f"asq: the server had not stopped {seconds:.1f} s after it was told to: ending it now (every "
+                  "acknowledged answer is in the database)", file=sys.stderr, flush=True)
+            if abandon is not None:
+                abandon()
+            sys.stdout.flush()
+        finally:
+            os._exit(0)
+
+    threading.Thread(target=watch, name="asq-exit-deadline", daemon=True).start()
 
 
 def create_app(protocol: Protocol, store: Store, arm, admin_token: str, protocol_text: str = "",

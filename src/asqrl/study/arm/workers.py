@@ -15,8 +15,9 @@ participants notice: their calls are refused with :class:`Unavailable` (a 503) u
 viser clients reconnect to the new one with the same view key, and the scene comes back as their screen had it
 (the explanation shown, the handles, the chosen target) with the arm at the start. A take that worker held is
 lost; each such participant gets a ``3D view restarted`` event. A worker that keeps ending is started again at
-most every :data:`RESTART_BACKOFF` seconds. Workers end with the API's process: :meth:`ArmWorkers.close`, or,
-if that process is killed, when their pipe closes.
+most every :data:`RESTART_BACKOFF` seconds. Workers end with the API's process: :meth:`ArmWorkers.close`, or
+:meth:`ArmWorkers.kill` when it ends itself past its exit deadline, or, if that process is killed, when their pipe
+closes.
 """
 
 from __future__ import annotations
@@ -329,6 +330,14 @@ class ArmWorkers(Sockets):
         """Stop every worker (what each has queued is dropped, not run), within :data:`CLOSE_TIMEOUT` seconds."""
         self._closing = True
         self._end_processes()
+
+    def kill(self) -> None:
+        """End every worker at once (SIGKILL), waiting for none: what the server does past its exit deadline
+        (:data:`asqrl.study.server.EXIT_DEADLINE`) before it ends itself, so that no worker outlives it."""
+        self._closing = True
+        for worker in self._workers:
+            if worker.process is not None and worker.process.poll() is None:
+                worker.process.kill()
 
     def pids(self) -> list[int]:
         """The worker processes' ids (tests and benchmarks read them)."""
