@@ -177,7 +177,7 @@ def serve_until_started(tmp_path, monkeypatch, capsys, *flags):
     study = tmp_path / "study.toml"
     study.write_text(default_protocol().replace('arm = "simulated"', 'arm = "real"'))  # no 3D view to start
     served = []
-    monkeypatch.setattr(server, "serve", lambda app, *args: served.append(args))
+    monkeypatch.setattr(server, "serve", lambda app, *args, **options: served.append(args))
     code = main(["study", "serve", "--study", str(study), "--db", str(tmp_path / "s.sqlite"), "--pairs", "60",
                  "--admin-token", "admin-secret-for-serve", *flags])
     out = capsys.readouterr()
@@ -367,23 +367,52 @@ def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_access_log(tmp_path
     assert ("POST", "/asq/api/arm", 200) in log  # the rest is logged as it was asked for
 
 
+def declared_body(https: str, path: str, length: int) -> int:
+    """The status nginx answers a POST to ``path`` that declares a body of ``length`` bytes and sends none of it
+    (over the limit, nginx answers 413 from the head alone)."""
+    import ssl
+
+    host, port = https.removeprefix("https://").split(":")
+    unverified = ssl.create_default_context()
+    unverified.check_hostname, unverified.verify_mode = False, ssl.CERT_NONE
+    with socket.create_connection((host, int(port)), timeout=10) as raw, \
+            unverified.wrap_socket(raw, server_hostname=host) as tls:
+        tls.sendall(f"POST {path} HTTP/1.1\r\nHost: {host}\r\nContent-Length: {length}\r\n"
+                    "Content-Type: application/json\r\n\r\n".encode())
+        return int(tls.recv(100).split()[1])
+
+
+#: the 3D view's path mistyped, a key in it: no page asks for one, but a person or a crawler can
+MISTYPED_VIEW_PATHS = ("/asq/ARM/{key}/", "/asq/Arm/{key}", "/ASQ/arm/{key}/", "/ASQ/ARM/{key}/", "/asq/arm;{key}/",
+                       "/asq/ARM;{key}/", "/asq/arm%3B{key}/", "/asq/%41RM/{key}/")
+
+
 @needs_nginx
 def test_the_shipped_nginx_config_keeps_view_keys_out_of_its_error_log(tmp_path):
     """nginx's error log writes a failed request's line whole and takes no format: with the study server down, a
-    3D view's request (its key in the path) leaves no trace of the key there, while the API's failures are still
-    logged."""
+    3D view's request (its key in the path) leaves no trace of the key there, mistyped (another case, a ';') or
+    not, nor does a body over the limit sent to one, while the API's failures are still logged."""
     with socket.socket() as unused:  # a port nothing listens on: every request to the study fails upstream
         unused.bind(("127.0.0.1", 0))
         down = f"http://127.0.0.1:{unused.getsockname()[1]}"
     key = "k3yOfAParticipant_0123456789abcdef"
-    with nginx(tmp_path / "nginx", down) as (https, _, _):
+    with nginx(tmp_path / "nginx", down) as (https, _, access_log):
         assert httpx.get(f"{https}/asq/arm/{key}/", verify=False).status_code == 502
         assert httpx.get(f"{https}/asq/arm/{key}", verify=False, headers={"Connection": "Upgrade",
                                                                           "Upgrade": "websocket"}).status_code == 502
         assert httpx.get(f"{https}/asq/api/ready", verify=False).status_code == 502
+        for odd in (path.format(key=key) for path in MISTYPED_VIEW_PATHS):
+            # nginx's own 404 (the study server has no such route): no upstream to fail, so no upstream error
+            assert httpx.get(f"{https}{odd}", verify=False).status_code == 404, odd
+            for length, status in ((100_000, 404), (2_000_000, 413)):  # over /asq/'s 64 KB; over nginx's 1 MB
+                assert declared_body(https, odd, length) == status, (odd, length)
+        assert declared_body(https, f"/asq/arm/{key}/", 100_000) == 413  # the view's own location: 64 KB
+        assert declared_body(https, "/asq/api/session", 100_000) == 413
     errors = (tmp_path / "nginx" / "error.log").read_text()
     assert "/asq/api/ready" in errors or "/api/ready" in errors  # the API's failure is logged, request and all
+    assert "too large body" in errors and "/asq/api/session" in errors  # and so is the API's 413
     assert key not in errors
+    assert key not in access_log.read_text()
 
 
 @pytest.mark.slow
