@@ -81,7 +81,7 @@ SHUTDOWN_GRACE = 1.5
 #: s: after SIGTERM (or Ctrl-C) :func:`serve`'s process ends by then whatever is still running: it kills the 3D
 #: view's workers and ends itself (``os._exit``). Each answer was committed before it was acknowledged, and SQLite's
 #: WAL keeps a commit across a killed process, so nothing acknowledged is lost; only the WAL is not folded back.
-#: The stages before it took up to 4.9 s under load, and the exit once hung past 33 s (docs/crowd.md)
+#: Before it, exits took up to 6.7 s under load and once hung past 33 s (docs/crowd.md)
 EXIT_DEADLINE = 3.5
 from .protocol import Protocol, printable
 from .routes import arm as arm_routes
