@@ -322,7 +322,10 @@ def test_the_frame_limit_is_the_participants_however_many_tabs_they_open(live):
                     await ws.send(gizmo_message(tab_owner, p))
                 except websockets.exceptions.ConnectionClosed:
                     break
-        await asyncio.sleep(1.0)
+        for _ in range(30):  # read at the participant's share of the server's intake, which others' sending halves
+            await asyncio.sleep(0.1)
+            if 1008 in [ws.close_code for ws, _ in tabs]:
+                break
         codes = [ws.close_code for ws, _ in tabs]
         for p in points[:20]:  # the other participant's tab is open and takes frames as before
             await bystander.send(gizmo_message(owner, p))
@@ -409,3 +412,104 @@ def test_the_relays_schemas_are_viser_1_1_1s_messages():
         hints = typing.get_type_hints(declared)
         theirs = {f.name: shape(hints[f.name]) for f in dataclasses.fields(declared) if f.init}
         assert {k: shape(v) for k, v in typing.get_type_hints(schema).items()} == theirs, name
+
+
+def _read(intake, senders: dict[int, float], seconds: float, monkeypatch) -> dict[int, list[float]]:
+    """When each participant's frames are read by ``intake``, each sending ``senders[p]`` frames a second (the
+    frames not yet read wait in their socket), on a simulated clock."""
+    import heapq
+    import types
+
+    from asqrl.study.arm import relay
+
+    clock = [0.0]
+    monkeypatch.setattr(relay, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    sent = {who: 0 for who in senders}  # frames read so far
+    read: dict[int, list[float]] = {who: [] for who in senders}
+    due = [(0.0, who) for who in senders]  # when each participant's relay next tries to read
+    while due:
+        clock[0], who = heapq.heappop(due)
+        if clock[0] > seconds:
+            break
+        arrives = sent[who] / senders[who]  # when their next frame has come
+        if arrives > clock[0]:  # nothing waits to be read: the relay waits for it
+            heapq.heappush(due, (arrives, who))
+            continue
+        pause = intake.wait(who)
+        if pause:
+            heapq.heappush(due, (clock[0] + pause, who))
+            continue
+        sent[who] += 1
+        read[who].append(clock[0])
+        heapq.heappush(due, (clock[0], who))
+    return read
+
+
+def test_the_servers_intake_is_shared_and_a_crowd_of_pages_is_never_held_back(monkeypatch):
+    """18 participants each just under their own frame limit are read no faster than :data:`INTAKE_RATE` together,
+    an equal share each; 50 dragging at 30 Hz with a camera update a second, and one page beside the flood, wait
+    for none of their frames."""
+    from asqrl.study.arm.relay import FRAME_LIMIT, INTAKE_RATE, Intake
+
+    flood = _read(Intake(), {who: FRAME_LIMIT - 1 for who in range(18)}, 3.0, monkeypatch)
+    late = [sum(1 for t in times if t >= 1.0) for times in flood.values()]  # past the first second's bursts
+    assert sum(late) <= 2.0 * INTAKE_RATE * 1.02, sum(late)
+    assert max(late) <= 1.1 * min(late), late
+
+    crowd = _read(Intake(), {who: 31.0 for who in range(50)}, 3.0, monkeypatch)
+    assert all(len(times) >= 3 * 31 - 1 for times in crowd.values()), sorted(map(len, crowd.values()))[:3]
+
+    beside = _read(Intake(), {**{who: FRAME_LIMIT - 1 for who in range(18)}, 99: 50.0}, 3.0, monkeypatch)
+    assert len(beside[99]) >= 3 * 50 - 1
+    assert max(b - a for a, b in zip(beside[99], beside[99][1:])) < 1 / 50 + 1e-6  # each read as it came
+
+
+def test_many_participants_each_under_their_limit_are_read_at_the_servers_intake(live, monkeypatch):
+    """Eight participants each sending 250 frames at once (within their own limit's burst, so none is closed) are
+    read together at no more than the server's intake, in equal shares, and nobody is closed; another who sends
+    a few meanwhile is read as they come. The rest wait unread in their sockets."""
+    from asqrl.study.arm import relay
+
+    url, view, _, env = live
+    rate = 400.0
+    monkeypatch.setattr(view, "intake", relay.Intake(rate))
+    reads: list[tuple[float, str]] = []
+    allowed = relay.allowed
+
+    def counted(frame):
+        reads.append((time.monotonic(), msgspec.msgpack.decode(frame).get("owner", "")))
+        return allowed(frame)
+
+    monkeypatch.setattr(relay, "allowed", counted)
+    ends = env.arm.scene.endpoints
+    points = np.linspace(ends.start, ends.targets["F"], 250)
+
+    async def run():
+        tabs = [await open_view(url, join(url)[1]) for _ in range(8)]
+        bystander, mine = await open_view(url, join(url)[1])
+        sent = []
+        for ws, owner in tabs:
+            for p in points:
+                await ws.send(gizmo_message(owner, p))
+        for p in points[:5]:
+            await asyncio.sleep(0.1)
+            sent.append(time.monotonic())
+            await bystander.send(gizmo_message(mine, p))
+        await asyncio.sleep(1.0)
+        codes = [ws.close_code for ws, _ in [*tabs, (bystander, mine)]]
+        view.intake = relay.Intake()  # the rest read at once, so that closing waits for no backlog
+        for ws, _ in [*tabs, (bystander, mine)]:
+            ws.close_timeout = 1
+        await asyncio.gather(*(ws.close() for ws, _ in [*tabs, (bystander, mine)]))
+        return [owner for _, owner in tabs], mine, sent, codes
+
+    owners, mine, sent, codes = asyncio.run(run())
+    assert codes == [None] * 9, codes
+    flood = [(t, owner) for t, owner in reads if owner in owners]
+    first = flood[0][0]
+    second = [owner for t, owner in flood if t < first + 1.0]
+    assert len(second) <= 1.5 * rate, len(second)  # 73eaa82 read all 2,000 at once
+    shares = [second.count(owner) for owner in owners]
+    assert min(shares) >= 0.5 * max(shares), shares
+    seen = [t for t, owner in reads if owner == mine][-5:]
+    assert len(seen) == 5 and max(t - s for s, t in zip(sent, seen)) < 0.25, (sent, seen)

@@ -197,9 +197,12 @@ def _uvicorn_options(app: FastAPI, root_path: str = "", forwarded_allow_ips: str
     # the relay is the only websocket: a frame over its largest allowed message is closed (1009) as it comes,
     # before it is buffered whole (uvicorn's default, 16 MiB, let one tab push 200 such frames before its limit);
     # on SIGTERM, connections still open after SHUTDOWN_GRACE are cancelled (uvicorn waits for ever by default, and
-    # tabs that flood and never answer a close held the exit for 25 s and more in the fourth attack trial)
+    # tabs that flood and never answer a close held the exit for 25 s and more in the fourth attack trial); no
+    # permessage-deflate, which browsers ask for: viser's frames are zstd already and a page's are 100-300 bytes of
+    # msgpack, so it only cost the server's event loop a zlib call on every frame either way
     return app, {"root_path": proxy_prefix(root_path), "proxy_headers": False, "log_level": "warning",
-                 "access_log": False, "ws_max_size": MAX_FRAME, "timeout_graceful_shutdown": SHUTDOWN_GRACE,
+                 "access_log": False, "ws_max_size": MAX_FRAME, "ws_per_message_deflate": False,
+                 "timeout_graceful_shutdown": SHUTDOWN_GRACE,
                  "http": guarded_protocol(head_timeout, per_address, trusted, body_timeout, body_idle)}
 
 

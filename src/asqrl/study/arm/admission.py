@@ -73,7 +73,8 @@ class Sockets:
     """The view keys that admit a tab, and the tabs' websockets being relayed on them, with the relay's budgets:
     what both :class:`~asqrl.study.arm.view.ArmView` and the front of its worker processes
     (:class:`~asqrl.study.arm.workers.ArmWorkers`) keep where the relay runs. Needs ``_keys`` (key -> participant),
-    ``_sockets``, ``_inbound`` and ``_lock``."""
+    ``_sockets``, ``_inbound``, ``_lock`` and ``intake`` (a :class:`~asqrl.study.arm.relay.Intake`: what the relay
+    reads from all tabs together, on the server's one event loop)."""
 
     def participant_for(self, key: str) -> int | None:
         """The participant of a key, compared in constant time."""

@@ -2,7 +2,7 @@
 
 viser runs on 127.0.0.1 only (:class:`asqrl.study.arm.ArmView`); a participant's
 tab reaches it through the study server at ``/arm/{key}``, ``key`` a random
-capability of that participant. Four rules make the relay safe to put in front of
+capability of that participant. Five rules make the relay safe to put in front of
 people:
 
 * **A connection belongs to its participant by construction.** For every tab the
@@ -31,6 +31,13 @@ people:
   more than a few that are dropped as not the page's, is no page: it is closed
   (1008). The relay yields to the event loop every few frames, so a tab's queue of
   frames never holds the server.
+* **Only so many frames, for everyone together.** Each frame costs the server's event
+  loop a read and a decode whatever becomes of it, so the server reads at most
+  :data:`INTAKE_RATE` a second from all tabs together, an equal share for each
+  participant sending (:class:`Intake`): many participants each under their own limit
+  make it read no more. A tab over its share is not read until its share allows; its
+  frames wait unread in its socket (uncounted, so nobody is closed for it) and TCP
+  slows its sender. A participant at or under their share waits for nothing.
 * **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
   tabs are relayed at once, whatever their view keys (the driving tab and a reload
   or two); one more is refused, and so is one opened beyond :data:`OPEN_BURST` at
@@ -44,9 +51,9 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-import math
 import time
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 
@@ -78,11 +85,23 @@ CAMERA_RATE = 4.0
 ANSWER_WAIT = 0.2
 DRAG_RATE = 10.0  # drag starts and ends a second (a burst of twice as many): a person makes a few drags a second
 #: frames a second of any kind a participant's tabs may send together (a burst of twice as many), past which the tab
-#: that goes over is closed: a page on a 120 Hz screen sends at most 120 a second of each (the mouse drags the cup or
-#: orbits the camera, and the camera's damping runs on for a moment), and every frame costs the relay a read and a
-#: decode: six participants with three tabs at 380 a second each (the old limit, 400, was a tab's) slowed everyone's
+#: that goes over is closed: a page sends at most 50 camera updates and 20 gizmo updates a second whatever its
+#: screen's rate (viser 1.1.1's client sends one per 20 and 50 ms, the latest), and every frame costs the relay a read
+#: and a decode: six participants with three tabs at 380 a second each (the old limit, 400, was a tab's) slowed everyone's
 #: requests 20-fold in the fourth attack trial
 FRAME_LIMIT = 250.0
+#: frames a second the server reads from all participants' tabs together. Each costs the server's event loop 30 to
+#: 150 us whatever becomes of it (uvicorn's read of a websocket frame, the relay's decode; the less, the more frames
+#: come at once), and the server's requests wait behind them: 18 participants at 249 a second each (4,482 in all,
+#: each under :data:`FRAME_LIMIT`) slowed a bystander's ``GET /api/session`` from p50 6 ms to 810 ms, 3,000 a second
+#: to 68 ms. A participant reads an equal share of it among those sending (:class:`Intake`): 50 dragging at 30 Hz
+#: have 40 a second each (a page sends 20 gizmo updates a second, see :data:`FRAME_LIMIT`)
+INTAKE_RATE = 2000.0
+SENDING_FOR = 1.0  # s: a participant counts as sending, for the shares of :data:`INTAKE_RATE`, this long after a frame
+INTAKE_PAUSE = 0.02  # s: the least a tab over its share waits before it is read again (then it reads what it saved)
+#: s: the most of a participant's share of :data:`INTAKE_RATE` they save while they send less, and read at once after
+#: (a loaded event loop reads in bursts, and a tab whose saving filled up while it was read slower lost its share)
+INTAKE_BURST = 0.25
 JUNK_LIMIT = 200  # frames dropped as not the page's (a burst; 5 a second after it) past which a tab is closed
 MAX_SOCKETS = 3  # relayed at once per participant: the driving tab and a reload or two whose old socket lingers
 #: websockets a participant may open a second, after a burst of :data:`OPEN_BURST`: each open has viser build and
@@ -95,16 +114,19 @@ LANES = {"TransformControlsUpdateMessage": "update", "ViewerCameraMessage": "cam
          "TransformControlsDragStartMessage": "drag", "TransformControlsDragEndMessage": "drag"}
 _logged: set[str] = set()
 
-Float3 = tuple[float, float, float]
-Float4 = tuple[float, float, float, float]
+#: a finite float: msgspec rejects NaN and the infinities while it decodes (NaN fails every comparison), so a frame
+#: costs no Python loop over its numbers
+Finite = Annotated[float, msgspec.Meta(ge=-1e300, le=1e300)]
+Float3 = tuple[Finite, Finite, Finite]
+Float4 = tuple[Finite, Finite, Finite, Finite]
 
 
 class _Camera(msgspec.Struct, tag_field="type", tag="ViewerCameraMessage", forbid_unknown_fields=True):
     wxyz: Float4
     position: Float3
-    fov: float
-    near: float
-    far: float
+    fov: Finite
+    near: Finite
+    far: Finite
     image_height: int
     image_width: int
     look_at: Float3
@@ -151,16 +173,12 @@ def message_type(frame: bytes | str | None) -> str | None:
 
 def allowed(frame: bytes | str | None) -> str | None:
     """The type of an allowed message that matches its schema (:data:`SCHEMAS`), its numbers all finite; None for
-    any other frame. One typed decode: a flood of well-formed frames costs one decode each."""
+    any other frame. One typed decode, the numbers checked in it: about 1 us a frame."""
     if not isinstance(frame, bytes) or len(frame) > MAX_FRAME:
         return None
     try:
         message = _DECODER.decode(frame)
     except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
-        return None
-    values = [getattr(message, name) for name in message.__struct_fields__]
-    numbers = [x for v in values for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, (int, float))]
-    if not all(math.isfinite(x) for x in numbers):
         return None
     wxyz = getattr(message, "wxyz", None)
     if wxyz is not None and sum(x * x for x in wxyz) < 1e-6:  # no rotation: the IK would divide by zero
@@ -189,6 +207,44 @@ class _Bucket:
             return False
         self.tokens -= 1.0
         return True
+
+
+class Intake:
+    """The frames the server reads from all tabs together: at most ``rate`` a second, an equal share for each
+    participant who sent one in the last :data:`SENDING_FOR` seconds. :meth:`wait` says how long a tab waits
+    before its next frame is read; meanwhile its frames stay in its socket unread (uvicorn reads a websocket only
+    as its frames are taken), so they cost the server nothing and TCP slows the sender. Nobody is closed for it:
+    the participants at or under their share are never slowed, those over it get only their share. A participant's
+    share, saved while they send less, holds at most :data:`INTAKE_BURST` seconds' worth or one frame."""
+
+    def __init__(self, rate: float = INTAKE_RATE) -> None:
+        self.rate = rate
+        self.share = rate
+        self.sent: dict[int, float] = {}  # participant -> when their last frame was read (monotonic)
+        self.saved: dict[int, tuple[float, float]] = {}  # participant -> (frames they may read now, as of when)
+        self.counted = 0.0  # when the share was last computed
+
+    def _recount(self, now: float) -> None:
+        """The share, from the participants sending now; the others are forgotten."""
+        for who in [who for who, last in self.sent.items() if now - last > SENDING_FOR]:
+            del self.sent[who]
+            self.saved.pop(who, None)
+        self.share, self.counted = self.rate / max(1, len(self.sent)), now
+
+    def wait(self, participant: int) -> float:
+        """Seconds before ``participant``'s next frame may be read; 0: read it now (it is counted)."""
+        now = time.monotonic()
+        if participant not in self.sent or now - self.counted > 0.1:  # a newcomer counts at once
+            self.sent[participant] = now
+            self._recount(now)
+        tokens, stamp = self.saved.get(participant, (1.0, now))
+        tokens = min(max(1.0, self.share * INTAKE_BURST), tokens + (now - stamp) * self.share)
+        if tokens < 1.0:
+            self.saved[participant] = (tokens, now)
+            return max(INTAKE_PAUSE, (1.0 - tokens) / self.share)
+        self.sent[participant] = now
+        self.saved[participant] = (tokens - 1.0, now)
+        return 0.0
 
 
 def _budget(view, participant: int) -> dict[str, _Bucket]:
@@ -255,6 +311,10 @@ async def relay(socket, view, participant: int, key: str) -> None:
         frames, junk = budget["frames"], _Bucket(5.0, JUNK_LIMIT)
         taken = 0
         while True:
+            pause = view.intake.wait(participant)
+            while pause:  # over the participant's share of what the server reads: their frames wait unread
+                await asyncio.sleep(pause)
+                pause = view.intake.wait(participant)
             message = await socket.receive()
             if message["type"] == "websocket.disconnect" or not view.holds(key):
                 return

@@ -39,6 +39,7 @@ import threading
 
 from ...errors import AsqError
 from .admission import Admission, SceneQueue
+from .relay import Intake
 from .camera import Camera
 from .drag import TARGET_TOLERANCE, Drag, DragQueue
 from .model import ArmModel, ArmSession
@@ -76,6 +77,7 @@ class ArmView(Admission, Scene, Camera, Drag, Recording, Playback):
         #: participant -> {ticket: (view key, stop)}: their websockets being relayed now (see :meth:`enter`)
         self._sockets: dict[int, dict] = {}
         self._inbound: dict[int, dict] = {}  # participant -> the relay's budgets (see Sockets.inbound)
+        self.intake = Intake()  # what the relay reads from all tabs together (see Sockets)
         #: called with (participant, event, detail) for what the events log keeps (grabs, interrupted takes)
         self.on_event = None
         self.scenes = SceneQueue(self._build_queued)  # the tabs' scenes, built one at a time, newcomers first

@@ -36,6 +36,7 @@ from pathlib import Path
 
 from ...errors import AsqError
 from .admission import Sockets
+from .relay import Intake
 from .drag import TARGET_TOLERANCE
 
 log = logging.getLogger("asqrl.study")
@@ -167,6 +168,7 @@ class ArmWorkers(Sockets):
         self._keys: dict[str, int] = {}
         self._sockets: dict[int, dict] = {}
         self._inbound: dict[int, dict] = {}
+        self.intake = Intake()  # what the relay reads from all tabs together (see Sockets)
         self._lock = threading.RLock()
         self._tabs: dict[int, str] = {}  # participant -> the tab that drives their arm (claim)
         self._shown: dict[int, dict] = {}  # participant -> what their screen last had the view show
