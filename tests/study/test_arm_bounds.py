@@ -447,8 +447,8 @@ def _read(intake, senders: dict[int, float], seconds: float, monkeypatch) -> dic
 
 def test_the_servers_intake_is_shared_and_a_crowd_of_pages_is_never_held_back(monkeypatch):
     """18 participants each just under their own frame limit are read no faster than :data:`INTAKE_RATE` together,
-    an equal share each; 50 dragging at 30 Hz with a camera update a second, and one page beside the flood, wait
-    for none of their frames."""
+    an equal share each; one flooding beside three who send a few takes what they leave; 50 dragging at 30 Hz with
+    a camera update a second, and one page beside the flood, wait for none of their frames."""
     from asqrl.study.arm.relay import FRAME_LIMIT, INTAKE_RATE, Intake
 
     flood = _read(Intake(), {who: FRAME_LIMIT - 1 for who in range(18)}, 3.0, monkeypatch)
@@ -459,6 +459,9 @@ def test_the_servers_intake_is_shared_and_a_crowd_of_pages_is_never_held_back(mo
     crowd = _read(Intake(), {who: 31.0 for who in range(50)}, 3.0, monkeypatch)
     assert all(len(times) >= 3 * 31 - 1 for times in crowd.values()), sorted(map(len, crowd.values()))[:3]
 
+    alone = _read(Intake(), {0: 10 * INTAKE_RATE, 1: 5.0, 2: 5.0, 3: 5.0}, 2.0, monkeypatch)
+    assert len(alone[0]) >= 0.8 * 2.0 * INTAKE_RATE, len(alone[0])  # what the others leave, not a quarter
+
     beside = _read(Intake(), {**{who: FRAME_LIMIT - 1 for who in range(18)}, 99: 50.0}, 3.0, monkeypatch)
     assert len(beside[99]) >= 3 * 50 - 1
     assert max(b - a for a, b in zip(beside[99], beside[99][1:])) < 1 / 50 + 1e-6  # each read as it came
@@ -466,7 +469,7 @@ def test_the_servers_intake_is_shared_and_a_crowd_of_pages_is_never_held_back(mo
 
 def test_many_participants_each_under_their_limit_are_read_at_the_servers_intake(live, monkeypatch):
     """Eight participants each sending 250 frames at once (within their own limit's burst, so none is closed) are
-    read together at no more than the server's intake, in equal shares, and nobody is closed; another who sends
+    read together at no more than the server's intake, then in equal shares, and nobody is closed; another who sends
     a few meanwhile is read as they come. The rest wait unread in their sockets."""
     from asqrl.study.arm import relay
 
@@ -509,7 +512,8 @@ def test_many_participants_each_under_their_limit_are_read_at_the_servers_intake
     first = flood[0][0]
     second = [owner for t, owner in flood if t < first + 1.0]
     assert len(second) <= 1.5 * rate, len(second)  # 73eaa82 read all 2,000 at once
-    shares = [second.count(owner) for owner in owners]
-    assert min(shares) >= 0.5 * max(shares), shares
+    later = [owner for t, owner in flood if first + 0.5 <= t < first + 1.2]  # past the first to take what was left
+    shares = [later.count(owner) for owner in owners]
+    assert min(shares) >= 0.5 * max(shares) > 0, shares
     seen = [t for t, owner in reads if owner == mine][-5:]
     assert len(seen) == 5 and max(t - s for s, t in zip(sent, seen)) < 0.25, (sent, seen)

@@ -210,18 +210,21 @@ class _Bucket:
 
 
 class Intake:
-    """The frames the server reads from all tabs together: at most ``rate`` a second, an equal share for each
-    participant who sent one in the last :data:`SENDING_FOR` seconds. :meth:`wait` says how long a tab waits
-    before its next frame is read; meanwhile its frames stay in its socket unread (uvicorn reads a websocket only
-    as its frames are taken), so they cost the server nothing and TCP slows the sender. Nobody is closed for it:
-    the participants at or under their share are never slowed, those over it get only their share. A participant's
-    share, saved while they send less, holds at most :data:`INTAKE_BURST` seconds' worth or one frame."""
+    """The frames the server reads from all tabs together: at most ``rate`` a second, an equal share of it for each
+    participant who sent one in the last :data:`SENDING_FOR` seconds, and what the others leave to whoever takes it.
+    :meth:`wait` says how long a tab waits before its next frame is read; meanwhile its frames stay in its socket
+    unread (uvicorn reads a websocket only as its frames are taken), so they cost the server nothing and TCP slows
+    the sender. Nobody is closed for it: the participants at or under their share are never slowed, those over it
+    get their share and what is left (so one participant flooding alone is read at once, and closed for
+    :data:`FRAME_LIMIT` as soon as before). A participant's share, saved while they send less, and what is left
+    hold at most :data:`INTAKE_BURST` seconds' worth (at least a frame)."""
 
     def __init__(self, rate: float = INTAKE_RATE) -> None:
         self.rate = rate
         self.share = rate
         self.sent: dict[int, float] = {}  # participant -> when their last frame was read (monotonic)
         self.saved: dict[int, tuple[float, float]] = {}  # participant -> (frames they may read now, as of when)
+        self.left, self.stamp = rate * INTAKE_BURST, time.monotonic()  # the frames anyone may read now beyond shares
         self.counted = 0.0  # when the share was last computed
 
     def _recount(self, now: float) -> None:
@@ -237,13 +240,20 @@ class Intake:
         if participant not in self.sent or now - self.counted > 0.1:  # a newcomer counts at once
             self.sent[participant] = now
             self._recount(now)
+        burst = max(1.0, self.rate * INTAKE_BURST)
+        # every frame read is taken from what is left, which a frame within a share may take below zero: the
+        # shares together are the rate, so beyond them only what the others leave is read
+        self.left, self.stamp = min(burst, self.left + (now - self.stamp) * self.rate), now
         tokens, stamp = self.saved.get(participant, (1.0, now))
         tokens = min(max(1.0, self.share * INTAKE_BURST), tokens + (now - stamp) * self.share)
-        if tokens < 1.0:
+        if tokens >= 1.0:
+            tokens -= 1.0
+        elif self.left < 1.0:
             self.saved[participant] = (tokens, now)
-            return max(INTAKE_PAUSE, (1.0 - tokens) / self.share)
+            return max(INTAKE_PAUSE, min((1.0 - tokens) / self.share, (1.0 - self.left) / self.rate))
+        self.left = max(-burst, self.left - 1.0)
         self.sent[participant] = now
-        self.saved[participant] = (tokens - 1.0, now)
+        self.saved[participant] = (tokens, now)
         return 0.0
 
 
