@@ -447,22 +447,33 @@ def _read(intake, senders: dict[int, float], seconds: float, monkeypatch) -> dic
 
 def test_the_servers_intake_is_shared_and_a_crowd_of_pages_is_never_held_back(monkeypatch):
     """18 participants each just under their own frame limit are read no faster than :data:`INTAKE_RATE` together,
-    an equal share each; one flooding beside three who send a few takes what they leave; 50 dragging at 30 Hz with
-    a camera update a second, and one page beside the flood, wait for none of their frames."""
+    an equal share each, and held back for HELD_FOR s with a share over a page's, they are no page (closed); 40 are
+    only slowed; one flooding beside three who send a few takes what they leave; 50 dragging at 30 Hz with a camera
+    update a second, and one page beside the flood, wait for none of their frames and are never taken for no page."""
     from asqrl.study.arm.relay import FRAME_LIMIT, INTAKE_RATE, Intake
 
-    flood = _read(Intake(), {who: FRAME_LIMIT - 1 for who in range(18)}, 3.0, monkeypatch)
+    intake = Intake()
+    flood = _read(intake, {who: FRAME_LIMIT - 1 for who in range(18)}, 3.0, monkeypatch)
+    assert all(intake.no_page(who) for who in flood)  # a share of 111 a second, more than a page sends: closed
     late = [sum(1 for t in times if t >= 1.0) for times in flood.values()]  # past the first second's bursts
     assert sum(late) <= 2.0 * INTAKE_RATE * 1.02, sum(late)
     assert max(late) <= 1.1 * min(late), late
 
-    crowd = _read(Intake(), {who: 31.0 for who in range(50)}, 3.0, monkeypatch)
+    intake = Intake()
+    crowd = _read(intake, {who: 31.0 for who in range(50)}, 3.0, monkeypatch)
     assert all(len(times) >= 3 * 31 - 1 for times in crowd.values()), sorted(map(len, crowd.values()))[:3]
+    assert not any(intake.no_page(who) for who in crowd)
+
+    intake = Intake()
+    many = _read(intake, {who: FRAME_LIMIT - 1 for who in range(40)}, 3.0, monkeypatch)
+    assert not any(intake.no_page(who) for who in many)  # a share of 50, under a page's: only slowed
 
     alone = _read(Intake(), {0: 10 * INTAKE_RATE, 1: 5.0, 2: 5.0, 3: 5.0}, 2.0, monkeypatch)
     assert len(alone[0]) >= 0.8 * 2.0 * INTAKE_RATE, len(alone[0])  # what the others leave, not a quarter
 
-    beside = _read(Intake(), {**{who: FRAME_LIMIT - 1 for who in range(18)}, 99: 50.0}, 3.0, monkeypatch)
+    intake = Intake()
+    beside = _read(intake, {**{who: FRAME_LIMIT - 1 for who in range(18)}, 99: 50.0}, 3.0, monkeypatch)
+    assert not intake.no_page(99)
     assert len(beside[99]) >= 3 * 50 - 1
     assert max(b - a for a, b in zip(beside[99], beside[99][1:])) < 1 / 50 + 1e-6  # each read as it came
 

@@ -36,8 +36,9 @@ people:
   :data:`INTAKE_RATE` a second from all tabs together, an equal share for each
   participant sending (:class:`Intake`): many participants each under their own limit
   make it read no more. A tab over its share is not read until its share allows; its
-  frames wait unread in its socket (uncounted, so nobody is closed for it) and TCP
-  slows its sender. A participant at or under their share waits for nothing.
+  frames wait unread in its socket and TCP slows its sender. A participant at or
+  under their share waits for nothing; one held back for :data:`HELD_FOR` seconds on
+  end while the share is more than a page sends (:data:`PAGE_RATE`) is closed (1008).
 * **A few sockets per participant.** At most :data:`MAX_SOCKETS` of a participant's
   tabs are relayed at once, whatever their view keys (the driving tab and a reload
   or two); one more is refused, and so is one opened beyond :data:`OPEN_BURST` at
@@ -102,6 +103,13 @@ INTAKE_PAUSE = 0.02  # s: the least a tab over its share waits before it is read
 #: s: the most of a participant's share of :data:`INTAKE_RATE` they save while they send less, and read at once after
 #: (a loaded event loop reads in bursts, and a tab whose saving filled up while it was read slower lost its share)
 INTAKE_BURST = 0.25
+#: frames a second a page sends at most (50 camera updates and 20 gizmo updates, see :data:`FRAME_LIMIT`, and a few
+#: drag starts and ends): while their share of :data:`INTAKE_RATE` is at least this, a participant held back by it
+#: for :data:`HELD_FOR` seconds on end sends what no page does, and their tab is closed; with a share under it, so
+#: many are sending that they are only slowed. Read slowly, a flood went on for longer: its frames already sent
+#: were read after it ended, and each participant's 30 gizmo updates a second went on to the workers meanwhile
+PAGE_RATE = 80.0
+HELD_FOR = 2.0
 JUNK_LIMIT = 200  # frames dropped as not the page's (a burst; 5 a second after it) past which a tab is closed
 MAX_SOCKETS = 3  # relayed at once per participant: the driving tab and a reload or two whose old socket lingers
 #: websockets a participant may open a second, after a burst of :data:`OPEN_BURST`: each open has viser build and
@@ -214,9 +222,10 @@ class Intake:
     participant who sent one in the last :data:`SENDING_FOR` seconds, and what the others leave to whoever takes it.
     :meth:`wait` says how long a tab waits before its next frame is read; meanwhile its frames stay in its socket
     unread (uvicorn reads a websocket only as its frames are taken), so they cost the server nothing and TCP slows
-    the sender. Nobody is closed for it: the participants at or under their share are never slowed, those over it
-    get their share and what is left (so one participant flooding alone is read at once, and closed for
-    :data:`FRAME_LIMIT` as soon as before). A participant's share, saved while they send less, and what is left
+    the sender. The participants at or under their share are never slowed, those over it get their share and what
+    is left (so one participant flooding alone is read at once, and closed for :data:`FRAME_LIMIT` as soon as
+    before), and one held back for :data:`HELD_FOR` s on end with a share of at least :data:`PAGE_RATE` is no page
+    (:meth:`no_page`): the relay closes their tab. A participant's share, saved while they send less, and what is left
     hold at most :data:`INTAKE_BURST` seconds' worth (at least a frame)."""
 
     def __init__(self, rate: float = INTAKE_RATE) -> None:
@@ -226,12 +235,14 @@ class Intake:
         self.saved: dict[int, tuple[float, float]] = {}  # participant -> (frames they may read now, as of when)
         self.left, self.stamp = rate * INTAKE_BURST, time.monotonic()  # the frames anyone may read now beyond shares
         self.counted = 0.0  # when the share was last computed
+        self.held: dict[int, float] = {}  # participant -> since when they have been held back, on end
 
     def _recount(self, now: float) -> None:
         """The share, from the participants sending now; the others are forgotten."""
         for who in [who for who, last in self.sent.items() if now - last > SENDING_FOR]:
             del self.sent[who]
             self.saved.pop(who, None)
+            self.held.pop(who, None)
         self.share, self.counted = self.rate / max(1, len(self.sent)), now
 
     def wait(self, participant: int) -> float:
@@ -245,16 +256,25 @@ class Intake:
         # shares together are the rate, so beyond them only what the others leave is read
         self.left, self.stamp = min(burst, self.left + (now - self.stamp) * self.rate), now
         tokens, stamp = self.saved.get(participant, (1.0, now))
-        tokens = min(max(1.0, self.share * INTAKE_BURST), tokens + (now - stamp) * self.share)
+        most = max(1.0, self.share * INTAKE_BURST)
+        tokens = min(most, tokens + (now - stamp) * self.share)
+        if tokens >= most:  # they have sent less than their share for a while
+            self.held.pop(participant, None)
         if tokens >= 1.0:
             tokens -= 1.0
         elif self.left < 1.0:
             self.saved[participant] = (tokens, now)
+            self.held.setdefault(participant, now)
             return max(INTAKE_PAUSE, min((1.0 - tokens) / self.share, (1.0 - self.left) / self.rate))
         self.left = max(-burst, self.left - 1.0)
         self.sent[participant] = now
         self.saved[participant] = (tokens, now)
         return 0.0
+
+    def no_page(self, participant: int) -> bool:
+        """Has ``participant`` been held back for :data:`HELD_FOR` seconds on end with a share a page stays under?"""
+        since = self.held.get(participant)
+        return since is not None and self.share >= PAGE_RATE and time.monotonic() - since >= HELD_FOR
 
 
 def _budget(view, participant: int) -> dict[str, _Bucket]:
@@ -323,6 +343,9 @@ async def relay(socket, view, participant: int, key: str) -> None:
         while True:
             pause = view.intake.wait(participant)
             while pause:  # over the participant's share of what the server reads: their frames wait unread
+                if view.intake.no_page(participant):
+                    verdict.append(f"over its share of the server's frames for {HELD_FOR:g} s")
+                    return
                 await asyncio.sleep(pause)
                 pause = view.intake.wait(participant)
             message = await socket.receive()
