@@ -94,8 +94,8 @@ FRAME_LIMIT = 250.0
 #: frames a second the server reads from all participants' tabs together. Each costs the server's event loop 30 to
 #: 150 us whatever becomes of it (uvicorn's read of a websocket frame, the relay's decode; the less, the more frames
 #: come at once), and the server's requests wait behind them: 18 participants at 249 a second each (4,482 in all,
-#: each under :data:`FRAME_LIMIT`) slowed a bystander's ``GET /api/session`` from p50 6 ms to 0.9-1.8 s, read at
-#: 2,000 a second to 47-80 ms (18 dragging at 30 Hz: 20 ms; a shared 2-core machine). A participant reads an equal share of it among those sending (:class:`Intake`): 50 dragging at 30 Hz
+#: each under :data:`FRAME_LIMIT`) slowed a bystander's ``GET /api/session`` from p50 6 ms to 0.9-1.8 s on a
+#: loaded 2-core machine, read at 2,000 a second to 47-80 ms (18 dragging at 30 Hz: 20 ms). A participant reads an equal share of it among those sending (:class:`Intake`): 50 dragging at 30 Hz
 #: have 40 a second each (a page sends 20 gizmo updates a second, see :data:`FRAME_LIMIT`)
 INTAKE_RATE = 2000.0
 SENDING_FOR = 1.0  # s: a participant counts as sending, for the shares of :data:`INTAKE_RATE`, this long after a frame
