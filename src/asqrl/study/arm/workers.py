@@ -37,6 +37,7 @@ from pathlib import Path
 
 from ...errors import AsqError
 from .admission import Sockets
+from .relay import Intake
 from .drag import TARGET_TOLERANCE
 
 log = logging.getLogger("asqrl.study")
@@ -168,6 +169,7 @@ class ArmWorkers(Sockets):
         self._keys: dict[str, int] = {}
         self._sockets: dict[int, dict] = {}
         self._inbound: dict[int, dict] = {}
+        self.intake = Intake()  # what the relay reads from all tabs together (see Sockets)
         self._lock = threading.RLock()
         self._tabs: dict[int, str] = {}  # participant -> the tab that drives their arm (claim)
         self._shown: dict[int, dict] = {}  # participant -> what their screen last had the view show
