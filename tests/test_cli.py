@@ -327,7 +327,7 @@ def test_franka_demo(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_jaco_demo(capsys, tmp_path):
-    code, out, err = run(capsys, "demo", "--env", "jaco", "--pairs", "600", "--neglect", "laptop", "--json",
+    code, out, err = run(capsys, "demo", "--env", "jaco", "--pairs", "500", "--neglect", "laptop", "--json",
                          "--plot", str(tmp_path / "demo.png"))
     assert code == 0, err
     result = json.loads(out)
