@@ -63,11 +63,50 @@ SPECS = {"position numeric": {"covariates": ("position",)},
 needs_r = pytest.mark.skipif(not r_available(), reason="R (Rscript with lme4, lmerTest, emmeans) is not installed")
 
 
+#: R's fit of each (table, specification) made in this session: one Rscript each, about 1.5 s of it R loading its
+#: packages, while this process waits and a core is idle. Some tests compare with the same fit (a rule's table that
+#: is one of TABLES); R's answer to the same input is the same, so it is made once.
+R_FITS: dict[tuple[str, str], dict] = {}
+#: the (table, specification) of every R comparison selected in this session, filled in before the first is run
+R_WANTED: list[tuple[dict, str]] = []
+
+
+def r_key(table, spec) -> tuple[str, str]:
+    return json.dumps(table, sort_keys=True), spec
+
+
+def fit_in_r(table, spec):
+    """R's fit (asqrl.stats.r_engine.fit_lmm_r, as the command runs it) of ``table`` under ``spec``. The first call
+    fits every selected comparison's table (R_WANTED) not fitted yet, two Rscripts at a time on the two cores."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def fit(case):
+        t, s = case
+        return fit_lmm_r(t, "y", "participant", "condition", SPECS[s]["covariates"], ("U", "R", "E"),
+                         SPECS[s].get("factor_covariates", ()))
+
+    if r_key(table, spec) not in R_FITS:
+        cases = {r_key(*c): c for c in [*R_WANTED, (table, spec)] if r_key(*c) not in R_FITS}
+        with ThreadPoolExecutor(2) as pool:
+            R_FITS.update(zip(cases, pool.map(fit, cases.values())))
+    return R_FITS[r_key(table, spec)]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def r_comparisons_selected(request):
+    """R_WANTED: the table and specification of each R comparison among the session's selected tests."""
+    cases = {"test_python_agrees_with_r_to_one_in_a_million": lambda p: (TABLES[p["name"]], p["spec"]),
+             "test_r_takes_the_same_rule_for_the_denominator_df": lambda p: RULE_TABLES[p["name"]][:2],
+             "test_r_gives_the_same_den_df_for_a_balanced_twelve_by_three_design":
+                 lambda p: (BALANCED_TABLE, p["spec"])}
+    R_WANTED[:] = [cases[item.originalname](item.callspec.params) for item in request.session.items
+                   if item.module is request.module and item.originalname in cases]
+
+
 def both_engines(table, spec):
     """This engine's result and R's for one specification, every number compared to one in a million."""
     ours = fit_lmm(table, "y", levels=("U", "R", "E"), **SPECS[spec])
-    theirs = fit_lmm_r(table, "y", "participant", "condition", SPECS[spec]["covariates"], ("U", "R", "E"),
-                       SPECS[spec].get("factor_covariates", ()))
+    theirs = fit_in_r(table, spec)
     assert ours["n"] == theirs["n"] and ours["groups"] == theirs["groups"]
     off = [(path, x, y) for path, x, y in numbers(ours, theirs) if abs(x - y) > 1e-6 * max(abs(y), 1e-12)]
     assert off == [], off
@@ -139,6 +178,7 @@ def test_r_takes_the_same_rule_for_the_denominator_df(name):
 
 # a Latin-square-balanced study: 12 participants, each of the 6 orders of 3 conditions twice, one task each
 BALANCED_DEN_DF = {"position numeric": 21.0, "position factor": 20.0, "no position": 22.0}
+BALANCED_TABLE = study_table(groups=12, seed=11)  # the first seed of the Python engine's test, for R's
 
 
 @pytest.mark.parametrize("seed", [11, 12, 13])
@@ -153,7 +193,7 @@ def test_the_den_df_of_a_balanced_twelve_by_three_design(spec, seed):
 @needs_r
 @pytest.mark.parametrize("spec", list(BALANCED_DEN_DF))
 def test_r_gives_the_same_den_df_for_a_balanced_twelve_by_three_design(spec):
-    ours, theirs = both_engines(study_table(groups=12, seed=11), spec)
+    ours, theirs = both_engines(BALANCED_TABLE, spec)
     assert theirs["anova"]["den_df"] == pytest.approx(BALANCED_DEN_DF[spec], rel=1e-6)
 
 
