@@ -279,17 +279,23 @@ def test_both_paired_tests_against_scipy(export):
     assert tests["participants"]["p"] == pytest.approx(expected.pvalue) and tests["participants"]["df"] == 11
 
 
+@pytest.fixture(scope="module")
+def rule_table(export):
+    """The simulated study's rule improvements (2 repeats), participant × condition means, and the conditions:
+    learned once for the three specifications of position, which all fit this one table."""
+    data = StudyData.load(export)
+    env = get_environment("franka", pairs=60)
+    rows = reward_improvement(data, env, env.make_pool(), repeats=2)
+    return mean_over_tasks(rows, "rule"), data.protocol.condition_names
+
+
 @pytest.mark.parametrize("position", ["numeric", "factor", "none"])
-def test_python_and_r_agree_on_the_studys_models(export, position):
+def test_python_and_r_agree_on_the_studys_models(export, position, request):
     from asqrl.stats.r_engine import r_available
 
     if not r_available():
         pytest.skip("R with lme4, lmerTest and emmeans is not installed")
-    data = StudyData.load(export)
-    env = get_environment("franka", pairs=60)
-    rows = reward_improvement(data, env, env.make_pool(), repeats=2)
-    levels = data.protocol.condition_names
-    table = mean_over_tasks(rows, "rule")
+    table, levels = request.getfixturevalue("rule_table")
     py, r = lmm(table, "rule", levels, "python", position), lmm(table, "rule", levels, "r", position)
     if py["variance"]["group"] == 0:  # a singular fit (the simulated people are alike): the residual df n − p
         assert py["anova"]["den_df"] == pytest.approx({"numeric": 32, "factor": 31, "none": 33}[position])
