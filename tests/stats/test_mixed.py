@@ -100,7 +100,7 @@ def r_comparisons_selected(request):
              "test_r_gives_the_same_den_df_for_a_balanced_twelve_by_three_design":
                  lambda p: (BALANCED_TABLE, p["spec"])}
     R_WANTED[:] = [cases[item.originalname](item.callspec.params) for item in request.session.items
-                   if item.module is request.module and item.originalname in cases]
+                   if getattr(item, "module", None) is request.module and getattr(item, "originalname", "") in cases]
 
 
 def both_engines(table, spec):
