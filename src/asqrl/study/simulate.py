@@ -64,7 +64,10 @@ DEFAULTS = {"beta": 80.0, "relax": 0.1, "identify": 0.6, "seconds": 4.0, "rate":
             "tlx_sd": 15.0, "beta_spread": 0.0, "relax_spread": 0.0, "identify_spread": 0.0,
             "visual_identify": 0.8, "ask_error": 0.1}
 SPREADS = ("beta_spread", "relax_spread", "identify_spread")  # between participants (see the module)
-DRAG_RATE = 30.0  # Hz: how often a browser tab sends the dragged gizmo's pose (viser's client, on a 60 Hz screen)
+#: Hz: how often the simulated tab sends the dragged gizmo's pose. A real page sends fewer: viser 1.1.1's client sends
+#: the latest pose at most once per 50 ms (``makeThrottledMessageSender(viewer, 50)`` in its SceneTree.tsx), 20 a
+#: second, so loads measured with this are heavier than people's
+DRAG_RATE = 30.0
 #: the server-to-client messages that move a node of a scene (the arm's joint frames are under /arm/)
 POSE_MESSAGES = frozenset({"SetPositionMessage", "SetOrientationMessage", "SceneNodeUpdateMessage"})
 
